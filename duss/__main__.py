@@ -1,0 +1,5 @@
+import sys
+
+from duss.cli import main
+
+sys.exit(main())
