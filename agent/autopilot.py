@@ -1,0 +1,365 @@
+"""Thin MAVSDK 4.x adapter: connect, keep a telemetry snapshot, send setpoints and actions.
+
+Why it looks like this:
+- MAVSDK calls back on its own thread. Telemetry callbacks only store the newest value (one
+  attribute write under the GIL, no event-loop wake-up per message), and the control loop reads
+  a snapshot at its own rate. That keeps an agent cheap enough to run 100 per machine.
+- PX4 streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 Hz on the onboard link by default
+  (shared/px4-contract.md section 2); `configure_rates` lowers what we use and turns down what we
+  do not, so neither the autopilot link nor MAVSDK's parser does work nobody reads.
+- Actions use MAVSDK's callback (`*_async`) variants resolved into asyncio futures, so no thread
+  blocks for the 2 s a command can take to time out. Errors become `AutopilotError`.
+- `set_velocity_ned` is a plain non-blocking C call (MAVSDK re-sends the last setpoint at 20 Hz),
+  and `hold_now` is a blocking call meant for the loop-stall watchdog's own thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from mavsdk.asyncio import ComponentType, Configuration
+from mavsdk.exceptions import MavsdkError
+from mavsdk.mavsdk import Mavsdk
+from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry, TelemetryResult
+
+from duss.errors import AutopilotError
+
+#: How long one action may take before we give up on it (MAVSDK itself times out at ~2 s).
+ACTION_TIMEOUT_S = 5.0
+
+#: Stream rates we ask for (Hz). -1 disables a stream; MAVSDK sends SET_MESSAGE_INTERVAL.
+#: Position/velocity (GLOBAL_POSITION_INT) is set from the control rate in `configure_rates`.
+STREAM_RATES: dict[str, float] = {
+    "landed_state": 2.0,  # EXTENDED_SYS_STATE (MAVSDK's Action plugin sets 1 Hz on enable)
+    "battery": 0.5,
+    "home": 0.5,
+    "attitude_euler": 1.0,  # ATTITUDE: PX4 default 100 Hz on the onboard link
+    "attitude_quaternion": 1.0,
+    "position_velocity_ned": 1.0,  # LOCAL_POSITION_NED: 30 Hz default
+    "imu": 1.0,  # HIGHRES_IMU: 50 Hz default
+    "odometry": 1.0,
+    "raw_gps": 1.0,  # GPS_RAW_INT: "unlimited" default
+    "altitude": 1.0,
+    "fixedwing_metrics": 1.0,  # VFR_HUD
+}
+
+_HEALTH_FIELDS = (
+    "is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok",
+    "is_magnetometer_calibration_ok", "is_local_position_ok", "is_global_position_ok",
+    "is_home_position_ok",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The newest autopilot telemetry at one instant (geodetic, NED: converted by the caller).
+
+    `position_t` / `velocity_t` are time.monotonic() of the newest sample, NaN if none yet.
+    """
+
+    connected: bool
+    lat: float
+    lon: float
+    alt_amsl: float
+    rel_alt: float
+    position_t: float
+    vel_ned: tuple[float, float, float]
+    velocity_t: float
+    flight_mode: str
+    armed: bool
+    in_air: bool
+    landed_state: str
+    battery: float  # remaining fraction 0..1, -1 unknown
+    health_ok: bool
+    armable: bool
+    health_failing: tuple[str, ...]
+    last_heard_t: float  # time.monotonic() of the newest message of any kind we track
+
+
+class Autopilot:
+    """One MAVSDK instance talking to one autopilot (`udpin://...` or `serial://...:baud`)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self._mavsdk: Mavsdk | None = None
+        self._system: Any = None
+        self._telemetry: Telemetry | None = None
+        self._action: Action | None = None
+        self._offboard: Offboard | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        # Latest values, written by MAVSDK's callback thread.
+        self._connected = False
+        self._position: Any = None
+        self._position_t = math.nan
+        self._velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._velocity_t = math.nan
+        self._flight_mode = "UNKNOWN"
+        self._armed = False
+        self._in_air = False
+        self._landed_state = "UNKNOWN"
+        self._battery = -1.0
+        self._health: Any = None
+        self._last_heard = math.nan
+        self.on_change: Callable[[], None] | None = None  # mode/armed/landed/connection changes
+
+    # -- connection ------------------------------------------------------------------------
+    async def connect(self, timeout_s: float) -> None:
+        """Open the link and wait (bounded) for an autopilot; AutopilotError if none answers."""
+        self._loop = asyncio.get_running_loop()
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            self._mavsdk.add_any_connection_with_handle(self.url)
+        except (MavsdkError, ConnectionError, OSError) as exc:
+            raise AutopilotError(f"autopilot {self.url}: cannot open: {exc}") from None
+        fut: asyncio.Future[Any] = self._loop.create_future()
+        loop = self._loop
+
+        def found(system: Any) -> None:
+            loop.call_soon_threadsafe(_resolve, fut, system)
+
+        handle = self._mavsdk.first_autopilot_async(timeout_s, found)
+        try:
+            system = await asyncio.wait_for(fut, timeout_s + 2.0)
+        except asyncio.TimeoutError:
+            system = None
+        finally:
+            self._mavsdk.cancel_first_autopilot(handle)
+        if system is None:
+            raise AutopilotError(f"autopilot {self.url}: no autopilot answered within {timeout_s:g} s")
+        self._system = system
+        self._telemetry = Telemetry(system)
+        self._action = Action(system)
+        self._offboard = Offboard(system)
+        self._connected = True
+        self._last_heard = time.monotonic()
+        self._subscribe()
+
+    def _subscribe(self) -> None:
+        tel = self._telemetry
+        assert tel is not None and self._system is not None
+
+        def heard() -> None:
+            self._last_heard = time.monotonic()
+
+        def on_position(p: Any, _ud: Any) -> None:
+            self._position = p
+            self._position_t = time.monotonic()
+            self._last_heard = self._position_t
+
+        def on_velocity(v: Any, _ud: Any) -> None:
+            self._velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
+            self._velocity_t = time.monotonic()
+
+        def on_mode(m: FlightMode, _ud: Any) -> None:
+            heard()
+            if m.name != self._flight_mode:
+                self._flight_mode = m.name
+                self._changed()
+
+        def on_armed(a: bool, _ud: Any) -> None:
+            heard()
+            if bool(a) != self._armed:
+                self._armed = bool(a)
+                self._changed()
+
+        def on_landed(s: LandedState, _ud: Any) -> None:
+            in_air = s in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING)
+            changed = s.name != self._landed_state
+            self._landed_state = s.name
+            if s != LandedState.UNKNOWN:
+                self._in_air = in_air
+            if changed:
+                self._changed()
+
+        def on_battery(b: Any, _ud: Any) -> None:
+            pct = b.remaining_percent
+            self._battery = -1.0 if not math.isfinite(pct) or pct < 0 else min(1.0, pct / 100.0)
+
+        def on_health(h: Any, _ud: Any) -> None:
+            self._health = h
+
+        def on_connected(c: bool, _ud: Any) -> None:
+            if bool(c) != self._connected:
+                self._connected = bool(c)
+                self._changed()
+
+        tel.subscribe_position(on_position)
+        tel.subscribe_velocity_ned(on_velocity)
+        tel.subscribe_flight_mode(on_mode)
+        tel.subscribe_armed(on_armed)
+        tel.subscribe_landed_state(on_landed)
+        tel.subscribe_battery(on_battery)
+        tel.subscribe_health(on_health)
+        self._system.subscribe_is_connected(on_connected)
+
+    def _changed(self) -> None:
+        cb, loop = self.on_change, self._loop
+        if cb is not None and loop is not None:
+            try:
+                loop.call_soon_threadsafe(cb)
+            except RuntimeError:  # loop closed during shutdown
+                pass
+
+    async def configure_rates(self, position_hz: float) -> dict[str, str]:
+        """Ask for the stream rates we need; returns {stream: result name} (failures are not
+        fatal: a simulator or an older PX4 may refuse some)."""
+        tel = self._telemetry
+        assert tel is not None and self._loop is not None
+        rates = {"position": position_hz, "velocity_ned": position_hz, **STREAM_RATES}
+        futs: dict[str, asyncio.Future[Any]] = {}
+        for name, hz in rates.items():
+            fut: asyncio.Future[Any] = self._loop.create_future()
+            futs[name] = fut
+            getattr(tel, f"set_rate_{name}_async")(hz, self._resolver(fut))
+        results: dict[str, str] = {}
+        for name, fut in futs.items():
+            try:
+                res = await asyncio.wait_for(fut, ACTION_TIMEOUT_S)
+                results[name] = TelemetryResult(res).name
+            except asyncio.TimeoutError:
+                results[name] = "TIMEOUT"
+        return results
+
+    def _resolver(self, fut: asyncio.Future[Any]) -> Callable[[Any, Any], None]:
+        loop = self._loop
+        assert loop is not None
+
+        def done(result: Any, _ud: Any = None) -> None:
+            try:
+                loop.call_soon_threadsafe(_resolve, fut, result)
+            except RuntimeError:
+                pass
+
+        return done
+
+    # -- reading ---------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        p = self._position
+        h = self._health
+        failing: tuple[str, ...] = ()
+        health_ok = armable = False
+        if h is not None:
+            failing = tuple(
+                f.removeprefix("is_").removesuffix("_ok") for f in _HEALTH_FIELDS if not getattr(h, f)
+            )
+            health_ok = not failing
+            armable = bool(h.is_armable)
+        else:
+            failing = ("no_health_report",)
+        return Snapshot(
+            connected=self._connected,
+            lat=p.latitude_deg if p is not None else math.nan,
+            lon=p.longitude_deg if p is not None else math.nan,
+            alt_amsl=p.absolute_altitude_m if p is not None else math.nan,
+            rel_alt=p.relative_altitude_m if p is not None else math.nan,
+            position_t=self._position_t,
+            vel_ned=self._velocity,
+            velocity_t=self._velocity_t,
+            flight_mode=self._flight_mode,
+            armed=self._armed,
+            in_air=self._in_air,
+            landed_state=self._landed_state,
+            battery=self._battery,
+            health_ok=health_ok,
+            armable=armable,
+            health_failing=failing,
+            last_heard_t=self._last_heard,
+        )
+
+    def heading_deg(self) -> float:
+        """Latest heading (deg from north, NaN if unknown): a cached poll, not a stream."""
+        if self._telemetry is None:
+            return math.nan
+        try:
+            return float(self._telemetry.heading().heading_deg)
+        except MavsdkError:
+            return math.nan
+
+    # -- commanding ------------------------------------------------------------------------
+    async def _action_call(self, what: str, start: Callable[[Callable[..., None]], None],
+                           ok: Any = ActionResult.SUCCESS) -> None:  # fmt: skip
+        assert self._loop is not None
+        fut: asyncio.Future[Any] = self._loop.create_future()
+        try:
+            start(self._resolver(fut))
+        except (MavsdkError, RuntimeError) as exc:
+            raise AutopilotError(f"{what}: {exc}") from None
+        try:
+            result = await asyncio.wait_for(fut, ACTION_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            raise AutopilotError(f"{what}: no answer within {ACTION_TIMEOUT_S:g} s") from None
+        if result != ok:
+            name = getattr(result, "name", str(result))
+            raise AutopilotError(f"{what}: {name}")
+
+    def _act(self) -> Action:
+        if self._action is None:
+            raise AutopilotError("autopilot not connected")
+        return self._action
+
+    def _off(self) -> Offboard:
+        if self._offboard is None:
+            raise AutopilotError("autopilot not connected")
+        return self._offboard
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        act = self._act()
+        await self._action_call(
+            "set_takeoff_altitude", lambda cb: act.set_takeoff_altitude_async(altitude_m, cb)
+        )
+
+    async def arm(self) -> None:
+        await self._action_call("arm", self._act().arm_async)
+
+    async def takeoff(self) -> None:
+        await self._action_call("takeoff", self._act().takeoff_async)
+
+    async def land(self) -> None:
+        await self._action_call("land", self._act().land_async)
+
+    async def hold(self) -> None:
+        await self._action_call("hold", self._act().hold_async)
+
+    async def return_to_launch(self) -> None:
+        await self._action_call("return_to_launch", self._act().return_to_launch_async)
+
+    async def kill(self) -> None:
+        await self._action_call("kill", self._act().kill_async)
+
+    async def start_offboard(self) -> None:
+        await self._action_call("offboard start", self._off().start_async, OffboardResult.SUCCESS)
+
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        """Update the offboard velocity setpoint (non-blocking; MAVSDK repeats it at 20 Hz)."""
+        try:
+            self._off().set_velocity_ned(VelocityNedYaw(north, east, down, yaw_deg))
+        except MavsdkError as exc:
+            raise AutopilotError(f"set_velocity_ned: {exc}") from None
+
+    def hold_now(self) -> None:
+        """Blocking Hold for a thread that must not depend on the event loop (loop watchdog)."""
+        try:
+            self._act().hold()
+        except MavsdkError as exc:
+            raise AutopilotError(f"hold: {exc}") from None
+
+    def close(self) -> None:
+        """Release MAVSDK (its threads and sockets); safe to call twice."""
+        m, self._mavsdk = self._mavsdk, None
+        self._telemetry = self._action = self._offboard = None
+        self._system = None
+        if m is not None:
+            m.destroy()
+
+
+def _resolve(fut: asyncio.Future[Any], value: Any) -> None:
+    if not fut.done():
+        fut.set_result(value)

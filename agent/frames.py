@@ -1,0 +1,53 @@
+"""The one place where the agent converts between frames.
+
+The swarm works in ENU metres about the swarm origin (docs/architecture.md, Frames and units);
+MAVSDK reports geodetic positions and NED velocities and takes NED velocity setpoints. Every
+conversion goes through this module so that a sign or axis error can only live in one file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pymap3d
+
+
+@dataclass(frozen=True)
+class SwarmFrame:
+    """The swarm's shared local frame: ENU about (lat0, lon0, alt0 AMSL), WGS-84."""
+
+    lat0: float
+    lon0: float
+    alt0: float
+
+    def __post_init__(self) -> None:
+        if not (-90.0 <= self.lat0 <= 90.0 and -180.0 <= self.lon0 <= 180.0):
+            raise ValueError(f"origin out of range: lat {self.lat0}, lon {self.lon0}")
+        if not math.isfinite(self.alt0):
+            raise ValueError(f"origin altitude must be finite, got {self.alt0}")
+
+    def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> tuple[float, float, float]:
+        """Geodetic (deg, deg, m AMSL) -> ENU metres about the origin."""
+        e, n, u = pymap3d.geodetic2enu(lat, lon, alt_amsl, self.lat0, self.lon0, self.alt0)
+        return float(e), float(n), float(u)
+
+    def enu_to_geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """ENU metres about the origin -> geodetic (deg, deg, m AMSL)."""
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, z, self.lat0, self.lon0, self.alt0)
+        return float(lat), float(lon), float(alt)
+
+
+def ned_to_enu(north: float, east: float, down: float) -> tuple[float, float, float]:
+    """A NED vector (velocity, offset) as ENU: x = east, y = north, z = -down."""
+    return east, north, -down
+
+
+def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """An ENU vector as NED: north = y, east = x, down = -z (for set_velocity_ned)."""
+    return y, x, -z
+
+
+def yaw_enu_to_ned_deg(yaw_enu_rad: float) -> float:
+    """ENU heading (rad, from east, counter-clockwise) -> NED yaw (deg, from north, clockwise)."""
+    return (90.0 - math.degrees(yaw_enu_rad)) % 360.0

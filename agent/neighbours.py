@@ -1,0 +1,104 @@
+"""Latest state of every neighbour, stamped with the sender's clock, with staleness and range.
+
+The CVPF analysis (shared/cvpf-analysis.md section 2) shows why: each vehicle must use its own
+current state and only the newest message of each neighbour, drop stale ones, and know each
+message's age so cvpf can extrapolate it. An older message arriving late never replaces a newer
+one (UDP reorders).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class NeighbourState:
+    """One neighbour's report in the swarm frame (ENU), as the table keeps it."""
+
+    vid: int
+    t: float  # sender's timestamp (UNIX seconds; same host clock in SITL, GPS/NTP in the field)
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    offset: tuple[float, float] | None = None  # its formation offset, if it reports one
+    state: str = ""
+
+
+@dataclass(frozen=True)
+class NeighbourSet:
+    """The neighbours the control law uses at one instant, as arrays for cvpf."""
+
+    ids: tuple[int, ...]
+    p: np.ndarray  # (k, 2)
+    v: np.ndarray  # (k, 2)
+    z: np.ndarray  # (k,)
+    age: np.ndarray  # (k,) seconds, >= 0
+    states: tuple[NeighbourState, ...]
+
+    @property
+    def max_age(self) -> float:
+        return float(self.age.max()) if len(self.ids) else 0.0
+
+
+class NeighbourTable:
+    """Newest report per neighbour; `select` drops the stale and the out-of-range ones."""
+
+    def __init__(self, own_id: int, timeout_s: float) -> None:
+        if not timeout_s > 0:
+            raise ValueError(f"neighbour timeout must be > 0, got {timeout_s}")
+        self.own_id = own_id
+        self.timeout_s = timeout_s
+        self._latest: dict[int, NeighbourState] = {}
+        self.rejected_old = 0  # reports older than the one held (reordered datagrams)
+
+    def update(self, report: NeighbourState) -> bool:
+        """Keep `report` if it is newer than what we hold; returns whether it was kept."""
+        if report.vid == self.own_id:
+            return False
+        held = self._latest.get(report.vid)
+        if held is not None and report.t <= held.t:
+            self.rejected_old += 1
+            return False
+        self._latest[report.vid] = report
+        return True
+
+    def forget(self, vid: int) -> None:
+        self._latest.pop(vid, None)
+
+    def latest(self, vid: int) -> NeighbourState | None:
+        return self._latest.get(vid)
+
+    def known(self) -> tuple[int, ...]:
+        return tuple(sorted(self._latest))
+
+    def select(self, now: float, own_xy: tuple[float, float], comm_range: float) -> NeighbourSet:
+        """Neighbours fresher than the timeout and strictly closer than R (paper eq. 1).
+
+        Reports stamped in the future (clock skew) count as age 0; stale reports are also
+        removed from the table so a vanished vehicle leaves for good until it speaks again.
+        """
+        kept: list[NeighbourState] = []
+        ages: list[float] = []
+        for vid in sorted(self._latest):
+            r = self._latest[vid]
+            age = max(0.0, now - r.t)
+            if age > self.timeout_s:
+                del self._latest[vid]
+                continue
+            if (r.x - own_xy[0]) ** 2 + (r.y - own_xy[1]) ** 2 >= comm_range**2:
+                continue
+            kept.append(r)
+            ages.append(age)
+        k = len(kept)
+        return NeighbourSet(
+            ids=tuple(r.vid for r in kept),
+            p=np.array([[r.x, r.y] for r in kept], dtype=float).reshape(k, 2),
+            v=np.array([[r.vx, r.vy] for r in kept], dtype=float).reshape(k, 2),
+            z=np.array([r.z for r in kept], dtype=float).reshape(k),
+            age=np.array(ages, dtype=float).reshape(k),
+            states=tuple(kept),
+        )

@@ -1,0 +1,430 @@
+"""The CVPF control law: neighbour sets, potential, formation keeping, target motion, output.
+
+Everything is planar ENU (x east, y north), metres and seconds. The law per vehicle i
+(derivation and erratum in docs/cvpf.md):
+
+    N_i     = { j : |q_j - p_i| < R, age_j <= max_age }             eq. 1 (q_j: see delay)
+    u_apf_i = clip_{a_max}( sum_j phi(d_ij) (q_j - p_i) ),  phi = U'(d)/d   eqs. 5-7
+    u_f_i   = Kp * W * sum_j [ (v_j - v_i) + K_ij ((q_j - p_i) - (o_j - o_i)) ]  eqs. 8-9
+    v_t_i   = v(s_i),  s_i = target + o_i - p_i                      eqs. 10-11, as printed
+    cmd_i   = ratelimit_{a_max dt}( clip_{v_limit}( v_t_i + zoom * (u_f_i + u_apf_i) ) )
+
+W = 1/|N_i| (normalised consensus) or 1 (the paper's summed form). zoom = v_limit/a_max is the
+paper's time constant: it turns the acceleration demand of eqs. 4-9 into the velocity increment
+the autopilot reaches in that time, so the clipped potential alone can ask for up to v_limit.
+Delay-aware inputs (default): p_i, v_i are the vehicle's own current state and every neighbour
+message is extrapolated to now, q_j = p_j + v_j * age_j. delay_aware=False uses messages as they
+are (and `swarm_step` then also takes each vehicle's own state from its own delayed message):
+with normalise=False that is the paper's "all delayed, summed" behaviour.
+
+Bit-for-bit agreement of `vehicle_step` and `swarm_step`: both compute every per-pair term with
+the same elementwise operations (`_pair_terms`) and the same per-vehicle tail (`_finish`). The
+neighbour sums are accumulated in fixed point (each term rounded to 2^-24, i.e. 6e-8, and
+clipped to +-1e4): integer-valued doubles below 2^53 add exactly, so a sum does not depend on
+the order of the neighbours. Both entry points thus agree whatever order the agent passes its
+neighbours in, and the swarm step may use unsorted k-d tree pairs (exact up to ~50,000 neighbours
+per vehicle at the clip value).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from cvpf.params import CvpfParams
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+_Q = float(2**24)  # fixed-point scale of the neighbour sums
+_QINV = 1.0 / _Q
+_TERM_CLIP = 1.0e4  # |per-pair term| bound, keeps exact sums below 2^53
+_FADE = 0.1  # fraction of R over which the attractive potentials fade to zero
+_DENSE_MAX = 64  # swarms up to this size use the dense all-pairs search
+
+
+class CvpfInputError(ValueError):
+    """Arrays passed to the law have the wrong shape or are not finite."""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One vehicle's tick: the command and the terms that made it (for logs and tests)."""
+
+    cmd: FloatArray  # (2,) commanded velocity, ENU m/s
+    v_target: FloatArray  # (2,) eqs. 10-11
+    u_formation: FloatArray  # (2,) eqs. 8-9, m/s^2
+    u_potential: FloatArray  # (2,) eqs. 5-7 after the a_max clip, m/s^2
+    neighbours: int  # |N_i| after range and age filtering
+    nbr_age_max: float  # oldest neighbour state used, s (0 if none)
+
+
+# ----------------------------------------------------------------------------- eq. 1
+def neighbour_pairs(p: NDArray[np.floating], comm_range: float, method: str = "auto") -> IntArray:
+    """Undirected pairs (i < j) with |p_i - p_j| < R, sorted; "dense" and "kdtree" agree."""
+    pts = _as_points(p, "p")
+    if method not in ("auto", "dense", "kdtree"):
+        raise CvpfInputError(f"neighbour search method must be auto, dense or kdtree: {method!r}")
+    if method == "auto":
+        method = "dense" if len(pts) <= _DENSE_MAX else "kdtree"
+    a, b = _candidate_pairs(pts, float(comm_range), method)
+    dx = pts[b, 0] - pts[a, 0]
+    dy = pts[b, 1] - pts[a, 1]
+    keep = np.sqrt(dx * dx + dy * dy) < comm_range
+    a, b = a[keep], b[keep]
+    order = np.lexsort((b, a))
+    return np.stack((a[order], b[order]), axis=1)
+
+
+def _candidate_pairs(pts: FloatArray, radius: float, method: str) -> tuple[IntArray, IntArray]:
+    """Superset of the pairs (a < b) closer than radius; the exact test is the caller's."""
+    n = len(pts)
+    if n < 2:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    if method == "dense":
+        a, b = np.triu_indices(n, k=1)
+        dx = pts[b, 0] - pts[a, 0]
+        dy = pts[b, 1] - pts[a, 1]
+        keep = dx * dx + dy * dy < (radius * (1 + 1e-9)) ** 2
+        return a[keep].astype(np.intp), b[keep].astype(np.intp)
+    pr = cKDTree(pts).query_pairs(radius * (1 + 1e-9) + 1e-9, output_type="ndarray")
+    return pr[:, 0].astype(np.intp), pr[:, 1].astype(np.intp)
+
+
+# ----------------------------------------------------------------------------- eqs. 5-7
+def pair_potential(d: NDArray[np.floating] | float, params: CvpfParams,
+                   edge: NDArray[np.floating] | float | None = None) -> FloatArray:
+    """U(d) of the selected form (constant beyond R); `edge` = |o_i - o_j| for "s1_tied"."""
+    dd = np.asarray(d, dtype=float)
+    a, b = params.alpha, params.beta
+    r = params.comm_range
+    if params.potential == "printed":
+
+        def u(x: FloatArray) -> FloatArray:
+            return a * np.log((x + params.delta) ** 2) + b / (x + params.delta)
+
+        return np.where(dd <= r, u(dd), u(np.asarray(r)))
+    c = _s1_weight(params, None if edge is None else np.asarray(edge, dtype=float))
+
+    def s1(x: FloatArray) -> FloatArray:
+        return a * (np.log(x * x + b) + c / (x * x + b))
+
+    if params.potential == "s1_repulsive":
+        dr = np.asarray(params.d_rep)
+        return np.where(dd < params.d_rep, s1(dd), s1(dr))
+    # s1 / s1_tied: faded force; the potential is the integral of the faded force, which has no
+    # closed form worth keeping, so report the unfaded S1 inside R and its value at R beyond.
+    return np.where(dd < r, s1(dd), s1(np.asarray(r)))
+
+
+def _s1_weight(params: CvpfParams, edge: FloatArray | None) -> FloatArray | float:
+    if params.potential == "s1_tied":
+        if edge is None:
+            raise CvpfInputError("potential s1_tied needs the formation edge |o_i - o_j|")
+        return edge * edge + params.beta
+    if params.potential == "s1_repulsive":
+        return params.d_rep * params.d_rep + params.beta
+    return params.delta
+
+
+def _phi(d: FloatArray, params: CvpfParams, c: FloatArray | float) -> FloatArray:
+    """U'(d)/d: force on i is phi * (p_j - p_i); phi > 0 attracts, phi < 0 repels."""
+    if params.potential == "printed":
+        x = d + params.delta
+        du = 2.0 * params.alpha / x - params.beta / (x * x)
+        safe = np.where(d > 0.0, d, 1.0)
+        return np.where(d > 0.0, du / safe, 0.0)
+    w = d * d + params.beta
+    phi = 2.0 * params.alpha * (w - c) / (w * w)
+    if params.potential == "s1_repulsive":
+        return np.minimum(phi, 0.0)
+    r = params.comm_range
+    fade = np.minimum(np.maximum((r - d) / (_FADE * r), 0.0), 1.0)
+    return phi * fade
+
+
+def potential_force(p_i: NDArray[np.floating], p_j: NDArray[np.floating], params: CvpfParams,
+                    offset_i: NDArray[np.floating] | None = None,
+                    offset_j: NDArray[np.floating] | None = None) -> FloatArray:
+    """Pair force on i from j (eq. 6), unclipped, zero at and beyond R; shape (..., 2)."""
+    pi = np.asarray(p_i, dtype=float)
+    pj = np.asarray(p_j, dtype=float)
+    dx = pj[..., 0] - pi[..., 0]
+    dy = pj[..., 1] - pi[..., 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    c: FloatArray | float = 0.0
+    if params.potential == "s1_tied":
+        if offset_i is None or offset_j is None:
+            raise CvpfInputError("potential s1_tied needs both formation offsets")
+        oi = np.asarray(offset_i, dtype=float)
+        oj = np.asarray(offset_j, dtype=float)
+        ex = oj[..., 0] - oi[..., 0]
+        ey = oj[..., 1] - oi[..., 1]
+        c = ex * ex + ey * ey + params.beta
+    else:
+        c = _s1_weight(params, None)
+    phi = np.where(d < params.comm_range, _phi(d, params, c), 0.0)
+    return np.stack((phi * dx, phi * dy), axis=-1)
+
+
+# ----------------------------------------------------------------------------- eqs. 8-9
+def formation_term(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
+                   own_offset: NDArray[np.floating], nbr_p: NDArray[np.floating],
+                   nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
+                   params: CvpfParams) -> FloatArray:
+    """u_f (m/s^2), consensus reading of eqs. 8-9, over the given neighbours (no filtering)."""
+    rel_p = (np.asarray(nbr_p, float) - own_p) - (np.asarray(nbr_offset, float) - own_offset)
+    rel_v = np.asarray(nbr_v, float) - own_v
+    k = len(rel_p)
+    if k == 0:
+        return np.zeros(2)
+    total = (rel_v + params.k_formation * rel_p).sum(axis=0)
+    w = 1.0 / k if params.normalise else 1.0
+    return np.asarray(params.k_velocity * w * total, dtype=float)
+
+
+# ----------------------------------------------------------------------------- eqs. 10-11
+def target_velocity(s: NDArray[np.floating], v_limit: float | FloatArray,
+                    zoom: float) -> FloatArray:
+    """v(s): v_limit * s/|s| if |s| > v_limit*zoom, else (|s|/zoom) * s/|s|; shape (..., 2)."""
+    sv = np.asarray(s, dtype=float)
+    sx, sy = sv[..., 0], sv[..., 1]
+    vx, vy = _target_xy(sx, sy, np.asarray(v_limit, dtype=float), zoom)
+    return np.stack((vx, vy), axis=-1)
+
+
+def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
+               zoom: float) -> tuple[FloatArray, FloatArray]:
+    n = np.sqrt(sx * sx + sy * sy)
+    speed = np.where(n > v_limit * zoom, v_limit, n / zoom)
+    safe = np.where(n > 0.0, n, 1.0)
+    return speed * (sx / safe), speed * (sy / safe)
+
+
+# ----------------------------------------------------------------------------- shared core
+def _pair_terms(dx: FloatArray, dy: FloatArray, dvx: FloatArray, dvy: FloatArray,
+                dox: FloatArray, doy: FloatArray, params: CvpfParams) -> tuple[FloatArray, ...]:
+    """Per-pair terms in fixed point: (potential x, y, formation x, y), all exactly antisymmetric."""
+    d = np.sqrt(dx * dx + dy * dy)
+    if params.potential == "s1_tied":
+        c: FloatArray | float = dox * dox + doy * doy + params.beta
+    else:
+        c = _s1_weight(params, None)
+    phi = _phi(d, params, c)
+    kf = params.k_formation
+    terms = (phi * dx, phi * dy, dvx + kf * (dx - dox), dvy + kf * (dy - doy))
+    return tuple(np.rint(np.clip(t, -_TERM_CLIP, _TERM_CLIP) * _Q) for t in terms)
+
+
+def _clip_norm(x: FloatArray, y: FloatArray, limit: FloatArray | float
+               ) -> tuple[FloatArray, FloatArray]:
+    n = np.sqrt(x * x + y * y)
+    scale = np.where(n > limit, limit / np.where(n > 0.0, n, 1.0), 1.0)
+    return x * scale, y * scale
+
+
+def _finish(own_x: FloatArray, own_y: FloatArray, ox: FloatArray, oy: FloatArray,
+            target: NDArray[np.floating] | None, sums: tuple[FloatArray, ...], k: FloatArray,
+            prev_x: FloatArray, prev_y: FloatArray, dt: float, v_limit: FloatArray,
+            a_max: FloatArray, params: CvpfParams) -> tuple[FloatArray, ...]:
+    """Per-vehicle tail shared by both entry points (arrays of shape (m,))."""
+    fx, fy, cx, cy = (s * _QINV for s in sums)
+    if params.normalise:
+        kk = np.where(k > 0, k, 1.0)
+        cx, cy = cx / kk, cy / kk
+    ufx, ufy = params.k_velocity * cx, params.k_velocity * cy
+    uax, uay = _clip_norm(fx, fy, a_max)
+    if target is None:
+        vtx, vty = np.zeros_like(own_x), np.zeros_like(own_y)
+    else:
+        vtx, vty = _target_xy((target[0] + ox) - own_x, (target[1] + oy) - own_y, v_limit,
+                              params.zoom)
+    z = params.zoom
+    rx, ry = _clip_norm(vtx + z * (ufx + uax), vty + z * (ufy + uay), v_limit)
+    sx, sy = _clip_norm(rx - prev_x, ry - prev_y, a_max * dt)
+    cmdx, cmdy = _clip_norm(prev_x + sx, prev_y + sy, v_limit)
+    return cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay
+
+
+# ----------------------------------------------------------------------------- entry points
+def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
+                 own_offset: NDArray[np.floating], nbr_p: NDArray[np.floating],
+                 nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
+                 nbr_age: NDArray[np.floating], target: NDArray[np.floating] | None,
+                 prev_cmd: NDArray[np.floating], dt: float, params: CvpfParams) -> StepResult:
+    """One agent tick: own current state, neighbours' latest messages with their ages (s)."""
+    op = _as_vec(own_p, "own_p")
+    ov = _as_vec(own_v, "own_v")
+    oo = _as_vec(own_offset, "own_offset")
+    pc = _as_vec(prev_cmd, "prev_cmd")
+    tg = None if target is None else _as_vec(target, "target")
+    npos = _as_points(nbr_p, "nbr_p")
+    k_in = len(npos)
+    nvel = _as_points(nbr_v, "nbr_v", k_in)
+    noff = _as_points(nbr_offset, "nbr_offset", k_in)
+    age = np.asarray(nbr_age, dtype=float).reshape(-1)
+    if age.shape != (k_in,) or not np.all(np.isfinite(age)) or np.any(age < 0):
+        raise CvpfInputError(f"nbr_age must be {k_in} finite ages >= 0, got {nbr_age!r}")
+    _check_dt(dt)
+    if params.delay_aware:
+        qx = npos[:, 0] + nvel[:, 0] * age
+        qy = npos[:, 1] + nvel[:, 1] * age
+    else:
+        qx, qy = npos[:, 0], npos[:, 1]
+    dx = qx - op[0]
+    dy = qy - op[1]
+    keep = (np.sqrt(dx * dx + dy * dy) < params.comm_range) & (age <= params.max_age)
+    terms = _pair_terms(dx[keep], dy[keep], nvel[keep, 0] - ov[0], nvel[keep, 1] - ov[1],
+                        noff[keep, 0] - oo[0], noff[keep, 1] - oo[1], params)
+    sums = tuple(np.array([t.sum()]) for t in terms)
+    k = int(np.count_nonzero(keep))
+    out = _finish(op[:1], op[1:], oo[:1], oo[1:], tg, sums, np.array([float(k)]),
+                  pc[:1], pc[1:], dt, np.array([params.v_limit]), np.array([params.a_max]),
+                  params)
+    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = (float(a[0]) for a in out)
+    return StepResult(
+        cmd=np.array([cmdx, cmdy]),
+        v_target=np.array([vtx, vty]),
+        u_formation=np.array([ufx, ufy]),
+        u_potential=np.array([uax, uay]),
+        neighbours=k,
+        nbr_age_max=float(age[keep].max()) if k else 0.0,
+    )
+
+
+def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
+               offsets: NDArray[np.floating], target: NDArray[np.floating] | None,
+               prev_cmd: NDArray[np.floating], dt: float, params: CvpfParams,
+               age: NDArray[np.floating] | None = None, *,
+               nbr_p: NDArray[np.floating] | None = None,
+               nbr_v: NDArray[np.floating] | None = None,
+               v_limit: NDArray[np.floating] | None = None,
+               a_max: NDArray[np.floating] | None = None,
+               method: str = "auto") -> FloatArray:
+    """Every vehicle's tick at once; equals `vehicle_step` per vehicle bit for bit.
+
+    p, v: each vehicle's own current state. nbr_p, nbr_v (default p, v): the state each vehicle
+    last broadcast, as everyone receives it; age[i, j] (default 0): how old j's message is at i.
+    v_limit, a_max: optional (n,) per-vehicle overrides (heterogeneous swarms).
+    """
+    pos = _as_points(p, "p")
+    n = len(pos)
+    vel = _as_points(v, "v", n)
+    off = _as_points(offsets, "offsets", n)
+    prev = _as_points(prev_cmd, "prev_cmd", n)
+    tg = None if target is None else _as_vec(target, "target")
+    _check_dt(dt)
+    vl = _per_vehicle(v_limit, params.v_limit, n, "v_limit")
+    am = _per_vehicle(a_max, params.a_max, n, "a_max")
+    if np.any(params.zoom < vl / am * (1 - 1e-9)):
+        raise CvpfInputError("per-vehicle v_limit/a_max inconsistent with zoom (need v/a <= zoom)")
+    simple = age is None and nbr_p is None and nbr_v is None
+    if simple:
+        a, b = _candidate_pairs(pos, params.comm_range, _method(method, n))
+        dx = pos[b, 0] - pos[a, 0]
+        dy = pos[b, 1] - pos[a, 1]
+        keep = np.sqrt(dx * dx + dy * dy) < params.comm_range
+        a, b = a[keep], b[keep]
+        terms = _pair_terms(dx[keep], dy[keep], vel[b, 0] - vel[a, 0], vel[b, 1] - vel[a, 1],
+                            off[b, 0] - off[a, 0], off[b, 1] - off[a, 1], params)
+        # Terms are exactly antisymmetric and the fixed-point sums exact: add both directions.
+        sums = tuple(np.bincount(a, t, n) - np.bincount(b, t, n) for t in terms)
+        k = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n)).astype(float)
+        own_x, own_y = pos[:, 0], pos[:, 1]
+    else:
+        mp = pos if nbr_p is None else _as_points(nbr_p, "nbr_p", n)
+        mv = vel if nbr_v is None else _as_points(nbr_v, "nbr_v", n)
+        ag = np.zeros((n, n)) if age is None else np.asarray(age, dtype=float)
+        if ag.shape != (n, n) or not np.all(np.isfinite(ag)) or np.any(ag < 0):
+            raise CvpfInputError(f"age must be an ({n}, {n}) array of finite ages >= 0")
+        if params.delay_aware:
+            own = pos
+            own_v = vel
+        else:
+            own, own_v = mp, mv
+        i, j = _directed_candidates(own, mp, mv, ag, params, _method(method, n))
+        aij = ag[i, j]
+        if params.delay_aware:
+            qx = mp[j, 0] + mv[j, 0] * aij
+            qy = mp[j, 1] + mv[j, 1] * aij
+        else:
+            qx, qy = mp[j, 0], mp[j, 1]
+        dx = qx - own[i, 0]
+        dy = qy - own[i, 1]
+        keep = (np.sqrt(dx * dx + dy * dy) < params.comm_range) & (aij <= params.max_age)
+        i, j = i[keep], j[keep]
+        terms = _pair_terms(dx[keep], dy[keep], mv[j, 0] - own_v[i, 0], mv[j, 1] - own_v[i, 1],
+                            off[j, 0] - off[i, 0], off[j, 1] - off[i, 1], params)
+        sums = tuple(np.bincount(i, t, n) for t in terms)
+        k = np.bincount(i, minlength=n).astype(float)
+        own_x, own_y = own[:, 0], own[:, 1]
+    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1],
+                  dt, vl, am, params)
+    return np.stack((out[0], out[1]), axis=1)
+
+
+def _directed_candidates(own: FloatArray, mp: FloatArray, mv: FloatArray, ag: FloatArray,
+                         params: CvpfParams, method: str) -> tuple[IntArray, IntArray]:
+    """Directed (i, j), i != j, that may be neighbours once messages are extrapolated."""
+    n = len(own)
+    if method == "dense" or n < 2:
+        i, j = np.nonzero(~np.eye(n, dtype=bool))
+        return i.astype(np.intp), j.astype(np.intp)
+    usable = ag <= params.max_age
+    horizon = float(ag[usable].max()) if params.delay_aware and usable.any() else 0.0
+    speed = np.sqrt(mv[:, 0] ** 2 + mv[:, 1] ** 2)
+    # j's extrapolated position is within speed*age of its message, own state may differ from
+    # its own message: both margins enter the search radius.
+    shift = np.sqrt(((own - mp) ** 2).sum(axis=1))
+    radius = params.comm_range + float(speed.max()) * horizon + float(shift.max()) + 1e-6
+    sdm = cKDTree(own).sparse_distance_matrix(cKDTree(mp), radius, output_type="ndarray")
+    i = sdm["i"].astype(np.intp)
+    j = sdm["j"].astype(np.intp)
+    ne = i != j
+    return i[ne], j[ne]
+
+
+# ----------------------------------------------------------------------------- input checks
+def _method(method: str, n: int) -> str:
+    if method not in ("auto", "dense", "kdtree"):
+        raise CvpfInputError(f"neighbour search method must be auto, dense or kdtree: {method!r}")
+    if method == "auto":
+        return "dense" if n <= _DENSE_MAX else "kdtree"
+    return method
+
+
+def _as_vec(x: NDArray[np.floating], name: str) -> FloatArray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (2,) or not (np.isfinite(a[0]) and np.isfinite(a[1])):
+        raise CvpfInputError(f"{name} must be a finite (2,) vector, got {x!r}")
+    return a
+
+
+def _as_points(x: NDArray[np.floating], name: str, n: int | None = None) -> FloatArray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1 and a.size == 0:
+        a = a.reshape(0, 2)
+    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
+        want = f"({n}, 2)" if n is not None else "(k, 2)"
+        raise CvpfInputError(f"{name} must have shape {want}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise CvpfInputError(f"{name} must be finite")
+    return a
+
+
+def _per_vehicle(x: NDArray[np.floating] | None, default: float, n: int, name: str) -> FloatArray:
+    if x is None:
+        return np.full(n, default)
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.isfinite(a).all() or np.any(a <= 0):
+        raise CvpfInputError(f"{name} must be {n} positive finite values")
+    return a
+
+
+def _check_dt(dt: float) -> None:
+    if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+        raise CvpfInputError(f"dt must be a positive number of seconds, got {dt!r}")

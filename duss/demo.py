@@ -1,0 +1,235 @@
+"""`duss demo`: the paper's flight test on the built-in simulator, scored and plotted.
+
+Starts the simulator, one agent process per vehicle and the headless mission runner (or the TUI),
+each as a real process on loopback exactly as in the field, then scores the logs with report/.
+Every process started here is reaped here, also on Ctrl-C or failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from duss.errors import ConfigError
+from duss.launch import Child, ProcessGroup, duss_command
+
+REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
+QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
+
+
+@dataclass(frozen=True)
+class Ports:
+    """The PX4 SITL port layout, optionally shifted to a private block (tests, parallel runs)."""
+
+    api_remote: int = 14540
+    api_local: int = 14580
+    gcs_local: int = 18570
+    gcs_remote: int = 14550
+    link_gcs: int = 15550
+    link_vehicle: int = 15560
+
+    @classmethod
+    def block(cls, base: int) -> Ports:
+        """Same layout as tests/conftest.py's PortBlock."""
+        return cls(base, base + 100, base + 200, base + 300, base + 301, base + 302)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="duss demo",
+        description="Fly the paper's experiment (take off, form up, line <-> triangle, goto, land) "
+        "on the built-in simulator and write a scored run directory.",
+    )
+    p.add_argument("--count", type=int, default=3, help="number of vehicles (default 3)")
+    p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
+    p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
+    p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
+    p.add_argument("--wind", default=None, help="simulator wind: SPEED,DIR_DEG[,GUST] (m/s, deg)")
+    p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
+    p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
+    p.add_argument("--loss", default=None, help="swarm-link loss: 10%% (Bernoulli) or ge (bursty)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the link impairment")
+    p.add_argument("--tui", action="store_true", help="watch the flight in the GCS TUI")
+    p.add_argument("--px4", type=Path, default=None, help="fly real PX4 SITL (path to the px4 binary)")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run directory")
+    p.add_argument("--run-dir", type=Path, default=None, help="exact run directory to write")
+    p.add_argument("--port-base", type=int, default=None,
+                   help="shift every port into a private block starting here (default: PX4 ports)")
+    p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
+    return p
+
+
+def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> dict[str, object]:
+    return {
+        "vehicles": args.count,
+        "formation_spacing_m": args.formation_spacing,
+        "simulator": f"PX4 SITL ({args.px4})" if args.px4 else "duss sitl (built-in PX4-compatible)",
+        "wind": args.wind or "none",
+        "position_noise_m": args.gps_noise or 0.0,
+        "link_delay": args.delay or "none",
+        "link_loss": args.loss or "none",
+        "cvpf": cvpf_mapping,
+        "potential_form": cvpf_mapping.get("potential"),
+    }
+
+
+def _wait_or_die(children: list[Child], mission: Child, timeout_s: float) -> int:
+    """Wait for the mission; a crashed simulator or agent aborts the run with its name."""
+    deadline = time.monotonic() + timeout_s
+    while mission.alive():
+        for c in children:
+            if not c.alive():
+                print(f"duss demo: {c.name} exited early (code {c.popen.returncode}); "
+                      f"see {c.log_path}", file=sys.stderr)
+                mission.signal(signal.SIGINT)  # the runner sends land-all on SIGINT
+                mission.popen.wait(timeout=30)
+                return 1
+        if time.monotonic() > deadline:
+            print("duss demo: flight timed out; landing all", file=sys.stderr)
+            mission.signal(signal.SIGINT)
+            mission.popen.wait(timeout=30)
+            return 1
+        time.sleep(0.2)
+    return mission.popen.returncode or 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from flightlog import new_run_dir
+    from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
+
+    if args.count < 1:
+        raise ConfigError("--count must be at least 1")
+    if args.formation_spacing <= 0:
+        raise ConfigError("--formation-spacing must be > 0")
+    mission = args.mission or (QUICK_MISSION if args.quick else DEFAULT_MISSION)
+    if not mission.exists():
+        raise ConfigError(f"mission file {mission} does not exist")
+    if args.px4 is not None and not os.access(args.px4, os.X_OK):
+        raise ConfigError(f"--px4 {args.px4} is not an executable PX4 binary")
+    ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
+
+    run_dir = args.run_dir or new_run_dir(args.runs)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
+    cfg = sitl_swarm(
+        args.count,
+        name=f"demo-{args.count}",
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        formation=FormationConfig(shape="line", spacing=args.formation_spacing),
+        link=link,
+    )
+    _check_impairment(cfg.link)
+    cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
+    (run_dir / "conditions.json").write_text(
+        json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
+    )
+    (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
+    print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
+
+    epoch = time.time()
+    sitl_argv = [
+        "sitl", "--count", str(args.count), "--spacing", str(min(args.formation_spacing, 6.0)),
+        "--home", f"{cfg.origin.lat},{cfg.origin.lon},{cfg.origin.alt}",
+        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
+        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
+    ]
+    if args.wind:
+        sitl_argv += ["--wind", args.wind]
+    if args.gps_noise:
+        sitl_argv += ["--gps-noise", str(args.gps_noise)]
+    if args.px4:
+        sitl_argv += ["--px4", str(args.px4)]
+
+    with ProcessGroup(log_dir=run_dir / "processes") as group:
+        sim = group.start("sitl", duss_command(*sitl_argv))
+        agents = [
+            group.start(
+                f"agent-{v.id}",
+                duss_command("agent", "--config", str(cfg_path), "--id", str(v.id),
+                             "--run-dir", str(run_dir), "--epoch", repr(epoch)),
+            )
+            for v in cfg.vehicles
+        ]
+        if args.tui:
+            # The operator watches (and may intervene) in the TUI, which flies the mission itself.
+            code = _run_foreground(duss_command("gcs", "--config", str(cfg_path), "--mission",
+                                                str(mission), "--run-dir", str(run_dir)))
+        else:
+            runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch)
+            try:
+                code = _wait_or_die([sim, *agents], runner, args.timeout)
+            except KeyboardInterrupt:
+                print("\nduss demo: interrupted: landing all vehicles", file=sys.stderr)
+                runner.signal(signal.SIGINT)
+                runner.popen.wait(timeout=30)
+                code = 130
+        # Agents flush their logs on SIGINT; stop them before the simulator.
+        for a in agents:
+            group.stop(a)
+        group.stop(sim)
+
+    return _score(run_dir, code)
+
+
+def _check_impairment(link: object) -> None:
+    """Reject a bad --delay/--loss before any process starts."""
+    from swarmlink import Impairment
+
+    delay = getattr(link, "delay", None)
+    loss = getattr(link, "loss", None)
+    if delay is None and loss is None:
+        return
+    try:
+        Impairment.from_strings(delay=delay, loss=loss)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _start_mission_foreground(
+    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float
+) -> Child:
+    """The mission runner's progress goes straight to the user's terminal."""
+    import subprocess
+
+    argv = duss_command("mission", "run", str(mission), "--config", str(cfg_path),
+                        "--run-dir", str(run_dir), "--epoch", repr(epoch))
+    popen = subprocess.Popen(argv, start_new_session=True, stdin=subprocess.DEVNULL)
+    child = Child("mission", popen, None)
+    group.children.append(child)
+    return child
+
+
+def _run_foreground(argv: list[str]) -> int:
+    import subprocess
+
+    return subprocess.call(argv)
+
+
+def _score(run_dir: Path, code: int) -> int:
+    from report import write_report
+
+    try:
+        metrics = write_report(run_dir)
+    except Exception as exc:  # a failed flight still gets its logs; say why no report
+        print(f"duss demo: could not score the flight: {exc}", file=sys.stderr)
+        return code or 1
+    print(f"duss demo: report {run_dir / 'report.md'}")
+    print(metrics.summary())
+    if code == 0 and not metrics.passed():
+        print("duss demo: the flight did not meet its targets (see report.md)", file=sys.stderr)
+        return 3
+    return code
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    return run(args)

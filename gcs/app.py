@@ -1,0 +1,146 @@
+"""The Textual GCS application: the link client in a worker, the main screen, the emergency key.
+
+EMERGENCY LAND-ALL is bound here, at app level with priority, on two non-printable keys (ctrl+e
+and F12): it fires whatever widget has focus (an Input's own ctrl+e included) and whatever dialog
+is open; it closes the dialogs so the per-vehicle land-all status is visible, and it needs no
+confirmation. Quitting never lands the swarm: the agents' GCS-loss failsafe decides.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from textual.app import App
+from textual.binding import Binding
+from textual.screen import ModalScreen, Screen
+
+from cvpf import CvpfParams
+from duss.errors import DussError
+from gcs.client import SwarmClient
+from gcs.model import SwarmModel
+from gcs.screens import MainScreen
+from swarmconfig import SwarmConfig
+from swarmlink import MessageError
+
+CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
+
+
+class GcsApp(App[None]):
+    CSS_PATH = "app.tcss"
+    TITLE = "DUSS GCS"
+    ENABLE_COMMAND_PALETTE = False
+    BINDINGS = [
+        Binding("ctrl+e", "emergency_land_all", "EMERGENCY LAND-ALL", priority=True),
+        Binding("f12", "emergency_land_all", "EMERGENCY LAND-ALL", priority=True, show=False),
+        Binding("ctrl+q", "quit_gcs", "quit", show=False, priority=True),
+    ]
+
+    def __init__(
+        self,
+        config: SwarmConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        connect: bool = True,
+    ) -> None:
+        super().__init__()
+        self.config = config
+        self.clock = clock
+        self.t0 = clock()
+        self.model = SwarmModel(config.vehicle_ids, clock=clock)
+        self.connect = connect
+        self.client: SwarmClient | None = None
+        self._pending_log: list[tuple[str, str]] = []
+
+    def get_default_screen(self) -> Screen[Any]:
+        return MainScreen()
+
+    def on_mount(self) -> None:
+        if self.connect:
+            self.run_worker(self._link(), name="swarm-link", group="link", exit_on_error=False)
+        else:
+            self.log_event("warn", "offline: no swarm link (display only)")
+
+    # --- link -------------------------------------------------------------------------------
+    async def _link(self) -> None:
+        try:
+            client = await SwarmClient.open(self.config, model=self.model, clock=self.clock,
+                                            on_event=self.log_event)  # fmt: skip
+        except DussError as exc:
+            self.log_event("failsafe", f"swarm link not open: {exc}")
+            return
+        self.client = client
+        self.log_event("info", f"swarm link open on {self.config.gcs_host}:{client.port}")
+        try:
+            await client.run()
+        finally:
+            self.client = None
+            await client.close()
+
+    def submit(self, factory: CommandFactory) -> None:
+        """Run a command in a worker (never in the key handler); errors go to the event log."""
+        client = self.client
+        if client is None:
+            self.log_event("reject", "swarm link not open: command not sent")
+            return
+        self.run_worker(self._command(factory(client)), group="commands", exit_on_error=False)
+
+    async def _command(self, aw: Awaitable[Any]) -> None:
+        try:
+            await aw
+        except (DussError, MessageError, ValueError) as exc:
+            self.log_event("reject", str(exc))
+
+    # --- what the screen needs from the client ----------------------------------------------
+    @property
+    def formation(self) -> tuple[str, float, float]:
+        if self.client is not None:
+            return self.client.formation
+        f = self.config.formation
+        return f.shape, f.spacing, f.heading_deg
+
+    @property
+    def params(self) -> CvpfParams:
+        return self.client.params if self.client is not None else self.config.cvpf
+
+    def next_params_version(self) -> int:
+        reported = [v.state.params_version for v in self.model.views() if v.state is not None]
+        sent = self.client.params_version if self.client is not None else 0
+        return max([sent, *reported]) + 1
+
+    def log_event(self, level: str, message: str) -> None:
+        """Append to the event log (buffered until the main screen is mounted)."""
+        try:
+            screen = self.screen_stack[0]
+        except IndexError:
+            screen = None
+        if isinstance(screen, MainScreen) and screen.is_mounted:
+            for lv, msg in self._pending_log:
+                screen.log_event(lv, msg)
+            self._pending_log.clear()
+            screen.log_event(level, message)
+        else:
+            self._pending_log.append((level, message))
+
+    # --- actions ----------------------------------------------------------------------------
+    def action_emergency_land_all(self) -> None:
+        while len(self.screen_stack) > 1 and isinstance(self.screen, ModalScreen):
+            self.pop_screen()
+        self.model.start_land_all()
+        self.log_event("emergency", "EMERGENCY LAND-ALL sent to every vehicle")
+        client = self.client
+        if client is None:
+            self.log_event("failsafe", "swarm link not open: LAND-ALL could not be sent")
+            return
+        self.run_worker(self._command(client.land_all()), group="emergency", exit_on_error=False)
+        main = self.screen_stack[0]
+        if isinstance(main, MainScreen):
+            main.repaint()
+
+    def action_quit_gcs(self) -> None:
+        main = self.screen_stack[0]
+        if isinstance(main, MainScreen):
+            if isinstance(self.screen, ModalScreen):
+                return
+            main.action_quit_gcs()

@@ -1,0 +1,29 @@
+"""Shared look of every GCS dialog: a centred bordered box over the dimmed main screen."""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+from textual.screen import ModalScreen
+
+T = TypeVar("T")
+
+DIALOG_CSS = """
+Dialog { align: center middle; background: $background 60%; }
+Dialog > Vertical { width: 64; max-width: 95%; height: auto; border: thick $primary;
+                    background: $surface; padding: 1 2; }
+Dialog .title { text-style: bold; margin-bottom: 1; }
+Dialog .hint { color: $text-muted; margin-top: 1; }
+Dialog .error { color: $error; text-style: bold; }
+Dialog Input { margin-bottom: 1; }
+"""
+
+
+class Dialog(ModalScreen[T]):
+    """A modal with escape = cancel (dismiss None); subclasses dismiss with their result."""
+
+    DEFAULT_CSS = DIALOG_CSS
+    BINDINGS = [("escape", "cancel", "cancel")]
+
+    def action_cancel(self) -> None:
+        self.dismiss(None)

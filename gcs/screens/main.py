@@ -1,0 +1,253 @@
+"""The operator's one screen: swarm table, map, summary, event log, land-all status, key footer.
+
+Key handlers never do I/O: they open a dialog or hand a coroutine to the app, which runs it in a
+worker. Everything on screen is repainted from the model on one timer (REFRESH_HZ), not per
+packet, so a 100-vehicle swarm at 10 Hz costs the same screen work as a quiet one.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.screen import Screen
+from textual.widgets import Footer, Header
+
+from cvpf import FORMATIONS, formation_offsets
+from gcs.dialogs import (
+    ConfirmDialog,
+    FormationDialog,
+    GotoDialog,
+    KillDialog,
+    ParamsDialog,
+    SpacingDialog,
+    VehicleSelectDialog,
+)
+from gcs.widgets import (
+    EventLog,
+    LandAllPanel,
+    MapData,
+    SwarmMap,
+    SwarmSummaryView,
+    SwarmTable,
+)
+
+if TYPE_CHECKING:
+    from gcs.app import GcsApp
+
+REFRESH_HZ = 4.0
+#: Shapes the `f` key steps through (the dialog offers every shape cvpf knows).
+CYCLE = ("line", "triangle", "column", "wedge", "circle", "grid")
+SELECTABLE = tuple(s for s in FORMATIONS if s != "custom")
+
+
+class MainScreen(Screen[None]):
+    CSS_PATH = "main.tcss"
+
+    BINDINGS = [
+        Binding("t", "takeoff", "takeoff"),
+        Binding("l", "land", "land"),
+        Binding("h", "hold", "hold"),
+        Binding("r", "return_home", "return"),
+        Binding("f", "next_formation", "next form"),
+        Binding("F", "select_formation", "formation"),
+        Binding("g", "goto", "goto"),
+        Binding("s", "spacing", "spacing"),
+        Binding("p", "params", "params"),
+        Binding("v", "select_vehicles", "select"),
+        Binding("ctrl+k", "kill", "KILL"),
+        Binding("q", "quit_gcs", "quit"),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.targets: tuple[int, ...] = ()  # vehicles the next commands go to; () = all
+
+    @property
+    def gcs(self) -> GcsApp:
+        from gcs.app import GcsApp
+
+        app = self.app
+        assert isinstance(app, GcsApp)
+        return app
+
+    def compose(self) -> ComposeResult:
+        app = self.gcs
+        yield Header(show_clock=False, icon="✈")
+        yield LandAllPanel(id="land-all")
+        yield SwarmTable(app.model.vehicle_ids, id="table")
+        with Horizontal(id="lower"):
+            yield SwarmMap(id="map")
+            with Vertical(id="side"):
+                yield SwarmSummaryView(id="summary")
+                yield EventLog(app.clock, app.t0, id="events")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.title = f"DUSS GCS  {self.gcs.config.name}"
+        self.sub_title = f"{len(self.gcs.model.vehicle_ids)} vehicles  ctrl+e / F12: EMERGENCY LAND-ALL"
+        self.repaint()
+        self.set_interval(1.0 / REFRESH_HZ, self.repaint)
+
+    # --- painting ---------------------------------------------------------------------------
+    def repaint(self) -> None:
+        model = self.gcs.model
+        now = model.clock()
+        views = model.views(now)
+        self.query_one(SwarmTable).refresh_from(views)
+        summary = model.summary(now)
+        self.query_one(SwarmSummaryView).show(summary, self.targets)
+        slots = []
+        centre = summary.centroid
+        for v in views:
+            s = v.state
+            if s is None or v.lost or s.slot < 0 or not s.formation:
+                continue
+            base = s.target if s.target is not None else centre
+            if base is not None:
+                slots.append((v.vehicle_id, base[0] + s.offset[0], base[1] + s.offset[1]))
+        self.query_one(SwarmMap).show(MapData(tuple(views), tuple(slots), summary.target))
+        if model.land_all is not None and model.land_all_started is not None:
+            self.query_one(LandAllPanel).show(views, now - model.land_all_started)
+
+    def log_event(self, level: str, message: str) -> None:
+        self.query_one(EventLog).event(level, message)
+
+    # --- helpers ----------------------------------------------------------------------------
+    def _who(self) -> str:
+        return "ALL vehicles" if not self.targets else "vehicles " + ",".join(map(str, self.targets))
+
+    def _confirm_then(self, question: str, detail: str, send: object) -> None:
+        """One-key confirmation, then hand the coroutine factory to the app's command worker."""
+
+        def done(ok: bool | None) -> None:
+            if ok:
+                self.gcs.submit(send)  # type: ignore[arg-type]
+            else:
+                self.log_event("info", f"cancelled: {question}")
+
+        self.app.push_screen(ConfirmDialog(question, detail), done)
+
+    def _current_formation(self) -> tuple[str, float, float]:
+        return self.gcs.formation
+
+    # --- actions ----------------------------------------------------------------------------
+    def action_takeoff(self) -> None:
+        alt = self.gcs.config.altitude
+        targets = self.targets
+        self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?", "",
+                           lambda c: c.takeoff(alt, targets))  # fmt: skip
+
+    def action_land(self) -> None:
+        targets = self.targets
+        self._confirm_then(f"LAND {self._who()}?", "normal landing (emergency: ctrl+e / F12)",
+                           lambda c: c.land(targets))  # fmt: skip
+
+    def action_hold(self) -> None:
+        targets = self.targets
+        self.gcs.submit(lambda c: c.hold(targets))
+
+    def action_return_home(self) -> None:
+        targets = self.targets
+        self._confirm_then(f"RETURN {self._who()} to launch?", "", lambda c: c.return_home(targets))
+
+    def _send_formation(self, shape: str, spacing: float, heading: float) -> None:
+        targets = self.targets
+        n = len(targets) if targets else len(self.gcs.model.vehicle_ids)
+        try:
+            formation_offsets(shape, n, spacing, heading)
+        except ValueError as exc:
+            self.log_event("reject", f"formation {shape}: {exc}")
+            return
+        self._confirm_then(
+            f"FORMATION {shape} @ {spacing:g} m, heading {heading:g}°, {self._who()}?",
+            "slots are assigned from the current positions",
+            lambda c: c.set_formation(shape, spacing, heading, targets),
+        )
+
+    def action_next_formation(self) -> None:
+        shape, spacing, heading = self._current_formation()
+        nxt = CYCLE[(CYCLE.index(shape) + 1) % len(CYCLE)] if shape in CYCLE else CYCLE[0]
+        self._send_formation(nxt, spacing, heading)
+
+    def action_select_formation(self) -> None:
+        shape, spacing, heading = self._current_formation()
+
+        def chosen(result: str | None) -> None:
+            if result:
+                self._send_formation(result, spacing, heading)
+
+        self.app.push_screen(FormationDialog(SELECTABLE, shape), chosen)
+
+    def action_goto(self) -> None:
+        summary = self.gcs.model.summary()
+        x, y = summary.target or summary.centroid or (0.0, 0.0)
+        targets = self.targets
+
+        def entered(result: dict[str, float | None] | None) -> None:
+            if not result:
+                return
+            gx, gy, speed = result["x"], result["y"], result["speed"]
+            assert gx is not None and gy is not None
+            sp = "v_limit" if speed is None else f"{speed:g} m/s"
+            self._confirm_then(f"GOTO {gx:g}, {gy:g} at {sp}, {self._who()}?", "",
+                               lambda c: c.goto(gx, gy, speed, targets))  # fmt: skip
+
+        self.app.push_screen(GotoDialog(round(x, 1), round(y, 1), None), entered)
+
+    def action_spacing(self) -> None:
+        shape, spacing, heading = self._current_formation()
+
+        def entered(result: dict[str, float | None] | None) -> None:
+            if result and result["spacing"] is not None and result["heading_deg"] is not None:
+                self._send_formation(shape, result["spacing"], result["heading_deg"])
+
+        self.app.push_screen(SpacingDialog(spacing, heading), entered)
+
+    def action_params(self) -> None:
+        app = self.gcs
+        version = app.next_params_version()
+        targets = self.targets
+
+        def entered(params: object) -> None:
+            if params is None:
+                return
+            self._confirm_then(f"BROADCAST CVPF parameters v{version} to {self._who()}?", "",
+                               lambda c: c.set_params(params, version, targets))  # fmt: skip
+
+        self.app.push_screen(ParamsDialog(app.params, version), entered)
+
+    def action_select_vehicles(self) -> None:
+        def chosen(result: tuple[int, ...] | None) -> None:
+            if result is None:
+                return
+            self.targets = result
+            self.log_event("info", f"commands now go to {self._who()}")
+            self.repaint()
+
+        self.app.push_screen(VehicleSelectDialog(self.gcs.model.vehicle_ids, self.targets), chosen)
+
+    def action_kill(self) -> None:
+        targets = self.targets
+
+        def confirmed(ok: bool | None) -> None:
+            if ok:
+                self.gcs.submit(lambda c: c.kill(targets))
+            else:
+                self.log_event("info", "kill cancelled")
+
+        self.app.push_screen(KillDialog(targets), confirmed)
+
+    def action_quit_gcs(self) -> None:
+        def done(ok: bool | None) -> None:
+            if ok:
+                self.app.exit()
+
+        self.app.push_screen(
+            ConfirmDialog("Quit the GCS?", "The swarm is NOT landed: agents apply their "
+                          "GCS-loss failsafe (hold, then land)."),  # fmt: skip
+            done,
+        )
+

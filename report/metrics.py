@@ -1,0 +1,477 @@
+"""The metrics of shared/metrics.md computed from a flight's logs alone.
+
+Everything cross-vehicle is computed on one resampled grid (default 10 Hz, linear interpolation
+inside each vehicle's own data). Formation metrics use only the samples where a vehicle is in
+formation: its `state` column says `formation`, or, for logs without states, its `formation`
+column is set and it is in the air.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flightlog import Flight
+
+from .geometry import (
+    dominant_frequency,
+    formation_diameter,
+    formation_error,
+    pair_distances,
+    velocity_consensus_error,
+)
+
+R_COLL_M = 3.0
+SETTLE_HOLD_S = 5.0
+SETTLE_FRACTION = 0.05
+SETTLE_FLOOR_M = 0.5
+BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: one boundary
+SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
+GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
+EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
+
+
+@dataclass(frozen=True)
+class PhaseMetrics:
+    """One formation phase: from a formation command to the next (or the end of formation)."""
+
+    index: int
+    start_s: float
+    end_s: float
+    formation: str
+    spacing_m: float | None
+    vehicles: tuple[int, ...]
+    diameter_m: float | None
+    threshold_m: float | None
+    settling_time_s: float | None  # None: never settled in this phase
+    steady_error_m: float | None
+    steady_error_rot_m: float | None
+    velocity_consensus_mps: float | None
+    edge_rms_m: float | None
+    osc_freq_hz: float | None
+    osc_amp_m: float | None
+    max_error_m: float | None
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    t_s: float
+    vehicles: tuple[int, int]
+    min_distance_m: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class GotoResult:
+    start_s: float
+    end_s: float
+    target: tuple[float, float]
+    start_distance_m: float
+    error_m: float
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Headline numbers of one flight plus the per-phase, per-vehicle detail behind them."""
+
+    vehicles: tuple[int, ...]
+    duration_s: float
+    resample_hz: float
+    steady_formation_error_m: float | None
+    steady_formation_error_rot_m: float | None
+    settling_times_s: tuple[float | None, ...]
+    max_settling_time_s: float | None
+    min_separation_m: float | None
+    min_separation_p1_m: float | None
+    min_separation_t_s: float | None
+    min_separation_pair: tuple[int, int] | None
+    collisions: int
+    collision_events: tuple[CollisionEvent, ...]
+    velocity_consensus_error_mps: float | None
+    oscillation_edge_rms_m: float | None
+    oscillation_freq_hz: float | None
+    oscillation_amp_m: float | None
+    target_error_m: float | None
+    gotos: tuple[GotoResult, ...]
+    all_landed_disarmed: bool
+    landed_disarmed: dict[int, bool]
+    phases: tuple[PhaseMetrics, ...]
+    control: dict[int, dict[str, float | None]]
+    link: dict[int, dict[str, float | None]]
+    conditions: dict[str, Any] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: NaN as null, vehicle-keyed maps with string keys."""
+        return _jsonable(asdict(self))
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        f = float(o)
+        return None if not math.isfinite(f) else round(f, 6)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+@dataclass(frozen=True)
+class Series:
+    """The time series behind the metrics, kept for the plots."""
+
+    t: np.ndarray
+    ids: tuple[int, ...]
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    in_formation: np.ndarray
+    airborne: np.ndarray
+    e_f: np.ndarray
+    e_f_rot: np.ndarray
+    e_v: np.ndarray
+    min_sep: np.ndarray
+    boundaries: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Analysis:
+    metrics: RunMetrics
+    series: Series
+    flight: Flight
+
+
+def _f(v: float | np.floating | None) -> float | None:
+    if v is None:
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _rms(a: np.ndarray) -> float | None:
+    a = a[np.isfinite(a)]
+    return float(np.sqrt(np.mean(a**2))) if len(a) else None
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index runs [a, b) where mask is True."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(int))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
+                    strict=True))
+
+
+def _airborne(flight: Flight, rs: Any) -> np.ndarray:
+    """Per vehicle: in_air if logged, else armed if logged, else always (where data exists)."""
+    out = np.zeros_like(rs.valid)
+    for n, vid in enumerate(rs.ids):
+        log = flight[vid]
+        if "in_air" in log.present:
+            a = rs["in_air"][n] > 0.5
+        elif "armed" in log.present:
+            a = rs["armed"][n] > 0.5
+        else:
+            a = np.ones(len(rs.t), dtype=bool)
+        out[n] = a & rs.valid[n]
+    return out
+
+
+def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(rs.valid)
+    for n, vid in enumerate(rs.ids):
+        log = flight[vid]
+        if log.has("state"):
+            st = np.array([str(s).strip().lower() for s in rs["state"][n]], dtype=object)
+            m = st == "formation"
+        else:
+            form = np.array([bool(str(s).strip()) for s in rs["formation"][n]])
+            m = form & airborne[n]
+        ok = np.isfinite(rs["x"][n]) & np.isfinite(rs["y"][n])
+        ok &= np.isfinite(rs["slot_x"][n]) & np.isfinite(rs["slot_y"][n])
+        out[n] = m & ok & rs.valid[n]
+    return out
+
+
+def _majority(values: np.ndarray, mask: np.ndarray) -> str:
+    vals = [str(v) for v, m in zip(values, mask, strict=True) if m and str(v)]
+    if not vals:
+        return ""
+    uniq, counts = np.unique(vals, return_counts=True)
+    return str(uniq[int(np.argmax(counts))])
+
+
+def _boundaries(flight: Flight, rs: Any, inf: np.ndarray) -> list[float]:
+    """Times of formation commands: events.csv `formation` events, the start of formation
+    flight, and changes in shape, spacing or centred slot offsets seen in the logs."""
+    t = rs.t
+    times: list[float] = []
+    for e in flight.events:
+        if e.kind == "formation" or (e.kind == "command" and "formation" in e.detail.lower()):
+            times.append(e.t)
+    active = inf.sum(axis=0) >= 2
+    for a, _ in _runs(active):
+        times.append(float(t[a]))
+    spacing = rs["spacing"]
+    shape_sig = []
+    for k in range(len(t)):
+        m = inf[:, k]
+        sp = spacing[m, k]
+        sp = sp[np.isfinite(sp)]
+        shape_sig.append((_majority(rs["formation"][:, k], m),
+                          round(float(np.median(sp)), 1) if len(sp) else None))
+    ox, oy = rs["slot_x"], rs["slot_y"]
+    for k in range(1, len(t)):
+        both = inf[:, k] & inf[:, k - 1]
+        if not (active[k] and active[k - 1]):
+            continue
+        if shape_sig[k] != shape_sig[k - 1]:
+            times.append(float(t[k]))
+            continue
+        if both.sum() >= 2:
+            c0 = np.stack([ox[both, k - 1] - ox[both, k - 1].mean(),
+                           oy[both, k - 1] - oy[both, k - 1].mean()])
+            c1 = np.stack([ox[both, k] - ox[both, k].mean(), oy[both, k] - oy[both, k].mean()])
+            if np.max(np.hypot(*(c1 - c0))) > SLOT_JUMP_M:
+                times.append(float(t[k]))
+    merged: list[float] = []
+    for x in sorted(times):
+        if not merged or x - merged[-1] > BOUNDARY_MERGE_S:
+            merged.append(x)
+    return merged
+
+
+def _edges(ox: np.ndarray, oy: np.ndarray) -> list[tuple[int, int, float]]:
+    """Formation edges (i, j, d*) of one slot layout: pairs within EDGE_FACTOR x nearest."""
+    n = len(ox)
+    d = [(i, j, float(math.hypot(ox[i] - ox[j], oy[i] - oy[j])))
+         for i in range(n) for j in range(i + 1, n)]
+    pos = [x for x in d if x[2] > 1e-6]
+    if not pos:
+        return []
+    nearest = min(x[2] for x in pos)
+    return [x for x in pos if x[2] <= EDGE_FACTOR * nearest + 1e-9]
+
+
+def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
+            r_coll: float = R_COLL_M) -> Analysis:
+    """Score a flight: every metric of metrics.md, per phase and overall."""
+    rs = flight.resample(hz)
+    t, ids = rs.t, rs.ids
+    notes: list[str] = list(flight.warnings)
+    x, y, z = rs["x"], rs["y"], rs["z"]
+    airborne = _airborne(flight, rs)
+    inf = _in_formation(flight, rs, airborne)
+    ox, oy = rs["slot_x"], rs["slot_y"]
+    e_f, e_rot = formation_error(x, y, ox, oy, inf)
+    e_v = velocity_consensus_error(rs["vx"], rs["vy"], inf)
+    diam = formation_diameter(ox, oy, inf)
+    bounds = _boundaries(flight, rs, inf)
+    active = inf.sum(axis=0) >= 2
+    if not active.any():
+        notes.append("no samples with two or more vehicles in formation: formation metrics n/a")
+
+    # --- phases
+    phases: list[PhaseMetrics] = []
+    settled_all = np.zeros(len(t), dtype=bool)
+    edge_dev_all: list[np.ndarray] = []
+    edges_ends = [*bounds[1:], math.inf]
+    for start, end in zip(bounds, edges_ends, strict=True):
+        in_phase = (t >= start - 1e-9) & (t < end - 1e-9) & active
+        if not in_phase.any():
+            continue
+        idx = np.flatnonzero(in_phase)
+        members = tuple(vid for n, vid in enumerate(ids) if inf[n, idx].any())
+        d_med = _f(np.nanmedian(diam[idx])) if np.isfinite(diam[idx]).any() else None
+        thr = max(SETTLE_FRACTION * d_med, SETTLE_FLOOR_M) if d_med is not None else None
+        settle_t: float | None = None
+        settled = np.zeros(len(t), dtype=bool)
+        if thr is not None:
+            below = in_phase & np.isfinite(e_f) & (e_f < thr)
+            for a, b in _runs(below):
+                if (t[b - 1] - t[a]) >= SETTLE_HOLD_S - 0.5 / hz:
+                    settle_t = float(t[a])
+                    break
+        if settle_t is not None:
+            settled = in_phase & (t >= settle_t) & np.isfinite(e_f)
+            settled_all |= settled
+        sidx = np.flatnonzero(settled)
+        # oscillation over formation edges and the FFT of e_F on the longest settled run
+        edge_rms = None
+        freq = amp = None
+        if len(sidx):
+            k_mid = sidx[len(sidx) // 2]
+            present = [n for n in range(len(ids)) if inf[n, k_mid]]
+            edges = _edges(ox[present, k_mid], oy[present, k_mid])
+            devs = []
+            for a_, b_, _ in edges:
+                i, j = present[a_], present[b_]
+                both = settled & inf[i] & inf[j]
+                dij = np.hypot(x[i, both] - x[j, both], y[i, both] - y[j, both])
+                dstar = np.hypot(ox[i, both] - ox[j, both], oy[i, both] - oy[j, both])
+                devs.append(dij - dstar)
+            if devs:
+                dev = np.concatenate(devs)
+                edge_dev_all.append(dev)
+                edge_rms = _rms(dev)
+            runs = _runs(settled)
+            a, b = max(runs, key=lambda r: r[1] - r[0])
+            fa = dominant_frequency(e_f[a:b], hz)
+            if fa is not None:
+                freq, amp = fa
+        sp = rs["spacing"][:, idx][inf[:, idx]]
+        sp = sp[np.isfinite(sp)]
+        phases.append(PhaseMetrics(
+            index=len(phases), start_s=float(start), end_s=float(t[idx[-1]]),
+            formation=_majority(rs["formation"][:, idx].ravel(), inf[:, idx].ravel()),
+            spacing_m=_f(np.median(sp)) if len(sp) else None, vehicles=members,
+            diameter_m=d_med, threshold_m=thr,
+            settling_time_s=None if settle_t is None else settle_t - float(start),
+            steady_error_m=_rms(e_f[settled]) if len(sidx) else None,
+            steady_error_rot_m=_rms(e_rot[settled]) if len(sidx) else None,
+            velocity_consensus_mps=_rms(e_v[settled]) if len(sidx) else None,
+            edge_rms_m=edge_rms, osc_freq_hz=freq, osc_amp_m=amp,
+            max_error_m=_f(np.nanmax(e_f[idx])) if np.isfinite(e_f[idx]).any() else None,
+        ))
+    osc = [p for p in phases if p.osc_amp_m is not None]
+    worst = max(osc, key=lambda p: p.osc_amp_m or 0.0) if osc else None
+
+    # --- separation and collisions (3-D, pairs with at least one vehicle airborne)
+    pairs, dist = pair_distances(x, y, z)
+    d_min = d_p1 = d_t = None
+    d_pair: tuple[int, int] | None = None
+    collisions: list[CollisionEvent] = []
+    min_sep = np.full(len(t), np.nan)
+    if pairs:
+        ii = np.array([p[0] for p in pairs])
+        jj = np.array([p[1] for p in pairs])
+        considered = np.isfinite(dist) & (airborne[ii] | airborne[jj])
+        dm = np.where(considered, dist, np.inf)
+        per_t = dm.min(axis=0)
+        min_sep = np.where(np.isfinite(per_t), per_t, np.nan)
+        if np.isfinite(per_t).any():
+            k = int(np.argmin(per_t))
+            p = int(np.argmin(dm[:, k]))
+            d_min, d_t = float(per_t[k]), float(t[k])
+            d_pair = (ids[pairs[p][0]], ids[pairs[p][1]])
+            d_p1 = float(np.percentile(per_t[np.isfinite(per_t)], 1))
+        for p, (i, j) in enumerate(pairs):
+            close = considered[p] & (dist[p] <= r_coll)
+            for a, b in _runs(close):
+                collisions.append(CollisionEvent(
+                    t_s=float(t[a]), vehicles=(ids[i], ids[j]),
+                    min_distance_m=float(dist[p, a:b].min()), duration_s=float(t[b - 1] - t[a])))
+        collisions.sort(key=lambda c: c.t_s)
+    else:
+        notes.append("a single vehicle: no separation metrics")
+
+    # --- gotos: runs of a constant commanded target while in formation
+    gotos: list[GotoResult] = []
+    tx, ty = rs["target_x"], rs["target_y"]
+    tgt = np.full((2, len(t)), np.nan)
+    for kk in np.flatnonzero(active):
+        m = inf[:, kk] & np.isfinite(tx[:, kk]) & np.isfinite(ty[:, kk])
+        if m.any():
+            tgt[:, kk] = np.median(tx[m, kk]), np.median(ty[m, kk])
+    have = np.isfinite(tgt[0])
+    cx = np.array([np.mean(x[inf[:, k], k]) if active[k] else np.nan for k in range(len(t))])
+    cy = np.array([np.mean(y[inf[:, k], k]) if active[k] else np.nan for k in range(len(t))])
+    for a, b in _runs(have):
+        seg_start = a
+        for k in range(a + 1, b + 1):
+            if k == b or np.hypot(*(tgt[:, k] - tgt[:, k - 1])) > 0.05:
+                ka, kb = seg_start, k - 1
+                start_d = float(np.hypot(cx[ka] - tgt[0, ka], cy[ka] - tgt[1, ka]))
+                if start_d > GOTO_MIN_DISTANCE_M:
+                    gotos.append(GotoResult(
+                        start_s=float(t[ka]), end_s=float(t[kb]),
+                        target=(float(tgt[0, kb]), float(tgt[1, kb])), start_distance_m=start_d,
+                        error_m=float(np.hypot(cx[kb] - tgt[0, kb], cy[kb] - tgt[1, kb]))))
+                seg_start = k
+
+    # --- landed and disarmed, from each vehicle's last row
+    landed: dict[int, bool] = {}
+    for vid in ids:
+        log = flight[vid]
+        if not len(log):
+            landed[vid] = False
+            continue
+        armed_last = bool(log["armed"][-1]) if "armed" in log.present else True
+        in_air_last = bool(log["in_air"][-1]) if "in_air" in log.present else False
+        if "in_air" not in log.present:
+            notes.append(f"vehicle {vid}: no in_air column; landed judged from armed only")
+        landed[vid] = (not armed_last) and (not in_air_last)
+
+    # --- per-vehicle control timing and link figures
+    control: dict[int, dict[str, float | None]] = {}
+    link: dict[int, dict[str, float | None]] = {}
+    for vid in ids:
+        log = flight[vid]
+        c: dict[str, float | None] = {}
+        if log.has("loop_period"):
+            lp = log["loop_period"][np.isfinite(log["loop_period"])]
+            c.update(period_p50_ms=float(np.percentile(lp, 50)) * 1e3,
+                     period_p99_ms=float(np.percentile(lp, 99)) * 1e3,
+                     period_max_ms=float(lp.max()) * 1e3)
+        if log.has("missed_deadlines"):
+            md = log["missed_deadlines"][np.isfinite(log["missed_deadlines"])]
+            c["missed_deadlines"] = float(md[-1])
+        if len(log) > 1:
+            c["log_rate_hz"] = float((len(log) - 1) / max(log.t[-1] - log.t[0], 1e-9))
+        control[vid] = c
+        lk: dict[str, float | None] = {}
+        if log.has("nbr_age_max"):
+            age = log["nbr_age_max"][np.isfinite(log["nbr_age_max"])]
+            lk.update(nbr_age_p50_s=float(np.percentile(age, 50)),
+                      nbr_age_p99_s=float(np.percentile(age, 99)))
+        if log.has("neighbours"):
+            counts = np.array([len([s for s in str(v).split(";") if s.strip()])
+                               for v in log["neighbours"]])
+            air = log["in_air"] if "in_air" in log.present else np.ones(len(log), dtype=bool)
+            if air.any():
+                lk.update(neighbours_min=float(counts[air].min()),
+                          neighbours_mean=float(counts[air].mean()))
+        for name in ("msgs_sent", "msgs_received", "msgs_lost"):
+            if log.has(name):
+                col = log[name]
+                lk[name] = float(col[np.isfinite(col)][-1])
+        if lk.get("msgs_received") is not None and lk.get("msgs_lost") is not None:
+            tot = (lk["msgs_received"] or 0.0) + (lk["msgs_lost"] or 0.0)
+            lk["loss_pct"] = 100.0 * (lk["msgs_lost"] or 0.0) / tot if tot else None
+        link[vid] = lk
+
+    settles = tuple(p.settling_time_s for p in phases)
+    known = [s for s in settles if s is not None]
+    edge_all = np.concatenate(edge_dev_all) if edge_dev_all else np.array([])
+    t0, t1 = flight.span()
+    metrics = RunMetrics(
+        vehicles=ids, duration_s=t1 - t0, resample_hz=hz,
+        steady_formation_error_m=_rms(e_f[settled_all]) if settled_all.any() else None,
+        steady_formation_error_rot_m=_rms(e_rot[settled_all]) if settled_all.any() else None,
+        settling_times_s=settles,
+        max_settling_time_s=max(known) if known and len(known) == len(settles) else None,
+        min_separation_m=d_min, min_separation_p1_m=d_p1, min_separation_t_s=d_t,
+        min_separation_pair=d_pair, collisions=len(collisions),
+        collision_events=tuple(collisions),
+        velocity_consensus_error_mps=_rms(e_v[settled_all]) if settled_all.any() else None,
+        oscillation_edge_rms_m=_rms(edge_all) if len(edge_all) else None,
+        oscillation_freq_hz=worst.osc_freq_hz if worst else None,
+        oscillation_amp_m=worst.osc_amp_m if worst else None,
+        target_error_m=gotos[-1].error_m if gotos else None, gotos=tuple(gotos),
+        all_landed_disarmed=bool(landed) and all(landed.values()), landed_disarmed=landed,
+        phases=tuple(phases), control=control, link=link,
+        conditions=dict(conditions or {}), notes=tuple(notes),
+    )
+    series = Series(t=t, ids=ids, x=x, y=y, z=z, vx=rs["vx"], vy=rs["vy"], in_formation=inf,
+                    airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=min_sep,
+                    boundaries=tuple(bounds))
+    return Analysis(metrics=metrics, series=series, flight=flight)

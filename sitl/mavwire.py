@@ -1,0 +1,104 @@
+"""MAVLink 2 framing for the simulator: a fast encoder and a crash-proof decoder.
+
+pymavlink's `pack` computes the X.25 CRC byte by byte in Python, which dominates the cost of a
+100-vehicle swarm streaming PX4's default rates. The encoder here packs the payload with one
+precompiled `struct.Struct` per message and computes the CRC in C: CRC-16/MCRF4XX (MAVLink's
+X.25) is the bit-reflection of CRC-16/CCITT-FALSE, so `binascii.crc_hqx` on bit-reversed bytes,
+bit-reversed back, gives the same checksum. Frames are not payload-truncated (valid MAVLink 2;
+every parser zero-fills). Decoding uses pymavlink's parser (CRC checked) behind a wrapper that
+never raises.
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+_REV = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+_REV16 = [int(f"{v:016b}"[::-1], 2) for v in range(65536)]
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+
+def x25crc(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX, computed in C via crc_hqx on bit-reversed bytes."""
+    return _REV16[binascii.crc_hqx(data.translate(_REV), 0xFFFF)]
+
+
+class Encoder:
+    """Packs one message type; `frame(seq, sysid, compid, *values)` returns wire bytes.
+
+    values are in the message's wire order (`ordered_fieldnames`), arrays flattened.
+    """
+
+    __slots__ = ("crc_extra", "length", "msgid", "name", "payload")
+
+    def __init__(self, msgcls: Any) -> None:
+        self.payload = struct.Struct(msgcls.unpacker.format)
+        self.length = self.payload.size
+        self.msgid = int(msgcls.id)
+        self.crc_extra = bytes([msgcls.crc_extra])
+        self.name = str(msgcls.msgname)
+
+    def frame(self, seq: int, sysid: int, compid: int, *values: Any) -> bytes:
+        payload = self.payload.pack(*values)
+        head = _HEADER.pack(
+            0xFD, self.length, 0, 0, seq & 0xFF, sysid, compid,
+            self.msgid & 0xFFFF, self.msgid >> 16,
+        )
+        crc = x25crc(head[1:] + payload + self.crc_extra)
+        return head + payload + crc.to_bytes(2, "little")
+
+
+_ENCODERS: dict[str, Encoder] = {}
+
+
+def encoder(name: str) -> Encoder:
+    """The cached Encoder of a message by its MAVLink name, e.g. "ATTITUDE"."""
+    enc = _ENCODERS.get(name)
+    if enc is None:
+        cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
+        enc = _ENCODERS[name] = Encoder(cls)
+    return enc
+
+
+@dataclass
+class Decoder:
+    """One parser per link (pymavlink keeps per-stream state); never raises on bad input."""
+
+    bad_frames: int = 0
+    unknown: int = 0
+    _mav: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True
+
+    def feed(self, data: bytes) -> list[Any]:
+        """Every good message in a datagram; bad CRCs, junk and unknown ids are counted."""
+        out: list[Any] = []
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception:
+            self.bad_frames += 1
+            self._reset()
+            return out
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self.bad_frames += 1
+            elif t == "UNKNOWN" or t.startswith("UNKNOWN"):
+                self.unknown += 1
+            else:
+                out.append(m)
+        # A datagram is a whole unit on UDP: never carry a partial frame into the next one.
+        if self._mav.buf_len() > 0:
+            self._reset()
+        return out
+
+    def _reset(self) -> None:
+        self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True

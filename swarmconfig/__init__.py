@@ -1,0 +1,28 @@
+"""The swarm YAML: who is in the swarm, where to reach them, and how they fly.
+
+Both the GCS and every agent read the same file, so it is its own room: a schema of frozen
+dataclasses, validated at load with unknown keys rejected and every error naming its key path.
+"""
+
+from swarmconfig.schema import (
+    AgentConfig,
+    FormationConfig,
+    LinkConfig,
+    Origin,
+    SwarmConfig,
+    VehicleConfig,
+)
+from swarmconfig.loader import dump_swarm, load_swarm, parse_swarm, sitl_swarm
+
+__all__ = [
+    "AgentConfig",
+    "FormationConfig",
+    "LinkConfig",
+    "Origin",
+    "SwarmConfig",
+    "VehicleConfig",
+    "dump_swarm",
+    "load_swarm",
+    "parse_swarm",
+    "sitl_swarm",
+]

@@ -1,0 +1,41 @@
+"""The swarm link: one signed, replay-proof, loss-tolerant protocol for GCS <-> agents <-> agents.
+
+Modules: schema (messages), codec (msgpack bodies), keys (key files, dev keys), signing
+(header + HMAC), replay (sequence/boot/time window), stats (counters), transport (asyncio UDP
+LinkEndpoint), delivery (acks, retries, land-all), impairment (test loss/delay shim).
+"""
+
+from swarmlink.codec import DecodeError, DropReason, decode, encode
+from swarmlink.impairment import (
+    Bernoulli,
+    GilbertElliott,
+    Impairment,
+    add_impairment_args,
+    impairment_from_args,
+    parse_delay,
+    parse_loss,
+)
+from swarmlink.keys import SwarmKey, dev_key, load_key, write_key_file
+from swarmlink.replay import ReplayGuard
+from swarmlink.schema import (
+    KILL_CONFIRM,
+    MAX_DATAGRAM,
+    Ack,
+    AckStatus,
+    Command,
+    CommandKind,
+    GcsHeartbeat,
+    Message,
+    MessageError,
+    VehicleState,
+)
+from swarmlink.signing import Frame, Signer
+from swarmlink.stats import LinkStats, PeerStats
+
+__all__ = [
+    "KILL_CONFIRM", "MAX_DATAGRAM", "Ack", "AckStatus", "Bernoulli", "Command", "CommandKind",
+    "DecodeError", "DropReason", "Frame", "GcsHeartbeat", "GilbertElliott", "Impairment",
+    "LinkStats", "Message", "MessageError", "PeerStats", "ReplayGuard", "Signer", "SwarmKey",
+    "VehicleState", "add_impairment_args", "decode", "dev_key", "encode", "impairment_from_args",
+    "load_key", "parse_delay", "parse_loss", "write_key_file",
+]  # fmt: skip

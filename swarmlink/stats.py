@@ -1,0 +1,87 @@
+"""Link counters an endpoint keeps and agents/GCS report: sent, received, drops by reason.
+
+Loss per peer is measured from VehicleState.seq gaps (states are broadcast at a fixed rate, so a
+gap is a lost or refused state), not from header sequence numbers, which count datagrams to all
+destinations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from swarmlink.codec import DropReason
+
+
+@dataclass
+class PeerStats:
+    received: int = 0
+    states: int = 0
+    first_state_seq: int | None = None
+    last_state_seq: int = 0
+    last_rx_time: float = 0.0
+
+    @property
+    def loss_pct(self) -> float:
+        """Percentage of this peer's states (by their seq) that never arrived."""
+        if self.first_state_seq is None:
+            return 0.0
+        expected = self.last_state_seq - self.first_state_seq + 1
+        return 100.0 * max(0, expected - self.states) / expected if expected > 0 else 0.0
+
+
+@dataclass
+class LinkStats:
+    """Mutable counters owned by one LinkEndpoint (read them, do not write them)."""
+
+    sent: int = 0  # datagrams handed to the socket (after impairment drops)
+    send_errors: int = 0
+    impaired_drops: int = 0  # datagrams the test impairment shim dropped on purpose
+    received: int = 0  # datagrams accepted and delivered
+    drops: dict[DropReason, int] = field(default_factory=lambda: dict.fromkeys(DropReason, 0))
+    handler_errors: int = 0  # on_message callbacks that raised (logged, never propagated)
+    peers: dict[int, PeerStats] = field(default_factory=dict)
+
+    @property
+    def dropped(self) -> int:
+        return sum(self.drops.values())
+
+    def drop(self, reason: DropReason) -> None:
+        self.drops[reason] += 1
+
+    def peer(self, sender: int) -> PeerStats:
+        p = self.peers.get(sender)
+        if p is None:
+            p = self.peers[sender] = PeerStats()
+        return p
+
+    def note_state(self, sender: int, state_seq: int) -> None:
+        p = self.peer(sender)
+        p.states += 1
+        if p.first_state_seq is None or state_seq < p.first_state_seq:
+            p.first_state_seq = state_seq
+        if state_seq > p.last_state_seq:
+            p.last_state_seq = state_seq
+
+    @property
+    def loss_pct(self) -> float:
+        """State loss over all peers, weighted by the states each one sent."""
+        expected = lost = 0
+        for p in self.peers.values():
+            if p.first_state_seq is None:
+                continue
+            e = p.last_state_seq - p.first_state_seq + 1
+            expected += e
+            lost += max(0, e - p.states)
+        return 100.0 * lost / expected if expected else 0.0
+
+    def as_dict(self) -> dict[str, object]:
+        """A JSON-friendly snapshot (metrics.json, logs)."""
+        return {
+            "sent": self.sent,
+            "received": self.received,
+            "send_errors": self.send_errors,
+            "impaired_drops": self.impaired_drops,
+            "handler_errors": self.handler_errors,
+            "loss_pct": round(self.loss_pct, 3),
+            "drops": {r.value: n for r, n in self.drops.items()},
+        }
