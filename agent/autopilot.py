@@ -284,21 +284,31 @@ class Autopilot:
             return math.nan
 
     # -- commanding ------------------------------------------------------------------------
-    async def _action_call(self, what: str, start: Callable[[Callable[..., None]], None],
-                           ok: Any = ActionResult.SUCCESS) -> None:  # fmt: skip
-        assert self._loop is not None
-        fut: asyncio.Future[Any] = self._loop.create_future()
+    def begin(self, what: str, start: Callable[[Callable[..., None]], None],
+              ok: Any = ActionResult.SUCCESS) -> asyncio.Future[None]:  # fmt: skip
+        """Issue an action now (the MAVLink command leaves before this returns); the future
+        resolves when the autopilot answers and fails with AutopilotError on refusal."""
+        loop = self._loop
+        assert loop is not None
+        raw: asyncio.Future[Any] = loop.create_future()
         try:
-            start(self._resolver(fut))
+            start(self._resolver(raw))
         except (MavsdkError, RuntimeError) as exc:
+            raw.cancel()
             raise AutopilotError(f"{what}: {exc}") from None
+        return asyncio.ensure_future(self._outcome(what, raw, ok))
+
+    async def _outcome(self, what: str, raw: asyncio.Future[Any], ok: Any) -> None:
         try:
-            result = await asyncio.wait_for(fut, ACTION_TIMEOUT_S)
+            result = await asyncio.wait_for(raw, ACTION_TIMEOUT_S)
         except asyncio.TimeoutError:
             raise AutopilotError(f"{what}: no answer within {ACTION_TIMEOUT_S:g} s") from None
         if result != ok:
-            name = getattr(result, "name", str(result))
-            raise AutopilotError(f"{what}: {name}")
+            raise AutopilotError(f"{what}: {getattr(result, 'name', result)}")
+
+    async def _action_call(self, what: str, start: Callable[[Callable[..., None]], None],
+                           ok: Any = ActionResult.SUCCESS) -> None:  # fmt: skip
+        await self.begin(what, start, ok)
 
     def _act(self) -> Action:
         if self._action is None:
@@ -324,6 +334,10 @@ class Autopilot:
 
     async def land(self) -> None:
         await self._action_call("land", self._act().land_async)
+
+    def land_now(self) -> asyncio.Future[None]:
+        """Send Land before returning (LAND_ALL must not wait for the event loop)."""
+        return self.begin("land", self._act().land_async)
 
     async def hold(self) -> None:
         await self._action_call("hold", self._act().hold_async)

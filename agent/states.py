@@ -174,13 +174,13 @@ class FlightStateMachine:
                 return self._reject(
                     f"set_formation: only from hovering, formation or hold (state {s.value})"
                 )
-            action = None if s == FlightState.FORMATION else Action.START_OFFBOARD
-            return self._accept(FlightState.FORMATION, action, name)
+            entry = None if s == FlightState.FORMATION else Action.START_OFFBOARD
+            return self._accept(FlightState.FORMATION, entry, name)
         if name == "goto":
             if s not in FORMATION_ENTRY_STATES:
                 return self._reject(f"goto: only from formation, hovering or hold (state {s.value})")
-            action = None if s == FlightState.FORMATION else Action.START_OFFBOARD
-            return self._accept(FlightState.FORMATION, action, name)
+            entry = None if s == FlightState.FORMATION else Action.START_OFFBOARD
+            return self._accept(FlightState.FORMATION, entry, name)
         raise AssertionError(f"unhandled command {name}")  # pragma: no cover
 
     # -- failsafes -------------------------------------------------------------------------

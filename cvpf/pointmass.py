@@ -39,7 +39,8 @@ class PointMassSwarm:
         self.t = 0.0
         self._next_pub = 0.0
         self._sent: deque[tuple[float, FloatArray, FloatArray]] = deque()
-        self._rx: tuple[float, FloatArray, FloatArray] | None = None
+        # Before the first message arrives everyone knows the start state (as after a takeoff).
+        self._rx: tuple[float, FloatArray, FloatArray] = (0.0, self.p.copy(), self.v.copy())
         self._publish()
 
     @property
@@ -55,7 +56,6 @@ class PointMassSwarm:
 
     def messages(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(msg_p, msg_v, age): the newest state of each vehicle everyone has received."""
-        assert self._rx is not None
         t_pub, mp, mv = self._rx
         age = np.full((self.n, self.n), self.t - t_pub)
         return mp, mv, age

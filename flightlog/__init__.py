@@ -3,7 +3,16 @@
 Imports nothing of ours, so agents, the GCS, the report and external tools can all use it.
 """
 
-from .reader import Event, Flight, Resampled, VehicleLog, read_events, read_flight, read_vehicle_csv
+from .reader import (
+    HOLD_COLUMNS,
+    Event,
+    Flight,
+    Resampled,
+    VehicleLog,
+    read_events,
+    read_flight,
+    read_vehicle_csv,
+)
 from .schema import (
     EVENT_COLUMNS,
     EVENT_KINDS,
@@ -18,6 +27,7 @@ __all__ = [
     "EVENT_COLUMNS",
     "EVENT_KINDS",
     "EXTRA_STANDARD_COLUMNS",
+    "HOLD_COLUMNS",
     "REQUIRED_COLUMNS",
     "STANDARD_COLUMNS",
     "Event",

@@ -28,6 +28,12 @@ from .schema import (
     FlightLogError,
 )
 
+HOLD_COLUMNS: tuple[str, ...] = (
+    "slot_x", "slot_y", "target_x", "target_y", "spacing", "cmd_vx", "cmd_vy", "cmd_vz",
+    "missed_deadlines", "battery", "loop_period", "nbr_age_max",
+)
+"""Columns resampled by zero-order hold rather than linear interpolation."""
+
 _VEHICLE_FILE = re.compile(r"vehicle-(\d+)\.csv$")
 
 
@@ -130,18 +136,23 @@ class Flight:
         return {c: a[idx] for c, a in out.items()}
 
     def resample(
-        self, hz: float = 10.0, columns: Iterable[str] | None = None, max_gap: float = 1.0
+        self, hz: float = 10.0, columns: Iterable[str] | None = None, max_gap: float = 1.0,
+        hold: Iterable[str] = HOLD_COLUMNS,
     ) -> Resampled:
-        """Interpolate every vehicle onto a grid at `hz` over the flight's span.
+        """Interpolate every vehicle onto a grid of multiples of 1/hz over the flight's span.
 
         Numeric columns: linear between the two neighbouring samples (NaN if either is empty or
-        they are more than `max_gap` apart, NaN outside the vehicle's first..last sample). Bool
-        and string columns: the last sample at or before the grid time (zero-order hold).
+        they are more than `max_gap` apart, NaN outside the vehicle's first..last sample).
+        Columns in `hold` (commanded values that change in steps: slots, targets, spacing,
+        setpoints, counters), bool and string columns: the last sample at or before the grid
+        time (zero-order hold), so a step is never smeared into values nobody commanded.
         """
         if not hz > 0:
             raise FlightLogError(f"resample rate must be > 0, got {hz}")
         t0, t1 = self.span()
-        grid = t0 + np.arange(int(np.floor((t1 - t0) * hz + 1e-9)) + 1) / hz
+        first, last = int(np.ceil(t0 * hz - 1e-9)), int(np.floor(t1 * hz + 1e-9))
+        grid = np.arange(first, last + 1) / hz
+        held = frozenset(hold)
         ids = self.ids
         names = list(columns) if columns is not None else [
             c for c in STANDARD_COLUMNS if c not in ("t", "vehicle")
@@ -153,9 +164,9 @@ class Flight:
             t = log.t
             if len(t) == 0:
                 continue
-            k = np.searchsorted(t, grid, side="right") - 1  # last sample at or before
-            inside = (k >= 0) & (grid <= t[-1])
-            kc = np.clip(k, 0, len(t) - 1)
+            before = np.searchsorted(t, grid, side="right") - 1  # last sample at or before
+            inside = (before >= 0) & (grid <= t[-1])
+            kc = np.clip(before, 0, len(t) - 1)
             k1 = np.clip(kc + 1, 0, len(t) - 1)
             dt = t[k1] - t[kc]
             exact = np.isclose(grid, t[kc], rtol=0.0, atol=1e-9) | (k1 == kc)
@@ -172,7 +183,7 @@ class Flight:
                         values[name] = np.full((len(ids), len(grid)), np.nan)
                 if a.dtype.kind == "O":
                     values[name][n] = np.where(ok, a[kc], "")
-                elif a.dtype.kind == "b":
+                elif a.dtype.kind == "b" or name in held:
                     values[name][n] = np.where(ok, a[kc].astype(float), np.nan)
                 else:
                     af = a.astype(float)

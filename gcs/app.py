@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
+from pathlib import Path, PurePath
+from typing import Any, ClassVar
 
 from textual.app import App
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.screen import ModalScreen, Screen
 
 from cvpf import CvpfParams
@@ -24,14 +25,15 @@ from gcs.screens import MainScreen
 from swarmconfig import SwarmConfig
 from swarmlink import MessageError
 
+_HERE = Path(__file__).parent
 CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
 
 
 class GcsApp(App[None]):
-    CSS_PATH = "app.tcss"
+    CSS_PATH: ClassVar[list[str | PurePath]] = [_HERE / "app.tcss", _HERE / "screens" / "main.tcss"]
     TITLE = "DUSS GCS"
     ENABLE_COMMAND_PALETTE = False
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         Binding("ctrl+e", "emergency_land_all", "EMERGENCY LAND-ALL", priority=True),
         Binding("f12", "emergency_land_all", "EMERGENCY LAND-ALL", priority=True, show=False),
         Binding("ctrl+q", "quit_gcs", "quit", show=False, priority=True),
@@ -51,7 +53,7 @@ class GcsApp(App[None]):
         self.model = SwarmModel(config.vehicle_ids, clock=clock)
         self.connect = connect
         self.client: SwarmClient | None = None
-        self._pending_log: list[tuple[str, str]] = []
+        self._pending_log: list[tuple[str, str, float]] = []
 
     def get_default_screen(self) -> Screen[Any]:
         return MainScreen()
@@ -109,28 +111,31 @@ class GcsApp(App[None]):
         sent = self.client.params_version if self.client is not None else 0
         return max([sent, *reported]) + 1
 
+    def _main(self) -> MainScreen | None:
+        stack = self.screen_stack
+        return stack[0] if stack and isinstance(stack[0], MainScreen) else None
+
     def log_event(self, level: str, message: str) -> None:
         """Append to the event log (buffered until the main screen is mounted)."""
-        try:
-            screen = self.screen_stack[0]
-        except IndexError:
-            screen = None
-        if isinstance(screen, MainScreen) and screen.is_mounted:
-            for lv, msg in self._pending_log:
-                screen.log_event(lv, msg)
-            self._pending_log.clear()
-            screen.log_event(level, message)
-        else:
-            self._pending_log.append((level, message))
+        self._pending_log.append((level, message, self.clock()))
+        self.flush_log()
+
+    def flush_log(self) -> None:
+        main = self._main()
+        if main is None or not main.is_mounted:
+            return
+        pending, self._pending_log = self._pending_log, []
+        for level, message, at in pending:
+            main.log_event(level, message, at)
 
     # --- actions ----------------------------------------------------------------------------
     def action_emergency_land_all(self) -> None:
         while len(self.screen_stack) > 1 and isinstance(self.screen, ModalScreen):
             self.pop_screen()
-        self.model.start_land_all()
         self.log_event("emergency", "EMERGENCY LAND-ALL sent to every vehicle")
         client = self.client
         if client is None:
+            self.model.start_land_all()
             self.log_event("failsafe", "swarm link not open: LAND-ALL could not be sent")
             return
         self.run_worker(self._command(client.land_all()), group="emergency", exit_on_error=False)

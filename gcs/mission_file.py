@@ -31,6 +31,7 @@ from cvpf import FORMATIONS
 from duss.errors import ConfigError
 
 ON_FAILURE = ("land", "land_all", "hold", "none")
+SHAPES = tuple(f for f in FORMATIONS if f != "custom")  # custom needs offsets a file lacks
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ class LandStep:
     timeout_s: float = 90.0
 
 
-Step = Union[TakeoffStep, HoverStep, SetFormationStep, WaitFormedStep, GotoStep, LandStep]
+Step = Union[TakeoffStep, HoverStep, SetFormationStep, WaitFormedStep, GotoStep, LandStep]  # noqa: UP007
 
 STEP_TYPES: dict[str, type[Any]] = {
     "takeoff": TakeoffStep,
@@ -144,6 +145,7 @@ def _number(value: Any, path: str) -> float:
 
 
 def _parse_step(raw: Any, path: str) -> Step:
+    body: Any
     if isinstance(raw, str):
         name, body = raw, {}
     elif isinstance(raw, Mapping) and len(raw) == 1:
@@ -188,10 +190,8 @@ def _parse_step(raw: Any, path: str) -> Step:
             raise ConfigError(f"{kpath}: must be >= 0, got {v:g}")
         kwargs[key] = v
     step: Step = cls(**kwargs)
-    if isinstance(step, SetFormationStep) and step.shape not in FORMATIONS or (
-        isinstance(step, SetFormationStep) and step.shape == "custom"
-    ):
-        known = ", ".join(f for f in FORMATIONS if f != "custom")
+    if isinstance(step, SetFormationStep) and step.shape not in SHAPES:
+        known = ", ".join(SHAPES)
         raise ConfigError(f"{path}.shape: unknown formation {step.shape!r} (known: {known})")
     if isinstance(step, WaitFormedStep) and step.hold_s >= step.timeout_s:
         raise ConfigError(f"{path}: hold_s ({step.hold_s:g}) must be shorter than timeout_s "

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from flightlog import Flight
+from flightlog import HOLD_COLUMNS, STANDARD_COLUMNS, Flight
 
 from .geometry import (
     dominant_frequency,
@@ -31,6 +31,7 @@ SETTLE_FLOOR_M = 0.5
 BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: one boundary
 SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
 GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
+GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
 EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
 
 
@@ -186,7 +187,8 @@ def _airborne(flight: Flight, rs: Any) -> np.ndarray:
     return out
 
 
-def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray) -> np.ndarray:
+def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray,
+                  oy: np.ndarray) -> np.ndarray:
     out = np.zeros_like(rs.valid)
     for n, vid in enumerate(rs.ids):
         log = flight[vid]
@@ -197,7 +199,7 @@ def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray) -> np.ndarray:
             form = np.array([bool(str(s).strip()) for s in rs["formation"][n]])
             m = form & airborne[n]
         ok = np.isfinite(rs["x"][n]) & np.isfinite(rs["y"][n])
-        ok &= np.isfinite(rs["slot_x"][n]) & np.isfinite(rs["slot_y"][n])
+        ok &= np.isfinite(ox[n]) & np.isfinite(oy[n])
         out[n] = m & ok & rs.valid[n]
     return out
 
@@ -210,13 +212,21 @@ def _majority(values: np.ndarray, mask: np.ndarray) -> str:
     return str(uniq[int(np.argmax(counts))])
 
 
-def _boundaries(flight: Flight, rs: Any, inf: np.ndarray) -> list[float]:
+def _is_formation_event(kind: str, detail: str) -> bool:
+    d = detail.strip().lower()
+    return (kind == "formation" or (kind == "command" and d.startswith(("set_formation",
+                                                                        "formation")))
+            ) and "reject" not in d
+
+
+def _boundaries(flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray,
+                oy_all: np.ndarray) -> list[float]:
     """Times of formation commands: events.csv `formation` events, the start of formation
     flight, and changes in shape, spacing or centred slot offsets seen in the logs."""
     t = rs.t
     times: list[float] = []
     for e in flight.events:
-        if e.kind == "formation" or (e.kind == "command" and "formation" in e.detail.lower()):
+        if _is_formation_event(e.kind, e.detail):
             times.append(e.t)
     active = inf.sum(axis=0) >= 2
     for a, _ in _runs(active):
@@ -229,7 +239,7 @@ def _boundaries(flight: Flight, rs: Any, inf: np.ndarray) -> list[float]:
         sp = sp[np.isfinite(sp)]
         shape_sig.append((_majority(rs["formation"][:, k], m),
                           round(float(np.median(sp)), 1) if len(sp) else None))
-    ox, oy = rs["slot_x"], rs["slot_y"]
+    ox, oy = ox_all, oy_all
     for k in range(1, len(t)):
         both = inf[:, k] & inf[:, k - 1]
         if not (active[k] and active[k - 1]):
@@ -262,20 +272,85 @@ def _edges(ox: np.ndarray, oy: np.ndarray) -> list[tuple[int, int, float]]:
     return [x for x in pos if x[2] <= EDGE_FACTOR * nearest + 1e-9]
 
 
+def _is_goto_event(kind: str, detail: str) -> bool:
+    d = detail.strip().lower()
+    return (kind == "goto" or (kind == "command" and d.startswith("goto"))) and "reject" not in d
+
+
+def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.ndarray,
+           airborne: np.ndarray, active: np.ndarray, tx: np.ndarray, ty: np.ndarray
+           ) -> tuple[list[GotoResult], str]:
+    """Target error at the end of each goto.
+
+    The commanded target is the median of the in-formation vehicles' target columns; a goto is
+    a run of constant target held for at least GOTO_MIN_DURATION_S. Which runs are gotos: those
+    starting within 3 s after a goto command in events.csv when there are any; otherwise those
+    whose target moved more than GOTO_MIN_DISTANCE_M from the previous run's target (the first
+    run: from the centroid of the airborne vehicles). The error is |centroid - target| at the
+    run's last in-formation sample, the centroid over the vehicles in formation.
+    """
+    tgt = np.full((2, len(t)), np.nan)
+    for kk in np.flatnonzero(active):
+        m = inf[:, kk] & np.isfinite(tx[:, kk]) & np.isfinite(ty[:, kk])
+        if m.any():
+            tgt[:, kk] = np.median(tx[m, kk]), np.median(ty[m, kk])
+    goto_events = [e.t for e in flight.events if _is_goto_event(e.kind, e.detail)]
+
+    def centroid(k: int, mask: np.ndarray) -> np.ndarray:
+        sel = mask[:, k] & np.isfinite(x[:, k]) & np.isfinite(y[:, k])
+        return np.array([x[sel, k].mean(), y[sel, k].mean()]) if sel.any() else np.full(2, np.nan)
+
+    runs: list[tuple[int, int]] = []
+    for a, b in _runs(np.isfinite(tgt[0])):
+        start = a
+        for k in range(a + 1, b + 1):
+            if k == b or np.hypot(*(tgt[:, k] - tgt[:, k - 1])) > 0.05:
+                if t[k - 1] - t[start] >= GOTO_MIN_DURATION_S:
+                    runs.append((start, k - 1))
+                start = k
+    out: list[GotoResult] = []
+    prev: np.ndarray | None = None
+    for ka, kb in runs:
+        here = tgt[:, kb]
+        if goto_events:
+            is_goto = any(ev - 0.5 <= t[ka] <= ev + 3.0 for ev in goto_events)
+        else:
+            ref = prev if prev is not None else centroid(ka, airborne)
+            is_goto = bool(np.hypot(*(here - ref)) > GOTO_MIN_DISTANCE_M)
+        prev = here
+        if not is_goto:
+            continue
+        c0, c1 = centroid(ka, inf), centroid(kb, inf)
+        out.append(GotoResult(start_s=float(t[ka]), end_s=float(t[kb]),
+                              target=(float(here[0]), float(here[1])),
+                              start_distance_m=float(np.hypot(*(c0 - here))),
+                              error_m=float(np.hypot(*(c1 - here)))))
+    rule = "goto commands in events.csv" if goto_events else "target changes in the logs"
+    return out, rule
+
+
 def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
             r_coll: float = R_COLL_M) -> Analysis:
     """Score a flight: every metric of metrics.md, per phase and overall."""
-    rs = flight.resample(hz)
+    # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
+    # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
+    # differ (a goto reaching them at different times), so prefer the offsets when logged.
+    use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
+    ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
+    names = [c for c in STANDARD_COLUMNS if c not in ("t", "vehicle")]
+    rs = flight.resample(hz, columns=[*names, *ocols] if use_offsets else names,
+                         hold=(*HOLD_COLUMNS, *ocols))
     t, ids = rs.t, rs.ids
     notes: list[str] = list(flight.warnings)
+    notes.append(f"formation offsets o_i from the {ocols[0]}/{ocols[1]} columns")
     x, y, z = rs["x"], rs["y"], rs["z"]
+    ox, oy = rs[ocols[0]], rs[ocols[1]]
     airborne = _airborne(flight, rs)
-    inf = _in_formation(flight, rs, airborne)
-    ox, oy = rs["slot_x"], rs["slot_y"]
+    inf = _in_formation(flight, rs, airborne, ox, oy)
     e_f, e_rot = formation_error(x, y, ox, oy, inf)
     e_v = velocity_consensus_error(rs["vx"], rs["vy"], inf)
     diam = formation_diameter(ox, oy, inf)
-    bounds = _boundaries(flight, rs, inf)
+    bounds = _boundaries(flight, rs, inf, ox, oy)
     active = inf.sum(axis=0) >= 2
     if not active.any():
         notes.append("no samples with two or more vehicles in formation: formation metrics n/a")
@@ -284,7 +359,7 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     phases: list[PhaseMetrics] = []
     settled_all = np.zeros(len(t), dtype=bool)
     edge_dev_all: list[np.ndarray] = []
-    edges_ends = [*bounds[1:], math.inf]
+    edges_ends = [*bounds[1:], math.inf] if bounds else []
     for start, end in zip(bounds, edges_ends, strict=True):
         in_phase = (t >= start - 1e-9) & (t < end - 1e-9) & active
         if not in_phase.any():
@@ -375,28 +450,10 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         notes.append("a single vehicle: no separation metrics")
 
     # --- gotos: runs of a constant commanded target while in formation
-    gotos: list[GotoResult] = []
-    tx, ty = rs["target_x"], rs["target_y"]
-    tgt = np.full((2, len(t)), np.nan)
-    for kk in np.flatnonzero(active):
-        m = inf[:, kk] & np.isfinite(tx[:, kk]) & np.isfinite(ty[:, kk])
-        if m.any():
-            tgt[:, kk] = np.median(tx[m, kk]), np.median(ty[m, kk])
-    have = np.isfinite(tgt[0])
-    cx = np.array([np.mean(x[inf[:, k], k]) if active[k] else np.nan for k in range(len(t))])
-    cy = np.array([np.mean(y[inf[:, k], k]) if active[k] else np.nan for k in range(len(t))])
-    for a, b in _runs(have):
-        seg_start = a
-        for k in range(a + 1, b + 1):
-            if k == b or np.hypot(*(tgt[:, k] - tgt[:, k - 1])) > 0.05:
-                ka, kb = seg_start, k - 1
-                start_d = float(np.hypot(cx[ka] - tgt[0, ka], cy[ka] - tgt[1, ka]))
-                if start_d > GOTO_MIN_DISTANCE_M:
-                    gotos.append(GotoResult(
-                        start_s=float(t[ka]), end_s=float(t[kb]),
-                        target=(float(tgt[0, kb]), float(tgt[1, kb])), start_distance_m=start_d,
-                        error_m=float(np.hypot(cx[kb] - tgt[0, kb], cy[kb] - tgt[1, kb]))))
-                seg_start = k
+    gotos, goto_rule = _gotos(flight, t, x, y, inf, airborne, active, rs["target_x"],
+                              rs["target_y"])
+    if gotos:
+        notes.append(f"gotos found by {goto_rule}")
 
     # --- landed and disarmed, from each vehicle's last row
     landed: dict[int, bool] = {}

@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .metrics import R_COLL_M, Analysis  # noqa: E402
+from .metrics import R_COLL_M, Analysis
 
 PLOT_FILES = {
     "trajectories": "trajectories.png",
@@ -80,11 +80,14 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
     ax.plot(s.t, s.e_f, lw=1.0, label="e_F (translation-aligned)")
     ax.plot(s.t, s.e_f_rot, lw=0.8, alpha=0.7, label="e_F rotation-aligned (Kabsch)")
     _mark_phases(ax, s.boundaries)
+    for n, g in enumerate(an.metrics.gotos):
+        ax.axvline(g.start_s, color="tab:green", ls=":", lw=1.0,
+                   label="goto" if n == 0 else "_nolegend_")
     for p in an.metrics.phases:
         if p.threshold_m is not None:
             ax.hlines(p.threshold_m, p.start_s, p.end_s, colors="tab:red", lw=0.8,
-                      label="settling threshold" if p.index == 0 else None)
-        if p.settling_time_s is not None:
+                      label="settling threshold" if p.index == 0 else "_nolegend_")
+        if p.settling_time_s is not None and p.threshold_m is not None:
             ax.plot(p.start_s + p.settling_time_s, p.threshold_m, "v", color="tab:red")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("formation error (m)")

@@ -23,6 +23,10 @@ _REV16 = [int(f"{v:016b}"[::-1], 2) for v in range(65536)]
 _HEADER = struct.Struct("<BBBBBBBHB")
 
 
+_crc_hqx = binascii.crc_hqx
+_CRC_BYTES = [v.to_bytes(2, "little") for v in range(65536)]
+
+
 def x25crc(data: bytes) -> int:
     """MAVLink's CRC-16/MCRF4XX, computed in C via crc_hqx on bit-reversed bytes."""
     return _REV16[binascii.crc_hqx(data.translate(_REV), 0xFFFF)]
@@ -34,23 +38,29 @@ class Encoder:
     values are in the message's wire order (`ordered_fieldnames`), arrays flattened.
     """
 
-    __slots__ = ("crc_extra", "length", "msgid", "name", "payload")
+    __slots__ = ("crc_extra", "extra_rev", "length", "msgid", "msgid_hi", "msgid_lo", "name",
+                 "payload")
 
     def __init__(self, msgcls: Any) -> None:
         self.payload = struct.Struct(msgcls.unpacker.format)
         self.length = self.payload.size
         self.msgid = int(msgcls.id)
         self.crc_extra = bytes([msgcls.crc_extra])
+        self.extra_rev = self.crc_extra.translate(_REV)
+        self.msgid_lo = self.msgid & 0xFFFF
+        self.msgid_hi = self.msgid >> 16
         self.name = str(msgcls.msgname)
 
     def frame(self, seq: int, sysid: int, compid: int, *values: Any) -> bytes:
-        payload = self.payload.pack(*values)
-        head = _HEADER.pack(
-            0xFD, self.length, 0, 0, seq & 0xFF, sysid, compid,
-            self.msgid & 0xFFFF, self.msgid >> 16,
-        )
-        crc = x25crc(head[1:] + payload + self.crc_extra)
-        return head + payload + crc.to_bytes(2, "little")
+        return self.frame_payload(seq, sysid, compid, self.payload.pack(*values))
+
+    def frame_payload(self, seq: int, sysid: int, compid: int, payload: bytes) -> bytes:
+        """Frame an already packed payload (payloads are shared between links)."""
+        head = _HEADER.pack(0xFD, self.length, 0, 0, seq & 0xFF, sysid, compid, self.msgid_lo,
+                            self.msgid_hi)
+        body = head + payload
+        crc = _REV16[_crc_hqx(self.extra_rev, _crc_hqx(body[1:].translate(_REV), 0xFFFF))]
+        return body + _CRC_BYTES[crc]
 
 
 _ENCODERS: dict[str, Encoder] = {}

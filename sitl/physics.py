@@ -42,6 +42,7 @@ class Physics:
         # setpoints (NaN = not controlled)
         self.sp_pos = np.full((n, 3), np.nan)
         self.sp_vel = np.full((n, 3), np.nan)
+        self.sp_acc = np.full((n, 3), np.nan)
         self.sp_yaw = np.full(n, np.nan)
         self.sp_yawrate = np.full(n, np.nan)
         # limits, set by the commander from parameters and mode
@@ -113,6 +114,7 @@ class Physics:
         ac[:, 1] = self.kv_xy * ev[:, 1]
         ac[:, 2] = self.kv_z * ev[:, 2]
         ac += self.integ
+        ac = np.where(np.isnan(self.sp_acc), ac, self.sp_acc)  # offboard acceleration setpoints
         # tilt and acceleration limits
         axy_lim = np.minimum(self.acc_xy, G * np.tan(self.tilt_max))
         hac = np.hypot(ac[:, 0], ac[:, 1])

@@ -6,6 +6,12 @@ LinkEndpoint), delivery (acks, retries, land-all), impairment (test loss/delay s
 """
 
 from swarmlink.codec import DecodeError, DropReason, decode, encode
+from swarmlink.delivery import (
+    Backoff,
+    CommandReceiver,
+    CommandSender,
+    LandAllProgress,
+)
 from swarmlink.impairment import (
     Bernoulli,
     GilbertElliott,
@@ -31,11 +37,43 @@ from swarmlink.schema import (
 )
 from swarmlink.signing import Frame, Signer
 from swarmlink.stats import LinkStats, PeerStats
+from swarmlink.transport import Addr, LinkEndpoint
 
 __all__ = [
-    "KILL_CONFIRM", "MAX_DATAGRAM", "Ack", "AckStatus", "Bernoulli", "Command", "CommandKind",
-    "DecodeError", "DropReason", "Frame", "GcsHeartbeat", "GilbertElliott", "Impairment",
-    "LinkStats", "Message", "MessageError", "PeerStats", "ReplayGuard", "Signer", "SwarmKey",
-    "VehicleState", "add_impairment_args", "decode", "dev_key", "encode", "impairment_from_args",
-    "load_key", "parse_delay", "parse_loss", "write_key_file",
+    "KILL_CONFIRM",
+    "MAX_DATAGRAM",
+    "Ack",
+    "AckStatus",
+    "Addr",
+    "Backoff",
+    "Bernoulli",
+    "Command",
+    "CommandKind",
+    "CommandReceiver",
+    "CommandSender",
+    "DecodeError",
+    "DropReason",
+    "Frame",
+    "GcsHeartbeat",
+    "GilbertElliott",
+    "Impairment",
+    "LandAllProgress",
+    "LinkEndpoint",
+    "LinkStats",
+    "Message",
+    "MessageError",
+    "PeerStats",
+    "ReplayGuard",
+    "Signer",
+    "SwarmKey",
+    "VehicleState",
+    "add_impairment_args",
+    "decode",
+    "dev_key",
+    "encode",
+    "impairment_from_args",
+    "load_key",
+    "parse_delay",
+    "parse_loss",
+    "write_key_file",
 ]  # fmt: skip

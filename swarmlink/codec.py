@@ -1,22 +1,24 @@
-"""Message body codec: a dataclass <-> one msgpack map. Framing and signing live in signing.py.
+"""Message body codec: a dataclass <-> one msgpack array. Framing and signing: signing.py.
 
-Why msgpack: a map keyed by field name is self-describing, so a reader skips keys it does not
-know (an added optional field never breaks an older agent) and a missing optional key takes its
-dataclass default (a newer reader accepts an older writer); the C packer does a 30-field state in
-a few microseconds and a 100-vehicle SET_FORMATION in ~450 bytes. The fixed header is a `struct`
-(signing.py) because the fields checked before the HMAC must be parsed without a decoder.
+The body is `[type_code, field_1, field_2, ...]` in dataclass field order. Why msgpack arrays:
+the C packer/unpacker does a 31-field state in ~2 us each way and keeps it to ~230 bytes (a map
+keyed by name costs ~5x the decode time and twice the bytes), and msgpack's self-delimiting values
+let the schema grow by appending: the evolution rule is that fields are never removed or
+reordered, only appended, and always with a default. An older reader drops trailing elements it
+does not know; a newer reader fills the missing trailing fields of an older writer with their
+defaults. Incompatible changes bump the header version instead (signing.py), which old readers
+refuse cleanly. The fixed header is a `struct` because it is checked before the HMAC.
 
-The body map holds "_": type code plus the fields that are not None. Decoding checks every wire
-type before building the dataclass, and `decode` raises only `DecodeError`.
+Decoding checks the wire type of every top-level field (one cached type-signature lookup), then
+runs the dataclass's own `__post_init__` value checks; `decode` raises only `DecodeError`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import MISSING, fields
 from enum import Enum
-from types import MappingProxyType
+from operator import attrgetter
 from typing import Any
 
 import msgpack
@@ -24,9 +26,7 @@ import msgpack
 from duss.errors import LinkError
 from swarmlink.schema import (
     Ack,
-    AckStatus,
     Command,
-    CommandKind,
     GcsHeartbeat,
     Message,
     MessageError,
@@ -58,152 +58,82 @@ class DecodeError(LinkError):
         self.detail = detail
 
 
-TYPE_KEY = "_"
 TYPE_CODES: dict[type, int] = {VehicleState: 1, Command: 2, Ack: 3, GcsHeartbeat: 4}
 _BY_CODE = {v: k for k, v in TYPE_CODES.items()}
 
-Conv = Callable[[Any], Any]
+_NONE = type(None)
+_F = frozenset({float, int})
+_I = frozenset({int})
+_B = frozenset({bool})
+_S = frozenset({str})
+_T = frozenset({tuple})
+_M = frozenset({dict})
+_OF = _F | {_NONE}
+_OI = _I | {_NONE}
+_OS = _S | {_NONE}
+_OT = _T | {_NONE}
 
-
-class _Bad(Exception):
-    pass
-
-
-def _float(v: Any) -> float:
-    t = type(v)
-    if t is float:
-        return v  # type: ignore[no-any-return]
-    if t is int:
-        return float(v)
-    raise _Bad(f"expected a number, got {t.__name__}")
-
-
-def _int(v: Any) -> int:
-    if type(v) is int:
-        return v  # type: ignore[no-any-return]
-    raise _Bad(f"expected an integer, got {type(v).__name__}")
-
-
-def _bool(v: Any) -> bool:
-    if type(v) is bool:
-        return v  # type: ignore[no-any-return]
-    raise _Bad(f"expected a bool, got {type(v).__name__}")
-
-
-def _str(v: Any) -> str:
-    if type(v) is str:
-        return v  # type: ignore[no-any-return]
-    raise _Bad(f"expected a string, got {type(v).__name__}")
-
-
-def _vec(n: int) -> Conv:
-    def conv(v: Any) -> tuple[float, ...]:
-        if type(v) is not tuple or len(v) != n:
-            raise _Bad(f"expected {n} numbers")
-        for c in v:
-            if type(c) is not float:
-                return tuple(_float(c) for c in v)  # ints on the wire: convert
-        return v  # type: ignore[no-any-return]
-
-    return conv
-
-
-def _opt(conv: Conv) -> Conv:
-    def opt(v: Any) -> Any:
-        return None if v is None else conv(v)
-
-    return opt
-
-
-def _tuple_of(t: type) -> Conv:
-    def tup(v: Any) -> tuple[Any, ...]:
-        if type(v) is not tuple:
-            raise _Bad("expected an array")
-        for c in v:
-            if type(c) is not t:
-                raise _Bad(f"expected an array of {t.__name__}")
-        return v  # type: ignore[no-any-return]
-
-    return tup
-
-
-def _slots(v: Any) -> Mapping[int, int]:
-    if type(v) is not dict:
-        raise _Bad("expected a map")
-    return MappingProxyType({_int(k): _int(i) for k, i in v.items()})
-
-
-def _param_value(v: Any) -> Any:
-    if type(v) in (bool, int, float, str):
-        return v
-    raise _Bad(f"parameter value of type {type(v).__name__}")
-
-
-def _params(v: Any) -> Mapping[str, Any]:
-    if type(v) is not dict:
-        raise _Bad("expected a map")
-    return MappingProxyType({_str(k): _param_value(i) for k, i in v.items()})
-
-
-def _enum(cls: type[Enum]) -> Conv:
-    def conv(v: Any) -> Any:
-        try:
-            return cls(_str(v))
-        except ValueError:
-            raise _Bad(f"unknown {cls.__name__} {v!r}") from None
-
-    return conv
-
-
-# Per message type: fields whose wire value must be exactly one scalar type (checked inline,
-# the hot path), and fields that need a converter. An int is accepted where a float is expected.
-_F, _I, _B, _S = float, int, bool, str
-_SIMPLE: dict[type, dict[str, type]] = {
+# Wire types allowed per field, in field order. Container contents and value ranges are checked
+# by each dataclass's __post_init__ (which also turns enum strings into enums).
+_WIRE: dict[type, dict[str, frozenset[type]]] = {
     VehicleState: {
-        "vehicle_id": _I, "timestamp": _F, "seq": _I, "mode": _S, "armed": _B, "in_air": _B,
-        "battery": _F, "health_ok": _B, "agent_state": _S, "formation": _S, "slot": _I,
-        "formation_version": _I, "spacing": _F, "params_version": _I, "mission_phase": _S,
-        "last_cmd_id": _I, "failsafe": _S, "link_sent": _I, "link_received": _I,
-        "link_loss_pct": _F, "nbr_age_p50": _F, "nbr_age_p99": _F, "loop_p50_ms": _F,
-        "loop_p99_ms": _F, "missed_deadlines": _I,
-    },
-    Command: {"cmd_id": _I, "issued_at": _F},
-    Ack: {"cmd_id": _I, "vehicle_id": _I, "reason": _S},
-    GcsHeartbeat: {"gcs_id": _I, "seq": _I, "time": _F},
-}
-_SPECIAL: dict[type, dict[str, Conv]] = {
-    VehicleState: {
-        "position": _vec(3), "velocity": _vec(3), "health": _tuple_of(str),
-        "offset": _vec(2), "target": _opt(_vec(2)), "neighbours": _tuple_of(int),
+        "vehicle_id": _I, "timestamp": _F, "position": _T, "velocity": _T, "seq": _I,
+        "mode": _S, "armed": _B, "in_air": _B, "battery": _F, "health_ok": _B, "health": _T,
+        "agent_state": _S, "formation": _S, "slot": _I, "offset": _T, "formation_version": _I,
+        "spacing": _F, "target": _OT, "params_version": _I, "mission_phase": _S,
+        "last_cmd_id": _I, "failsafe": _S, "neighbours": _T, "link_sent": _I,
+        "link_received": _I, "link_loss_pct": _F, "nbr_age_p50": _F, "nbr_age_p99": _F,
+        "loop_p50_ms": _F, "loop_p99_ms": _F, "missed_deadlines": _I,
     },
     Command: {
-        "kind": _enum(CommandKind), "targets": _tuple_of(int),
-        "altitude": _opt(_float), "x": _opt(_float), "y": _opt(_float),
-        "speed": _opt(_float), "shape": _opt(_str), "spacing": _opt(_float),
-        "heading_deg": _opt(_float), "slots": _slots, "target": _opt(_vec(2)),
-        "version": _opt(_int), "params": _params, "mission": _opt(_str), "confirm": _opt(_str),
+        "kind": _S, "cmd_id": _I, "targets": _T, "issued_at": _F, "altitude": _OF, "x": _OF,
+        "y": _OF, "speed": _OF, "shape": _OS, "spacing": _OF, "heading_deg": _OF, "slots": _M,
+        "target": _OT, "version": _OI, "params": _M, "mission": _OS, "confirm": _OS,
     },
-    Ack: {"status": _enum(AckStatus)},
-    GcsHeartbeat: {},
+    Ack: {"cmd_id": _I, "vehicle_id": _I, "status": _S, "reason": _S},
+    GcsHeartbeat: {"gcs_id": _I, "seq": _I, "time": _F},
 }  # fmt: skip
 
 
-def _defaults(cls: type) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for f in fields(cls):
-        if f.default is not MISSING:
-            out[f.name] = f.default
-        elif f.default_factory is not MISSING:
-            out[f.name] = f.default_factory()
-    return out
+class _Spec:
+    """Everything decode needs for one message type, precomputed."""
+
+    def __init__(self, cls: type) -> None:
+        names = tuple(f.name for f in fields(cls))
+        wire = _WIRE[cls]
+        assert tuple(wire) == names, f"_WIRE[{cls.__name__}] must list the fields in order"
+        self.cls = cls
+        self.names = names
+        self.allowed = tuple(wire[n] for n in names)
+        self.n_required = sum(
+            1 for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING
+        )
+        # Every field, in order, with its default (required ones are always overwritten).
+        self.defaults = {
+            f.name: (f.default if f.default is not MISSING
+                     else f.default_factory() if f.default_factory is not MISSING else None)
+            for f in fields(cls)
+        }  # fmt: skip
+        self.getter = attrgetter(*names)
+        self.sig_ok: dict[tuple[type, ...], bool] = {}
+
+    def check_types(self, vals: tuple[Any, ...]) -> None:
+        sig = tuple(map(type, vals))
+        ok = self.sig_ok.get(sig)
+        if ok is None:
+            ok = all(t in a for t, a in zip(sig, self.allowed, strict=False))
+            if len(self.sig_ok) < 256:  # bounded: garbage must not grow the cache
+                self.sig_ok[sig] = ok
+        if not ok:
+            for name, t, a in zip(self.names, sig, self.allowed, strict=False):
+                if t not in a:
+                    want = "/".join(sorted(x.__name__ for x in a))
+                    raise DecodeError(DropReason.UNDECODABLE,
+                                      f"{self.cls.__name__}.{name}: expected {want}, "
+                                      f"got {t.__name__}")  # fmt: skip
 
 
-_NAMES = {cls: tuple(f.name for f in fields(cls)) for cls in _SIMPLE}
-_DEFAULTS = {cls: _defaults(cls) for cls in _SIMPLE}
-_REQUIRED = {cls: frozenset(_NAMES[cls]) - _DEFAULTS[cls].keys() for cls in _SIMPLE}
-for _cls in _SIMPLE:  # the tables must cover each dataclass exactly
-    assert _SIMPLE[_cls].keys() | _SPECIAL[_cls].keys() == set(_NAMES[_cls]), _cls
-    assert not _SIMPLE[_cls].keys() & _SPECIAL[_cls].keys(), _cls
+_SPECS = {cls: _Spec(cls) for cls in TYPE_CODES}
 
 
 def _pack_default(obj: Any) -> Any:
@@ -217,27 +147,24 @@ def _pack_default(obj: Any) -> Any:
 _packer = msgpack.Packer(default=_pack_default, use_bin_type=True)
 
 
-def to_map(msg: Message) -> dict[str, Any]:
-    """The body map of `msg` (fields that are None are left out)."""
+def to_list(msg: Message) -> list[Any]:
+    """The body array of `msg`: type code then every field in order."""
     cls = type(msg)
     try:
-        out: dict[str, Any] = {TYPE_KEY: TYPE_CODES[cls]}
+        code = TYPE_CODES[cls]
     except KeyError:
         raise TypeError(f"not a swarm-link message: {cls.__name__}") from None
-    for name, v in msg.__dict__.items():  # dataclass fields, in order
-        if v is not None:
-            out[name] = v
-    return out
+    return [code, *_SPECS[cls].getter(msg)]
 
 
-def pack_map(body: Mapping[str, Any]) -> bytes:
-    """msgpack bytes of a body map (also used by tests to write 'newer' bodies)."""
+def pack_list(body: list[Any]) -> bytes:
+    """msgpack bytes of a body array (tests use it to write 'newer' or 'older' bodies)."""
     return _packer.pack(body)
 
 
 def encode(msg: Message) -> bytes:
     """The msgpack body of a message (unsigned; `Signer.seal` frames and signs it)."""
-    return _packer.pack(to_map(msg))
+    return _packer.pack(to_list(msg))
 
 
 def decode(body: bytes) -> Message:
@@ -246,46 +173,26 @@ def decode(body: bytes) -> Message:
         data = msgpack.unpackb(body, raw=False, use_list=False, strict_map_key=False)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise DecodeError(DropReason.UNDECODABLE, f"not msgpack: {exc}") from None
-    if type(data) is not dict:
-        raise DecodeError(DropReason.UNDECODABLE, "body is not a map")
-    code = data.get(TYPE_KEY)
+    if type(data) is not tuple or not data:
+        raise DecodeError(DropReason.UNDECODABLE, "body is not a non-empty array")
+    code = data[0]
     cls = _BY_CODE.get(code) if type(code) is int else None
     if cls is None:
         raise DecodeError(DropReason.UNDECODABLE, f"unknown message type {code!r}")
-    simple = _SIMPLE[cls]
-    special = _SPECIAL[cls]
-    kwargs: dict[str, Any] = {}
-    name: Any = None
-    try:
-        for name, value in data.items():
-            t = simple.get(name) if type(name) is str else None
-            if t is not None:
-                vt = type(value)
-                if vt is not t:
-                    if t is float and vt is int:
-                        value = float(value)
-                    else:
-                        raise _Bad(f"expected {t.__name__}, got {vt.__name__}")
-                kwargs[name] = value
-                continue
-            c = special.get(name) if type(name) is str else None
-            if c is not None:  # unknown keys: fields added by a newer writer, ignored
-                kwargs[name] = c(value)
-    except _Bad as exc:
-        raise DecodeError(DropReason.UNDECODABLE, f"{cls.__name__}.{name}: {exc}") from None
-    missing = _REQUIRED[cls] - kwargs.keys()
-    if missing:
-        raise DecodeError(
-            DropReason.UNDECODABLE, f"{cls.__name__} lacks {', '.join(sorted(missing))}"
-        )
-    # Build without the generated __init__ (the wire types are checked above; __post_init__
-    # still runs every value check), which halves the cost of decoding a state.
+    spec = _SPECS[cls]
+    vals = data[1 : 1 + len(spec.names)]  # trailing fields of a newer writer are ignored
+    if len(vals) < spec.n_required:
+        raise DecodeError(DropReason.UNDECODABLE,
+                          f"{cls.__name__} has {len(vals)} fields, needs {spec.n_required}")  # fmt: skip
+    spec.check_types(vals)
+    # Build without the generated __init__ (wire types are checked above; __post_init__ runs
+    # every value check), which roughly halves the cost of decoding a state.
     msg: Message = object.__new__(cls)
     d = msg.__dict__
-    d.update(_DEFAULTS[cls])
-    d.update(kwargs)
+    d.update(spec.defaults)
+    d.update(zip(spec.names, vals, strict=False))
     try:
         msg.__post_init__()
-    except (MessageError, TypeError, ValueError) as exc:
+    except (MessageError, TypeError, ValueError, AttributeError) as exc:
         raise DecodeError(DropReason.UNDECODABLE, f"invalid {cls.__name__}: {exc}") from None
     return msg

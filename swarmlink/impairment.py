@@ -14,7 +14,6 @@ import argparse
 import random
 import re
 from dataclasses import dataclass, field
-from typing import Union
 
 from duss.errors import ConfigError
 
@@ -68,7 +67,7 @@ class GilbertElliott:
                 f"(mean {100 * self.mean_loss:.1f}%)")  # fmt: skip
 
 
-LossModel = Union[Bernoulli, GilbertElliott]
+LossModel = Bernoulli | GilbertElliott
 
 
 def _check_prob(name: str, p: float) -> None:
@@ -178,10 +177,12 @@ _DELAY = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*(?:-\s*([0-9]*\.?[0-9]+))?\s*(ms|s
 
 
 def parse_prob(text: str, what: str = "probability") -> float:
-    """"10%" or "0.1" -> 0.1."""
+    """ "10%" or "0.1" -> 0.1."""
     m = _PCT.match(text)
     if not m:
-        raise ConfigError(f"{what}: expected a percentage like 10% or a fraction like 0.1, got {text!r}")
+        raise ConfigError(
+            f"{what}: expected a percentage like 10% or a fraction like 0.1, got {text!r}"
+        )
     v = float(m.group(1)) / (100.0 if m.group(2) else 1.0)
     if not 0.0 <= v <= 1.0:
         raise ConfigError(f"{what}: {text!r} is not in 0..100%")
@@ -189,7 +190,7 @@ def parse_prob(text: str, what: str = "probability") -> float:
 
 
 def parse_loss(text: str) -> LossModel | None:
-    """"10%" | "0.1" -> Bernoulli; "ge" | "ge:P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]" -> Gilbert-Elliott."""
+    """ "10%" | "0.1" -> Bernoulli; "ge" | "ge:P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]" -> Gilbert-Elliott."""
     t = text.strip().lower()
     if t in ("none", "0", "0%", "off"):
         return None
@@ -207,7 +208,7 @@ def parse_loss(text: str) -> LossModel | None:
 
 
 def parse_delay(text: str) -> tuple[float, float]:
-    """"200-600ms" -> (0.2, 0.6); "300ms" -> (0.3, 0.3); "0.2-0.6s" or "0.2-0.6" (seconds)."""
+    """ "200-600ms" -> (0.2, 0.6); "300ms" -> (0.3, 0.3); "0.2-0.6s" or "0.2-0.6" (seconds)."""
     m = _DELAY.match(text)
     if not m:
         raise ConfigError(f"--delay: expected LO-HIms like 200-600ms, got {text!r}")

@@ -38,7 +38,9 @@ class SwarmKey:
             raise ConfigError(f"no key in {self.source}")
         for k in self.keys:
             if len(k) < MIN_KEY_BYTES:
-                raise ConfigError(f"key in {self.source} is {len(k)} bytes; need >= {MIN_KEY_BYTES}")
+                raise ConfigError(
+                    f"key in {self.source} is {len(k)} bytes; need >= {MIN_KEY_BYTES}"
+                )
 
     def __repr__(self) -> str:  # never print key material
         return f"SwarmKey(source={self.source!r}, count={len(self.keys)}, insecure={self.insecure})"
@@ -68,7 +70,9 @@ def _parse_keys(text: str, source: str) -> tuple[bytes, ...]:
         try:
             keys.append(bytes.fromhex(line))
         except ValueError:
-            raise ConfigError(f"{source}:{n}: a key line must be hex digits ({KEYGEN_HINT})") from None
+            raise ConfigError(
+                f"{source}:{n}: a key line must be hex digits ({KEYGEN_HINT})"
+            ) from None
     if not keys:
         raise ConfigError(f"{source} holds no key ({KEYGEN_HINT})")
     return tuple(keys)

@@ -1,10 +1,13 @@
-"""Replay protection: per-sender monotonic sequence numbers, boot ids and a timestamp window.
+"""Replay protection: per-sender sequence numbers in a sliding window, boot ids, a time window.
 
 A datagram is accepted only if its timestamp is within [now - MAX_AGE_S, now + MAX_FUTURE_S]
-and its sequence number is higher than every one accepted before from that sender and boot.
-Anything older is dropped: as REPLAYED if that number was already accepted (a duplicate or a
-replay; the last 64 are remembered to tell them apart) or as REORDERED if it never was (the
-delivery layer retries, and for states only the newest matters anyway).
+and its sequence number (per sender and boot) has not been accepted before. Like IPsec/DTLS,
+the last WINDOW numbers below the highest are remembered: an unseen number among them (a
+datagram the radio re-ordered) is accepted once, a seen one is REPLAYED, anything older than the
+window is REORDERED (too late) and dropped. Why not strictly increasing only: with 200-600 ms
+jitter most datagrams overtake one another, and refusing them would turn jitter into loss for
+commands and acks; states are instead made "newest only" by the endpoint (an older VehicleState
+than the newest accepted from that vehicle is dropped as REORDERED).
 
 A restarted sender picks a new random boot id and starts again at seq 1. A new boot id is
 accepted when its timestamp is newer than the newest one accepted from that sender, so a replay
@@ -22,7 +25,9 @@ from swarmlink.codec import DropReason
 MAX_AGE_S = 5.0
 #: Datagrams stamped further ahead than this are refused (a clock that runs too far ahead).
 MAX_FUTURE_S = 2.0
-_WINDOW = 64
+#: How many sequence numbers below the highest are remembered (late datagrams still accepted).
+WINDOW = 64
+_WINDOW = WINDOW
 _MASK = (1 << _WINDOW) - 1
 
 
@@ -62,9 +67,13 @@ class ReplayGuard:
                 p.last_ts = ts
             return None
         back = p.last_seq - seq
-        if back < _WINDOW and (p.seen >> back) & 1:
+        if back >= _WINDOW:
+            return DropReason.REORDERED  # too old to tell a replay from a late datagram
+        bit = 1 << back
+        if p.seen & bit:
             return DropReason.REPLAYED
-        return DropReason.REORDERED
+        p.seen |= bit
+        return None
 
     def forget(self, sender: int) -> None:
         self._peers.pop(sender, None)

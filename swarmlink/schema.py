@@ -16,7 +16,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from types import MappingProxyType
-from typing import Union
 
 #: Every datagram (header + body + tag) fits this many bytes (one unfragmented radio frame).
 MAX_DATAGRAM = 1200
@@ -27,7 +26,7 @@ KILL_CONFIRM = "KILL-DISARM-IN-AIR"
 #: Vehicle and GCS ids are carried in 16 bits; 0 is reserved (never a valid sender).
 MAX_NODE_ID = 0xFFFF
 
-ParamValue = Union[float, int, bool, str]
+ParamValue = float | int | bool | str
 
 _EMPTY_SLOTS: Mapping[int, int] = MappingProxyType({})
 _EMPTY_PARAMS: Mapping[str, ParamValue] = MappingProxyType({})
@@ -64,7 +63,7 @@ class AckStatus(str, Enum):
 def _finite(name: str, v: float | None, *, positive: bool = False) -> None:
     if v is None:
         return
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not -1e300 < v < 1e300:
         raise MessageError(f"{name} must be a finite number, got {v!r}")
     if positive and v <= 0:
         raise MessageError(f"{name} must be > 0, got {v!r}")
@@ -75,16 +74,39 @@ def _node_id(name: str, v: object) -> None:
         raise MessageError(f"{name} must be an integer id in 1..{MAX_NODE_ID}, got {v!r}")
 
 
-def _vec(name: str, v: object, n: int) -> None:
-    # Hot path (every decoded state): one sum checks types and finiteness (NaN/inf propagate).
-    if type(v) is not tuple or len(v) != n:
+def _vec(name: str, v: object, n: int) -> tuple[float, ...]:
+    """v as a tuple of n finite numbers (lists and numpy arrays are converted)."""
+    if type(v) is not tuple:
+        try:
+            v = tuple(float(c) for c in v)  # type: ignore[attr-defined]
+        except (TypeError, ValueError):
+            raise MessageError(f"{name} must be {n} numbers, got {v!r}") from None
+    if len(v) != n:
         raise MessageError(f"{name} must be a tuple of {n} numbers, got {v!r}")
+    # Hot path (every decoded state): one sum checks types and finiteness (NaN/inf propagate).
     try:
         ok = math.isfinite(sum(v))
-    except TypeError:
+    except (TypeError, OverflowError):
         ok = False
     if not ok:
         raise MessageError(f"{name} must hold {n} finite numbers, got {v!r}")
+    return v
+
+
+def _tuple_of(name: str, v: object, t: type) -> tuple[object, ...]:
+    if type(v) is not tuple:
+        try:
+            v = tuple(v)  # type: ignore[call-overload,arg-type]
+        except TypeError:
+            raise MessageError(f"{name} must be a tuple of {t.__name__}, got {v!r}") from None
+    if v and not set(map(type, v)) <= {t}:
+        raise MessageError(f"{name} must be a tuple of {t.__name__}, got {v!r}")
+    return v
+
+
+def _set(obj: object, name: str, new: object) -> None:
+    if new is not getattr(obj, name):
+        object.__setattr__(obj, name, new)
 
 
 @dataclass(frozen=True)
@@ -132,11 +154,13 @@ class VehicleState:
         vid = self.vehicle_id
         if type(vid) is not int or not 1 <= vid <= MAX_NODE_ID:
             _node_id("vehicle_id", vid)
-        _vec("position", self.position, 3)
-        _vec("velocity", self.velocity, 3)
-        _vec("offset", self.offset, 2)
+        _set(self, "position", _vec("position", self.position, 3))
+        _set(self, "velocity", _vec("velocity", self.velocity, 3))
+        _set(self, "offset", _vec("offset", self.offset, 2))
         if self.target is not None:
-            _vec("target", self.target, 2)
+            _set(self, "target", _vec("target", self.target, 2))
+        _set(self, "health", _tuple_of("health", self.health, str))
+        _set(self, "neighbours", _tuple_of("neighbours", self.neighbours, int))
         if not (self.battery == -1.0 or 0.0 <= self.battery <= 1.0):
             raise MessageError(f"battery must be in 0..1 or -1 (unknown), got {self.battery!r}")
 
@@ -204,8 +228,7 @@ class Command:
             raise MessageError(f"cmd_id must be an integer, got {self.cmd_id!r}")
         if not 1 <= self.cmd_id < 2**63:
             raise MessageError(f"cmd_id must be in 1..2**63-1, got {self.cmd_id}")
-        if not isinstance(self.targets, tuple):
-            object.__setattr__(self, "targets", tuple(self.targets))
+        _set(self, "targets", _tuple_of("targets", self.targets, int))
         for t in self.targets:
             _node_id("targets", t)
         if len(set(self.targets)) != len(self.targets):
@@ -242,7 +265,7 @@ class Command:
             _finite("spacing", self.spacing, positive=True)
             _finite("heading_deg", self.heading_deg)
             if self.target is not None:
-                _vec("target", self.target, 2)
+                _set(self, "target", _vec("target", self.target, 2))
             self._freeze_slots()
             self._check_version(required=False)
         elif kind is CommandKind.SET_PARAMS:
@@ -254,7 +277,9 @@ class Command:
             if kind is CommandKind.START_MISSION and not self.mission:
                 raise MessageError("START_MISSION needs a mission name")
         elif kind is CommandKind.KILL and self.confirm != KILL_CONFIRM:
-            raise MessageError(f"KILL needs confirm={KILL_CONFIRM!r} (explicit second confirmation)")
+            raise MessageError(
+                f"KILL needs confirm={KILL_CONFIRM!r} (explicit second confirmation)"
+            )
 
     def _check_version(self, *, required: bool) -> None:
         v = self.version
@@ -373,4 +398,4 @@ class GcsHeartbeat:
         _finite("time", self.time)
 
 
-Message = Union[VehicleState, Command, Ack, GcsHeartbeat]
+Message = VehicleState | Command | Ack | GcsHeartbeat

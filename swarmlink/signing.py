@@ -57,6 +57,30 @@ class RawFrame:
     body: bytes
 
 
+class _Hmac:
+    """HMAC-SHA256 (RFC 2104) with the padded-key hash states computed once per key.
+
+    Identical output to hmac.digest (tested); 2x faster per datagram because the two key
+    blocks are not re-hashed for every message.
+    """
+
+    __slots__ = ("_inner", "_outer")
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) > 64:
+            key = _SHA256(key).digest()
+        key = key.ljust(64, b"\0")
+        self._inner = _SHA256(bytes(b ^ 0x36 for b in key))
+        self._outer = _SHA256(bytes(b ^ 0x5C for b in key))
+
+    def tag(self, data: bytes) -> bytes:
+        inner = self._inner.copy()
+        inner.update(data)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.digest()[:TAG_BYTES]
+
+
 class Signer:
     """Seals outgoing messages for one sender and verifies incoming datagrams of the swarm.
 
@@ -75,11 +99,11 @@ class Signer:
         self.boot_id = secrets.randbits(32) if boot_id is None else boot_id
         self.seq = 0
         self._clock = clock
-        self._sign_key = key.keys[0]
-        self._sign_id = key_id(self._sign_key)
-        self._verify: dict[int, list[bytes]] = {}
+        self._sign = _Hmac(key.keys[0])
+        self._sign_id = key_id(key.keys[0])
+        self._verify: dict[int, list[_Hmac]] = {}
         for k in key.keys:
-            self._verify.setdefault(key_id(k), []).append(k)
+            self._verify.setdefault(key_id(k), []).append(_Hmac(k))
 
     def seal(self, msg: Message) -> bytes:
         """Header + body + tag for `msg`; raises ValueError if it would exceed MAX_DATAGRAM."""
@@ -92,7 +116,7 @@ class Signer:
         header = _HEADER.pack(MAGIC, VERSION, FLAG_SIGNED, self._sign_id, self.sender_id,
                               self.boot_id, self.seq, self._clock(), len(body))  # fmt: skip
         signed = header + body
-        return signed + hmac.digest(self._sign_key, signed, _SHA256)[:TAG_BYTES]
+        return signed + self._sign.tag(signed)
 
     def verify(self, data: bytes) -> RawFrame:
         """Check size, magic, version, flags and tag; raises DecodeError with the drop reason."""
@@ -118,7 +142,7 @@ class Signer:
         signed = data[:end]
         tag = data[end:]
         for k in self._verify.get(kid, ()):
-            if hmac.compare_digest(hmac.digest(k, signed, _SHA256)[:TAG_BYTES], tag):
+            if hmac.compare_digest(k.tag(signed), tag):
                 break
         else:
             raise DecodeError(DropReason.FORGED, f"tag does not verify (sender {sender})")

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import ClassVar, TypeVar
 
+from textual.binding import BindingType
 from textual.screen import ModalScreen
 
 T = TypeVar("T")
@@ -23,7 +24,7 @@ class Dialog(ModalScreen[T]):
     """A modal with escape = cancel (dismiss None); subclasses dismiss with their result."""
 
     DEFAULT_CSS = DIALOG_CSS
-    BINDINGS = [("escape", "cancel", "cancel")]
+    BINDINGS: ClassVar[list[BindingType]] = [("escape", "cancel", "cancel")]
 
     def action_cancel(self) -> None:
         self.dismiss(None)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from textual.app import ComposeResult
+from textual.binding import BindingType
 from textual.containers import Vertical
 from textual.widgets import Static
 
@@ -10,7 +13,7 @@ from gcs.dialogs.base import Dialog
 
 
 class ConfirmDialog(Dialog[bool]):
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         ("y", "confirm", "yes"),
         ("enter", "confirm", "yes"),
         ("n", "cancel", "no"),

@@ -7,10 +7,11 @@ receives a set its agents would reject.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 from textual import on
 from textual.app import ComposeResult
+from textual.binding import BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Input, Label, Static
 
@@ -48,7 +49,7 @@ class ParamsDialog(Dialog[CvpfParams]):
     ParamsDialog Horizontal Label { width: 16; padding-top: 1; }
     ParamsDialog Horizontal Input { width: 1fr; margin: 0; }
     """
-    BINDINGS = [("ctrl+s", "send", "broadcast"), ("escape", "cancel", "cancel")]
+    BINDINGS: ClassVar[list[BindingType]] = [("ctrl+s", "send", "broadcast"), ("escape", "cancel", "cancel")]
 
     def __init__(self, params: CvpfParams, version: int) -> None:
         super().__init__()

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.widgets import SelectionList, Static
 
@@ -10,7 +13,11 @@ from gcs.dialogs.base import Dialog
 
 
 class VehicleSelectDialog(Dialog[tuple[int, ...]]):
-    BINDINGS = [("enter", "done", "apply"), ("a", "all", "all"), ("escape", "cancel", "cancel")]
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("enter", "done", "apply", priority=True),  # the list's own enter would toggle
+        Binding("a", "all", "all"),
+        Binding("escape", "cancel", "cancel"),
+    ]
 
     def __init__(self, vehicle_ids: tuple[int, ...], selected: tuple[int, ...]) -> None:
         super().__init__()

@@ -7,10 +7,10 @@ packet, so a 100-vehicle swarm at 10 Hz costs the same screen work as a quiet on
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Footer, Header
@@ -44,9 +44,8 @@ SELECTABLE = tuple(s for s in FORMATIONS if s != "custom")
 
 
 class MainScreen(Screen[None]):
-    CSS_PATH = "main.tcss"
 
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         Binding("t", "takeoff", "takeoff"),
         Binding("l", "land", "land"),
         Binding("h", "hold", "hold"),
@@ -88,6 +87,7 @@ class MainScreen(Screen[None]):
     def on_mount(self) -> None:
         self.title = f"DUSS GCS  {self.gcs.config.name}"
         self.sub_title = f"{len(self.gcs.model.vehicle_ids)} vehicles  ctrl+e / F12: EMERGENCY LAND-ALL"
+        self.call_after_refresh(self.gcs.flush_log)
         self.repaint()
         self.set_interval(1.0 / REFRESH_HZ, self.repaint)
 
@@ -112,8 +112,8 @@ class MainScreen(Screen[None]):
         if model.land_all is not None and model.land_all_started is not None:
             self.query_one(LandAllPanel).show(views, now - model.land_all_started)
 
-    def log_event(self, level: str, message: str) -> None:
-        self.query_one(EventLog).event(level, message)
+    def log_event(self, level: str, message: str, at: float | None = None) -> None:
+        self.query_one(EventLog).event(level, message, at)
 
     # --- helpers ----------------------------------------------------------------------------
     def _who(self) -> str:
@@ -247,7 +247,7 @@ class MainScreen(Screen[None]):
 
         self.app.push_screen(
             ConfirmDialog("Quit the GCS?", "The swarm is NOT landed: agents apply their "
-                          "GCS-loss failsafe (hold, then land)."),  # fmt: skip
+                          "GCS-loss failsafe (hold, then land)."),
             done,
         )
 

@@ -28,14 +28,15 @@ class EventLog(RichLog):
     """
 
     def __init__(self, clock: Callable[[], float], t0: float, **kwargs: object) -> None:
-        super().__init__(wrap=False, markup=False, max_lines=2000, **kwargs)  # type: ignore[arg-type]
+        super().__init__(wrap=True, markup=False, max_lines=2000, **kwargs)  # type: ignore[arg-type]
         self._clock = clock
         self._t0 = t0
         self.lines_text: list[str] = []  # plain copy, for tests and the headless dump
         self.border_title = "events"
 
-    def event(self, level: str, message: str) -> None:
-        stamp = self._clock() - self._t0
+    def event(self, level: str, message: str, at: float | None = None) -> None:
+        """Append one line; `at` is the clock time of the event (default: now)."""
+        stamp = (self._clock() if at is None else at) - self._t0
         line = Text(f"{stamp:8.1f}s ", style="dim")
         line.append(f"{level:<8} ", style=LEVEL_STYLE.get(level, ""))
         line.append(message, style=LEVEL_STYLE.get(level, "") if level in ("reject", "failsafe", "emergency") else "")

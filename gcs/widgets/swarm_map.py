@@ -82,8 +82,8 @@ def render_map(data: MapData, width: int, height: int) -> Text:
     m = nice_ceil(max(2 * ext_x / width, ext_y / rows, MIN_M_PER_COL))  # metres per column
 
     def cell(x: float, y: float) -> tuple[int, int] | None:
-        col = int(round((x - cx) / m + width / 2))
-        row = int(round(rows / 2 - (y - cy) / (2 * m)))
+        col = round((x - cx) / m + width / 2)
+        row = round(rows / 2 - (y - cy) / (2 * m))
         if 0 <= col < width and 0 <= row < rows:
             return row, col
         return None
@@ -119,7 +119,7 @@ def render_map(data: MapData, width: int, height: int) -> Text:
             text.append(grid[r][c], style=styles[r][c] or None)
         text.append("\n")
     bar_m = nice_floor(m * width / 4)
-    bar_cols = max(2, int(round(bar_m / m)))
+    bar_cols = max(2, round(bar_m / m))
     bar = "├" + "─" * (bar_cols - 2) + "┤" + f" {bar_m:g} m"
     legend = "   ○ slot  ✚ target  · trail"
     text.append((bar + legend)[:width], style="bold")

@@ -1,0 +1,16 @@
+# paper.yaml's structure, shortened for CI: take off, hover, form a line, line -> triangle ->
+# line, fly to a fixed point, land. About a minute and a half in SITL.
+name: ci
+description: The paper's flight with short holds and a short goto, for tests.
+on_failure: land
+steps:
+  - takeoff: {altitude: 10, timeout_s: 60}
+  - hover: {seconds: 2}
+  - set_formation: {shape: line, spacing: 8, heading_deg: 0}
+  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - set_formation: {shape: triangle}
+  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - set_formation: {shape: line}
+  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - goto: {x: 12, y: 8, speed: 3.0, tolerance: 1.0, timeout_s: 60}
+  - land: {timeout_s: 90}

@@ -1,0 +1,194 @@
+"""`duss gcs --config CFG` (the TUI) and `duss mission run MISSION.yaml --config CFG` (headless).
+
+The mission runner prints a progress bar with the current step on a TTY and one plain line per
+step otherwise (CI logs); it exits 0 only if every step succeeded. Ctrl-C sends EMERGENCY
+LAND-ALL and waits for the acks before exiting (130).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from duss.errors import ConfigError
+from gcs.mission_file import MissionSpec, load_mission
+from swarmconfig import SwarmConfig, load_swarm
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def _tui_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="duss gcs", description="the Textual ground control station")
+    p.add_argument("--config", required=True, help="swarm config YAML (configs/sitl-3.yaml)")
+    p.add_argument("--offline", action="store_true",
+                   help="do not open the swarm link (look at the screen only)")  # fmt: skip
+    return p
+
+
+def main_tui(argv: list[str]) -> int:
+    args = _tui_parser().parse_args(argv)
+    cfg = load_swarm(args.config)
+    from gcs.app import GcsApp  # Textual only when the TUI is wanted
+
+    GcsApp(cfg, connect=not args.offline).run()
+    return EXIT_OK
+
+
+# --- headless mission runner -------------------------------------------------------------------
+class ProgressPrinter:
+    """Progress bar + current step on a TTY, one line per step event otherwise."""
+
+    BAR = 24
+
+    def __init__(self, out: TextIO, tty: bool | None = None) -> None:
+        self.out = out
+        self.tty = out.isatty() if tty is None else tty
+        self._last_tick = 0.0
+        self._line_len = 0
+
+    def _bar(self, done: int, total: int) -> str:
+        filled = round(self.BAR * done / max(1, total))
+        return "[" + "#" * filled + "-" * (self.BAR - filled) + f"] {done}/{total}"
+
+    def __call__(self, p: object) -> None:
+        from gcs.mission import Progress
+
+        assert isinstance(p, Progress)
+        label = "connect" if p.index < 0 else f"step {p.index + 1}/{p.total}"
+        done = max(0, p.index + (1 if p.kind == "ok" else 0))
+        if self.tty:
+            if p.kind == "tick" and time.monotonic() - self._last_tick < 0.25:
+                return
+            self._last_tick = time.monotonic()
+            if p.kind in ("ok", "fail"):
+                mark = "ok" if p.kind == "ok" else "FAILED"
+                self._clear()
+                print(f"{label} {p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                      + (f": {p.detail}" if p.detail else ""), file=self.out)  # fmt: skip
+            line = f"{self._bar(done, p.total)}  {label} {p.step}  {p.elapsed_s:5.1f}s  {p.detail}"
+            self._clear()
+            self.out.write(line[:160])
+            self._line_len = len(line[:160])
+            self.out.flush()
+        else:
+            if p.kind == "tick":
+                return
+            if p.kind == "start":
+                print(f"{label} {p.step} ...", file=self.out, flush=True)
+            else:
+                mark = "ok" if p.kind == "ok" else "FAILED"
+                print(f"{label} {p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                      + (f": {p.detail}" if p.detail else "") + f"  {self._bar(done, p.total)}",
+                      file=self.out, flush=True)  # fmt: skip
+
+    def _clear(self) -> None:
+        if self._line_len:
+            self.out.write("\r" + " " * self._line_len + "\r")
+            self._line_len = 0
+
+    def finish(self) -> None:
+        if self.tty:
+            self._clear()
+            self.out.flush()
+
+
+def _mission_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="duss mission", description="run a mission file headless")
+    sub = p.add_subparsers(dest="action", required=True)
+    run = sub.add_parser("run", help="fly MISSION.yaml on the swarm of --config")
+    run.add_argument("mission", help="mission file (configs/missions/paper.yaml)")
+    run.add_argument("--config", required=True, help="swarm config YAML")
+    run.add_argument("--run-dir", help="write events.csv (formation changes, commands) here")
+    run.add_argument("--epoch", type=float, default=None,
+                     help="flight epoch (unix time) shared with the agents' logs")  # fmt: skip
+    run.add_argument("--connect-timeout", type=float, default=30.0,
+                     help="seconds to wait for every vehicle to report (default 30)")  # fmt: skip
+    check = sub.add_parser("check", help="validate a mission file and print its steps")
+    check.add_argument("mission")
+    return p
+
+
+async def run_mission(
+    spec: MissionSpec,
+    cfg: SwarmConfig,
+    *,
+    run_dir: Path | None = None,
+    epoch: float | None = None,
+    connect_timeout_s: float = 30.0,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Fly `spec`; Ctrl-C (SIGINT) or SIGTERM cancels the mission and sends LAND-ALL."""
+    from gcs.mission import Mission
+
+    printer = ProgressPrinter(out)
+    loop = asyncio.get_running_loop()
+    async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as mission:
+        task = asyncio.create_task(mission.run(spec, printer, connect_timeout_s))
+        interrupted = asyncio.Event()
+
+        def on_signal() -> None:
+            if not interrupted.is_set():
+                interrupted.set()
+                task.cancel()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, on_signal)
+        try:
+            result = await task
+        except asyncio.CancelledError:
+            if not interrupted.is_set():
+                raise
+            printer.finish()
+            print("\ninterrupted: sending EMERGENCY LAND-ALL ...", file=out, flush=True)
+            acks = await mission.land_all()
+            for vid in cfg.vehicle_ids:
+                a = acks.get(vid)
+                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}", file=out)
+            missing = [v for v in cfg.vehicle_ids if v not in acks]
+            print("land-all acked by every vehicle" if not missing
+                  else f"land-all NOT acked by {missing}", file=out, flush=True)  # fmt: skip
+            return EXIT_INTERRUPTED
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    loop.remove_signal_handler(sig)
+        printer.finish()
+        if result.ok:
+            total = sum(o.duration_s for o in result.outcomes)
+            print(f"mission {spec.name}: OK, {len(result.outcomes)} steps in {total:.0f} s",
+                  file=out, flush=True)  # fmt: skip
+            return EXIT_OK
+        failed = result.failed_step
+        where = f"step {failed.index + 1} {failed.step}" if failed and failed.index >= 0 else "connect"
+        print(f"mission {spec.name}: FAILED at {where}: {result.reason} "
+              f"(on_failure: {spec.on_failure})", file=out, flush=True)  # fmt: skip
+        return EXIT_FAILED
+
+
+def main_mission(argv: list[str]) -> int:
+    args = _mission_parser().parse_args(argv)
+    spec = load_mission(args.mission)
+    if args.action == "check":
+        from gcs.mission_file import describe
+
+        print(f"mission {spec.name}: {len(spec.steps)} steps, on_failure {spec.on_failure}, "
+              f"at most {spec.total_timeout_s:.0f} s")  # fmt: skip
+        for i, s in enumerate(spec.steps):
+            print(f"  {i + 1:2d}. {describe(s)}")
+        return EXIT_OK
+    cfg = load_swarm(args.config)
+    if args.connect_timeout <= 0:
+        raise ConfigError("--connect-timeout: must be > 0")
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    return asyncio.run(run_mission(spec, cfg, run_dir=run_dir, epoch=args.epoch,
+                                   connect_timeout_s=args.connect_timeout))  # fmt: skip

@@ -1,0 +1,267 @@
+"""The GCS side of the swarm link: one endpoint, a CommandSender, GCS heartbeats, the model feed.
+
+Runs in the caller's asyncio loop (a Textual worker in the TUI, the main task headless). Every
+command is logged through `on_event(level, message)` when sent, and every first answer of every
+vehicle (accepted, rejected with its reason, done) when it arrives; failsafes reported in
+VehicleState are logged when they appear and when they clear.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from cvpf import CvpfParams, assign_slots, formation_offsets
+from duss.errors import DussError
+from gcs.model import SwarmModel
+from swarmconfig import SwarmConfig
+from swarmlink import (
+    KILL_CONFIRM,
+    Ack,
+    AckStatus,
+    Command,
+    CommandKind,
+    CommandSender,
+    GcsHeartbeat,
+    Impairment,
+    LandAllProgress,
+    LinkEndpoint,
+    Message,
+    VehicleState,
+    load_key,
+)
+
+#: The GCS's swarm-link node id (MAVLink's GCS system id by convention; vehicle ids are 1..250).
+GCS_ID = 255
+
+EventFn = Callable[[str, str], None]
+Addr = tuple[str, int]
+
+
+class CommandError(DussError):
+    """A command cannot be built from what the GCS knows (e.g. no positions to assign slots)."""
+
+
+def link_impairment(config: SwarmConfig) -> Impairment | None:
+    """The config's test impairment (link.delay / link.loss), applied to what the GCS sends."""
+    if not config.link.loss and not config.link.delay:
+        return None
+    return Impairment.parse(config.link.loss, config.link.delay, seed=config.link.seed or 0)
+
+
+class SwarmClient:
+    """Commands to the swarm and its states into a SwarmModel. Open with `await open(config)`."""
+
+    def __init__(
+        self,
+        config: SwarmConfig,
+        endpoint: LinkEndpoint,
+        *,
+        model: SwarmModel | None = None,
+        on_event: EventFn | None = None,
+    ) -> None:
+        self.config = config
+        self.endpoint = endpoint
+        self.model = model or SwarmModel(config.vehicle_ids)
+        self.on_event = on_event
+        self.roster: dict[int, Addr] = config.roster()
+        self.sender = CommandSender(endpoint, self.roster)
+        self.sender.on_ack = self._on_ack
+        endpoint.on_message = self._on_message
+        f = config.formation
+        self.formation: tuple[str, float, float] = (f.shape, f.spacing, f.heading_deg)
+        self.params: CvpfParams = config.cvpf
+        self.params_version = 0
+        self.land_all_progress: LandAllProgress | None = None
+        self._labels: dict[int, str] = {}
+        self._seen_acks: set[tuple[int, int, AckStatus]] = set()
+        self._failsafe: dict[int, str] = {}
+        self._hb_seq = 0
+        self._warned_unknown: set[int] = set()
+
+    @classmethod
+    async def open(
+        cls,
+        config: SwarmConfig,
+        *,
+        model: SwarmModel | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        on_event: EventFn | None = None,
+        bind: Addr | None = None,
+    ) -> SwarmClient:
+        key = load_key(config.key_file, config.kind, dev_name=config.name)
+        endpoint = await LinkEndpoint.open(GCS_ID, bind or config.gcs_addr, key,
+                                           link_impairment(config))  # fmt: skip
+        if model is None:
+            model = SwarmModel(config.vehicle_ids, clock=clock)
+        return cls(config, endpoint, model=model, on_event=on_event)
+
+    @property
+    def port(self) -> int:
+        return self.endpoint.address[1]
+
+    async def run(self) -> None:
+        """Send GCS heartbeats at link.gcs_heartbeat_hz until cancelled."""
+        period = 1.0 / self.config.link.gcs_heartbeat_hz
+        addrs = list(self.roster.values())
+        while not self.endpoint.closed:
+            self._hb_seq += 1
+            self.endpoint.send_many(GcsHeartbeat(GCS_ID, self._hb_seq, time.time()), addrs)
+            await asyncio.sleep(period)
+
+    async def close(self) -> None:
+        """Stop retries and close the socket. Never lands anything: agents apply GCS loss."""
+        self.sender.close()
+        self.endpoint.close()
+
+    # --- receive -----------------------------------------------------------------------------
+    def _event(self, level: str, message: str) -> None:
+        if self.on_event is not None:
+            self.on_event(level, message)
+
+    def _on_message(self, msg: Message, sender: int, addr: Addr) -> None:
+        if not isinstance(msg, VehicleState):
+            return
+        if not self.model.update(msg):
+            if sender not in self._warned_unknown:
+                self._warned_unknown.add(sender)
+                self._event("warn", f"state from vehicle {sender} at {addr[0]}:{addr[1]}, "
+                            "which is not in the roster: ignored")  # fmt: skip
+            return
+        prev = self._failsafe.get(msg.vehicle_id, "")
+        if msg.failsafe != prev:
+            self._failsafe[msg.vehicle_id] = msg.failsafe
+            if msg.failsafe:
+                self._event("failsafe", f"vehicle {msg.vehicle_id}: {msg.failsafe} "
+                            f"-> {msg.agent_state}")  # fmt: skip
+            else:
+                self._event("info", f"vehicle {msg.vehicle_id}: failsafe {prev} cleared")
+
+    def _on_ack(self, ack: Ack) -> None:
+        key = (ack.cmd_id, ack.vehicle_id, ack.status)
+        if key in self._seen_acks:
+            return
+        self._seen_acks.add(key)
+        label = self._labels.get(ack.cmd_id, f"command {ack.cmd_id}")
+        self.model.record_ack(ack, label)
+        la = self.land_all_progress
+        if la is not None and ack.cmd_id == la.cmd_id:
+            self.model.land_all_ack(ack.vehicle_id, ack.status)
+        if ack.status is AckStatus.REJECTED:
+            self._event("reject", f"vehicle {ack.vehicle_id} rejected {label}: "
+                        f"{ack.reason or 'no reason given'}")  # fmt: skip
+        else:
+            self._event("ack", f"vehicle {ack.vehicle_id} {ack.status.value} {label}")
+
+    # --- commands ----------------------------------------------------------------------------
+    def _who(self, targets: tuple[int, ...]) -> str:
+        return "all" if not targets else ",".join(map(str, targets))
+
+    async def send(self, command: Command, label: str) -> dict[int, Ack]:
+        """Send one command until every target answers or the sender's deadline passes."""
+        unknown = [t for t in command.targets if t not in self.roster]
+        if unknown:
+            raise CommandError(f"{label}: vehicle(s) {unknown} are not in the roster")
+        self._labels[command.cmd_id] = label
+        self._event("cmd", f"{label} -> {self._who(command.targets)}")
+        acks = await self.sender.send(command)
+        missing = sorted(set(command.targets or self.roster) - set(acks))
+        if missing:
+            self._event("warn", f"{label}: no answer from vehicle(s) {','.join(map(str, missing))}")
+        return acks
+
+    def _cid(self) -> int:
+        return self.sender.new_cmd_id()
+
+    async def takeoff(self, altitude: float, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
+        self.model.goto_target = None
+        return await self.send(Command.takeoff(self._cid(), altitude, targets, time.time()),
+                               f"takeoff {altitude:g} m")  # fmt: skip
+
+    async def _simple(self, kind: CommandKind, targets: tuple[int, ...]) -> dict[int, Ack]:
+        self.model.goto_target = None
+        return await self.send(Command.simple(kind, self._cid(), targets, time.time()), kind.value)
+
+    async def land(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
+        return await self._simple(CommandKind.LAND, targets)
+
+    async def hold(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
+        return await self._simple(CommandKind.HOLD, targets)
+
+    async def return_home(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
+        return await self._simple(CommandKind.RETURN, targets)
+
+    async def goto(self, x: float, y: float, speed: float | None = None,
+                   targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+        sp = "" if speed is None else f" at {speed:g} m/s"
+        acks = await self.send(Command.goto(self._cid(), x, y, speed, targets, time.time()),
+                               f"goto {x:g},{y:g}{sp}")  # fmt: skip
+        if any(a.status is not AckStatus.REJECTED for a in acks.values()):
+            self.model.goto_target = (x, y)
+        return acks
+
+    def formation_command(self, shape: str, spacing: float, heading_deg: float,
+                          targets: tuple[int, ...] = ()) -> Command:  # fmt: skip
+        """SET_FORMATION with slots assigned from the current positions (cvpf.assign_slots) and
+        the target: the active goto point, else the current centroid of the vehicles."""
+        ids = targets or self.model.vehicle_ids
+        positions = self.model.positions()
+        missing = [vid for vid in ids if vid not in positions]
+        if missing:
+            raise CommandError(f"formation {shape}: no recent position from vehicle(s) "
+                               f"{','.join(map(str, missing))}, cannot assign slots")  # fmt: skip
+        pos = np.array([positions[vid][:2] for vid in ids], dtype=float)
+        try:
+            offsets = formation_offsets(shape, len(ids), spacing, heading_deg)
+            slot_of = assign_slots(pos, offsets)
+        except ValueError as exc:
+            raise CommandError(f"formation {shape}: {exc}") from None
+        slots = {vid: int(s) for vid, s in zip(ids, slot_of, strict=True)}
+        if self.model.goto_target is not None:
+            target = self.model.goto_target
+        else:
+            c = pos.mean(axis=0)
+            target = (float(c[0]), float(c[1]))
+        return Command.set_formation(self._cid(), shape, spacing, heading_deg, slots, target,
+                                     targets=targets, issued_at=time.time())  # fmt: skip
+
+    async def set_formation(self, shape: str, spacing: float, heading_deg: float = 0.0,
+                            targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+        cmd = self.formation_command(shape, spacing, heading_deg, targets)
+        self.formation = (shape, spacing, heading_deg)
+        return await self.send(cmd, f"formation {shape} {spacing:g} m {heading_deg:g} deg")
+
+    async def set_params(self, params: CvpfParams, version: int,
+                         targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+        mapping: Mapping[str, Any] = params.to_mapping()
+        cmd = Command.set_params(self._cid(), version, mapping, targets, time.time())
+        acks = await self.send(cmd, f"CVPF params v{version}")
+        self.params, self.params_version = params, version
+        return acks
+
+    async def kill(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
+        cmd = Command.kill(self._cid(), KILL_CONFIRM, targets, time.time())
+        return await self.send(cmd, "KILL (disarm in air)")
+
+    async def land_all(self) -> dict[int, Ack]:
+        """EMERGENCY LAND-ALL: first burst goes out before the first await; returns all acks."""
+        progress = self.sender.land_all()
+        self.land_all_progress = progress
+        self._labels[progress.cmd_id] = "LAND-ALL"
+        self.model.goto_target = None
+        self.model.start_land_all()
+        self._event("cmd", "LAND-ALL -> all (burst, repeating until every vehicle acks)")
+        await progress
+        if progress.complete:
+            ms = (max(progress.acked_at.values()) - progress.started_at) * 1000
+            self._event("ack", f"LAND-ALL acked by every vehicle in {ms:.0f} ms")
+        else:
+            self._event("failsafe", f"LAND-ALL: no ack from {sorted(progress.pending)}")
+        return dict(progress.acks)
+
+    def land_all_acks(self) -> dict[int, Ack]:
+        return dict(self.land_all_progress.acks) if self.land_all_progress else {}

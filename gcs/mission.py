@@ -1,0 +1,397 @@
+"""The mission runner and the `gcs.Mission` API for scripted flights.
+
+A step sends its command (if any), checks that every vehicle accepted it, then polls the model
+until its success condition holds or its timeout passes. While waiting, every step also checks the
+swarm's health: a vehicle that stops reporting, reports a failsafe, is killed or leaves the air
+ends the mission with an error naming it. The mission file schema is in gcs.mission_file.
+
+    async with Mission.connect(load_swarm("configs/sitl-3.yaml")) as m:
+        await m.takeoff(10)
+        await m.set_formation("triangle")
+        await m.wait_formed(tolerance=0.5, hold_s=5)
+        await m.land()
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator, Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from duss.errors import DussError
+from flightlog import EventLogWriter
+from gcs.client import SwarmClient
+from gcs.mission_file import (
+    GotoStep,
+    HoverStep,
+    LandStep,
+    MissionSpec,
+    SetFormationStep,
+    Step,
+    TakeoffStep,
+    WaitFormedStep,
+    describe,
+    step_name,
+)
+from swarmconfig import SwarmConfig
+from swarmlink import Ack, AckStatus
+
+POLL_S = 0.1
+CONNECT_TIMEOUT_S = 30.0
+LAND_ALL_TIMEOUT_S = 10.0
+#: States in which a vehicle has left the mission (the runner did not ask for it).
+LEFT_STATES = frozenset({"landing", "emergency_land", "landed", "returning", "killed"})
+
+
+class MissionError(DussError):
+    """A step failed or timed out; the message names the step, the vehicle and the reason."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the runner reports to its progress callback."""
+
+    kind: str  # "start" | "tick" | "ok" | "fail"
+    index: int  # 0-based step index
+    total: int
+    step: str  # describe(step)
+    elapsed_s: float  # in this step
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    index: int
+    step: str
+    ok: bool
+    duration_s: float
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    name: str
+    ok: bool
+    outcomes: tuple[StepOutcome, ...]
+    reason: str = ""
+
+    @property
+    def failed_step(self) -> StepOutcome | None:
+        return next((o for o in self.outcomes if not o.ok), None)
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+class Mission:
+    """Fly steps on a swarm through a SwarmClient; each method returns when its step succeeded."""
+
+    def __init__(
+        self,
+        client: SwarmClient,
+        *,
+        events: EventLogWriter | None = None,
+        epoch: float | None = None,
+        poll_s: float = POLL_S,
+    ) -> None:
+        self.client = client
+        self.model = client.model
+        self.events = events
+        self.epoch = time.time() if epoch is None else epoch
+        self.poll_s = poll_s
+        self._tick: Callable[[str], None] = lambda _detail: None
+
+    @classmethod
+    @contextlib.asynccontextmanager
+    async def connect(
+        cls,
+        config: SwarmConfig,
+        *,
+        run_dir: str | Path | None = None,
+        epoch: float | None = None,
+        bind: tuple[str, int] | None = None,
+    ) -> AsyncIterator[Mission]:
+        """Open the swarm link (GCS heartbeats start at once) and close it on exit.
+
+        Leaving the block never lands the swarm by itself; call land()/land_all() for that.
+        """
+        events = EventLogWriter(Path(run_dir) / "events.csv") if run_dir is not None else None
+        client = await SwarmClient.open(config, bind=bind)
+        beat = asyncio.create_task(client.run(), name="gcs-heartbeat")
+        mission = cls(client, events=events, epoch=epoch)
+        client.on_event = mission._client_event
+        try:
+            yield mission
+        finally:
+            beat.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await beat
+            await client.close()
+            if events is not None:
+                events.close()
+
+    # --- events ------------------------------------------------------------------------------
+    def t(self) -> float:
+        return time.time() - self.epoch
+
+    def log(self, kind: str, detail: str, vehicle: int | None = None) -> None:
+        if self.events is not None:
+            self.events.log(self.t(), vehicle if vehicle is not None else "gcs", kind, detail)
+
+    def _client_event(self, level: str, message: str) -> None:
+        if level == "failsafe":
+            self.log("failsafe", message)
+
+    # --- checks ------------------------------------------------------------------------------
+    def _check_acks(self, what: str, acks: Mapping[int, Ack], targets: tuple[int, ...]) -> None:
+        want = targets or self.model.vehicle_ids
+        rejected = [a for a in acks.values() if a.status is AckStatus.REJECTED]
+        if rejected:
+            parts = ", ".join(f"vehicle {a.vehicle_id}: {a.reason or 'no reason'}" for a in rejected)
+            raise MissionError(f"{what} rejected ({parts})")
+        missing = sorted(set(want) - set(acks))
+        if missing:
+            raise MissionError(f"{what}: no answer from vehicle(s) {', '.join(map(str, missing))}")
+
+    def _check_health(self, *, airborne: bool) -> None:
+        for v in self.model.views():
+            s = v.state
+            if s is None or v.lost:
+                age = "never reported" if s is None else f"silent for {v.age_s:.1f} s"
+                raise MissionError(f"vehicle {v.vehicle_id} {age}")
+            if s.failsafe:
+                raise MissionError(f"vehicle {v.vehicle_id} failsafe: {s.failsafe} "
+                                   f"(state {s.agent_state})")  # fmt: skip
+            if s.agent_state == "killed":
+                raise MissionError(f"vehicle {v.vehicle_id} was killed")
+            if airborne and s.agent_state in LEFT_STATES:
+                raise MissionError(f"vehicle {v.vehicle_id} left the mission: {s.agent_state}")
+
+    async def _wait(
+        self,
+        what: str,
+        timeout_s: float,
+        done: Callable[[], tuple[bool, str]],
+        *,
+        airborne: bool,
+    ) -> None:
+        """Poll `done` until it is true; raise MissionError on timeout or bad health."""
+        start = time.monotonic()
+        last_detail = ""
+        while True:
+            ok, detail = done()
+            last_detail = detail
+            self._tick(detail)
+            if ok:
+                return
+            self._check_health(airborne=airborne)
+            if time.monotonic() - start > timeout_s:
+                raise MissionError(f"{what}: timed out after {timeout_s:g} s ({last_detail})")
+            await asyncio.sleep(self.poll_s)
+
+    def _states(self) -> list[tuple[int, str]]:
+        return [(v.vehicle_id, v.state.agent_state if v.state else "?") for v in self.model.views()]
+
+    def _not_in(self, wanted: frozenset[str]) -> str:
+        bad = [f"{vid}:{st}" for vid, st in self._states() if st not in wanted]
+        return "waiting for " + " ".join(bad) if bad else ""
+
+    # --- steps -------------------------------------------------------------------------------
+    async def wait_connected(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        """Every vehicle of the roster reports its state (the start of every mission)."""
+
+        def done() -> tuple[bool, str]:
+            silent = [v.vehicle_id for v in self.model.views() if v.state is None or v.stale]
+            return not silent, f"no state yet from {silent}" if silent else "all reporting"
+
+        start = time.monotonic()
+        while True:
+            ok, detail = done()
+            self._tick(detail)
+            if ok:
+                return
+            if time.monotonic() - start > timeout_s:
+                raise MissionError(f"connect: timed out after {timeout_s:g} s ({detail})")
+            await asyncio.sleep(self.poll_s)
+
+    async def takeoff(self, altitude: float | None = None, timeout_s: float = 60.0) -> None:
+        alt = self.client.config.altitude if altitude is None else altitude
+        self.log("command", f"takeoff altitude={alt:g}")
+        acks = await self.client.takeoff(alt)
+        self._check_acks("takeoff", acks, ())
+        want = frozenset({"hovering"})
+        await self._wait("takeoff", timeout_s, lambda: (not self._not_in(want), self._not_in(want)),
+                         airborne=False)  # fmt: skip
+
+    async def hover(self, seconds: float) -> None:
+        start = time.monotonic()
+        await self._wait(
+            "hover", seconds + 5.0,
+            lambda: (time.monotonic() - start >= seconds,
+                     f"{max(0.0, seconds - (time.monotonic() - start)):.0f} s left"),
+            airborne=True,
+        )  # fmt: skip
+
+    async def set_formation(self, shape: str, spacing: float | None = None,
+                            heading_deg: float | None = None, timeout_s: float = 10.0) -> None:  # fmt: skip
+        _, cur_spacing, cur_heading = self.client.formation
+        sp = cur_spacing if spacing is None else spacing
+        hd = cur_heading if heading_deg is None else heading_deg
+        self.log("formation", f"shape={shape} spacing={sp:g} heading_deg={hd:g}")
+        acks = await asyncio.wait_for(self.client.set_formation(shape, sp, hd), timeout_s)
+        self._check_acks(f"set_formation {shape}", acks, ())
+        self._check_health(airborne=True)
+
+    async def wait_formed(self, tolerance: float = 0.5, hold_s: float = 5.0,
+                          timeout_s: float = 60.0) -> float:  # fmt: skip
+        """Wait until every vehicle flies the commanded formation within `tolerance` for `hold_s`.
+
+        Returns the formation error at the end.
+        """
+        shape, spacing, _ = self.client.formation
+        since: list[float | None] = [None]
+        last = [math.nan]
+
+        def done() -> tuple[bool, str]:
+            views = self.model.views()
+            behind = [v.vehicle_id for v in views if v.state is None
+                      or v.state.agent_state != "formation" or v.state.formation != shape
+                      or abs(v.state.spacing - spacing) > 1e-6]  # fmt: skip
+            err, _ = self.model.formation_errors()
+            last[0] = err
+            now = time.monotonic()
+            if behind or not (err <= tolerance):
+                since[0] = None
+                if behind:
+                    return False, f"not yet in {shape}: {behind}"
+                return False, f"e_F {err:.2f} m > {tolerance:g} m"
+            first = now if since[0] is None else since[0]
+            since[0] = first
+            held = now - first
+            return held >= hold_s, f"e_F {err:.2f} m, held {held:.1f}/{hold_s:g} s"
+
+        await self._wait(f"wait_formed {shape}", timeout_s, done, airborne=True)
+        self.log("info", f"formed shape={shape} e_F={last[0]:.3f}")
+        return last[0]
+
+    async def goto(self, x: float, y: float, speed: float | None = None, tolerance: float = 1.0,
+                   timeout_s: float = 120.0) -> float:  # fmt: skip
+        """Move the formation target to (x, y); returns the final centroid distance to it."""
+        self.log("goto", f"x={x:g} y={y:g} speed={'' if speed is None else f'{speed:g}'}")
+        acks = await self.client.goto(x, y, speed)
+        self._check_acks("goto", acks, ())
+        dist = [math.inf]
+
+        def done() -> tuple[bool, str]:
+            c = self.model.centroid()
+            if c is None:
+                return False, "no positions"
+            dist[0] = math.hypot(c[0] - x, c[1] - y)
+            return dist[0] <= tolerance, f"{dist[0]:.1f} m to go"
+
+        await self._wait(f"goto {x:g},{y:g}", timeout_s, done, airborne=True)
+        self.log("info", f"goto reached target_error={dist[0]:.3f}")
+        return dist[0]
+
+    async def land(self, timeout_s: float = 90.0) -> None:
+        """LAND every vehicle and wait until all report landed and disarmed."""
+        self.log("command", "land")
+        acks = await self.client.land()
+        self._check_acks("land", acks, ())
+
+        def done() -> tuple[bool, str]:
+            up = [v.vehicle_id for v in self.model.views()
+                  if v.state is None or v.state.armed or v.state.in_air
+                  or v.state.agent_state not in ("landed", "idle")]  # fmt: skip
+            return not up, f"still landing: {up}" if up else "all landed"
+
+        await self._wait("land", timeout_s, done, airborne=False)
+
+    async def land_all(self, timeout_s: float = LAND_ALL_TIMEOUT_S) -> dict[int, Ack]:
+        """EMERGENCY LAND-ALL; returns the acks received within `timeout_s`."""
+        self.log("command", "land_all")
+        try:
+            return await asyncio.wait_for(self.client.land_all(), timeout_s)
+        except asyncio.TimeoutError:
+            return {vid: st for vid, st in self.client.land_all_acks().items()}
+
+    # --- whole missions ----------------------------------------------------------------------
+    async def run_step(self, step: Step) -> None:
+        if isinstance(step, TakeoffStep):
+            await self.takeoff(step.altitude, step.timeout_s)
+        elif isinstance(step, HoverStep):
+            await self.hover(step.seconds)
+        elif isinstance(step, SetFormationStep):
+            await self.set_formation(step.shape, step.spacing, step.heading_deg, step.timeout_s)
+        elif isinstance(step, WaitFormedStep):
+            await self.wait_formed(step.tolerance, step.hold_s, step.timeout_s)
+        elif isinstance(step, GotoStep):
+            await self.goto(step.x, step.y, step.speed, step.tolerance, step.timeout_s)
+        elif isinstance(step, LandStep):
+            await self.land(step.timeout_s)
+        else:  # pragma: no cover - the schema has no other step types
+            raise MissionError(f"unknown step {step!r}")
+
+    async def run(self, spec: MissionSpec, progress: ProgressFn | None = None,
+                  connect_timeout_s: float = CONNECT_TIMEOUT_S) -> MissionResult:  # fmt: skip
+        """Fly every step in order; on the first failure apply `spec.on_failure` and stop.
+
+        Cancellation (Ctrl-C) propagates untouched: the caller decides to send LAND-ALL.
+        """
+        report = progress or (lambda _p: None)
+        total = len(spec.steps)
+        outcomes: list[StepOutcome] = []
+        self.log("info", f"mission {spec.name} start ({total} steps)")
+        steps: list[tuple[str, Step | None]] = [("connect", None)]
+        steps += [(describe(s), s) for s in spec.steps]
+        for index, (text, step) in enumerate(steps):
+            idx = index - 1
+            start = time.monotonic()
+
+            def tick(detail: str, idx: int = idx, text: str = text, start: float = start) -> None:
+                report(Progress("tick", idx, total, text, time.monotonic() - start, detail))
+
+            self._tick = tick
+            report(Progress("start", idx, total, text, 0.0))
+            if step is not None:
+                self.log("info", f"step {index}/{total} {step_name(step)} start")
+            try:
+                if step is None:
+                    await self.wait_connected(connect_timeout_s)
+                else:
+                    await self.run_step(step)
+            except (MissionError, DussError, asyncio.TimeoutError, ValueError) as exc:
+                reason = str(exc) or type(exc).__name__
+                dur = time.monotonic() - start
+                outcomes.append(StepOutcome(idx, text, False, dur, reason))
+                report(Progress("fail", idx, total, text, dur, reason))
+                self.log("info", f"mission {spec.name} failed at step {index}: {reason}")
+                if step is not None:  # nothing is airborne before the connect step succeeded
+                    await self._on_failure(spec.on_failure)
+                return MissionResult(spec.name, False, tuple(outcomes), reason)
+            finally:
+                self._tick = lambda _detail: None
+            dur = time.monotonic() - start
+            if step is not None:
+                outcomes.append(StepOutcome(idx, text, True, dur))
+                self.log("info", f"step {index}/{total} {step_name(step)} ok {dur:.1f}s")
+            report(Progress("ok", idx, total, text, dur))
+        self.log("info", f"mission {spec.name} done")
+        return MissionResult(spec.name, True, tuple(outcomes))
+
+    async def _on_failure(self, action: str) -> None:
+        try:
+            if action == "land":
+                self.log("command", "land (mission failed)")
+                await asyncio.wait_for(self.client.land(), LAND_ALL_TIMEOUT_S)
+            elif action == "land_all":
+                await self.land_all()
+            elif action == "hold":
+                self.log("command", "hold (mission failed)")
+                await asyncio.wait_for(self.client.hold(), LAND_ALL_TIMEOUT_S)
+        except (DussError, asyncio.TimeoutError):
+            pass

@@ -1,0 +1,22 @@
+"""A multi-vehicle simulator that PX4 clients (MAVSDK, pymavlink, QGC) cannot tell from PX4 SITL.
+
+Imports nothing of ours except duss.errors. See docs/sitl.md.
+"""
+
+from sitl.modes import LandedState, NavState, base_mode, custom_mode
+from sitl.params import PARAM_DEFS, ParamStore, ParamType
+from sitl.world import DEFAULT_HOME, World, WorldConfig, layout_positions
+
+__all__ = [
+    "DEFAULT_HOME",
+    "PARAM_DEFS",
+    "LandedState",
+    "NavState",
+    "ParamStore",
+    "ParamType",
+    "World",
+    "WorldConfig",
+    "base_mode",
+    "custom_mode",
+    "layout_positions",
+]

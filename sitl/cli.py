@@ -1,0 +1,141 @@
+"""`duss sitl`: run N simulated PX4 multirotors (or real PX4 SIH instances) until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from types import FrameType
+
+from duss.errors import ConfigError
+from sitl.world import DEFAULT_HOME, World, WorldConfig
+
+
+def _floats(text: str, n_min: int, n_max: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if not n_min <= len(vals) <= n_max or not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{what}: expected {n_min}..{n_max} finite numbers, got {text!r}")
+    return vals
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="duss sitl", description=(
+        "N simulated PX4 multirotors on the MAVLink wire, PX4 SITL port layout: vehicle i "
+        "(system id i+1) binds API-LOCAL-BASE+i and sends to API-REMOTE-BASE+i (MAVSDK), and "
+        "binds GCS-LOCAL-BASE+i and sends to GCS-PORT (QGroundControl)."))
+    ap.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
+    ap.add_argument("--layout", choices=("line", "grid"), default="line",
+                    help="spawn layout about --home: line east, or grid east/north")
+    ap.add_argument("--spacing", type=float, default=5.0, help="spawn spacing, m (default 5)")
+    ap.add_argument("--home", default=",".join(str(x) for x in DEFAULT_HOME),
+                    help="LAT,LON,ALT_AMSL of the swarm origin (vehicle 0's home)")
+    ap.add_argument("--wind", default=None,
+                    help="SPEED,DIR_DEG[,GUST]: wind m/s blowing FROM DIR (deg), gust std m/s")
+    ap.add_argument("--gps-noise", type=float, default=0.0,
+                    help="position noise sigma, m (Gauss-Markov, 3 s correlation)")
+    ap.add_argument("--api-remote-base", type=int, default=14540)
+    ap.add_argument("--api-local-base", type=int, default=14580)
+    ap.add_argument("--gcs-local-base", type=int, default=18570)
+    ap.add_argument("--gcs-port", type=int, default=14550)
+    ap.add_argument("--bind", default="127.0.0.1",
+                    help="address to bind (default loopback; 0.0.0.0 for a remote QGC)")
+    ap.add_argument("--rate", type=float, default=100.0, help="physics/loop rate, Hz")
+    ap.add_argument("--rate-cap", type=float, default=None,
+                    help="cap every telemetry stream at this rate, Hz (default: PX4 rates)")
+    ap.add_argument("--no-gps", default="",
+                    help="comma-separated vehicle indices (0-based) that never get a GPS fix")
+    ap.add_argument("--boot-s", type=float, default=1.0,
+                    help="seconds from start until the position estimate is valid")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="PX4 parameter default for every vehicle (repeatable)")
+    ap.add_argument("--no-gcs-link", action="store_true", help="do not open the GCS links")
+    ap.add_argument("--status-interval", type=float, default=5.0,
+                    help="seconds between status prints (0 = quiet)")
+    ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--px4", default=None, metavar="PATH",
+                    help="run real PX4 SITL SIH instances from this px4 binary instead")
+    return ap
+
+
+def config_from_args(a: argparse.Namespace) -> WorldConfig:
+    home = _floats(a.home, 3, 3, "--home")
+    wind = (0.0, 0.0, 0.0)
+    if a.wind:
+        w = _floats(a.wind, 2, 3, "--wind")
+        wind = (w[0], w[1], w[2] if len(w) > 2 else 0.0)
+        if wind[0] < 0 or wind[2] < 0:
+            raise ConfigError("--wind: speed and gust must be >= 0")
+    if not (math.isfinite(a.gps_noise) and a.gps_noise >= 0):
+        raise ConfigError("--gps-noise must be >= 0")
+    params: dict[str, float] = {}
+    for item in a.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--param expects NAME=VALUE, got {item!r}")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--param {name}: {value!r} is not a number") from None
+    try:
+        no_gps = tuple(int(x) for x in a.no_gps.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"--no-gps expects indices, got {a.no_gps!r}") from None
+    return WorldConfig(
+        count=a.count, layout=a.layout, spacing=a.spacing, home=(home[0], home[1], home[2]),
+        api_remote_base=a.api_remote_base, api_local_base=a.api_local_base,
+        gcs_local_base=a.gcs_local_base, gcs_port=a.gcs_port, bind=a.bind, rate_hz=a.rate,
+        wind=wind, gps_noise=a.gps_noise, no_gps=no_gps, boot_s=a.boot_s, params=params,
+        rate_cap_hz=a.rate_cap, gcs_link=not a.no_gcs_link, seed=a.seed)
+
+
+def main(argv: list[str]) -> int:
+    a = build_parser().parse_args(argv)
+    cfg = config_from_args(a)
+    cfg.validate()
+    if a.px4:
+        from sitl.px4 import run_px4
+
+        return run_px4(a.px4, cfg, status_interval=a.status_interval, duration=a.duration)
+    world = World(cfg)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+        world._stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    print(f"duss sitl: {cfg.count} vehicle(s); API udp {cfg.bind}:{cfg.api_local_base}+i -> "
+          f"127.0.0.1:{cfg.api_remote_base}+i; GCS udp {cfg.bind}:{cfg.gcs_local_base}+i -> "
+          f"127.0.0.1:{cfg.gcs_port}" + ("" if cfg.gcs_link else " (disabled)"), flush=True)
+    world.start()
+    t0 = time.monotonic()
+    try:
+        while not stop.is_set():
+            wait = a.status_interval if a.status_interval > 0 else 1.0
+            if a.duration is not None:
+                wait = min(wait, max(0.0, t0 + a.duration - time.monotonic()))
+            stop.wait(wait)
+            if a.duration is not None and time.monotonic() - t0 >= a.duration:
+                break
+            if a.status_interval > 0 and not stop.is_set():
+                with world.lock:
+                    lines = world.status_lines()
+                print(f"--- t={world.sim_time:7.1f}s rtf={world.real_time_factor:.3f} "
+                      f"overruns={world.overruns} errors={world.errors}", flush=True)
+                print("\n".join(lines), flush=True)
+    finally:
+        world.stop()
+    print("duss sitl: stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,286 @@
+"""LinkEndpoint: one asyncio UDP socket that seals, sends, verifies and dispatches messages.
+
+Receive path: size/version/tag checks (Signer.verify) -> timestamp window and per-sender
+sequence (ReplayGuard) -> body decode -> sender-id consistency -> newest-state-only -> callbacks. Every rejection is
+counted in `stats.drops[reason]`; nothing raises out of it, and a callback that raises is
+logged and counted (`stats.handler_errors`) instead of killing the socket.
+
+Send path: seal once, then per destination ask the impairment shim (if any) how many copies to
+send and when (loop.call_later for delayed copies).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import socket
+import struct
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
+
+from duss.errors import LinkError
+from swarmlink.codec import DecodeError, DropReason, decode
+from swarmlink.impairment import Impairment, ImpairmentShim
+from swarmlink.keys import SwarmKey
+from swarmlink.replay import ReplayGuard
+from swarmlink.schema import Ack, GcsHeartbeat, Message, VehicleState
+from swarmlink.signing import Signer
+from swarmlink.stats import LinkStats
+
+log = logging.getLogger(__name__)
+
+Addr = tuple[str, int]
+MessageCallback = Callable[[Message, int, Addr], None]
+M = TypeVar("M", bound=Message)
+
+
+def _claimed_sender(msg: Message) -> int | None:
+    """The node id a message says it is from (must equal the authenticated header sender)."""
+    if isinstance(msg, VehicleState | Ack):
+        return msg.vehicle_id
+    if isinstance(msg, GcsHeartbeat):
+        return msg.gcs_id
+    return None
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, endpoint: LinkEndpoint) -> None:
+        self.endpoint = endpoint
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.endpoint._receive(data, (addr[0], addr[1]))
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        self.endpoint.stats.send_errors += 1
+
+
+class LinkEndpoint:
+    """A node's swarm-link socket. Create with `await LinkEndpoint.open(...)`.
+
+    `on_message(msg, sender_id, addr)` sees every accepted message; `subscribe(type, cb)` adds
+    typed listeners (CommandSender listens for Acks, CommandReceiver for Commands). A node's own
+    datagrams (multicast loopback) are ignored.
+    """
+
+    def __init__(self, sender_id: int, key: SwarmKey | bytes,
+                 impairment: Impairment | None = None, *,
+                 clock: Callable[[], float] = time.time,
+                 on_message: MessageCallback | None = None) -> None:  # fmt: skip
+        self.sender_id = sender_id
+        self.signer = Signer(key, sender_id, clock=clock)
+        self.guard = ReplayGuard()
+        self.stats = LinkStats()
+        self.on_message = on_message
+        self.impairment = impairment
+        self._shim: ImpairmentShim | None = (
+            impairment.start(salt=sender_id) if impairment and not impairment.is_null else None
+        )
+        self._clock = clock
+        self._listeners: dict[type, list[Callable[[Any, int, Addr], None]]] = {}
+        self._transport: asyncio.DatagramTransport | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._pending: dict[int, asyncio.TimerHandle] = {}
+        self._keys = itertools.count()
+        self._newest_state: dict[int, float] = {}
+        self._group: Addr | None = None
+        self.address: Addr = ("", 0)
+
+    @classmethod
+    async def open(cls, sender_id: int, bind: Addr, key: SwarmKey | bytes,
+                   impairment: Impairment | None = None, *,
+                   on_message: MessageCallback | None = None,
+                   clock: Callable[[], float] = time.time,
+                   multicast: Addr | None = None,
+                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 1) -> LinkEndpoint:  # fmt: skip
+        """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
+
+        multicast=(group, port) also joins that group on interface `multicast_if` (loopback by
+        default, so nothing leaves the host unless a mesh interface address is given) and lets
+        `send_group` reach every member with one datagram; bind's port must equal the group port.
+        """
+        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message)
+        loop = asyncio.get_running_loop()
+        try:
+            if multicast is None:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Protocol(ep), local_addr=bind, family=socket.AF_INET
+                )
+            else:
+                sock = _multicast_socket(bind, multicast, multicast_if, multicast_ttl)
+                transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(ep), sock=sock)
+                ep._group = multicast
+        except OSError as exc:
+            raise LinkError(f"cannot open the swarm link on {bind[0]}:{bind[1]}: "
+                            f"{exc.strerror or exc}") from None  # fmt: skip
+        ep._transport = transport
+        ep._loop = loop
+        sockname = transport.get_extra_info("sockname")
+        ep.address = (sockname[0], sockname[1])
+        return ep
+
+    async def __aenter__(self) -> LinkEndpoint:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._transport is None
+
+    def subscribe(self, msg_type: type[M], callback: Callable[[M, int, Addr], None]
+                  ) -> Callable[[], None]:  # fmt: skip
+        """Call `callback(msg, sender_id, addr)` for every accepted message of `msg_type`.
+
+        Returns a function that removes the subscription.
+        """
+        lst = self._listeners.setdefault(msg_type, [])
+        lst.append(callback)
+
+        def unsubscribe() -> None:
+            with contextlib.suppress(ValueError):
+                lst.remove(callback)
+
+        return unsubscribe
+
+    # --- sending ------------------------------------------------------------------------------
+
+    def send(self, msg: Message, addr: Addr) -> None:
+        """Seal and send one datagram to addr (never blocks; loss is the link's business)."""
+        self.send_many(msg, (addr,))
+
+    def send_many(self, msg: Message, addrs: Iterable[Addr]) -> None:
+        """Seal once and send the same datagram to every address (e.g. a state to the roster)."""
+        if self._transport is None:
+            raise LinkError("swarm link endpoint is closed")
+        data = self.signer.seal(msg)
+        for addr in addrs:
+            self._send_raw(data, addr)
+
+    def send_group(self, msg: Message) -> None:
+        """One datagram to the multicast group (requires `multicast=` at open)."""
+        if self._group is None:
+            raise LinkError("this endpoint was opened without a multicast group")
+        self.send(msg, self._group)
+
+    def send_raw(self, data: bytes, addr: Addr) -> None:
+        """Send bytes as they are (tests and benchmarks inject replays and forgeries with it)."""
+        self._send_raw(data, addr)
+
+    def _send_raw(self, data: bytes, addr: Addr) -> None:
+        shim = self._shim
+        if shim is None:
+            self._sendto(data, addr)
+            return
+        delays = shim.plan(addr)
+        if not delays:
+            self.stats.impaired_drops += 1
+            return
+        assert self._loop is not None
+        for d in delays:
+            if d <= 0:
+                self._sendto(data, addr)
+            else:
+                key = next(self._keys)
+                self._pending[key] = self._loop.call_later(d, self._fire, key, data, addr)
+
+    def _fire(self, key: int, data: bytes, addr: Addr) -> None:
+        self._pending.pop(key, None)
+        self._sendto(data, addr)
+
+    def _sendto(self, data: bytes, addr: Addr) -> None:
+        t = self._transport
+        if t is None:
+            return
+        try:
+            t.sendto(data, addr)
+            self.stats.sent += 1
+        except OSError:
+            self.stats.send_errors += 1
+
+    # --- receiving ----------------------------------------------------------------------------
+
+    def _receive(self, data: bytes, addr: Addr) -> None:
+        stats = self.stats
+        try:
+            raw = self.signer.verify(data)
+        except DecodeError as exc:
+            stats.drop(exc.reason)
+            return
+        if raw.sender_id == self.sender_id:
+            return  # our own multicast datagram looped back
+        reason = self.guard.check(raw.sender_id, raw.boot_id, raw.seq, raw.timestamp,
+                                  self._clock())  # fmt: skip
+        if reason is not None:
+            stats.drop(reason)
+            return
+        try:
+            msg = decode(raw.body)
+        except DecodeError as exc:
+            stats.drop(exc.reason)
+            return
+        claimed = _claimed_sender(msg)
+        if claimed is not None and claimed != raw.sender_id:
+            stats.drop(DropReason.SPOOFED)
+            return
+        if type(msg) is VehicleState:  # newest state only: an older one is superseded
+            newest = self._newest_state.get(raw.sender_id)
+            if newest is not None and msg.timestamp <= newest:
+                stats.drop(DropReason.REORDERED)
+                return
+            self._newest_state[raw.sender_id] = msg.timestamp
+        stats.received += 1
+        peer = stats.peer(raw.sender_id)
+        peer.received += 1
+        peer.last_rx_time = self._clock()
+        if type(msg) is VehicleState:
+            stats.note_state(raw.sender_id, msg.seq)
+        self._dispatch(msg, raw.sender_id, addr)
+
+    def _dispatch(self, msg: Message, sender: int, addr: Addr) -> None:
+        for cb in tuple(self._listeners.get(type(msg), ())):
+            self._call(cb, msg, sender, addr)
+        if self.on_message is not None:
+            self._call(self.on_message, msg, sender, addr)
+
+    def _call(self, cb: Callable[[Any, int, Addr], None], msg: Message, sender: int,
+              addr: Addr) -> None:  # fmt: skip
+        try:
+            cb(msg, sender, addr)
+        except Exception:
+            self.stats.handler_errors += 1
+            log.exception("swarm-link callback %r failed on %s from %d", cb, type(msg).__name__,
+                          sender)  # fmt: skip
+
+    def close(self) -> None:
+        """Close the socket and cancel datagrams still held by the impairment shim."""
+        for h in self._pending.values():
+            h.cancel()
+        self._pending.clear()
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+def _multicast_socket(bind: Addr, group: Addr, iface: str, ttl: int) -> socket.socket:
+    if bind[1] != group[1]:
+        raise OSError(f"multicast needs bind port == group port ({bind[1]} != {group[1]})")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        s.bind(("", group[1]))
+        mreq = struct.pack("=4s4s", socket.inet_aton(group[0]), socket.inet_aton(iface))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(iface))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, ttl)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        s.setblocking(False)
+    except OSError:
+        s.close()
+        raise
+    return s

@@ -1,0 +1,267 @@
+"""A minimal GCS stand-in for agent tests and benchmarks: swarm link, heartbeats, commands.
+
+It uses only swarmlink's public API (LinkEndpoint, CommandSender, GcsHeartbeat), exactly like the
+real GCS, and the processes it talks to are real `duss sitl` / `duss agent` processes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from duss.launch import Child, ProcessGroup, duss_command
+from swarmconfig import AgentConfig, SwarmConfig, dump_swarm, load_swarm, sitl_swarm
+from swarmlink import (
+    Ack,
+    Command,
+    CommandSender,
+    GcsHeartbeat,
+    LinkEndpoint,
+    VehicleState,
+    load_key,
+)
+
+GCS_ID = 255  # any id that is not a vehicle's
+
+
+class Driver:
+    """Sends commands and heartbeats as the GCS would, and keeps the newest state per vehicle."""
+
+    def __init__(self, cfg: SwarmConfig) -> None:
+        self.cfg = cfg
+        self.states: dict[int, VehicleState] = {}
+        self.history: dict[int, list[VehicleState]] = {}
+        self.heartbeats = True
+        self.link: LinkEndpoint | None = None
+        self.sender: CommandSender | None = None
+        self._hb_task: asyncio.Task[None] | None = None
+
+    async def __aenter__(self) -> Driver:
+        key = load_key(self.cfg.key_file, self.cfg.kind, dev_name=self.cfg.name)
+        self.link = await LinkEndpoint.open(GCS_ID, self.cfg.gcs_addr, key,
+                                            on_message=self._on_message)  # fmt: skip
+        self.sender = CommandSender(self.link, self.cfg.roster())
+        self._hb_task = asyncio.create_task(self._heartbeat(), name="driver-heartbeat")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._hb_task is not None:
+            self._hb_task.cancel()
+        if self.sender is not None:
+            self.sender.close()
+        if self.link is not None:
+            self.link.close()
+
+    def _on_message(self, msg: object, sender: int, addr: tuple[str, int]) -> None:
+        if isinstance(msg, VehicleState):
+            self.states[msg.vehicle_id] = msg
+            self.history.setdefault(msg.vehicle_id, []).append(msg)
+
+    async def _heartbeat(self) -> None:
+        seq = 0
+        period = 1.0 / self.cfg.link.gcs_heartbeat_hz
+        while True:
+            if self.heartbeats and self.link is not None:
+                seq += 1
+                self.link.send_many(GcsHeartbeat(GCS_ID, seq, time.time()),
+                                    self.cfg.roster().values())  # fmt: skip
+            await asyncio.sleep(period)
+
+    def new_id(self) -> int:
+        assert self.sender is not None
+        return self.sender.new_cmd_id()
+
+    async def send(self, cmd: Command, deadline_s: float = 5.0) -> dict[int, Ack]:
+        assert self.sender is not None
+        return await self.sender.send(cmd, deadline_s=deadline_s)
+
+    async def wait_for(self, pred: Callable[[dict[int, VehicleState]], bool], timeout: float,
+                       what: str) -> float:  # fmt: skip
+        """Poll the newest states until `pred` holds; returns the wait, raises on timeout."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if pred(self.states):
+                return time.monotonic() - t0
+            await asyncio.sleep(0.05)
+        summary = {v: (s.agent_state, s.mode, round(s.position[2], 1), s.failsafe)
+                   for v, s in sorted(self.states.items())}  # fmt: skip
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; states {summary}")
+
+    def all_in(self, vids: Sequence[int], *states: str) -> Callable[[dict[int, VehicleState]], bool]:
+        def pred(st: dict[int, VehicleState]) -> bool:
+            return all(v in st and st[v].agent_state in states for v in vids)
+
+        return pred
+
+
+def start_sim(procs: ProcessGroup, cfg: SwarmConfig, api_remote: int, api_local: int,
+              gcs_local: int, gcs_remote: int, *, spacing: float = 5.0,
+              extra: Sequence[str] = ()) -> Child:  # fmt: skip
+    o = cfg.origin
+    return procs.start("sitl", duss_command(
+        "sitl", "--count", str(len(cfg.vehicles)), "--home", f"{o.lat},{o.lon},{o.alt}",
+        "--spacing", str(spacing), "--api-remote-base", str(api_remote),
+        "--api-local-base", str(api_local), "--gcs-local-base", str(gcs_local),
+        "--gcs-port", str(gcs_remote), "--status-interval", "0", *extra,
+    ))  # fmt: skip
+
+
+def start_agents(procs: ProcessGroup, cfg_path: Path, run_dir: Path, vids: Sequence[int],
+                 epoch: float, env: dict[str, str] | None = None,
+                 connect_timeout: float = 20.0) -> dict[int, Child]:  # fmt: skip
+    return {
+        v: procs.start(f"agent-{v}", duss_command(
+            "agent", "--config", str(cfg_path), "--id", str(v), "--run-dir", str(run_dir),
+            "--epoch", repr(epoch), "--connect-timeout", str(connect_timeout),
+        ), env=env)
+        for v in vids
+    }
+
+
+def write_config(cfg: SwarmConfig, path: Path) -> Path:
+    dump_swarm(cfg, path)
+    load_swarm(path)  # what the agents will read: fail here, not in three processes
+    return path
+
+
+# ------------------------------------------------------------------------------ MAVLink view
+#: PX4 custom_mode main modes (shared/px4-contract.md section 1).
+PX4_MAIN_OFFBOARD = 6
+
+
+@dataclass
+class MavVehicle:
+    custom_mode: int = 0
+    armed: bool = False
+    heartbeats: int = 0
+
+    @property
+    def main_mode(self) -> int:
+        return (self.custom_mode >> 16) & 0xFF
+
+
+class _MavProtocol(asyncio.DatagramProtocol):
+    def __init__(self, monitor: MavMonitor) -> None:
+        self.monitor = monitor
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.monitor._feed(data)
+
+
+class MavMonitor:
+    """Listens where the simulator's GCS links send (QGC's port) and keeps each vehicle's mode.
+
+    An independent view of the autopilots: it sees what a killed agent no longer reports.
+    """
+
+    def __init__(self) -> None:
+        self.vehicles: dict[int, MavVehicle] = {}
+        self._mav = mavlink2.MAVLink(None)
+        self._transport: asyncio.DatagramTransport | None = None
+
+    async def open(self, port: int) -> MavMonitor:
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(
+            lambda: _MavProtocol(self), local_addr=("127.0.0.1", port))
+        return self
+
+    def _feed(self, data: bytes) -> None:
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception:
+            return
+        for msg in msgs:
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                v = self.vehicles.setdefault(msg.get_srcSystem(), MavVehicle())
+                v.custom_mode = msg.custom_mode
+                v.armed = bool(msg.base_mode & 128)
+                v.heartbeats += 1
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+# ------------------------------------------------------------------------------ a flight
+def px4_bin() -> str | None:
+    return os.environ.get("DUSS_PX4_BIN") or None
+
+
+@dataclass
+class Flight:
+    cfg: SwarmConfig
+    cfg_path: Path
+    run_dir: Path
+    epoch: float
+    procs: ProcessGroup
+    driver: Driver
+    mav: MavMonitor
+    sim: Child
+    agents: dict[int, Child] = field(default_factory=dict)
+
+    @property
+    def vids(self) -> tuple[int, ...]:
+        return self.cfg.vehicle_ids
+
+    async def healthy(self, timeout: float = 40.0) -> None:
+        d = self.driver
+        await d.wait_for(
+            lambda st: all(v in st and st[v].health_ok and st[v].agent_state == "idle"
+                           for v in self.vids), timeout, "every vehicle idle and healthy")
+
+    async def take_off(self, altitude: float | None = None, timeout: float = 60.0) -> None:
+        await self.healthy()
+        d = self.driver
+        acks = await d.send(Command.takeoff(d.new_id(), altitude or self.cfg.altitude))
+        assert all(a.status.value == "accepted" for a in acks.values()), acks
+        await d.wait_for(d.all_in(self.vids, "hovering"), timeout, "hovering")
+
+    async def formation(self, shape: str, spacing: float,
+                        target: tuple[float, float] | None = None,
+                        slots: dict[int, int] | None = None) -> dict[int, Ack]:
+        d = self.driver
+        acks = await d.send(Command.set_formation(d.new_id(), shape, spacing, slots=slots,
+                                                  target=target))
+        assert all(a.status.value == "accepted" for a in acks.values()), acks
+        return acks
+
+
+@asynccontextmanager
+async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
+                 autopilot: str = "sim", altitude: float = 5.0,
+                 agent: AgentConfig | None = None, cvpf: Any = None,
+                 agent_env: dict[int, dict[str, str]] | None = None,
+                 sim_spacing: float = 5.0) -> AsyncIterator[Flight]:
+    """Simulator (or real PX4 SITL), `count` agents and a driver, all on the test's ports."""
+    cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
+                     link_vehicle_base=ports.link_vehicle, altitude=altitude,
+                     agent=agent, cvpf=cvpf)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
+    mav = await MavMonitor().open(ports.gcs_remote)
+    extra: tuple[str, ...] = ()
+    if autopilot == "px4":
+        binary = px4_bin()
+        assert binary, "DUSS_PX4_BIN is not set"
+        extra = ("--px4", binary)
+    sim = start_sim(procs, cfg, ports.api_remote, ports.api_local, ports.gcs_local,
+                    ports.gcs_remote, spacing=sim_spacing, extra=extra)
+    epoch = time.time()
+    agents = {}
+    for v in cfg.vehicle_ids:
+        env = (agent_env or {}).get(v)
+        agents.update(start_agents(procs, cfg_path, run_dir, [v], epoch, env=env))
+    try:
+        async with Driver(cfg) as d:
+            yield Flight(cfg, cfg_path, run_dir, epoch, procs, d, mav, sim, agents)
+    finally:
+        mav.close()

@@ -1,0 +1,252 @@
+"""End-to-end flights: real `duss sitl` and `duss agent` processes, MAVSDK, the swarm link.
+
+A test driver stands in for the GCS (swarmlink CommandSender + heartbeats); the simulator's GCS
+MAVLink link gives an independent view of each autopilot's mode. The same tests fly real PX4
+SITL when DUSS_PX4_BIN names a px4 binary (the `autopilot` fixture).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import random
+import signal
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import report
+from duss.launch import ProcessGroup
+from swarmconfig import AgentConfig
+from swarmlink import (
+    Command,
+    CommandKind,
+    GcsHeartbeat,
+    LinkEndpoint,
+    Signer,
+    VehicleState,
+    dev_key,
+    load_key,
+)
+from tests.agent.driver import GCS_ID, PX4_MAIN_OFFBOARD, Flight, flight
+
+pytestmark = [pytest.mark.flight, pytest.mark.timeout(240)]
+
+PX4_MAIN_AUTO, PX4_SUB_LOITER = 4, 3
+
+
+def e_f(states: dict[int, VehicleState], vids: Sequence[int]) -> float:
+    """Translation-aligned formation error (metrics.md) from the reported states."""
+    p = np.array([states[v].position[:2] for v in vids])
+    o = np.array([states[v].offset for v in vids])
+    d = (p - p.mean(axis=0)) - (o - o.mean(axis=0))
+    return float(np.sqrt((d**2).sum(axis=1).mean()))
+
+
+def formed(vids: Sequence[int], shape: str, tol: float = 0.5):
+    def pred(st: dict[int, VehicleState]) -> bool:
+        return (all(v in st and st[v].agent_state == "formation" and st[v].formation == shape
+                    for v in vids) and e_f(st, vids) < tol)  # fmt: skip
+
+    return pred
+
+
+async def hold_for(f: Flight, seconds: float, vids: Sequence[int], state: str = "formation") -> None:
+    """Stay `seconds` and check every listed vehicle keeps `state` the whole time."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for v in vids:
+            s = f.driver.states[v]
+            assert s.agent_state == state and s.failsafe == "", (v, s.agent_state, s.failsafe)
+        await asyncio.sleep(0.1)
+
+
+def stop_agents(f: Flight) -> None:
+    """SIGINT every agent (clean exit, logs flushed) and wait for them."""
+    for c in f.agents.values():
+        f.procs.stop(c)
+
+
+@pytest.mark.xdist_group("agent-flight-3")
+async def test_mission_line_goto_triangle_land(procs: ProcessGroup, ports, tmp_path: Path,
+                                               autopilot: str) -> None:  # fmt: skip
+    vids = (1, 2, 3)
+    async with flight(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=5.0) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, target=(5.0, 0.0))
+        await d.wait_for(formed(vids, "line"), 30, "line formed")
+        await hold_for(f, 6.0, vids)
+        acks = await d.send(Command.goto(d.new_id(), 5.0, 50.0))
+        assert all(a.status.value == "accepted" for a in acks.values()), acks
+
+        def arrived(st: dict[int, VehicleState]) -> bool:
+            c = np.mean([st[v].position[:2] for v in vids], axis=0)
+            return math.hypot(c[0] - 5.0, c[1] - 50.0) < 0.5 and formed(vids, "line")(st)
+
+        await d.wait_for(arrived, 60, "formation at the goto point")
+        await hold_for(f, 6.0, vids)
+        await f.formation("triangle", 8.0)
+        await d.wait_for(formed(vids, "triangle"), 30, "triangle formed")
+        await hold_for(f, 6.0, vids)
+        acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
+        assert all(a.status.value == "accepted" for a in acks.values()), acks
+        await d.wait_for(lambda st: all(not st[v].armed and st[v].agent_state == "landed"
+                                        for v in vids), 60, "landed and disarmed")  # fmt: skip
+        stop_agents(f)
+    m = report.score_run(f.run_dir)
+    print(f"\nmission: steady e_F {m.steady_formation_error_m:.3f} m, settling "
+          f"{m.settling_times_s} s, d_min {m.min_separation_m:.2f} m, goto error "
+          f"{m.target_error_m}, control {m.control}")  # fmt: skip
+    assert m.vehicles == vids
+    assert len(m.phases) >= 2 and all(ph.settling_time_s is not None for ph in m.phases), m.phases
+    assert m.steady_formation_error_m is not None and m.steady_formation_error_m < 0.5
+    assert m.min_separation_m is not None and m.min_separation_m >= 3.0
+    assert m.collisions == 0
+    assert m.target_error_m is not None and m.target_error_m < 1.0
+    assert m.all_landed_disarmed, m.landed_disarmed
+
+
+@pytest.mark.xdist_group("agent-flight-3")
+async def test_killed_agent_falls_back_and_the_rest_keep_formation(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    async with flight(procs, ports, tmp_path, 3, autopilot=autopilot) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, target=(5.0, 0.0))
+        await d.wait_for(formed((1, 2, 3), "line"), 30, "line formed")
+        assert f.mav.vehicles[2].main_mode == PX4_MAIN_OFFBOARD
+        f.agents[2].signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        # The autopilot's own offboard-loss failsafe takes vehicle 2 out of Offboard.
+        while f.mav.vehicles[2].main_mode == PX4_MAIN_OFFBOARD:
+            assert time.monotonic() - t_kill < 15, "vehicle 2 stayed in Offboard"
+            await asyncio.sleep(0.05)
+        print(f"\nkill -9: vehicle 2 left Offboard after {time.monotonic() - t_kill:.2f} s")
+        await d.wait_for(lambda st: all(2 not in st[v].neighbours for v in (1, 3)), 10,
+                         "vehicle 2 dropped from the neighbour sets")  # fmt: skip
+        print(f"kill -9: dropped from neighbour sets after {time.monotonic() - t_kill:.2f} s")
+        end = time.monotonic() + 6.0
+        while time.monotonic() < end:
+            st = d.states
+            for v in (1, 3):
+                assert st[v].agent_state == "formation" and st[v].failsafe == "", st[v]
+            assert e_f(st, (1, 3)) < 1.0, e_f(st, (1, 3))
+            await asyncio.sleep(0.1)
+        assert not f.agents[2].alive()
+
+
+@pytest.mark.xdist_group("agent-flight-1")
+async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    t1, t2 = 1.5, 4.0
+    agent = AgentConfig(gcs_loss_hold_s=t1, gcs_loss_land_s=t2)
+    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, slots={1: 0})
+        await d.wait_for(formed((1,), "line"), 20, "in formation")
+        d.heartbeats = False
+        t0 = time.monotonic()
+        await d.wait_for(lambda st: st[1].agent_state == "hold"
+                         and st[1].failsafe == "gcs_lost_hold", 15, "hold")  # fmt: skip
+        t_hold = time.monotonic() - t0
+        await d.wait_for(lambda st: st[1].agent_state in ("landing", "landed")
+                         and st[1].failsafe == "gcs_lost_land", 20, "landing")  # fmt: skip
+        t_land = time.monotonic() - t0
+        print(f"\nGCS loss: hold after {t_hold:.2f} s (T1 {t1}), land after {t_land:.2f} s "
+              f"(T2 {t2})")  # fmt: skip
+        # Never early: the last heartbeat went out at most one period before t0.
+        period = 1.0 / f.cfg.link.gcs_heartbeat_hz
+        assert t_hold >= t1 - period and t_land >= t2 - period
+        await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60,
+                         "landed")  # fmt: skip
+
+
+@pytest.mark.xdist_group("agent-flight-1")
+async def test_frozen_control_loop_is_held_by_the_watchdog(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    agent = AgentConfig(loop_stall_s=0.5)
+    hooks = {1: {"DUSS_TEST_HOOKS": "1"}}
+    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent,
+                      agent_env=hooks) as f:  # fmt: skip
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, slots={1: 0})
+        await d.wait_for(formed((1,), "line"), 20, "in formation")
+        await d.send(Command.goto(d.new_id(), 0.0, 40.0))  # moving when it freezes
+        await d.wait_for(lambda st: math.hypot(*st[1].velocity[:2]) > 1.5, 20, "moving")
+        f.agents[1].signal(signal.SIGUSR1)
+        t0 = time.monotonic()
+        await d.wait_for(lambda st: st[1].agent_state == "hold" and st[1].failsafe == "loop_stall",
+                         10, "hold by the loop watchdog")  # fmt: skip
+        print(f"\nloop stall: hold reported {time.monotonic() - t0:.2f} s after the freeze "
+              f"(limit {agent.loop_stall_s} s)")  # fmt: skip
+        mav = f.mav.vehicles[1]
+        t_mode = time.monotonic()
+        while not ((mav.custom_mode >> 16) & 0xFF == PX4_MAIN_AUTO
+                   and (mav.custom_mode >> 24) & 0xFF == PX4_SUB_LOITER):  # fmt: skip
+            assert time.monotonic() - t_mode < 5, "autopilot not in Hold"
+            await asyncio.sleep(0.05)
+        # Hold stops the vehicle although MAVSDK still repeats the frozen loop's last setpoint.
+        await asyncio.sleep(3.0)
+        p0 = np.array(d.states[1].position)
+        await asyncio.sleep(2.0)
+        assert np.linalg.norm(np.array(d.states[1].position) - p0) < 1.0
+        f.agents[1].signal(signal.SIGUSR1)  # unfreeze: it stays in hold until commanded
+        await asyncio.sleep(1.0)
+        assert d.states[1].agent_state == "hold" and f.agents[1].alive()
+
+
+@pytest.mark.xdist_group("agent-flight-1")
+async def test_garbage_and_forged_datagrams_change_nothing(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    vids = (1, 2)
+    async with flight(procs, ports, tmp_path, 2, autopilot=autopilot) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, target=(2.5, 0.0))
+        await d.wait_for(formed(vids, "line"), 30, "line formed")
+        before = {v: d.states[v] for v in vids}
+        target = f.cfg.vehicle(1).link_addr
+        rng = random.Random(7)
+        wrong = dev_key("not-this-swarm")
+        real = load_key(f.cfg.key_file, f.cfg.kind, dev_name=f.cfg.name)
+        async with await LinkEndpoint.open(GCS_ID, ("127.0.0.1", ports.spare), wrong) as forger:
+            me = before[1]
+            forged = [
+                Command.simple(CommandKind.LAND_ALL, d.new_id()),
+                Command.kill(d.new_id(), "KILL-DISARM-IN-AIR"),
+                Command.goto(d.new_id(), 500.0, 500.0),
+                Command.simple(CommandKind.HOLD, d.new_id()),
+                GcsHeartbeat(GCS_ID, 1, time.time()),
+            ]
+            # A "neighbour" sitting on top of vehicle 1 would push it away if believed.
+            fake_peer = VehicleState(2, time.time(), me.position, (0.0, 0.0, 0.0), seq=10**6)
+            genuine = Signer(real, GCS_ID).seal(Command.simple(CommandKind.LAND_ALL, d.new_id()))
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                forger.send_raw(rng.randbytes(rng.randrange(0, 1400)), target)
+                for msg in forged:
+                    forger.send(msg, target)
+                async with await LinkEndpoint.open(2, ("127.0.0.1", ports.spare + 1),
+                                                   wrong) as peer:  # fmt: skip
+                    peer.send(fake_peer, target)
+                cut = rng.randrange(1, len(genuine))
+                forger.send_raw(genuine[:cut], target)  # truncated genuine LAND_ALL
+                flipped = bytearray(genuine)
+                flipped[rng.randrange(len(flipped))] ^= 0x40
+                forger.send_raw(bytes(flipped), target)  # one bit off
+                await asyncio.sleep(0.02)
+        await hold_for(f, 2.0, vids)
+        after = {v: d.states[v] for v in vids}
+        for v in vids:
+            assert after[v].agent_state == "formation" and after[v].failsafe == ""
+            assert after[v].last_cmd_id == before[v].last_cmd_id
+            assert after[v].armed and f.agents[v].alive()
+        assert e_f(d.states, vids) < 0.5
+        assert f.mav.vehicles[1].main_mode == PX4_MAIN_OFFBOARD
+

@@ -1,0 +1,208 @@
+"""LinkEndpoint on loopback: delivery, and every attack counted under the right reason."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+import pytest
+
+from duss.errors import LinkError
+from swarmlink import (
+    Ack,
+    AckStatus,
+    Command,
+    CommandKind,
+    DropReason,
+    GcsHeartbeat,
+    LinkEndpoint,
+    Signer,
+    VehicleState,
+    dev_key,
+)
+from swarmlink.codec import pack_list, to_list
+from swarmlink.signing import MAGIC, unsigned_frame
+from tests.conftest import PortBlock
+from tests.link.helpers import LOOPBACK, settle, until
+
+KEY = dev_key("transport-test")
+GCS = 200
+
+
+def state(vid: int, t: float, seq: int = 0) -> VehicleState:
+    return VehicleState(vid, t, (float(vid), 0.0, 10.0), (0.0, 0.0, 0.0), seq=seq)
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.items: list[tuple[Any, int, tuple[str, int]]] = []
+
+    def __call__(self, msg: Any, sender: int, addr: tuple[str, int]) -> None:
+        self.items.append((msg, sender, addr))
+
+    @property
+    def msgs(self) -> list[Any]:
+        return [m for m, _, _ in self.items]
+
+
+@pytest.fixture
+async def gcs(ports: PortBlock) -> AsyncIterator[tuple[LinkEndpoint, Inbox]]:
+    inbox = Inbox()
+    ep = await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY, on_message=inbox)
+    yield ep, inbox
+    ep.close()
+
+
+@pytest.fixture
+def raw(ports: PortBlock) -> Any:
+    """An attacker's plain UDP socket in radio range (on loopback)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((LOOPBACK, ports.spare))
+
+    def send(data: bytes) -> None:
+        s.sendto(data, (LOOPBACK, ports.link_gcs))
+
+    yield send
+    s.close()
+
+
+async def test_messages_reach_callbacks_and_subscribers(gcs, ports: PortBlock) -> None:  # type: ignore[no-untyped-def]
+    ep, inbox = gcs
+    acks: list[Ack] = []
+    unsubscribe = ep.subscribe(Ack, lambda m, s, a: acks.append(m))
+    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent:
+        now = time.time()
+        agent.send(state(1, now, 1), ep.address)
+        agent.send(Ack(5, 1, AckStatus.ACCEPTED), ep.address)
+        assert await until(lambda: len(inbox.items) == 2)
+        assert inbox.items[0] == (state(1, now, 1), 1, agent.address)
+        assert acks == [Ack(5, 1, AckStatus.ACCEPTED)]
+        unsubscribe()
+        agent.send(Ack(6, 1, AckStatus.DONE), ep.address)
+        assert await until(lambda: len(inbox.items) == 3)
+        assert len(acks) == 1
+        assert agent.stats.sent == 3 and ep.stats.received == 3 and ep.stats.dropped == 0
+        assert ep.stats.peers[1].received == 3
+
+
+async def test_send_many_reaches_every_address(ports: PortBlock) -> None:
+    inboxes = [Inbox() for _ in range(5)]
+    eps = [await LinkEndpoint.open(i + 1, (LOOPBACK, ports.link_vehicle + i), KEY,
+                                   on_message=inboxes[i]) for i in range(5)]  # fmt: skip
+    try:
+        async with await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g:
+            g.send_many(GcsHeartbeat(GCS, 1, time.time()), [e.address for e in eps])
+            assert await until(lambda: all(len(i.items) == 1 for i in inboxes))
+            assert g.stats.sent == 5
+    finally:
+        for e in eps:
+            e.close()
+
+
+async def test_every_attack_is_dropped_and_counted(gcs, raw, ports: PortBlock) -> None:  # type: ignore[no-untyped-def]
+    """An attacker in radio range replays, forges, re-orders, truncates and spoofs."""
+    ep, inbox = gcs
+    now = time.time()
+    agent = Signer(KEY, 1)
+    s1, s2 = agent.seal(state(1, now, 1)), agent.seal(state(1, now + 0.1, 2))
+    raw(s2)
+    assert await until(lambda: len(inbox.items) == 1)
+    expected = {r: 0 for r in DropReason}
+
+    def attack(data: bytes, reason: DropReason) -> None:
+        raw(data)
+        expected[reason] += 1
+
+    attack(s2, DropReason.REPLAYED)  # the same datagram again
+    attack(s1, DropReason.REORDERED)  # an older state after a newer one: superseded
+    attack(Signer(dev_key("attacker"), 1).seal(state(1, now + 0.2, 3)), DropReason.FORGED)
+    forged = bytearray(agent.seal(Command.simple(CommandKind.LAND, 9)))
+    forged[-1] ^= 1
+    attack(bytes(forged), DropReason.FORGED)
+    stale = Signer(KEY, 1, clock=lambda: time.time() - 60).seal(state(1, now + 0.3, 4))
+    attack(stale, DropReason.STALE)
+    future = Signer(KEY, 3, clock=lambda: time.time() + 60).seal(state(3, now, 1))
+    attack(future, DropReason.STALE)
+    good = agent.seal(state(1, now + 0.4, 5))
+    attack(good[:-3], DropReason.TRUNCATED)
+    attack(good[:7], DropReason.TRUNCATED)
+    attack(good + bytes(1200), DropReason.OVERSIZED)
+    attack(unsigned_frame(1, 999, time.time(), pack_list(to_list(state(1, now, 9)))),
+           DropReason.UNSIGNED)  # fmt: skip
+    attack(MAGIC + b"\x07" + good[3:], DropReason.BAD_VERSION)
+    attack(b"GET / HTTP/1.1\r\n\r\n", DropReason.UNDECODABLE)
+    attack(Signer(KEY, 2).seal(state(3, now, 1)), DropReason.SPOOFED)  # insider posing as 3
+    attack(Signer(KEY, 2).seal(Ack(1, 3, AckStatus.DONE)), DropReason.SPOOFED)
+    assert await until(lambda: ep.stats.dropped == sum(expected.values()))
+    raw(good)  # the genuine next state still gets through
+    assert await until(lambda: len(inbox.items) == 2)
+    await settle()
+    assert ep.stats.drops == expected
+    assert inbox.msgs == [state(1, now + 0.1, 2), state(1, now + 0.4, 5)]
+    assert ep.stats.received == 2
+
+
+async def test_reordered_command_inside_window_is_accepted_once(gcs, raw) -> None:  # type: ignore[no-untyped-def]
+    ep, inbox = gcs
+    gcs2 = Signer(KEY, 300)
+    c1 = gcs2.seal(Command.simple(CommandKind.HOLD, 1))
+    c2 = gcs2.seal(Command.simple(CommandKind.LAND, 2))
+    raw(c2)
+    raw(c1)  # overtaken on the radio: still accepted, commands are deduplicated by id anyway
+    raw(c1)
+    assert await until(lambda: ep.stats.dropped == 1)
+    await settle()
+    assert [m.cmd_id for m in inbox.msgs] == [2, 1]
+    assert ep.stats.drops[DropReason.REPLAYED] == 1
+
+
+async def test_restarted_sender_is_accepted_again(gcs, raw) -> None:  # type: ignore[no-untyped-def]
+    ep, inbox = gcs
+    first = Signer(KEY, 4)
+    for i in range(3):
+        raw(first.seal(state(4, time.time(), i)))
+    assert await until(lambda: len(inbox.items) == 3)
+    restarted = Signer(KEY, 4)  # new process: new boot id, seq starts at 1 again
+    raw(restarted.seal(state(4, time.time(), 0)))
+    assert await until(lambda: len(inbox.items) == 4)
+    assert ep.stats.dropped == 0
+
+
+async def test_callback_errors_are_counted_not_raised(gcs, ports: PortBlock) -> None:  # type: ignore[no-untyped-def]
+    ep, inbox = gcs
+
+    def boom(msg: Any, sender: int, addr: Any) -> None:
+        raise RuntimeError("handler bug")
+
+    ep.subscribe(GcsHeartbeat, boom)
+    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent:
+        agent.send(GcsHeartbeat(1, 1, time.time()), ep.address)
+        agent.send(GcsHeartbeat(1, 2, time.time()), ep.address)
+        assert await until(lambda: len(inbox.items) == 2)  # on_message still runs, socket lives
+    assert ep.stats.handler_errors == 2
+
+
+async def test_open_errors_and_closed_endpoint(ports: PortBlock) -> None:
+    ep = await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY)
+    with pytest.raises(LinkError, match="cannot open"):
+        await LinkEndpoint.open(2, (LOOPBACK, ports.link_vehicle), KEY)  # port taken
+    ep.close()
+    assert ep.closed
+    with pytest.raises(LinkError, match="closed"):
+        ep.send(GcsHeartbeat(1, 1, time.time()), (LOOPBACK, ports.link_gcs))
+    with pytest.raises(LinkError, match="multicast"):
+        ep.send_group(GcsHeartbeat(1, 1, time.time()))
+
+
+async def test_state_loss_is_measured_from_state_seq(gcs, raw) -> None:  # type: ignore[no-untyped-def]
+    ep, inbox = gcs
+    s = Signer(KEY, 6)
+    t = time.time()
+    for seq in (1, 2, 4, 5, 8, 9, 10):  # 3, 6 and 7 lost
+        raw(s.seal(state(6, t + seq * 0.01, seq)))
+    assert await until(lambda: len(inbox.items) == 7)
+    assert ep.stats.peers[6].loss_pct == pytest.approx(30.0)
+    assert ep.stats.loss_pct == pytest.approx(30.0)
+    assert ep.stats.as_dict()["received"] == 7

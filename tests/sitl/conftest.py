@@ -1,0 +1,42 @@
+"""Start `duss sitl` in a subprocess on the test's private port block and wait until bound."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import pytest
+
+from duss.launch import Child, ProcessGroup, duss_command
+
+
+def sim_args(ports: object, count: int, *extra: str) -> list[str]:
+    return duss_command(
+        "sitl", "--count", str(count),
+        "--api-remote-base", str(ports.api_remote),  # type: ignore[attr-defined]
+        "--api-local-base", str(ports.api_local),  # type: ignore[attr-defined]
+        "--gcs-local-base", str(ports.gcs_local),  # type: ignore[attr-defined]
+        "--gcs-port", str(ports.gcs_remote),  # type: ignore[attr-defined]
+        "--status-interval", "2", *extra)
+
+
+def wait_ready(child: Child, timeout: float = 20.0) -> None:
+    """The banner is printed once every socket is bound."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if "duss sitl:" in child.log_text():
+            return
+        if not child.alive():
+            raise AssertionError(f"simulator exited early:\n{child.log_text()}")
+        time.sleep(0.05)
+    raise AssertionError(f"simulator not ready:\n{child.log_text()}")
+
+
+@pytest.fixture
+def start_sim(procs: ProcessGroup, ports: object) -> Callable[..., Child]:
+    def _start(count: int, *extra: str, name: str = "sitl") -> Child:
+        child = procs.start(name, sim_args(ports, count, *extra))
+        wait_ready(child)
+        return child
+
+    return _start
