@@ -170,6 +170,7 @@ class Agent:
         # Timing.
         self.periods: deque[float] = deque(maxlen=400)
         self.missed = 0
+        self._tick_errors = 0
         self.nbr_ages: deque[float] = deque(maxlen=400)
         self.state_seq = 0
         # Plumbing.
@@ -616,8 +617,20 @@ class Agent:
             dt = now - last
             last = now
             self.periods.append(dt)
+            try:
+                self._tick(dt)
+            except Exception as exc:  # a broken tick must not look like a healthy loop
+                self._tick_failed(exc)
+                continue
             self.loop_wd.beat(now)
-            self._tick(dt)
+
+    def _tick_failed(self, exc: Exception) -> None:
+        self._tick_errors += 1
+        if self._tick_errors <= 3 or self.sm.state == FlightState.FORMATION:
+            log.error("control tick failed", exc_info=exc)
+            self.event("info", f"control tick failed: {exc!r}")
+        if self.sm.state == FlightState.FORMATION:
+            self._apply_failsafe("loop_stall", "hold")
 
     def _tick(self, dt: float) -> None:
         snap = self.ap.snapshot()

@@ -49,13 +49,14 @@ def sample_state(vid: int, t: float, seq: int) -> VehicleState:
 
 
 def _rate(fn, items: list, seconds: float) -> float:  # type: ignore[no-untyped-def,type-arg]
+    """Messages per CPU second of this process (per core, even when other work shares it)."""
     n = 0
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     while True:
         for it in items:
             fn(it)
         n += len(items)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
         if dt >= seconds:
             return n / dt
 
@@ -73,10 +74,10 @@ def throughput(seconds: float) -> list[tuple[str, float, str]]:
     fresh = Signer(KEY, 9)
     n_rx = 60_000
     rx_frames = [fresh.seal(sample_state(9, now + i * 1e-5, i)) for i in range(n_rx)]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for f in rx_frames:
         ep._receive(f, ("127.0.0.1", 1))
-    rx_rate = n_rx / (time.perf_counter() - t0)
+    rx_rate = n_rx / (time.process_time() - t0)
     assert ep.stats.received == n_rx, ep.stats.as_dict()
     return [
         ("encode (msgpack body)", _rate(encode, states, seconds), f"{len(bodies[0])} B body"),
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=40)
     ns = ap.parse_args(argv)
 
-    print("## Throughput, one core (VehicleState, 31 fields)\n")
+    print("## Throughput per core (messages per CPU second; VehicleState, 31 fields)\n")
     print("| operation | messages/s | note |\n|---|---:|---|")
     for name, rate, note in throughput(ns.seconds):
         print(f"| {name} | {rate:,.0f} | {note} |")

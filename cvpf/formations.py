@@ -9,7 +9,8 @@ Shapes (any n >= 1 unless noted):
 - column   : one behind the other along the heading.
 - triangle : filled triangular rows, apex forward; row r holds r+1 vehicles (1, 2, 3, ...),
              rows sqrt(3)/2*spacing apart so every neighbour is `spacing` away; a last partial
-             row is centred. n = 3 is the paper's triangle.
+             row is centred as far as the triangular lattice allows (half a step off when its
+             parity differs). n = 3 is the paper's triangle.
 - wedge    : V with the apex forward, arms 45 degrees back, `spacing` between arm neighbours.
 - circle   : regular polygon with chord `spacing` (n = 1: a point).
 - grid     : ceil(sqrt(n)) columns, rows behind each other, last row centred.
@@ -48,7 +49,10 @@ def _body_offsets(shape: str, n: int, spacing: float) -> FloatArray:
         k, row = 0, 0
         while k < n:
             count = min(row + 1, n - k)
-            out[k : k + count, 0] = _row_centred(count, spacing)
+            xs = _row_centred(count, spacing)
+            if (count - row) % 2 == 0:  # partial row off the row's lattice: shift half a step
+                xs = xs - spacing / 2.0
+            out[k : k + count, 0] = xs
             out[k : k + count, 1] = -row * spacing * math.sqrt(3.0) / 2.0
             k += count
             row += 1
@@ -100,7 +104,7 @@ def formation_offsets(
             raise FormationError("custom offsets must be finite")
         if n > 1:
             diff = body[:, None, :] - body[None, :, :]
-            dist = np.hypot(diff[..., 0], diff[..., 1]) + np.eye(n) * np.inf
+            dist = np.where(np.eye(n, dtype=bool), np.inf, np.hypot(diff[..., 0], diff[..., 1]))
             if float(dist.min()) <= 0.0:
                 raise FormationError("custom offsets put two vehicles on the same slot")
     else:

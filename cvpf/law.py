@@ -4,10 +4,12 @@ Everything is planar ENU (x east, y north), metres and seconds. The law per vehi
 (derivation and erratum in docs/cvpf.md):
 
     N_i     = { j : |q_j - p_i| < R, age_j <= max_age }             eq. 1 (q_j: see delay)
-    u_apf_i = clip_{a_max}( sum_j phi(d_ij) (q_j - p_i) ),  phi = U'(d)/d   eqs. 5-7
+    u_apf_i = clip_{a_max}( sum_j phi(d~_ij) (q_j - p_i) ),  phi = U'(d)/d   eqs. 5-7
+              (d~ = min(d, d after t_look s of relative motion) for the S1 forms)
     u_f_i   = Kp * W * sum_j [ (v_j - v_i) + K_ij ((q_j - p_i) - (o_j - o_i)) ]  eqs. 8-9
     v_t_i   = v(s_i),  s_i = target + o_i - p_i                      eqs. 10-11, as printed
-    cmd_i   = ratelimit_{a_max dt}( clip_{v_limit}( v_t_i + zoom * (u_f_i + u_apf_i) ) )
+    v_nom_i = clip_{v_limit}( v_t_i + zoom * u_f_i )
+    cmd_i   = ratelimit_{a_max dt}( clip_{v_limit}( (1 - |u_apf_i|/a_max) v_nom_i + zoom u_apf_i ) )
 
 W = 1/|N_i| (normalised consensus) or 1 (the paper's summed form). zoom = v_limit/a_max is the
 paper's time constant: it turns the acceleration demand of eqs. 4-9 into the velocity increment
@@ -28,6 +30,7 @@ per vehicle at the clip value).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,7 +95,7 @@ def _candidate_pairs(pts: FloatArray, radius: float, method: str) -> tuple[IntAr
         keep = dx * dx + dy * dy < (radius * (1 + 1e-9)) ** 2
         return a[keep].astype(np.intp), b[keep].astype(np.intp)
     pr = cKDTree(pts).query_pairs(radius * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    return pr[:, 0].astype(np.intp), pr[:, 1].astype(np.intp)
+    return pr[:, 0].astype(np.intp, copy=False), pr[:, 1].astype(np.intp, copy=False)
 
 
 # ----------------------------------------------------------------------------- eqs. 5-7
@@ -149,13 +152,25 @@ def _phi(d: FloatArray, params: CvpfParams, c: FloatArray | float) -> FloatArray
 
 def potential_force(p_i: NDArray[np.floating], p_j: NDArray[np.floating], params: CvpfParams,
                     offset_i: NDArray[np.floating] | None = None,
-                    offset_j: NDArray[np.floating] | None = None) -> FloatArray:
-    """Pair force on i from j (eq. 6), unclipped, zero at and beyond R; shape (..., 2)."""
+                    offset_j: NDArray[np.floating] | None = None,
+                    v_i: NDArray[np.floating] | None = None,
+                    v_j: NDArray[np.floating] | None = None) -> FloatArray:
+    """Pair force on i from j (eq. 6), unclipped, zero at and beyond R; shape (..., 2).
+
+    Without velocities the pair is taken at rest (no look-ahead)."""
     pi = np.asarray(p_i, dtype=float)
     pj = np.asarray(p_j, dtype=float)
     dx = pj[..., 0] - pi[..., 0]
     dy = pj[..., 1] - pi[..., 1]
-    d = np.sqrt(dx * dx + dy * dy)
+    d_now = np.sqrt(dx * dx + dy * dy)
+    if v_i is None or v_j is None:
+        d = d_now
+    else:
+        vi = np.asarray(v_i, dtype=float)
+        vj = np.asarray(v_j, dtype=float)
+        dp = np.stack((dx, dy))
+        dv = np.stack((vj[..., 0] - vi[..., 0], vj[..., 1] - vi[..., 1]))
+        d = _effective_distance(dp, d_now, dv, params)
     c: FloatArray | float = 0.0
     if params.potential == "s1_tied":
         if offset_i is None or offset_j is None:
@@ -167,7 +182,7 @@ def potential_force(p_i: NDArray[np.floating], p_j: NDArray[np.floating], params
         c = ex * ex + ey * ey + params.beta
     else:
         c = _s1_weight(params, None)
-    phi = np.where(d < params.comm_range, _phi(d, params, c), 0.0)
+    phi = np.where(d_now < params.comm_range, _phi(d, params, c), 0.0)
     return np.stack((phi * dx, phi * dy), axis=-1)
 
 
@@ -206,18 +221,41 @@ def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
 
 
 # ----------------------------------------------------------------------------- shared core
-def _pair_terms(dx: FloatArray, dy: FloatArray, dvx: FloatArray, dvy: FloatArray,
-                dox: FloatArray, doy: FloatArray, params: CvpfParams) -> tuple[FloatArray, ...]:
-    """Per-pair terms in fixed point: (potential x, y, formation x, y), all exactly antisymmetric."""
-    d = np.sqrt(dx * dx + dy * dy)
+def _pair_terms(dp: FloatArray, d: FloatArray, dv: FloatArray, do: FloatArray,
+                params: CvpfParams) -> FloatArray:
+    """(4, m) per-pair terms in fixed point: potential x, y and formation x, y.
+
+    dp, dv, do: (2, m) relative position (q_j - p_i), velocity (v_j - v_i) and offset
+    (o_j - o_i); d = sqrt(dx*dx + dy*dy). Every term is exactly antisymmetric in (i, j).
+    """
+    d_eff = _effective_distance(dp, d, dv, params)
     if params.potential == "s1_tied":
-        c: FloatArray | float = dox * dox + doy * doy + params.beta
+        c: FloatArray | float = (do * do).sum(axis=0) + params.beta
     else:
         c = _s1_weight(params, None)
-    phi = _phi(d, params, c)
-    kf = params.k_formation
-    terms = (phi * dx, phi * dy, dvx + kf * (dx - dox), dvy + kf * (dy - doy))
-    return tuple(np.rint(np.clip(t, -_TERM_CLIP, _TERM_CLIP) * _Q) for t in terms)
+    phi = _phi(d_eff, params, c)
+    out = np.empty((4, dp.shape[1]))
+    np.multiply(phi, dp, out=out[:2])
+    np.add(dv, params.k_formation * (dp - do), out=out[2:])
+    np.minimum(out, _TERM_CLIP, out=out)
+    np.maximum(out, -_TERM_CLIP, out=out)
+    out *= _Q
+    np.rint(out, out=out)
+    return out
+
+
+def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
+                        params: CvpfParams) -> FloatArray:
+    """Pair distance the potential is evaluated at: now, or t_look ahead if closer (S1 forms).
+
+    A vehicle needs about vel_lag + v/a_max (~1 s) to stop, so a potential that only sees the
+    present distance starts braking too late on a closing course; looking t_look ahead along the
+    relative velocity makes it brake in time and leaves a formation at rest untouched.
+    """
+    if params.potential == "printed" or params.t_look <= 0.0:
+        return d
+    f = dp + dv * params.t_look
+    return np.minimum(d, np.sqrt((f * f).sum(axis=0)))
 
 
 def _clip_norm(x: FloatArray, y: FloatArray, limit: FloatArray | float
@@ -228,13 +266,13 @@ def _clip_norm(x: FloatArray, y: FloatArray, limit: FloatArray | float
 
 
 def _finish(own_x: FloatArray, own_y: FloatArray, ox: FloatArray, oy: FloatArray,
-            target: NDArray[np.floating] | None, sums: tuple[FloatArray, ...], k: FloatArray,
-            prev_x: FloatArray, prev_y: FloatArray, dt: float, v_limit: FloatArray,
-            a_max: FloatArray, params: CvpfParams) -> tuple[FloatArray, ...]:
-    """Per-vehicle tail shared by both entry points (arrays of shape (m,))."""
-    fx, fy, cx, cy = (s * _QINV for s in sums)
+            target: FloatArray | None, sums: FloatArray, k: FloatArray, prev_x: FloatArray,
+            prev_y: FloatArray, dt: float, v_limit: FloatArray, a_max: FloatArray,
+            params: CvpfParams) -> tuple[FloatArray, ...]:
+    """Per-vehicle tail of `swarm_step` ((m,) arrays); `_finish_scalar` is its exact twin."""
+    fx, fy, cx, cy = sums[0] * _QINV, sums[1] * _QINV, sums[2] * _QINV, sums[3] * _QINV
     if params.normalise:
-        kk = np.where(k > 0, k, 1.0)
+        kk = np.where(k > 0.0, k, 1.0)
         cx, cy = cx / kk, cy / kk
     ufx, ufy = params.k_velocity * cx, params.k_velocity * cy
     uax, uay = _clip_norm(fx, fy, a_max)
@@ -244,9 +282,49 @@ def _finish(own_x: FloatArray, own_y: FloatArray, ox: FloatArray, oy: FloatArray
         vtx, vty = _target_xy((target[0] + ox) - own_x, (target[1] + oy) - own_y, v_limit,
                               params.zoom)
     z = params.zoom
-    rx, ry = _clip_norm(vtx + z * (ufx + uax), vty + z * (ufy + uay), v_limit)
+    # Collision avoidance has priority: the goal-seeking part fades out as the (clipped)
+    # repulsion nears a_max, so a full repulsion can never be cancelled by the formation pull.
+    nx, ny = _clip_norm(vtx + z * ufx, vty + z * ufy, v_limit)
+    keep = 1.0 - np.minimum(np.sqrt(uax * uax + uay * uay) / a_max, 1.0)
+    rx, ry = _clip_norm(keep * nx + z * uax, keep * ny + z * uay, v_limit)
     sx, sy = _clip_norm(rx - prev_x, ry - prev_y, a_max * dt)
     cmdx, cmdy = _clip_norm(prev_x + sx, prev_y + sy, v_limit)
+    return cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay
+
+
+def _clip_norm_s(x: float, y: float, limit: float) -> tuple[float, float]:
+    n = math.sqrt(x * x + y * y)
+    scale = limit / n if n > limit else 1.0
+    return x * scale, y * scale
+
+
+def _finish_scalar(own_x: float, own_y: float, ox: float, oy: float,
+                   target: FloatArray | None, sums: FloatArray, k: int, prev_x: float,
+                   prev_y: float, dt: float, v_limit: float, a_max: float,
+                   params: CvpfParams) -> tuple[float, ...]:
+    """`_finish` for one vehicle in Python floats: the same IEEE operations in the same order
+    (numpy adds nothing to +, -, *, /, sqrt, min), without numpy's per-call overhead."""
+    s0, s1, s2, s3 = (float(x) for x in sums)
+    fx, fy, cx, cy = s0 * _QINV, s1 * _QINV, s2 * _QINV, s3 * _QINV
+    if params.normalise:
+        kk = float(k) if k > 0 else 1.0
+        cx, cy = cx / kk, cy / kk
+    ufx, ufy = params.k_velocity * cx, params.k_velocity * cy
+    uax, uay = _clip_norm_s(fx, fy, a_max)
+    if target is None:
+        vtx, vty = 0.0, 0.0
+    else:
+        sx_, sy_ = (float(target[0]) + ox) - own_x, (float(target[1]) + oy) - own_y
+        n = math.sqrt(sx_ * sx_ + sy_ * sy_)
+        speed = v_limit if n > v_limit * params.zoom else n / params.zoom
+        safe = n if n > 0.0 else 1.0
+        vtx, vty = speed * (sx_ / safe), speed * (sy_ / safe)
+    z = params.zoom
+    nx, ny = _clip_norm_s(vtx + z * ufx, vty + z * ufy, v_limit)
+    keep = 1.0 - min(math.sqrt(uax * uax + uay * uay) / a_max, 1.0)
+    rx, ry = _clip_norm_s(keep * nx + z * uax, keep * ny + z * uay, v_limit)
+    sx, sy = _clip_norm_s(rx - prev_x, ry - prev_y, a_max * dt)
+    cmdx, cmdy = _clip_norm_s(prev_x + sx, prev_y + sy, v_limit)
     return cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay
 
 
@@ -256,43 +334,42 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
                  nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
                  nbr_age: NDArray[np.floating], target: NDArray[np.floating] | None,
                  prev_cmd: NDArray[np.floating], dt: float, params: CvpfParams) -> StepResult:
-    """One agent tick: own current state, neighbours' latest messages with their ages (s)."""
-    op = _as_vec(own_p, "own_p")
-    ov = _as_vec(own_v, "own_v")
-    oo = _as_vec(own_offset, "own_offset")
-    pc = _as_vec(prev_cmd, "prev_cmd")
+    """One agent tick: own current state, neighbours' latest messages with their ages (s).
+
+    The neighbour order does not matter (exact fixed-point sums)."""
+    own = np.array((own_p, own_v, own_offset, prev_cmd), dtype=float)
+    if own.shape != (4, 2) or not np.isfinite(own).all():
+        raise CvpfInputError(
+            "own_p, own_v, own_offset and prev_cmd must be finite (2,) vectors, got "
+            f"{own_p!r}, {own_v!r}, {own_offset!r}, {prev_cmd!r}")
     tg = None if target is None else _as_vec(target, "target")
     npos = _as_points(nbr_p, "nbr_p")
     k_in = len(npos)
     nvel = _as_points(nbr_v, "nbr_v", k_in)
     noff = _as_points(nbr_offset, "nbr_offset", k_in)
     age = np.asarray(nbr_age, dtype=float).reshape(-1)
-    if age.shape != (k_in,) or not np.all(np.isfinite(age)) or np.any(age < 0):
+    if age.shape != (k_in,) or not np.isfinite(age).all() or (age < 0.0).any():
         raise CvpfInputError(f"nbr_age must be {k_in} finite ages >= 0, got {nbr_age!r}")
     _check_dt(dt)
-    if params.delay_aware:
-        qx = npos[:, 0] + nvel[:, 0] * age
-        qy = npos[:, 1] + nvel[:, 1] * age
-    else:
-        qx, qy = npos[:, 0], npos[:, 1]
-    dx = qx - op[0]
-    dy = qy - op[1]
-    keep = (np.sqrt(dx * dx + dy * dy) < params.comm_range) & (age <= params.max_age)
-    terms = _pair_terms(dx[keep], dy[keep], nvel[keep, 0] - ov[0], nvel[keep, 1] - ov[1],
-                        noff[keep, 0] - oo[0], noff[keep, 1] - oo[1], params)
-    sums = tuple(np.array([t.sum()]) for t in terms)
+    px, py, _vx, _vy, ox, oy, prx, pry = own.ravel().tolist()
+    q = npos + nvel * age[:, None] if params.delay_aware else npos
+    dp = (q - own[0]).T
+    d = np.sqrt((dp * dp).sum(axis=0))
+    keep = (d < params.comm_range) & (age <= params.max_age)
     k = int(np.count_nonzero(keep))
-    out = _finish(op[:1], op[1:], oo[:1], oo[1:], tg, sums, np.array([float(k)]),
-                  pc[:1], pc[1:], dt, np.array([params.v_limit]), np.array([params.a_max]),
-                  params)
-    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = (float(a[0]) for a in out)
+    if k < k_in:
+        dp, d, nvel, noff, age = dp[:, keep], d[keep], nvel[keep], noff[keep], age[keep]
+    terms = _pair_terms(dp, d, (nvel - own[1]).T, (noff - own[2]).T, params)
+    out = _finish_scalar(px, py, ox, oy, tg, terms.sum(axis=1), k, prx, pry, dt,
+                         params.v_limit, params.a_max, params)
+    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = out
     return StepResult(
-        cmd=np.array([cmdx, cmdy]),
-        v_target=np.array([vtx, vty]),
-        u_formation=np.array([ufx, ufy]),
-        u_potential=np.array([uax, uay]),
+        cmd=np.array((cmdx, cmdy)),
+        v_target=np.array((vtx, vty)),
+        u_formation=np.array((ufx, ufy)),
+        u_potential=np.array((uax, uay)),
         neighbours=k,
-        nbr_age_max=float(age[keep].max()) if k else 0.0,
+        nbr_age_max=float(age.max()) if k else 0.0,
     )
 
 
@@ -322,48 +399,38 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     am = _per_vehicle(a_max, params.a_max, n, "a_max")
     if np.any(params.zoom < vl / am * (1 - 1e-9)):
         raise CvpfInputError("per-vehicle v_limit/a_max inconsistent with zoom (need v/a <= zoom)")
-    simple = age is None and nbr_p is None and nbr_v is None
-    if simple:
+    if age is None and nbr_p is None and nbr_v is None:
+        pt, vt, ot = pos.T.copy(), vel.T.copy(), off.T.copy()
         a, b = _candidate_pairs(pos, params.comm_range, _method(method, n))
-        dx = pos[b, 0] - pos[a, 0]
-        dy = pos[b, 1] - pos[a, 1]
-        keep = np.sqrt(dx * dx + dy * dy) < params.comm_range
-        a, b = a[keep], b[keep]
-        terms = _pair_terms(dx[keep], dy[keep], vel[b, 0] - vel[a, 0], vel[b, 1] - vel[a, 1],
-                            off[b, 0] - off[a, 0], off[b, 1] - off[a, 1], params)
+        dp = pt[:, b] - pt[:, a]
+        d = np.sqrt((dp * dp).sum(axis=0))
+        keep = d < params.comm_range
+        if not keep.all():
+            a, b, dp, d = a[keep], b[keep], dp[:, keep], d[keep]
+        terms = _pair_terms(dp, d, vt[:, b] - vt[:, a], ot[:, b] - ot[:, a], params)
         # Terms are exactly antisymmetric and the fixed-point sums exact: add both directions.
-        sums = tuple(np.bincount(a, t, n) - np.bincount(b, t, n) for t in terms)
+        sums = np.stack([np.bincount(a, t, n) - np.bincount(b, t, n) for t in terms])
         k = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n)).astype(float)
-        own_x, own_y = pos[:, 0], pos[:, 1]
+        own_x, own_y = pt[0], pt[1]
     else:
         mp = pos if nbr_p is None else _as_points(nbr_p, "nbr_p", n)
         mv = vel if nbr_v is None else _as_points(nbr_v, "nbr_v", n)
         ag = np.zeros((n, n)) if age is None else np.asarray(age, dtype=float)
         if ag.shape != (n, n) or not np.all(np.isfinite(ag)) or np.any(ag < 0):
             raise CvpfInputError(f"age must be an ({n}, {n}) array of finite ages >= 0")
-        if params.delay_aware:
-            own = pos
-            own_v = vel
-        else:
-            own, own_v = mp, mv
+        own, own_v = (pos, vel) if params.delay_aware else (mp, mv)
         i, j = _directed_candidates(own, mp, mv, ag, params, _method(method, n))
         aij = ag[i, j]
-        if params.delay_aware:
-            qx = mp[j, 0] + mv[j, 0] * aij
-            qy = mp[j, 1] + mv[j, 1] * aij
-        else:
-            qx, qy = mp[j, 0], mp[j, 1]
-        dx = qx - own[i, 0]
-        dy = qy - own[i, 1]
-        keep = (np.sqrt(dx * dx + dy * dy) < params.comm_range) & (aij <= params.max_age)
-        i, j = i[keep], j[keep]
-        terms = _pair_terms(dx[keep], dy[keep], mv[j, 0] - own_v[i, 0], mv[j, 1] - own_v[i, 1],
-                            off[j, 0] - off[i, 0], off[j, 1] - off[i, 1], params)
-        sums = tuple(np.bincount(i, t, n) for t in terms)
+        q = mp[j] + mv[j] * aij[:, None] if params.delay_aware else mp[j]
+        dp = (q - own[i]).T
+        d = np.sqrt((dp * dp).sum(axis=0))
+        keep = (d < params.comm_range) & (aij <= params.max_age)
+        i, j, dp, d = i[keep], j[keep], dp[:, keep], d[keep]
+        terms = _pair_terms(dp, d, (mv[j] - own_v[i]).T, (off[j] - off[i]).T, params)
+        sums = np.stack([np.bincount(i, t, n) for t in terms])
         k = np.bincount(i, minlength=n).astype(float)
         own_x, own_y = own[:, 0], own[:, 1]
-    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1],
-                  dt, vl, am, params)
+    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1], dt, vl, am, params)
     return np.stack((out[0], out[1]), axis=1)
 
 

@@ -46,6 +46,7 @@ class CvpfParams:
     potential: str = "s1_repulsive"
     d_rep: float = 6.0  # m, repulsion radius of "s1_repulsive" (<= 0.8 x smallest edge)
     r_coll: float = 3.0  # m, collision distance used by scoring and tests
+    t_look: float = 1.0  # s, S1 forms see the pair at min(d, d in t_look s): brake in time
     normalise: bool = True  # divide consensus sums by |N_i| (False: the paper's summed form)
     delay_aware: bool = True  # extrapolate neighbours to now (False: use messages as they are)
     max_age: float = 1.5  # s, neighbour states older than this are dropped
@@ -56,7 +57,7 @@ class CvpfParams:
     @classmethod
     def paper(cls) -> CvpfParams:
         """Table 2 exactly, printed potential, summed and delay-unaware: the paper's behaviour."""
-        return cls(potential="printed", normalise=False, delay_aware=False)
+        return cls(potential="printed", normalise=False, delay_aware=False, t_look=0.0)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> CvpfParams:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cvpf.formations import assign_slots, formation_offsets
 from cvpf.law import swarm_step
 from cvpf.params import CvpfParams
 
@@ -99,7 +100,7 @@ def run(swarm: PointMassSwarm, params: CvpfParams, phases: Sequence[Phase], dura
         dt: float = 0.05, *, v_limit: FloatArray | None = None,
         a_max: FloatArray | None = None) -> RunResult:
     """Close the loop: the law at 1/dt Hz on delayed messages, the point masses in between."""
-    steps = int(round(duration / dt))
+    steps = round(duration / dt)
     n = swarm.n
     prev = np.zeros((n, 2))
     ts = np.empty(steps)
@@ -117,6 +118,31 @@ def run(swarm: PointMassSwarm, params: CvpfParams, phases: Sequence[Phase], dura
         swarm.advance(cmd, dt)
         prev = cmd
     return RunResult(ts, ps, vs, cs, os_, tuple(ph.t_start for ph in ordered))
+
+
+def random_start(n: int, seed: int, min_gap: float = 4.0) -> FloatArray:
+    """n random positions in a square that grows with sqrt(n), at least min_gap apart."""
+    rng = np.random.default_rng(seed)
+    half = 6.0 * np.sqrt(n) + 10.0
+    pts: list[FloatArray] = []
+    while len(pts) < n:
+        c = rng.uniform(-half, half, 2)
+        if all(float(np.hypot(*(c - q))) >= min_gap for q in pts):
+            pts.append(c)
+    return np.array(pts)
+
+
+def fly_shapes(swarm: PointMassSwarm, shapes: Sequence[str], each: float, params: CvpfParams,
+               spacing: float = 8.0, target: FloatArray | None = None) -> list[RunResult]:
+    """Command each shape in turn for `each` s, slots assigned from where the vehicles are;
+    the target is the given point or, if None, the centroid at the time of the command."""
+    out = []
+    for shape in shapes:
+        off = formation_offsets(shape, swarm.n, spacing)
+        slot = assign_slots(swarm.p, off)
+        goal = swarm.p.mean(axis=0) if target is None else target
+        out.append(run(swarm, params, [Phase(swarm.t, off[slot], goal)], each))
+    return out
 
 
 # ----------------------------------------------------------------------------- metrics

@@ -59,6 +59,7 @@ class VehicleLog:
     columns: dict[str, np.ndarray]
     present: frozenset[str]
     path: Path | None = None
+    blank: dict[str, np.ndarray] = field(default_factory=dict)  # bool columns: empty cells
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -76,10 +77,25 @@ class VehicleLog:
     def t(self) -> np.ndarray:
         return self.columns["t"]
 
+    def known(self, name: str) -> np.ndarray:
+        """Rows where the column has a value (bool columns read empty cells as False)."""
+        a = self.columns[name]
+        if name in self.blank:
+            return ~self.blank[name]
+        if name not in self.present:
+            return np.zeros(len(a), dtype=bool)
+        if a.dtype.kind == "f":
+            return np.isfinite(a)
+        if a.dtype.kind == "O":
+            return np.array([bool(s) for s in a], dtype=bool)
+        return np.ones(len(a), dtype=bool)
+
     def has(self, name: str) -> bool:
         """True if the file had this column with at least one non-empty value."""
         if name not in self.present:
             return False
+        if name in self.blank:
+            return bool((~self.blank[name]).any())
         a = self.columns[name]
         if a.dtype.kind == "f":
             return bool(np.isfinite(a).any())
@@ -247,18 +263,23 @@ def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = 
             raise FlightLogError(f"{p}:{ln}: {len(r)} fields, header has {len(header)}")
     raw = {h: [r[i] for r in body] for i, h in enumerate(header)}
     cols: dict[str, np.ndarray] = {}
+    blank: dict[str, np.ndarray] = {}
     for h, vals in raw.items():
         if h in BOOL_COLUMNS:
+            blank[h] = np.array([s.strip() == "" for s in vals], dtype=bool)
             cols[h] = np.array([_parse_bool(s, f"{p}:{i + 2}:{h}") for i, s in enumerate(vals)],
                                dtype=bool)
         elif h in STRING_COLUMNS:
             cols[h] = np.array(vals, dtype=object) if vals else np.array([], dtype=object)
         elif h in STANDARD_COLUMNS:
-            cols[h] = np.array([_parse_float(s, f"{p}:{i + 2}:{h}") for i, s in enumerate(vals)],
-                               dtype=float)
+            try:  # fast path: numpy parses the strings
+                cols[h] = np.array([s or "nan" for s in vals], dtype=float)
+            except ValueError:  # find and name the bad cell
+                cols[h] = np.array([_parse_float(s, f"{p}:{i + 2}:{h}")
+                                    for i, s in enumerate(vals)], dtype=float)
         else:  # extra column: numeric if every cell is, else text
             try:
-                cols[h] = np.array([np.nan if s == "" else float(s) for s in vals], dtype=float)
+                cols[h] = np.array([s or "nan" for s in vals], dtype=float)
             except ValueError:
                 cols[h] = np.array(vals, dtype=object)
     if len(body) and not np.isfinite(cols["t"]).all():
@@ -282,6 +303,7 @@ def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = 
         if c not in cols:
             if c in BOOL_COLUMNS:
                 cols[c] = np.zeros(n, dtype=bool)
+                blank[c] = np.ones(n, dtype=bool)
             elif c in STRING_COLUMNS:
                 cols[c] = np.array([""] * n, dtype=object)
             else:
@@ -291,7 +313,8 @@ def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = 
     if not np.all(order == np.arange(n)):
         warns.append(f"{p}: rows not in time order; sorted")
         cols = {c: a[order] for c, a in cols.items()}
-    return VehicleLog(vehicle=vid, columns=cols, present=frozenset(header), path=p)
+        blank = {c: a[order] for c, a in blank.items()}
+    return VehicleLog(vehicle=vid, columns=cols, present=frozenset(header), path=p, blank=blank)
 
 
 def read_events(path: str | os.PathLike[str], warnings: list[str] | None = None) -> list[Event]:
@@ -309,6 +332,8 @@ def read_events(path: str | os.PathLike[str], warnings: list[str] | None = None)
         if len(r) < 3:
             raise FlightLogError(f"{p}:{ln}: an event needs t, vehicle, kind[, detail]")
         t = _parse_float(r[0], f"{p}:{ln}:t")
+        if not np.isfinite(t):
+            raise FlightLogError(f"{p}:{ln}: event without a finite time")
         v = r[1].strip()
         veh: int | str | None
         if v == "":
@@ -374,10 +399,12 @@ def read_flight(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
             continue
         names = set.intersection(*(set(lg.columns) for lg in logs))
         cols = {c: np.concatenate([lg.columns[c] for lg in logs]) for c in names}
+        blanks = {c: np.concatenate([lg.blank[c] for lg in logs]) for c in BOOL_COLUMNS}
         order = np.argsort(cols["t"], kind="stable")
         vehicles[vid] = VehicleLog(
             vehicle=vid, columns={c: a[order] for c, a in cols.items()},
             present=frozenset.intersection(*(lg.present for lg in logs)), path=logs[0].path,
+            blank={c: a[order] for c, a in blanks.items()},
         )
         warns.append(f"vehicle {vid}: joined {len(logs)} log files")
     events.sort(key=lambda e: e.t)

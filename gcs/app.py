@@ -8,6 +8,7 @@ confirmation. Quitting never lands the swarm: the agents' GCS-loss failsafe deci
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path, PurePath
@@ -16,10 +17,13 @@ from typing import Any, ClassVar
 from textual.app import App
 from textual.binding import Binding, BindingType
 from textual.screen import ModalScreen, Screen
+from textual.worker import Worker
 
 from cvpf import CvpfParams
 from duss.errors import DussError
 from gcs.client import SwarmClient
+from gcs.mission import Mission, MissionResult, Progress
+from gcs.mission_file import MissionSpec
 from gcs.model import SwarmModel
 from gcs.screens import MainScreen
 from swarmconfig import SwarmConfig
@@ -45,9 +49,18 @@ class GcsApp(App[None]):
         *,
         clock: Callable[[], float] = time.monotonic,
         connect: bool = True,
+        mission: MissionSpec | None = None,
+        run_dir: Path | None = None,
+        epoch: float | None = None,
     ) -> None:
         super().__init__()
         self.config = config
+        self.mission = mission
+        self.run_dir = run_dir
+        self.epoch = epoch
+        self.mission_result: MissionResult | None = None
+        self.mission_progress: Progress | None = None
+        self._mission_worker: Worker[None] | None = None
         self.clock = clock
         self.t0 = clock()
         self.model = SwarmModel(config.vehicle_ids, clock=clock)
@@ -74,11 +87,61 @@ class GcsApp(App[None]):
             return
         self.client = client
         self.log_event("info", f"swarm link open on {self.config.gcs_host}:{client.port}")
+        if self.mission is not None:
+            self._mission_worker = self.run_worker(self._fly(client, self.mission),
+                                                   name="mission", group="mission",
+                                                   exit_on_error=False)  # fmt: skip
         try:
             await client.run()
         finally:
             self.client = None
             await client.close()
+
+    async def _fly(self, client: SwarmClient, spec: MissionSpec) -> None:
+        """Fly a mission file from the TUI; the operator keeps every key (and the emergency)."""
+        from flightlog import EventLogWriter
+
+        events = EventLogWriter(self.run_dir / "events.csv") if self.run_dir else None
+        mission = Mission(client, events=events, epoch=self.epoch)
+
+        def both(level: str, message: str) -> None:
+            self.log_event(level, message)
+            mission.client_event(level, message)
+
+        client.on_event = both
+        self.log_event("info", f"mission {spec.name}: {len(spec.steps)} steps")
+        try:
+            result = await mission.run(spec, self._on_progress)
+        except asyncio.CancelledError:
+            self.log_event("warn", f"mission {spec.name} stopped by the operator")
+            self.mission_result = MissionResult(spec.name, False, (), "stopped by the operator")
+            raise
+        finally:
+            client.on_event = self.log_event
+            if events is not None:
+                events.close()
+        self.mission_result = result
+        if result.ok:
+            self.log_event("info", f"mission {spec.name} completed")
+        else:
+            self.log_event("reject", f"mission {spec.name} FAILED: {result.reason}")
+
+    def _on_progress(self, p: Progress) -> None:
+        self.mission_progress = p
+        if p.kind in ("start", "ok", "fail"):
+            step = "connect" if p.index < 0 else f"step {p.index + 1}/{p.total} {p.step}"
+            level = {"start": "info", "ok": "ack", "fail": "reject"}[p.kind]
+            text = {"start": "start", "ok": f"ok ({p.elapsed_s:.1f} s)",
+                    "fail": f"FAILED: {p.detail}"}[p.kind]  # fmt: skip
+            self.log_event(level, f"mission {step}: {text}")
+
+    def stop_mission(self) -> bool:
+        """Cancel a running mission (the swarm keeps its last command). True if one ran."""
+        w = self._mission_worker
+        if w is None or w.is_finished:
+            return False
+        w.cancel()
+        return True
 
     def submit(self, factory: CommandFactory) -> None:
         """Run a command in a worker (never in the key handler); errors go to the event log."""
@@ -132,6 +195,7 @@ class GcsApp(App[None]):
     def action_emergency_land_all(self) -> None:
         while len(self.screen_stack) > 1 and isinstance(self.screen, ModalScreen):
             self.pop_screen()
+        self.stop_mission()  # no mission step may command anything after this
         self.log_event("emergency", "EMERGENCY LAND-ALL sent to every vehicle")
         client = self.client
         if client is None:

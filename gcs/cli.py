@@ -31,16 +31,28 @@ def _tui_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="swarm config YAML (configs/sitl-3.yaml)")
     p.add_argument("--offline", action="store_true",
                    help="do not open the swarm link (look at the screen only)")  # fmt: skip
+    p.add_argument("--mission", help="fly this mission file from the TUI (keys stay live)")
+    p.add_argument("--run-dir", help="with --mission: write events.csv here")
+    p.add_argument("--epoch", type=float, default=None,
+                   help="flight epoch (unix time) shared with the agents' logs")  # fmt: skip
     return p
 
 
 def main_tui(argv: list[str]) -> int:
+    """Run the TUI; with --mission the exit code is the mission's (0 ok, 1 failed/stopped)."""
     args = _tui_parser().parse_args(argv)
     cfg = load_swarm(args.config)
+    spec = load_mission(args.mission) if args.mission else None
+    if spec is not None and args.offline:
+        raise ConfigError("--mission needs the swarm link: drop --offline")
     from gcs.app import GcsApp  # Textual only when the TUI is wanted
 
-    GcsApp(cfg, connect=not args.offline).run()
-    return EXIT_OK
+    app = GcsApp(cfg, connect=not args.offline, mission=spec,
+                 run_dir=Path(args.run_dir) if args.run_dir else None, epoch=args.epoch)  # fmt: skip
+    app.run()
+    if spec is None:
+        return EXIT_OK
+    return EXIT_OK if app.mission_result is not None and app.mission_result.ok else EXIT_FAILED
 
 
 # --- headless mission runner -------------------------------------------------------------------
@@ -63,7 +75,7 @@ class ProgressPrinter:
         from gcs.mission import Progress
 
         assert isinstance(p, Progress)
-        label = "connect" if p.index < 0 else f"step {p.index + 1}/{p.total}"
+        label = "" if p.index < 0 else f"step {p.index + 1}/{p.total} "
         done = max(0, p.index + (1 if p.kind == "ok" else 0))
         if self.tty:
             if p.kind == "tick" and time.monotonic() - self._last_tick < 0.25:
@@ -72,9 +84,9 @@ class ProgressPrinter:
             if p.kind in ("ok", "fail"):
                 mark = "ok" if p.kind == "ok" else "FAILED"
                 self._clear()
-                print(f"{label} {p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                print(f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
                       + (f": {p.detail}" if p.detail else ""), file=self.out)  # fmt: skip
-            line = f"{self._bar(done, p.total)}  {label} {p.step}  {p.elapsed_s:5.1f}s  {p.detail}"
+            line = f"{self._bar(done, p.total)}  {label}{p.step}  {p.elapsed_s:5.1f}s  {p.detail}"
             self._clear()
             self.out.write(line[:160])
             self._line_len = len(line[:160])
@@ -83,10 +95,10 @@ class ProgressPrinter:
             if p.kind == "tick":
                 return
             if p.kind == "start":
-                print(f"{label} {p.step} ...", file=self.out, flush=True)
+                print(f"{label}{p.step} ...", file=self.out, flush=True)
             else:
                 mark = "ok" if p.kind == "ok" else "FAILED"
-                print(f"{label} {p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                print(f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
                       + (f": {p.detail}" if p.detail else "") + f"  {self._bar(done, p.total)}",
                       file=self.out, flush=True)  # fmt: skip
 

@@ -123,7 +123,7 @@ class Mission:
         client = await SwarmClient.open(config, bind=bind)
         beat = asyncio.create_task(client.run(), name="gcs-heartbeat")
         mission = cls(client, events=events, epoch=epoch)
-        client.on_event = mission._client_event
+        client.on_event = mission.client_event
         try:
             yield mission
         finally:
@@ -142,7 +142,8 @@ class Mission:
         if self.events is not None:
             self.events.log(self.t(), vehicle if vehicle is not None else "gcs", kind, detail)
 
-    def _client_event(self, level: str, message: str) -> None:
+    def client_event(self, level: str, message: str) -> None:
+        """The client's event hook: failsafes go into events.csv."""
         if level == "failsafe":
             self.log("failsafe", message)
 
@@ -202,11 +203,18 @@ class Mission:
 
     # --- steps -------------------------------------------------------------------------------
     async def wait_connected(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        """Every vehicle of the roster reports its state (the start of every mission)."""
+        """Every vehicle of the roster reports its state and passes its health checks."""
 
         def done() -> tuple[bool, str]:
-            silent = [v.vehicle_id for v in self.model.views() if v.state is None or v.stale]
-            return not silent, f"no state yet from {silent}" if silent else "all reporting"
+            views = self.model.views()
+            silent = [v.vehicle_id for v in views if v.state is None or v.stale]
+            if silent:
+                return False, f"no state yet from {silent}"
+            sick = [f"{v.vehicle_id}:{','.join(v.state.health) or 'not ok'}" for v in views
+                    if v.state is not None and not v.state.health_ok]  # fmt: skip
+            if sick:
+                return False, f"health checks failing: {' '.join(sick)}"
+            return True, "all reporting and healthy"
 
         start = time.monotonic()
         while True:

@@ -65,7 +65,10 @@ def analyse(source: Source, hz: float = 10.0, work_dir: Path | None = None) -> A
             raise ConfigError(str(e)) from None
     given, _ = load_conditions(flight.source)
     conditions = complete_conditions({**extra, **given}, flight)
-    return compute(flight, conditions, hz=hz)
+    try:
+        return compute(flight, conditions, hz=hz)
+    except FlightLogError as e:
+        raise ConfigError(str(e)) from None
 
 
 def score_run(run_dir: Source, hz: float = 10.0) -> RunMetrics:

@@ -9,7 +9,6 @@ from duss.errors import DussError
 from flightlog import FlightLogError
 
 from .api import default_out_dir, write_report
-from .render import fmt
 
 
 def main(argv: list[str]) -> int:
@@ -34,11 +33,6 @@ def main(argv: list[str]) -> int:
     except (DussError, FlightLogError, OSError) as e:
         print(f"duss report: error: {e}", file=sys.stderr)
         return 1
-    settles = ", ".join("not settled" if s is None else f"{s:.1f}" for s in m.settling_times_s)
-    print(f"report written to {out}/report.md ({len(m.vehicles)} vehicles, {m.duration_s:.1f} s)")
-    print(f"  steady formation error  {fmt(m.steady_formation_error_m, 'm')}")
-    print(f"  settling times          {settles or 'n/a'} s")
-    print(f"  minimum separation      {fmt(m.min_separation_m, 'm')}  collisions {m.collisions}")
-    print(f"  target error            {fmt(m.target_error_m, 'm')}")
-    print(f"  landed and disarmed     {fmt(m.all_landed_disarmed)}")
+    print(f"report written to {out}/report.md")
+    print(m.summary())
     return 0

@@ -22,6 +22,15 @@ CONDITION_KEYS: tuple[str, ...] = (
     "link_delay", "link_loss", "cvpf_params", "potential_form",
 )
 UNKNOWN = "unknown"
+#: Other names a writer may use for a condition (the first that is present counts).
+ALIASES: dict[str, tuple[str, ...]] = {
+    "vehicle_count": ("vehicles", "count", "n_vehicles"),
+    "formation_spacing_m": ("formation_spacing", "spacing", "spacing_m"),
+    "position_noise": ("position_noise_m", "gps_noise", "gps_noise_m"),
+    "cvpf_params": ("cvpf", "cvpf_parameters", "params"),
+    "link_delay": ("delay",),
+    "link_loss": ("loss",),
+}
 CONDITION_FILES = ("conditions.json", "conditions.yaml", "conditions.yml")
 
 
@@ -51,13 +60,18 @@ def load_conditions(run_dir: Path | None) -> tuple[dict[str, Any], Path | None]:
 def complete_conditions(given: dict[str, Any], flight: Flight) -> dict[str, Any]:
     """Every CONDITION_KEYS entry present: given values first, then what the logs show."""
     out: dict[str, Any] = dict(given)
-    if "vehicle_count" not in out:
+
+    def stated(key: str) -> bool:
+        return key in out or any(a in out for a in ALIASES.get(key, ()))
+
+    if not stated("vehicle_count"):
         out["vehicle_count"] = f"{len(flight.ids)} (from logs)"
-    if "formation_spacing_m" not in out:
+    if not stated("formation_spacing_m"):
         sp = np.concatenate([v["spacing"] for v in flight.vehicles.values()])
         sp = np.unique(np.round(sp[np.isfinite(sp)], 2))
         if len(sp):
             out["formation_spacing_m"] = f"{', '.join(f'{s:g}' for s in sp)} (from logs)"
     for k in CONDITION_KEYS:
-        out.setdefault(k, UNKNOWN)
+        if not stated(k):
+            out[k] = UNKNOWN
     return out

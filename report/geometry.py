@@ -85,7 +85,7 @@ def dominant_frequency(e: np.ndarray, hz: float) -> tuple[float, float] | None:
     """Dominant frequency (Hz) and amplitude (m) of e(t) after removing its mean.
 
     Hann window, amplitude corrected by the window's coherent gain so a pure sinusoid of
-    amplitude A reads A. None when fewer than 16 samples.
+    amplitude A reads A. None when fewer than 16 samples or the signal is constant.
     """
     e = np.asarray(e, dtype=float)
     if len(e) < 16 or not np.isfinite(e).all():
@@ -95,4 +95,6 @@ def dominant_frequency(e: np.ndarray, hz: float) -> tuple[float, float] | None:
     amp = 2.0 * np.abs(spec) / w.sum()
     freqs = np.fft.rfftfreq(len(e), d=1.0 / hz)
     k = 1 + int(np.argmax(amp[1:]))
+    if amp[k] < 1e-9:  # a constant signal has no frequency
+        return None
     return float(freqs[k]), float(amp[k])

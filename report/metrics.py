@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from flightlog import HOLD_COLUMNS, STANDARD_COLUMNS, Flight
+from flightlog import HOLD_COLUMNS, Flight
 
 from .geometry import (
     dominant_frequency,
@@ -25,6 +25,8 @@ from .geometry import (
 )
 
 R_COLL_M = 3.0
+STEADY_TARGET_M = 0.3  # issue 7: without impairment
+STEADY_TARGET_IMPAIRED_M = 1.0  # issue 7: with --delay 200-600ms --loss 10%
 SETTLE_HOLD_S = 5.0
 SETTLE_FRACTION = 0.05
 SETTLE_FLOOR_M = 0.5
@@ -32,6 +34,8 @@ BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: 
 SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
 GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
 GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
+USED_COLUMNS = ("x", "y", "z", "vx", "vy", "state", "formation", "in_air", "armed", "spacing",
+                "target_x", "target_y")  # resampled for cross-vehicle metrics
 EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
 
 
@@ -109,6 +113,60 @@ class RunMetrics:
         """JSON-ready: NaN as null, vehicle-keyed maps with string keys."""
         return _jsonable(asdict(self))
 
+    def impaired(self) -> bool:
+        """True if the conditions state a link delay or loss (the issue's looser target)."""
+        def stated(v: Any) -> bool:
+            return v not in (None, "", "none", "unknown", 0, 0.0, False)
+        c = self.conditions
+        return stated(c.get("link_delay")) or stated(c.get("link_loss"))
+
+    def failures(self, max_steady_error_m: float | None = None,
+                 min_separation_m: float = R_COLL_M) -> list[str]:
+        """Why the flight misses the targets of the demo issue (empty: it meets them).
+
+        Steady formation error <= 0.3 m (1.0 m with link impairment stated), minimum separation
+        >= 3 m, no collision, every vehicle landed and disarmed.
+        """
+        limit = max_steady_error_m if max_steady_error_m is not None else (
+            STEADY_TARGET_IMPAIRED_M if self.impaired() else STEADY_TARGET_M)
+        out: list[str] = []
+        e = self.steady_formation_error_m
+        if e is None:
+            out.append("formation never settled (no steady formation error)")
+        elif e > limit:
+            out.append(f"steady formation error {e:.3f} m > {limit:g} m")
+        if self.min_separation_m is None:
+            out.append("no minimum separation (fewer than two vehicles)")
+        elif self.min_separation_m < min_separation_m:
+            out.append(f"minimum separation {self.min_separation_m:.2f} m < {min_separation_m:g} m")
+        if self.collisions:
+            out.append(f"{self.collisions} collision event(s)")
+        if not self.all_landed_disarmed:
+            bad = [v for v, ok in self.landed_disarmed.items() if not ok]
+            out.append(f"not landed and disarmed: vehicles {bad}")
+        return out
+
+    def passed(self, max_steady_error_m: float | None = None) -> bool:
+        return not self.failures(max_steady_error_m)
+
+    def summary(self) -> str:
+        """A few lines for a terminal."""
+        def f(v: float | None, unit: str, d: int = 3) -> str:
+            return "n/a" if v is None else f"{v:.{d}f} {unit}"
+        settles = ", ".join("not settled" if s is None else f"{s:.1f}"
+                            for s in self.settling_times_s) or "n/a"
+        fails = self.failures()
+        return "\n".join([
+            f"  vehicles                {len(self.vehicles)}, {self.duration_s:.1f} s logged",
+            f"  steady formation error  {f(self.steady_formation_error_m, 'm')}",
+            f"  settling times (s)      {settles}",
+            f"  minimum separation      {f(self.min_separation_m, 'm', 2)}, "
+            f"collisions {self.collisions}",
+            f"  target error            {f(self.target_error_m, 'm')}",
+            f"  landed and disarmed     {'yes' if self.all_landed_disarmed else 'no'}",
+            f"  targets                 {'met' if not fails else 'MISSED: ' + '; '.join(fails)}",
+        ])
+
 
 def _jsonable(o: Any) -> Any:
     if isinstance(o, dict):
@@ -177,9 +235,9 @@ def _airborne(flight: Flight, rs: Any) -> np.ndarray:
     out = np.zeros_like(rs.valid)
     for n, vid in enumerate(rs.ids):
         log = flight[vid]
-        if "in_air" in log.present:
+        if log.has("in_air"):
             a = rs["in_air"][n] > 0.5
-        elif "armed" in log.present:
+        elif log.has("armed"):
             a = rs["armed"][n] > 0.5
         else:
             a = np.ones(len(rs.t), dtype=bool)
@@ -337,9 +395,8 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     # differ (a goto reaching them at different times), so prefer the offsets when logged.
     use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
     ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
-    names = [c for c in STANDARD_COLUMNS if c not in ("t", "vehicle")]
-    rs = flight.resample(hz, columns=[*names, *ocols] if use_offsets else names,
-                         hold=(*HOLD_COLUMNS, *ocols))
+    names = [*USED_COLUMNS, *ocols]
+    rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
     t, ids = rs.t, rs.ids
     notes: list[str] = list(flight.warnings)
     notes.append(f"formation offsets o_i from the {ocols[0]}/{ocols[1]} columns")
@@ -455,17 +512,21 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     if gotos:
         notes.append(f"gotos found by {goto_rule}")
 
-    # --- landed and disarmed, from each vehicle's last row
+    # --- landed and disarmed, from each vehicle's last row that says
     landed: dict[int, bool] = {}
     for vid in ids:
         log = flight[vid]
-        if not len(log):
+        ka, ki = np.flatnonzero(log.known("armed")), np.flatnonzero(log.known("in_air"))
+        if not len(ka):
+            notes.append(f"vehicle {vid}: armed never logged; not counted as landed")
             landed[vid] = False
             continue
-        armed_last = bool(log["armed"][-1]) if "armed" in log.present else True
-        in_air_last = bool(log["in_air"][-1]) if "in_air" in log.present else False
-        if "in_air" not in log.present:
+        armed_last = bool(log["armed"][ka[-1]])
+        if len(ki):
+            in_air_last = bool(log["in_air"][ki[-1]])
+        else:
             notes.append(f"vehicle {vid}: no in_air column; landed judged from armed only")
+            in_air_last = False
         landed[vid] = (not armed_last) and (not in_air_last)
 
     # --- per-vehicle control timing and link figures

@@ -25,6 +25,9 @@ def _mark_phases(ax: plt.Axes, bounds: tuple[float, ...]) -> None:
         ax.axvline(b, color="0.5", ls="--", lw=0.8, label="formation command" if n == 0 else None)
 
 
+MAX_LEGEND = 12  # more vehicles than this: no per-vehicle legend
+
+
 def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
     """Write the PNGs into out_dir; returns {name: path}."""
     s = an.series
@@ -40,7 +43,8 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
         if not ok.any():
             continue
         c = colours[n % len(colours)]
-        ax.plot(log["x"][ok], log["y"][ok], color=c, lw=1.0, label=f"vehicle {vid}")
+        ax.plot(log["x"][ok], log["y"][ok], color=c, lw=1.0,
+                label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_")
         ax.plot(log["x"][ok][0], log["y"][ok][0], "o", color=c, ms=6)
         ax.plot(log["x"][ok][-1], log["y"][ok][-1], "s", color=c, ms=6)
     ax.plot([], [], "ko", label="start")
@@ -62,7 +66,8 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
     for n, vid in enumerate(s.ids):
         log = an.flight[vid]
         c = colours[n % len(colours)]
-        axes[0].plot(log.t, log["vx"], color=c, lw=0.9, label=f"vehicle {vid}")
+        axes[0].plot(log.t, log["vx"], color=c, lw=0.9,
+                     label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_")
         axes[1].plot(log.t, log["vy"], color=c, lw=0.9)
     for ax, name in zip(axes, ("east velocity vx (m/s)", "north velocity vy (m/s)"), strict=True):
         _mark_phases(ax, s.boundaries)

@@ -101,6 +101,12 @@ def render_markdown(an: Analysis, plots: dict[str, Path], source: str) -> str:
         for ev in m.collision_events:
             lines.append(f"| {ev.t_s:.1f} | {ev.vehicles[0]}-{ev.vehicles[1]} | "
                          f"{ev.min_distance_m:.2f} | {ev.duration_s:.1f} |")
+    fails = [e for e in an.flight.events if e.kind == "failsafe"]
+    if fails:
+        lines += ["", "## Failsafes", "", "| t (s) | vehicle | detail |", "|---|---|---|"]
+        for e in fails:
+            lines.append(f"| {e.t:.1f} | {e.vehicle if e.vehicle is not None else 'swarm'} | "
+                         f"{e.detail.replace('|', '/')} |")
     lines += ["", "## Per vehicle", "", "| vehicle | landed+disarmed | period p50/p99 (ms) | "
               "missed deadlines | log rate (Hz) | nbr age p50/p99 (s) | neighbours min/mean |",
               "|---|---|---|---|---|---|---|"]

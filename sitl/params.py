@@ -111,6 +111,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("RTL_CONE_ANG", 45.0, 0, 90),  # PX4 stores it as INT32 degrees; see docs/sitl.md
     _f("RTL_DESCEND_ALT", 30.0, 2, 100),
     _f("RTL_LAND_DELAY", 0.0, -1, 300),
+    _f("RTL_MIN_DIST", 10.0, 0.5, 100),
     _f("RTL_RETURN_ALT", 60.0, 0, 150),
     # simulator battery (battery_simulator)
     _f("SIM_BAT_DRAIN", 60.0, 1, 86400),

@@ -18,6 +18,7 @@ import numpy as np
 G = 9.80665
 DRAG = 0.15  # 1/s, linear drag on air-relative velocity
 KI_VEL = np.array([0.4, 0.4, 1.0])  # velocity integrator gains (1/s^2)
+JERK_Z = 30.0  # m/s^3
 
 
 class Physics:
@@ -107,7 +108,8 @@ class Physics:
         # --- velocity -> acceleration (PI)
         ev = vc - vel
         active = self.thrust_on & ~self.on_ground
-        self.integ += np.where(active[:, None], ev * KI_VEL * dt, 0.0)
+        # conditional integration (anti-windup): only near the setpoint, as PX4 limits it
+        self.integ += np.where(active[:, None] & (np.abs(ev) < 1.0), ev * KI_VEL * dt, 0.0)
         np.clip(self.integ, -3.0, 3.0, out=self.integ)
         ac = np.empty((n, 3))
         ac[:, 0] = self.kv_xy * ev[:, 0]
@@ -123,7 +125,9 @@ class Physics:
         ac[:, 1] *= s
         ac[:, 2] = np.clip(ac[:, 2], -self.acc_up, self.acc_dn)
         # jerk limit on the commanded acceleration
-        jl = (self.jerk * dt)[:, None]
+        jl = np.empty((n, 3))
+        jl[:, 0] = jl[:, 1] = self.jerk * dt
+        jl[:, 2] = JERK_Z * dt  # PX4 plans vertical braking itself; keep the vertical brisk
         ac = self.acc_cmd + np.clip(ac - self.acc_cmd, -jl, jl)
         ac = np.where(self.thrust_on[:, None], ac, 0.0)
         self.acc_cmd = ac

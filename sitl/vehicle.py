@@ -263,9 +263,8 @@ class Vehicle:
             return self.gps_ok
         if mode == NavState.AUTO_RTL:
             return self.gps_ok and self.home is not None
-        if mode in _NEEDS_RC:
-            return False  # no manual control in SITL (COM_RC_IN_MODE 1, no MANUAL_CONTROL)
-        return True
+        # no manual control in SITL (COM_RC_IN_MODE 1, no MANUAL_CONTROL): RC modes cannot run
+        return mode not in _NEEDS_RC
 
     def _enter_user_mode(self, mode: NavState) -> None:
         if mode in _LANDING and self.user_mode not in _LANDING:
@@ -450,17 +449,22 @@ class Vehicle:
             return
         prm = self.params
         dist = math.hypot(float(p[0]) - home[0], float(p[1]) - home[1])
-        acc_rad = prm["NAV_ACC_RAD"]
-        ret = prm["RTL_RETURN_ALT"]
-        if dist <= acc_rad:
-            ret = 2.0 * dist
-        else:
-            cone = prm["RTL_CONE_ANG"]
-            if cone > 0:
-                ret = min(ret, dist / math.tan(math.radians(min(max(cone, 1.0), 89.0))))
-            ret = max(ret, 2.0 * acc_rad)
         cur_alt = home[2] - float(p[2])  # height above home
-        ret = max(ret, cur_alt)
+        acc_rad = prm["NAV_ACC_RAD"]
+        max_ret = prm["RTL_RETURN_ALT"]
+        cone = prm["RTL_CONE_ANG"]
+        if cone > 0:  # navigator/rtl.cpp computeReturnAltitude (rotary wing)
+            ret = max_ret
+            if dist <= acc_rad:
+                ret = 2.0 * dist
+            else:
+                if dist <= prm["RTL_MIN_DIST"]:
+                    half = math.radians(min(max(cone, 1.0), 89.0))
+                    ret = min(dist / math.tan(half), ret)
+                ret = max(ret, 2.0 * acc_rad)
+            ret = min(max(ret, cur_alt), max_ret) if cur_alt <= max_ret else cur_alt
+        else:
+            ret = max(cur_alt, max_ret)
         self.rtl_alt_z = home[2] - ret
         self.rtl_phase = RtlPhase.CLIMB
 

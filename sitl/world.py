@@ -9,7 +9,6 @@ only loses datagrams; it never stalls the loop.
 from __future__ import annotations
 
 import math
-import random
 import select
 import struct
 import threading
@@ -23,7 +22,7 @@ import numpy as np
 import pymap3d
 
 from duss.errors import ConfigError
-from sitl.link import ONBOARD_RATES, STREAM_INDEX, STREAMS, Link
+from sitl.link import ONBOARD_RATES, STREAMS, Link
 from sitl.mavwire import encoder
 from sitl.modes import LandedState, NavState, base_mode, custom_mode, nav_state_from_set_mode
 from sitl.params import PARAM_DEFS, ParamStore, ParamType, encode_value
@@ -438,11 +437,9 @@ class World:
                 lk.queue(encoder("MISSION_ACK").frame(
                     lk.next_seq(), v.sysid, COMPID, src_sys, src_comp, 0,
                     getattr(m, "mission_type", 0) or 0))
-        elif t == "TIMESYNC":
-            if m.tc1 == 0:
-                now_ns = int(time.monotonic() * 1e9)
-                lk.queue(encoder("TIMESYNC").frame(lk.next_seq(), v.sysid, COMPID, now_ns,
-                                                   m.ts1))
+        elif t == "TIMESYNC" and m.tc1 == 0:  # answer time sync requests as PX4 does
+            now_ns = int(time.monotonic() * 1e9)
+            lk.queue(encoder("TIMESYNC").frame(lk.next_seq(), v.sysid, COMPID, now_ns, m.ts1))
 
     @staticmethod
     def _for_me(v: Vehicle, tsys: int, tcomp: int) -> bool:
@@ -723,7 +720,6 @@ class World:
     def _build(self, name: str, i: int) -> bytes | None:
         v = self.vehicles[i]
         ph = self.phys
-        tb = int(self.sim_time * 1000) & 0xFFFFFFFF
         enc = encoder(name).payload
         if name == "HEARTBEAT":
             st = v.nav_state

@@ -134,6 +134,7 @@ class _Spec:
 
 
 _SPECS = {cls: _Spec(cls) for cls in TYPE_CODES}
+_setattr = object.__setattr__  # frozen dataclasses refuse normal assignment
 
 
 def _pack_default(obj: Any) -> Any:
@@ -188,9 +189,12 @@ def decode(body: bytes) -> Message:
     # Build without the generated __init__ (wire types are checked above; __post_init__ runs
     # every value check), which roughly halves the cost of decoding a state.
     msg: Message = object.__new__(cls)
-    d = msg.__dict__
-    d.update(spec.defaults)
-    d.update(zip(spec.names, vals, strict=False))
+    if len(vals) == len(spec.names):  # the common case: a writer of this schema version
+        _setattr(msg, "__dict__", dict(zip(spec.names, vals, strict=True)))
+    else:
+        d = dict(spec.defaults)
+        d.update(zip(spec.names, vals, strict=False))
+        _setattr(msg, "__dict__", d)
     try:
         msg.__post_init__()
     except (MessageError, TypeError, ValueError, AttributeError) as exc:

@@ -128,6 +128,13 @@ class Impairment:
             seed=seed,
         )
 
+    @classmethod
+    def from_strings(cls, delay: str | None = None, loss: str | None = None,
+                     duplicate: str | None = None, reorder: str | None = None,
+                     seed: int = 0) -> Impairment:  # fmt: skip
+        """Keyword-only spelling of `parse` (raises ConfigError on a bad string)."""
+        return cls.parse(loss=loss, delay=delay, duplicate=duplicate, reorder=reorder, seed=seed)
+
     @property
     def is_null(self) -> bool:
         return (self.loss is None or self.loss.mean_loss == 0) and self.delay[1] == 0 and \

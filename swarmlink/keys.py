@@ -1,9 +1,9 @@
 """Swarm keys: key files, the DUSS_SWARM_KEY variable, and insecure development keys.
 
 A key file is text: one key per line as 64 hex digits (32 bytes), `#` comments allowed. The
-first key signs; every key listed verifies, which is how a key rollover works (write the new key
-first and the old one second, roll the swarm, then drop the old line). `duss keygen PATH` writes
-one with mode 0600. SITL configs without a key file use `dev_key(swarm name)`, derived from a
+first key signs; every key listed verifies, which is how a key rollover works (`duss keygen
+PATH --add-next / --promote / --retire`, see docs/swarmlink.md). `duss keygen PATH` writes one
+with mode 0600. SITL configs without a key file use `dev_key(swarm name)`, derived from a
 public string: it only keeps two simulated swarms on one host apart and protects nothing.
 """
 

@@ -151,16 +151,32 @@ class VehicleState:
     missed_deadlines: int = 0
 
     def __post_init__(self) -> None:
+        # Runs for every state decoded (10 Hz x every neighbour), so the common case of
+        # well-formed tuples is checked inline; anything else takes the converting slow path.
         vid = self.vehicle_id
         if type(vid) is not int or not 1 <= vid <= MAX_NODE_ID:
             _node_id("vehicle_id", vid)
-        _set(self, "position", _vec("position", self.position, 3))
-        _set(self, "velocity", _vec("velocity", self.velocity, 3))
-        _set(self, "offset", _vec("offset", self.offset, 2))
-        if self.target is not None:
-            _set(self, "target", _vec("target", self.target, 2))
-        _set(self, "health", _tuple_of("health", self.health, str))
-        _set(self, "neighbours", _tuple_of("neighbours", self.neighbours, int))
+        p, v, o, t = self.position, self.velocity, self.offset, self.target
+        try:
+            fast = (
+                type(p) is tuple and len(p) == 3 and type(v) is tuple and len(v) == 3
+                and type(o) is tuple and len(o) == 2
+                and (t is None or (type(t) is tuple and len(t) == 2))
+                and math.isfinite(sum(p) + sum(v) + sum(o) + (sum(t) if t else 0.0))
+            )  # fmt: skip
+        except (TypeError, OverflowError):
+            fast = False
+        if not fast:
+            _set(self, "position", _vec("position", p, 3))
+            _set(self, "velocity", _vec("velocity", v, 3))
+            _set(self, "offset", _vec("offset", o, 2))
+            if t is not None:
+                _set(self, "target", _vec("target", t, 2))
+        h, n = self.health, self.neighbours
+        if type(h) is not tuple or (h and not set(map(type, h)) <= {str}):
+            _set(self, "health", _tuple_of("health", h, str))
+        if type(n) is not tuple or (n and not set(map(type, n)) <= {int}):
+            _set(self, "neighbours", _tuple_of("neighbours", n, int))
         if not (self.battery == -1.0 or 0.0 <= self.battery <= 1.0):
             raise MessageError(f"battery must be in 0..1 or -1 (unknown), got {self.battery!r}")
 

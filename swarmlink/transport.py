@@ -84,7 +84,7 @@ class LinkEndpoint:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pending: dict[int, asyncio.TimerHandle] = {}
         self._keys = itertools.count()
-        self._newest_state: dict[int, float] = {}
+        self._newest_state: dict[int, tuple[int, int]] = {}  # sender -> (boot, header seq)
         self._group: Addr | None = None
         self.address: Addr = ("", 0)
 
@@ -94,12 +94,15 @@ class LinkEndpoint:
                    on_message: MessageCallback | None = None,
                    clock: Callable[[], float] = time.time,
                    multicast: Addr | None = None,
-                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 1) -> LinkEndpoint:  # fmt: skip
+                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0) -> LinkEndpoint:  # fmt: skip
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
 
-        multicast=(group, port) also joins that group on interface `multicast_if` (loopback by
-        default, so nothing leaves the host unless a mesh interface address is given) and lets
-        `send_group` reach every member with one datagram; bind's port must equal the group port.
+        multicast=(group, port) also joins that group on interface `multicast_if` and lets
+        `send_group` reach every member with one datagram; bind's port must equal the group port
+        (the socket then listens on every interface at that port, SO_REUSEPORT, so several
+        nodes on one host can share the group). The defaults (interface 127.0.0.1, TTL 0) keep
+        every multicast datagram on this host; a field mesh passes its interface address and
+        multicast_ttl=1.
         """
         ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message)
         loop = asyncio.get_running_loop()
@@ -226,12 +229,12 @@ class LinkEndpoint:
         if claimed is not None and claimed != raw.sender_id:
             stats.drop(DropReason.SPOOFED)
             return
-        if type(msg) is VehicleState:  # newest state only: an older one is superseded
+        if type(msg) is VehicleState:  # newest state only: one sent earlier is superseded
             newest = self._newest_state.get(raw.sender_id)
-            if newest is not None and msg.timestamp <= newest:
+            if newest is not None and newest[0] == raw.boot_id and raw.seq < newest[1]:
                 stats.drop(DropReason.REORDERED)
                 return
-            self._newest_state[raw.sender_id] = msg.timestamp
+            self._newest_state[raw.sender_id] = (raw.boot_id, raw.seq)
         stats.received += 1
         peer = stats.peer(raw.sender_id)
         peer.received += 1

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, ClassVar
 
+from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
-from textual.widgets import Footer, Header
+from textual.widgets import Footer, Header, Static
 
 from cvpf import FORMATIONS, formation_offsets
 from gcs.dialogs import (
@@ -56,6 +57,7 @@ class MainScreen(Screen[None]):
         Binding("s", "spacing", "spacing"),
         Binding("p", "params", "params"),
         Binding("v", "select_vehicles", "select"),
+        Binding("x", "stop_mission", "stop mission", show=False),
         Binding("ctrl+k", "kill", "KILL"),
         Binding("q", "quit_gcs", "quit"),
     ]
@@ -76,13 +78,14 @@ class MainScreen(Screen[None]):
         app = self.gcs
         yield Header(show_clock=False, icon="✈")
         yield LandAllPanel(id="land-all")
+        yield Static("", id="mission")
         yield SwarmTable(app.model.vehicle_ids, id="table")
         with Horizontal(id="lower"):
             yield SwarmMap(id="map")
             with Vertical(id="side"):
                 yield SwarmSummaryView(id="summary")
                 yield EventLog(app.clock, app.t0, id="events")
-        yield Footer()
+        yield Footer(compact=True)
 
     def on_mount(self) -> None:
         self.title = f"DUSS GCS  {self.gcs.config.name}"
@@ -109,8 +112,34 @@ class MainScreen(Screen[None]):
             if base is not None:
                 slots.append((v.vehicle_id, base[0] + s.offset[0], base[1] + s.offset[1]))
         self.query_one(SwarmMap).show(MapData(tuple(views), tuple(slots), summary.target))
+        self._paint_mission()
         if model.land_all is not None and model.land_all_started is not None:
             self.query_one(LandAllPanel).show(views, now - model.land_all_started)
+
+    def _paint_mission(self) -> None:
+        app = self.gcs
+        widget = self.query_one("#mission", Static)
+        if app.mission is None:
+            widget.display = False
+            return
+        t = Text()
+        t.append(f" mission {app.mission.name} ", style="bold black on cyan")
+        res, p = app.mission_result, app.mission_progress
+        if res is not None:
+            if res.ok:
+                t.append("  COMPLETED", style="bold green")
+            else:
+                t.append(f"  FAILED: {res.reason}", style="bold red")
+        elif p is not None:
+            done = max(0, p.index + (1 if p.kind == "ok" else 0))
+            width = 20
+            filled = round(width * done / max(1, p.total))
+            t.append(f"  [{'#' * filled}{'-' * (width - filled)}] {done}/{p.total}  ")
+            step = "connect" if p.index < 0 else f"step {p.index + 1}: {p.step}"
+            t.append(step, style="bold")
+            t.append(f"  {p.elapsed_s:.0f}s  {p.detail}")
+            t.append("   (x: stop mission)", style="dim")
+        widget.update(t)
 
     def log_event(self, level: str, message: str, at: float | None = None) -> None:
         self.query_one(EventLog).event(level, message, at)
@@ -239,6 +268,17 @@ class MainScreen(Screen[None]):
                 self.log_event("info", "kill cancelled")
 
         self.app.push_screen(KillDialog(targets), confirmed)
+
+    def action_stop_mission(self) -> None:
+        app = self.gcs
+        if app.mission is None or app.mission_result is not None:
+            return
+
+        def done(ok: bool | None) -> None:
+            if ok and app.stop_mission():
+                app.submit(lambda c: c.hold(()))
+
+        self.app.push_screen(ConfirmDialog("Stop the mission and HOLD every vehicle?"), done)
 
     def action_quit_gcs(self) -> None:
         def done(ok: bool | None) -> None:

@@ -24,11 +24,11 @@ LEVEL_STYLE = {
 
 class EventLog(RichLog):
     DEFAULT_CSS = """
-    EventLog { height: 1fr; min-height: 5; border: round $accent; }
+    EventLog { height: 1fr; min-height: 5; border: round $accent; overflow-x: hidden; }
     """
 
     def __init__(self, clock: Callable[[], float], t0: float, **kwargs: object) -> None:
-        super().__init__(wrap=True, markup=False, max_lines=2000, **kwargs)  # type: ignore[arg-type]
+        super().__init__(wrap=True, markup=False, max_lines=2000, min_width=20, **kwargs)  # type: ignore[arg-type]
         self._clock = clock
         self._t0 = t0
         self.lines_text: list[str] = []  # plain copy, for tests and the headless dump

@@ -37,7 +37,7 @@ def land_all_text(views: list[VehicleView], elapsed_s: float) -> Text:
 
 class LandAllPanel(Static):
     DEFAULT_CSS = """
-    LandAllPanel { height: auto; display: none; padding: 0 1; border: heavy red; }
+    LandAllPanel { height: auto; width: 100%; display: none; padding: 0 1; border: heavy red; }
     LandAllPanel.-active { display: block; }
     LandAllPanel.-done { border: heavy green; }
     """

@@ -103,17 +103,23 @@ class SwarmTable(DataTable[Text]):
     """
 
     def __init__(self, vehicle_ids: tuple[int, ...], **kwargs: object) -> None:
-        super().__init__(cursor_type="row", zebra_stripes=True, **kwargs)  # type: ignore[arg-type]
+        super().__init__(cursor_type="none", zebra_stripes=True, **kwargs)  # type: ignore[arg-type]
         self._ids = vehicle_ids
         self._last: dict[int, list[str]] = {}
 
     def on_mount(self) -> None:
-        for key, label in COLUMNS:
-            self.add_column(label, key=key)
-        for vid in self._ids:
-            self.add_row(*[Text("-") for _ in COLUMNS], key=str(vid))
+        self._ensure_rows()
+
+    def _ensure_rows(self) -> None:
+        if not self.columns:
+            for key, label in COLUMNS:
+                self.add_column(label, key=key)
+        if not self.rows:
+            for vid in self._ids:
+                self.add_row(*[Text("-") for _ in COLUMNS], key=str(vid))
 
     def refresh_from(self, views: list[VehicleView]) -> None:
+        self._ensure_rows()
         for view in views:
             cells = row_cells(view)
             sig = [c.markup for c in cells]

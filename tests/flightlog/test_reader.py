@@ -118,3 +118,20 @@ def test_resample_interpolates_inside_data_only(tmp_path: Path) -> None:
     assert f.events[0].kind == "formation" and f.span() == (0.0, float(t2[-1]))
     merged = f.merged()
     assert np.all(np.diff(merged["t"]) >= 0) and len(merged["t"]) == len(t1) + len(t2)
+
+
+def test_blank_bools_are_known_as_blank(tmp_path: Path) -> None:
+    with FlightLogWriter(vehicle_log_path(tmp_path, 1), vehicle=1) as w:
+        w.write({"t": 0.0, "armed": True})
+        w.write({"t": 0.1})
+    v = read_flight(tmp_path)[1]
+    assert v["armed"].tolist() == [True, False]
+    assert v.known("armed").tolist() == [True, False] and not v.known("in_air").any()
+    assert v.has("armed") and not v.has("in_air")
+
+
+def test_bad_event_time(tmp_path: Path) -> None:
+    _write(tmp_path, 1, np.arange(2) * 0.1)
+    (tmp_path / "events.csv").write_text("t,vehicle,kind,detail\n,1,state,x\n")
+    with pytest.raises(FlightLogError, match="finite time"):
+        read_flight(tmp_path)

@@ -30,13 +30,19 @@ def test_keygen_writes_0600_and_refuses_overwrite(tmp_path: Path, capsys) -> Non
     assert load_key(path, "field") == key
 
 
-def test_keygen_rotate_keeps_old_key_as_second(tmp_path: Path) -> None:
+def test_keygen_rollover_steps(tmp_path: Path) -> None:
     path = tmp_path / "swarm.key"
+    assert duss_main(["keygen", str(path), "--promote"]) == 2  # no file yet
     write_key_file(path)
-    before = load_key(path, "field")
-    assert duss_main(["keygen", str(path), "--rotate"]) == 0
-    after = load_key(path, "field")
-    assert after.keys[1] == before.keys[0] and after.keys[0] != before.keys[0]
+    (old,) = load_key(path, "field").keys
+    assert duss_main(["keygen", str(path), "--promote"]) == 2  # nothing to promote
+    assert duss_main(["keygen", str(path), "--add-next"]) == 0
+    k1, nxt = load_key(path, "field").keys
+    assert k1 == old and nxt != old
+    assert duss_main(["keygen", str(path), "--promote"]) == 0
+    assert load_key(path, "field").keys == (nxt, old)
+    assert duss_main(["keygen", str(path), "--retire"]) == 0
+    assert load_key(path, "field").keys == (nxt,)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
 
 

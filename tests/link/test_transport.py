@@ -206,3 +206,38 @@ async def test_state_loss_is_measured_from_state_seq(gcs, raw) -> None:  # type:
     assert ep.stats.peers[6].loss_pct == pytest.approx(30.0)
     assert ep.stats.loss_pct == pytest.approx(30.0)
     assert ep.stats.as_dict()["received"] == 7
+
+
+async def test_multicast_group_on_loopback_only(ports: PortBlock) -> None:
+    """Host-local multicast (interface 127.0.0.1, TTL 0): one datagram reaches every member."""
+    group = ("239.255.77.1", ports.spare + 1)
+    inboxes = [Inbox(), Inbox(), Inbox()]
+    eps = [
+        await LinkEndpoint.open(
+            i + 1, (LOOPBACK, group[1]), KEY, multicast=group, on_message=inboxes[i]
+        )
+        for i in range(3)
+    ]
+    try:
+        eps[0].send_group(GcsHeartbeat(1, 1, time.time()))
+        assert await until(lambda: len(inboxes[1].items) == 1 and len(inboxes[2].items) == 1)
+        await settle()
+        assert inboxes[0].items == []  # its own datagram is ignored
+        assert eps[0].stats.sent == 1
+    finally:
+        for e in eps:
+            e.close()
+    with pytest.raises(LinkError, match="cannot open"):
+        await LinkEndpoint.open(9, (LOOPBACK, group[1] + 1), KEY, multicast=group)
+
+
+async def test_states_with_a_frozen_sample_time_still_get_through(gcs, raw) -> None:  # type: ignore[no-untyped-def]
+    """Newest-state filtering is by send order: a stuck position timestamp must not hide
+    later changes (mode, failsafe) of that vehicle."""
+    ep, inbox = gcs
+    s = Signer(KEY, 8)
+    t = time.time()
+    raw(s.seal(state(8, t, 1)))
+    raw(s.seal(VehicleState(8, t, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=2, failsafe="gcs_loss")))
+    assert await until(lambda: len(inbox.items) == 2)
+    assert inbox.msgs[1].failsafe == "gcs_loss" and ep.stats.dropped == 0

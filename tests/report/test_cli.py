@@ -109,3 +109,15 @@ def test_duss_report_command(run_copy: Path, tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert (out / "metrics.json").is_file() and "report written" in r.stdout
+
+
+def test_failsafes_listed_in_report(tmp_path: Path) -> None:
+    from .synth import LINE3, formation_row, write_flight
+
+    run = write_flight(tmp_path / "run", (1, 2, 3), 8.0,
+                       lambda vid, t: formation_row(*LINE3[vid], LINE3[vid]),
+                       events=((3.0, "failsafe", "gcs_lost_hold after 3.0 s"),))
+    write_report(run)
+    md = (run / "report.md").read_text()
+    assert "## Failsafes" in md and "gcs_lost_hold after 3.0 s" in md
+    assert json.loads((run / "metrics.json").read_text())["schema"] == "duss-metrics/1"

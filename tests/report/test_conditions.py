@@ -38,3 +38,12 @@ def test_broken_conditions_file(tmp_path: Path) -> None:
     (run / "conditions.json").write_text("{not json")
     with pytest.raises(ConfigError, match=r"conditions\.json"):
         score_run(run)
+
+
+def test_aliases_count_as_stated(tmp_path: Path) -> None:
+    run = _run(tmp_path)
+    (run / "conditions.json").write_text(
+        '{"vehicles": 3, "position_noise_m": 0.0, "cvpf": {"alpha": 10}, "link_delay": "none"}')
+    c = score_run(run).conditions
+    assert "vehicle_count" not in c and "position_noise" not in c and "cvpf_params" not in c
+    assert c["vehicles"] == 3 and c["wind"] == "unknown"

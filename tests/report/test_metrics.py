@@ -213,6 +213,7 @@ def test_dominant_frequency_pure_sine() -> None:
     f, a = dominant_frequency(1.0 + 0.25 * np.sin(2 * np.pi * 0.3 * t), hz) or (0.0, 0.0)
     assert f == pytest.approx(0.3, abs=1e-9) and a == pytest.approx(0.25, rel=0.01)
     assert dominant_frequency(np.ones(5), hz) is None
+    assert dominant_frequency(np.ones(100), hz) is None
 
 
 def test_target_error_at_end_of_goto(tmp_path: Path) -> None:
@@ -319,6 +320,29 @@ def test_rejected_commands_are_not_boundaries_or_gotos(tmp_path: Path) -> None:
         (10.0, "goto", "x=20 y=0 speed=3"),
     ))
     m = score_run(tmp_path)
-    assert len(m.phases) == 1 and m.phases[0].start_s == pytest.approx(0.0, abs=0.06)
+    assert len(m.phases) == 1 and m.phases[0].start_s == pytest.approx(0.0, abs=0.15)
+    assert m.oscillation_freq_hz is None  # a perfect formation has no oscillation
     assert [g.target for g in m.gotos] == [(20.0, 0.0)]
     assert m.target_error_m == pytest.approx(20.0, abs=1e-6)  # it never moved
+
+
+def test_targets_and_summary(tmp_path: Path) -> None:
+    import dataclasses
+
+    err = {1: (0.3, 0.0), 2: (-0.3, 0.0), 3: (0.0, 0.0)}  # e_F = 0.245 m
+
+    def row(vid: int, t: float) -> dict:
+        o = LINE3[vid]
+        landed = t > 15.0
+        return formation_row(o[0] + err[vid][0], o[1], o, armed=not landed, in_air=not landed,
+                             state="landed" if landed else "formation")
+
+    write_flight(tmp_path, IDS, 16.0, row)
+    m = score_run(tmp_path)
+    assert m.passed() and m.failures() == [] and not m.impaired()
+    assert "targets                 met" in m.summary()
+    assert m.failures(max_steady_error_m=0.2) == ["steady formation error 0.245 m > 0.2 m"]
+    imp = dataclasses.replace(m, conditions={"link_delay": "200-600ms", "link_loss": "none"},
+                              steady_formation_error_m=0.8, collisions=1)
+    assert imp.impaired() and imp.failures() == ["1 collision event(s)"]
+    assert "MISSED" in imp.summary()

@@ -22,7 +22,7 @@ LPOS = [("uint64_t", "timestamp"), ("float", "x"), ("float", "y"), ("float", "z"
 
 
 def make_vehicle(path: Path, *, boot_utc_s: float, east_of_origin: float, north_local: float,
-                 sys_id: int, with_gps: bool = True) -> Path:
+                 sys_id: int, with_gps: bool = True, with_ref: bool = True) -> Path:
     """A 30 s flight: disarmed 0-2 s, takeoff to 10 m, hover in offboard, land at 20-28 s."""
     lat, lon, _ = pymap3d.enu2geodetic(east_of_origin, 0.0, 0.0, LAT0, LON0, ALT0)
     b = ULogBuilder(start_us=0)
@@ -35,6 +35,9 @@ def make_vehicle(path: Path, *, boot_utc_s: float, east_of_origin: float, north_
                                     ("float", "vz")])
     if with_gps:
         b.topic("sensor_gps", [("uint64_t", "timestamp"), ("uint64_t", "time_utc_usec")])
+    if not with_ref:
+        b.topic("vehicle_global_position", [("uint64_t", "timestamp"), ("double", "lat"),
+                                            ("double", "lon"), ("float", "alt")])
     boot0 = 5_000_000  # the log starts 5 s after boot
     for k in range(300):  # 10 Hz
         t = k * 0.1
@@ -42,7 +45,11 @@ def make_vehicle(path: Path, *, boot_utc_s: float, east_of_origin: float, north_
         alt = 0.0 if t < 2 else min(10.0, (t - 2) * 2.0) if t < 20 else max(0.0, 10 - (t - 20) * 2)
         vz_up = 2.0 if 2 <= t < 7 else -2.0 if 20 <= t < 25 else 0.0
         b.add("vehicle_local_position", ts, north_local, 0.0, -alt, 0.0, 0.5, -vz_up,
-              float(lat), float(lon), ALT0, True)
+              float(lat) if with_ref else 0.0, float(lon) if with_ref else 0.0, ALT0, with_ref)
+        if not with_ref:
+            glat, glon, galt = pymap3d.enu2geodetic(east_of_origin, north_local, alt,
+                                                    LAT0, LON0, ALT0)
+            b.add("vehicle_global_position", ts, float(glat), float(glon), float(galt))
         if k % 5 == 0:
             armed = 2 <= t < 28
             nav = 4 if t < 7 else 14 if t < 20 else 18
@@ -110,7 +117,7 @@ def test_ulog_without_gps_time_says_clocks_not_shared(tmp_path: Path,
 def test_broken_ulog_is_a_clear_error(tmp_path: Path) -> None:
     p = tmp_path / "x.ulg"
     p.write_bytes(b"not a ulog at all")
-    with pytest.raises(ConfigError, match="x.ulg"):
+    with pytest.raises(ConfigError, match=r"x\.ulg"):
         score_run([p])
     empty = ULogBuilder()
     empty.topic("vehicle_status", [("uint64_t", "timestamp"), ("uint8_t", "nav_state"),
@@ -119,3 +126,12 @@ def test_broken_ulog_is_a_clear_error(tmp_path: Path) -> None:
     q = empty.write(tmp_path / "y.ulg")
     with pytest.raises(ConfigError, match="no vehicle_local_position"):
         score_run([q])
+
+
+def test_global_position_when_no_ekf_origin(tmp_path: Path) -> None:
+    a = make_vehicle(tmp_path / "v1.ulg", boot_utc_s=1.7e9, east_of_origin=0.0,
+                     north_local=0.0, sys_id=1, with_ref=False)
+    b = make_vehicle(tmp_path / "v2.ulg", boot_utc_s=1.7e9, east_of_origin=6.0,
+                     north_local=8.0, sys_id=2, with_ref=False)
+    m = score_run([a, b])
+    assert m.min_separation_m == pytest.approx(10.0, abs=0.01)

@@ -1,6 +1,6 @@
 # paper.yaml's structure, shortened for CI: take off, hover, form a line, line -> triangle ->
 # line, fly to a fixed point, land. About a minute and a half in SITL.
-name: ci
+name: quick
 description: The paper's flight with short holds and a short goto, for tests.
 on_failure: land
 steps:

@@ -1,0 +1,170 @@
+"""The mission runner's failure paths and its CLI, against real swarm-link receivers.
+
+Successful flights need real agents and are in test_flight.py; here the vehicles only ack (or
+reject) and report the states the test gives them, so every way a mission must stop is checked.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from duss.launch import ProcessGroup, duss_command
+from flightlog import read_events
+from gcs import Mission, parse_mission
+from swarmconfig import dump_swarm
+from swarmlink import CommandKind
+
+from .linkswarm import LinkSwarm, swarm_config, wait_until
+
+POS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
+
+
+async def test_connect_timeout_names_the_silent_vehicles(ports: object) -> None:
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "steps": [{"takeoff": {"altitude": 5}}]})
+    async with LinkSwarm(cfg) as swarm, Mission.connect(cfg) as m:
+        swarm[1].send_state()
+        result = await m.run(spec, connect_timeout_s=0.5)
+    assert not result.ok
+    assert "connect: timed out" in result.reason and "[2, 3]" in result.reason
+    assert all(not v.commands for v in swarm.all())  # nothing airborne: nothing sent
+
+
+async def test_rejected_takeoff_stops_with_the_reason_and_applies_on_failure(
+    ports: object, tmp_path: Path
+) -> None:
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "on_failure": "land",
+                          "steps": [{"takeoff": {"altitude": 5}}, {"hover": 1}]})  # fmt: skip
+    async with LinkSwarm(cfg) as swarm:
+        swarm[2].reject[CommandKind.TAKEOFF] = "battery 12% below battery_low"
+        swarm.stream()
+        async with Mission.connect(cfg, run_dir=tmp_path, epoch=time.time()) as m:
+            result = await m.run(spec, connect_timeout_s=5)
+    assert not result.ok and result.failed_step is not None
+    assert result.failed_step.index == 0
+    assert "takeoff rejected (vehicle 2: battery 12% below battery_low)" in result.reason
+    assert all(CommandKind.LAND in v.kinds() for v in swarm.all())  # on_failure: land
+    events = read_events(tmp_path / "events.csv")
+    details = [(e.kind, e.detail) for e in events]
+    assert ("command", "takeoff altitude=5") in details
+    assert any(k == "info" and "failed at step 1" in d for k, d in details)
+
+
+async def test_step_timeout(ports: object) -> None:
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "on_failure": "none",
+                          "steps": [{"takeoff": {"altitude": 5, "timeout_s": 0.5}}]})  # fmt: skip
+    async with LinkSwarm(cfg) as swarm:
+        swarm.stream()  # the vehicles ack but stay idle
+        async with Mission.connect(cfg) as m:
+            result = await m.run(spec, connect_timeout_s=5)
+    assert not result.ok
+    assert "takeoff: timed out after 0.5 s (waiting for 1:idle 2:idle 3:idle)" in result.reason
+    assert all(v.kinds() == [CommandKind.TAKEOFF] for v in swarm.all())
+
+
+async def test_failsafe_during_a_step_ends_the_mission(ports: object) -> None:
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "on_failure": "hold", "steps": [{"hover": 10}]})
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        async with Mission.connect(cfg) as m:
+            task = asyncio.create_task(m.run(spec, connect_timeout_s=5))
+            await asyncio.sleep(0.5)
+            swarm[3].send_state(failsafe="loop_stall", agent_state="hold")
+            result = await asyncio.wait_for(task, 5)
+    assert not result.ok
+    assert "vehicle 3 failsafe: loop_stall (state hold)" in result.reason
+    assert all(CommandKind.HOLD in v.kinds() for v in swarm.all())
+
+
+async def test_formation_uses_assigned_slots_and_is_logged(ports: object, tmp_path: Path) -> None:
+    cfg = swarm_config(ports)
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        async with Mission.connect(cfg, run_dir=tmp_path) as m:
+            await m.wait_connected(5)
+            await m.set_formation("triangle", spacing=6.0, heading_deg=30.0)
+    cmd = swarm[1].commands[-1]
+    assert cmd.kind is CommandKind.SET_FORMATION and cmd.shape == "triangle"
+    assert (cmd.spacing, cmd.heading_deg) == (6.0, 30.0)
+    assert sorted(cmd.slots.values()) == [0, 1, 2] and cmd.target == pytest.approx((8.0, 0.0))
+    ev = [e for e in read_events(tmp_path / "events.csv") if e.kind == "formation"]
+    assert len(ev) == 1 and ev[0].detail == "shape=triangle spacing=6 heading_deg=30"
+
+
+def _mission_file(tmp_path: Path, steps: list[object]) -> Path:
+    import yaml
+
+    p = tmp_path / "m.yaml"
+    p.write_text(yaml.safe_dump({"name": "cli", "on_failure": "none", "steps": steps}))
+    return p
+
+
+async def test_cli_ctrl_c_sends_land_all_and_waits_for_acks(
+    ports: object, tmp_path: Path, procs: ProcessGroup
+) -> None:
+    cfg = swarm_config(ports)
+    cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
+    mission = _mission_file(tmp_path, [{"hover": 60}])
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        child = procs.start("mission", duss_command("mission", "run", str(mission),
+                                                    "--config", str(cfg_path)))  # fmt: skip
+        await wait_until(lambda: all(v.heartbeats for v in swarm.all()), timeout=30,
+                         what="the mission runner's heartbeats")  # fmt: skip
+        await wait_until(lambda: "hover" in child.log_text(), timeout=10, what="hover step")
+        child.signal(signal.SIGINT)
+        await wait_until(lambda: not child.alive(), timeout=15, what="runner exit")
+        assert all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all())
+    out = child.log_text()
+    assert child.popen.returncode == 130, out
+    assert "sending EMERGENCY LAND-ALL" in out and "land-all acked by every vehicle" in out
+
+
+def test_cli_check_prints_the_steps() -> None:
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-m", "duss", "mission", "check",
+                          str(root / "configs" / "missions" / "paper.yaml")],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "mission paper:" in out.stdout and "set_formation shape=triangle" in out.stdout
+
+
+def test_cli_bad_mission_file_is_one_line_error(tmp_path: Path) -> None:
+    bad = _mission_file(tmp_path, [{"goto": {"x": 1}}])
+    out = subprocess.run([sys.executable, "-m", "duss", "mission", "check", str(bad)],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.returncode == 2
+    assert "steps[0].goto: missing y" in out.stderr and "Traceback" not in out.stderr
+
+
+async def test_cli_failure_exits_1_with_plain_progress(
+    ports: object, tmp_path: Path, procs: ProcessGroup
+) -> None:
+    cfg = swarm_config(ports)
+    cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
+    mission = _mission_file(tmp_path, [{"takeoff": {"altitude": 5}}])
+    async with LinkSwarm(cfg) as swarm:
+        swarm[1].reject[CommandKind.TAKEOFF] = "not idle: hold"
+        swarm.stream()
+        child = procs.start("mission", duss_command("mission", "run", str(mission), "--config",
+                                                    str(cfg_path), "--run-dir", str(tmp_path)))  # fmt: skip
+        await wait_until(lambda: not child.alive(), timeout=40, what="runner exit")
+    out = child.log_text()
+    assert child.popen.returncode == 1, out
+    assert "connect ...\n" in out  # not a TTY: one plain line per step event
+    assert "step 1/1 takeoff altitude=5: FAILED" in out
+    assert "mission cli: FAILED at step 1 takeoff altitude=5: takeoff rejected (vehicle 1: not idle: hold)" in out
+    assert (tmp_path / "events.csv").exists()

@@ -1,0 +1,73 @@
+"""Screen snapshots of the main screen with a fixed clock and fixed states (kept to two).
+
+Regenerate after an intended change: pytest tests/gcs/test_snapshots.py --snapshot-update, then
+look at the SVGs under __snapshots__/ before committing them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from textual.pilot import Pilot
+
+from cvpf import formation_offsets
+from gcs.app import GcsApp
+from swarmconfig import sitl_swarm
+from swarmlink import AckStatus, VehicleState
+
+T = 1000.0
+SIZE = (120, 36)
+
+
+def fixed_app() -> GcsApp:
+    """Offline GCS (display only) with a clock that never moves."""
+    return GcsApp(sitl_swarm(3, name="snapshot"), clock=lambda: T, connect=False)
+
+
+def fill(app: GcsApp) -> None:
+    offs = formation_offsets("triangle", 3, 8.0)
+    errs = ((0.3, -0.2), (0.0, 0.4), (-0.5, 0.1))
+    for i, vid in enumerate((1, 2, 3)):
+        o, e = offs[i], errs[i]
+        app.model.update(VehicleState(
+            vid, T, (30.0 + o[0] + e[0], 12.0 + o[1] + e[1], 10.0 + 0.1 * i), (1.2, 0.4, 0.0),
+            seq=100 + i, mode="OFFBOARD", armed=True, in_air=True, battery=0.81 - 0.05 * i,
+            agent_state="formation", formation="triangle", slot=i,
+            offset=(float(o[0]), float(o[1])), spacing=8.0, target=(30.0, 12.0),
+            params_version=2 if vid != 3 else 1, neighbours=tuple(v for v in (1, 2, 3) if v != vid),
+        ), now=T - 0.1 * i)  # fmt: skip
+    app.log_event("cmd", "formation triangle 8 m 0 deg -> all")
+    for vid in (1, 2, 3):
+        app.log_event("ack", f"vehicle {vid} accepted formation triangle 8 m 0 deg")
+    app.log_event("reject", "vehicle 3 rejected CVPF params v2: zoom must be >= v_limit / a_max")
+
+
+async def prepare(pilot: Pilot[Any]) -> None:
+    app = pilot.app
+    assert isinstance(app, GcsApp)
+    await pilot.pause()  # let the main screen compose
+    fill(app)
+    app.screen_stack[0].repaint()  # type: ignore[attr-defined]
+    await pilot.pause()
+
+
+async def prepare_land_all(pilot: Pilot[Any]) -> None:
+    await prepare(pilot)
+    app = pilot.app
+    assert isinstance(app, GcsApp)
+    app.model.start_land_all(now=T)
+    app.model.land_all_ack(1, AckStatus.ACCEPTED)
+    app.model.land_all_ack(2, AckStatus.ACCEPTED)
+    app.model.update(VehicleState(1, T, (26.0, 14.0, 9.0), (0.0, 0.0, -0.7), seq=101,
+                                  mode="LAND", armed=True, in_air=True, battery=0.8,
+                                  agent_state="emergency_land"), now=T)  # fmt: skip
+    app.screen_stack[0].repaint()  # type: ignore[attr-defined]
+    await pilot.pause()
+
+
+def test_main_screen_in_formation(snap_compare: Any) -> None:
+    assert snap_compare(fixed_app(), terminal_size=SIZE, run_before=prepare)
+
+
+def test_main_screen_during_land_all(snap_compare: Any) -> None:
+    assert snap_compare(fixed_app(), terminal_size=SIZE, run_before=prepare_land_all)

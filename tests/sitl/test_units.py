@@ -1,0 +1,141 @@
+"""Encoding tables, parameters, configuration errors and the CLI's answers to bad flags."""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from duss.cli import main as duss_main
+from sitl import PARAM_DEFS, NavState, ParamStore, ParamType, World, WorldConfig, base_mode
+from sitl import custom_mode as cm
+from sitl.mavwire import Decoder, encoder, x25crc
+from sitl.modes import nav_state_from_set_mode
+from sitl.params import decode_value, encode_value
+
+
+def test_custom_mode_table_of_the_contract() -> None:
+    assert cm(NavState.AUTO_LOITER) == 50593792
+    assert cm(NavState.AUTO_TAKEOFF) == 33816576
+    assert cm(NavState.AUTO_RTL) == 84148224
+    assert cm(NavState.AUTO_LAND) == 100925440
+    assert cm(NavState.OFFBOARD) == 393216
+    assert cm(NavState.POSCTL) == 196608
+    assert cm(NavState.TERMINATION) == 65536
+    assert base_mode(NavState.AUTO_LOITER, False) == 29
+    assert base_mode(NavState.AUTO_LOITER, True) == 157
+    assert base_mode(NavState.OFFBOARD, True) == 145
+    assert base_mode(NavState.OFFBOARD, False) == 0x11
+    assert base_mode(NavState.POSCTL, True) == 209
+    assert base_mode(NavState.POSCTL, False) == 81
+    assert nav_state_from_set_mode(1, 4, 3) == NavState.AUTO_LOITER
+    assert nav_state_from_set_mode(129, 6, 0) == NavState.OFFBOARD
+    assert nav_state_from_set_mode(1, 4, 0) == NavState.AUTO_MISSION
+    assert nav_state_from_set_mode(1, 4, 7) is None
+    assert nav_state_from_set_mode(4, 0, 0) == NavState.AUTO_MISSION
+
+
+def test_encoder_matches_pymavlink_and_crc() -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+    for seq in (0, 1, 255):
+        mav.seq = seq
+        ref = mavlink2.MAVLink_heartbeat_message(2, 12, 157, 50593792, 4, 3).pack(mav)
+        assert encoder("HEARTBEAT").frame(seq, 7, 1, 50593792, 2, 12, 157, 4, 3) == ref
+    assert x25crc(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+    d = Decoder()
+    frame = encoder("STATUSTEXT").frame(3, 9, 1, 6, b"hello", 0, 0)
+    (m,) = d.feed(frame)
+    assert (m.get_type(), m.text, m.get_srcSystem()) == ("STATUSTEXT", "hello", 9)
+
+
+def test_params_bytewise_and_types() -> None:
+    assert len({d.name for d in PARAM_DEFS}) == len(PARAM_DEFS)
+    assert all(len(d.name) <= 16 for d in PARAM_DEFS)
+    by = {d.name: d for d in PARAM_DEFS}
+    assert by["MIS_TAKEOFF_ALT"].type == ParamType.REAL32 and by["MIS_TAKEOFF_ALT"].default == 2.5
+    assert by["RTL_RETURN_ALT"].type == ParamType.REAL32
+    for name in ("COM_OBL_RC_ACT", "NAV_DLL_ACT", "MAV_SYS_ID", "RTL_CONE_ANG"):
+        assert by[name].type == ParamType.INT32
+    for v in (0, 1, 7, -1, 10040, 2**31 - 1):
+        wire = encode_value(v, ParamType.INT32)
+        assert struct.pack("<f", wire) == struct.pack("<i", v)
+        assert decode_value(wire, ParamType.INT32) == v
+    ps = ParamStore({"COM_OF_LOSS_T": 2.0})
+    assert ps["COM_OF_LOSS_T"] == 2.0
+    assert ps.set_wire("MIS_TAKEOFF_ALT", 3.0, 9) is None and ps["MIS_TAKEOFF_ALT"] == 3.0
+    assert ps.set_wire("MIS_TAKEOFF_ALT", 3.0, 6) is not None
+    assert ps.set_wire("MIS_TAKEOFF_ALT", math.nan, 9) is not None
+    assert ps.set_wire("NOPE", 1.0, 9) is not None
+    assert ps["MIS_TAKEOFF_ALT"] == 3.0
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"count": 41},  # 14540+40 reaches 14580
+    {"count": 0},
+    {"count": 2, "gcs_port": 14581},
+    {"count": 1, "layout": "ring"},
+    {"count": 1, "params": {"NOT_A_PARAM": 1.0}},
+    {"count": 2, "no_gps": (5,)},
+    {"count": 2, "api_remote_base": 65535, "api_local_base": 1000},
+])
+def test_config_errors(kwargs: dict[str, Any]) -> None:
+    from duss.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        WorldConfig(**kwargs).validate()
+
+
+def test_cli_bad_flags_give_one_line_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    assert duss_main(["sitl", "--count", "41", "--duration", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "overlap" in err and "--api-remote-base" in err
+    assert duss_main(["sitl", "--wind", "3,abc"]) == 2
+    assert "--wind" in capsys.readouterr().err
+    assert duss_main(["sitl", "--param", "FOO"]) == 2
+    assert duss_main(["sitl", "--home", "1,2"]) == 2
+
+
+def test_port_in_use_is_a_link_error(ports: Any) -> None:
+    from duss.errors import LinkError
+
+    cfg = WorldConfig(count=1, api_remote_base=ports.api_remote, api_local_base=ports.api_local,
+                      gcs_local_base=ports.gcs_local, gcs_port=ports.gcs_remote)
+    w = World(cfg)
+    try:
+        with pytest.raises(LinkError, match="cannot bind"):
+            World(cfg)
+    finally:
+        w.close()
+
+
+def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
+    w = World(WorldConfig(count=3, api_remote_base=ports.api_remote,
+                          api_local_base=ports.api_local, gcs_link=False))
+    try:
+        for _ in range(150):
+            w.tick()
+        w.phys.vel[1] = (1.25, -2.5, 0.5)
+        w.phys.roll[2], w.phys.yaw[2] = 0.1, -1.0
+        w._batches.clear()
+        w._geo = None
+        d = Decoder()
+        for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+                     "LOCAL_POSITION_NED"):
+            for i in range(3):
+                payload = w._payload(name, i)
+                assert payload is not None
+                (m,) = d.feed(encoder(name).frame_payload(0, i + 1, 1, payload))
+                assert m.get_type() == name
+                if name == "GLOBAL_POSITION_INT" and i == 1:
+                    assert (m.vx, m.vy, m.vz) == (125, -250, 50)
+                    assert m.lat == round(w.origins[1, 0] * 1e7)
+                if name == "ATTITUDE" and i == 2:
+                    assert (m.roll, m.yaw) == pytest.approx((0.1, -1.0), abs=1e-6)
+                if name == "ATTITUDE_QUATERNION" and i == 2:
+                    assert np.linalg.norm([m.q1, m.q2, m.q3, m.q4]) == pytest.approx(1.0)
+    finally:
+        w.close()
