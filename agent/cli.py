@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from mavsdk.logging import LogLevel, log_subscribe
+
 from agent.autopilot import Autopilot
 from agent.daemon import Agent, swarm_key, test_hooks_enabled
 from duss.errors import ConfigError, DussError
@@ -78,12 +80,31 @@ async def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _route_mavsdk_logs() -> None:
+    """MAVSDK's own log lines into ours: autopilot status texts at INFO, chatter at DEBUG."""
+    mlog = logging.getLogger("duss.agent.mavsdk")
+
+    def on_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        if level >= LogLevel.ERROR:
+            mlog.error("%s", message)
+        elif level >= LogLevel.WARN:
+            mlog.warning("%s", message)
+        elif message.startswith("MAVLink: "):
+            mlog.info("%s", message)
+        else:
+            mlog.debug("%s", message)
+        return True  # suppress MAVSDK's own (coloured, stdout) printing
+
+    log_subscribe(on_log)
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
         format=f"%(asctime)s agent {args.vid} %(levelname)s %(message)s",
     )
+    _route_mavsdk_logs()
     try:
         return asyncio.run(_run(args))
     except DussError as exc:

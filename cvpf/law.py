@@ -385,7 +385,8 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     """Every vehicle's tick at once; equals `vehicle_step` per vehicle bit for bit.
 
     p, v: each vehicle's own current state. nbr_p, nbr_v (default p, v): the state each vehicle
-    last broadcast, as everyone receives it; age[i, j] (default 0): how old j's message is at i.
+    last broadcast, as everyone receives it; age[i, j] (default 0): how old j's message is at i,
+    or age[j] when every receiver has the same message of j (uniform delay; O(n) memory).
     v_limit, a_max: optional (n,) per-vehicle overrides (heterogeneous swarms).
     """
     pos = _as_points(p, "p")
@@ -415,12 +416,12 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     else:
         mp = pos if nbr_p is None else _as_points(nbr_p, "nbr_p", n)
         mv = vel if nbr_v is None else _as_points(nbr_v, "nbr_v", n)
-        ag = np.zeros((n, n)) if age is None else np.asarray(age, dtype=float)
-        if ag.shape != (n, n) or not np.all(np.isfinite(ag)) or np.any(ag < 0):
-            raise CvpfInputError(f"age must be an ({n}, {n}) array of finite ages >= 0")
+        ag = np.zeros(n) if age is None else np.asarray(age, dtype=float)
+        if ag.shape not in ((n, n), (n,)) or not np.all(np.isfinite(ag)) or np.any(ag < 0):
+            raise CvpfInputError(f"age must be an ({n}, {n}) or ({n},) array of ages >= 0")
         own, own_v = (pos, vel) if params.delay_aware else (mp, mv)
         i, j = _directed_candidates(own, mp, mv, ag, params, _method(method, n))
-        aij = ag[i, j]
+        aij = ag[i, j] if ag.ndim == 2 else ag[j]
         q = mp[j] + mv[j] * aij[:, None] if params.delay_aware else mp[j]
         dp = (q - own[i]).T
         d = np.sqrt((dp * dp).sum(axis=0))

@@ -56,9 +56,9 @@ class PointMassSwarm:
             self._rx = self._sent.popleft()
 
     def messages(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(msg_p, msg_v, age): the newest state of each vehicle everyone has received."""
+        """(msg_p, msg_v, age (n,)): the newest state of each vehicle everyone has received."""
         t_pub, mp, mv = self._rx
-        age = np.full((self.n, self.n), self.t - t_pub)
+        age = np.full(self.n, self.t - t_pub)
         return mp, mv, age
 
     def advance(self, cmd: NDArray[np.floating], dt: float) -> None:

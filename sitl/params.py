@@ -147,6 +147,7 @@ class ParamStore:
     """One vehicle's parameter values; reads are plain attribute-like lookups."""
 
     def __init__(self, overrides: dict[str, float] | None = None) -> None:
+        self.version = 0  # bumped on every change so users can cache derived values
         self.values: list[float] = [float(d.default) for d in PARAM_DEFS]
         for name, value in (overrides or {}).items():
             if name not in _BY_NAME:
@@ -158,6 +159,7 @@ class ParamStore:
 
     def __setitem__(self, name: str, value: float) -> None:
         self.values[_BY_NAME[name]] = float(value)
+        self.version += 1
 
     @staticmethod
     def index(name: str) -> int:
@@ -180,4 +182,5 @@ class ParamStore:
         if not math.isfinite(value):
             return f"Param {name}: invalid value"
         self.values[idx] = value
+        self.version += 1
         return None

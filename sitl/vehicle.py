@@ -162,6 +162,8 @@ class Vehicle:
         self.consumed_mah = 0.0
         self.geofence_breached = False
         self.last_reject_text = -math.inf
+        self._limits_key: tuple[object, ...] = ()
+        self._set_key: tuple[object, ...] = ()
         i = self.index
         ph = self.phys
         ph.pos[i] = 0.0
@@ -641,6 +643,10 @@ class Vehicle:
     # ----------------------------------------------------------- navigator
     def _limits(self, auto: bool) -> None:
         i, p, ph = self.index, self.params, self.phys
+        key = (auto, p.version, self.cruise_override, self.up_override, self.down_override)
+        if key == self._limits_key:
+            return  # unchanged since the last tick
+        self._limits_key = key
         if auto:
             ph.vmax_xy[i] = self.cruise_override or p["MPC_XY_CRUISE"]
             ph.vmax_up[i] = self.up_override or p["MPC_Z_V_AUTO_UP"]
@@ -666,6 +672,10 @@ class Vehicle:
              vel: tuple[float, float, float] = (math.nan,) * 3,
              acc: tuple[float, float, float] = (math.nan,) * 3,
              yaw: float = math.nan, yawrate: float = math.nan) -> None:
+        key = (pos, vel, acc, yaw, yawrate)
+        if key == self._set_key:  # identical objects compare equal, NaN included
+            return
+        self._set_key = key
         i, ph = self.index, self.phys
         ph.sp_pos[i] = pos
         ph.sp_vel[i] = vel
@@ -710,6 +720,7 @@ class Vehicle:
             ramp = self.params["MPC_TKO_RAMP_T"]
             frac = 1.0 if ramp <= 0 else min(1.0, max(0.05, (now - self.takeoff_start) / ramp))
             ph.vmax_up[i] = self.params["MPC_TKO_SPEED"] * frac
+            self._limits_key = ()  # the ramp overrides a limit: rewrite them next tick
             self._set(pos=(self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z))
             if float(ph.pos[i, 2]) <= self.takeoff_target_z + self.params["NAV_MC_ALT_RAD"]:
                 self.hold_pos = (self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z)

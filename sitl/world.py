@@ -30,6 +30,7 @@ from sitl.physics import Physics, quaternion
 from sitl.vehicle import OffboardSetpoint, Result, Severity, Vehicle
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+MAX_CATCH_UP_S = 0.25
 COMPID = 1
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
@@ -226,6 +227,7 @@ class World:
         self.ticks = 0
         self._wall_run = 0.0
         self._sim_run = 0.0
+        self._max_behind = max(1, round(MAX_CATCH_UP_S / self.dt))
         self.errors = 0
         self._payload_cache: dict[tuple[str, int], bytes | None] = {}
         self._batches: dict[str, list[bytes | None]] = {}
@@ -281,11 +283,12 @@ class World:
             if now < next_tick:
                 self._receive(next_tick - now)
                 continue
-            # at most 5 catch-up steps, then slip (the real-time factor drops below 1)
+            # catch up after a scheduling hiccup (up to MAX_CATCH_UP_S), then slip: the
+            # real-time factor drops below 1 only when the CPU is really short
             behind = int((now - next_tick) / dt)
-            if behind > 5:
-                self.overruns += behind - 5
-                next_tick += (behind - 5) * dt
+            if behind > self._max_behind:
+                self.overruns += behind - self._max_behind
+                next_tick += (behind - self._max_behind) * dt
             with self.lock:
                 try:
                     self._receive(0.0)

@@ -70,6 +70,8 @@ def row_cells(view: VehicleView) -> list[Text]:
     state_txt = Text(s.agent_state or "?", style=_STATE_STYLE.get(s.agent_state, ""))
     if s.failsafe:
         state_txt = Text(f"{s.agent_state} [{s.failsafe}]", style="bold white on red")
+    elif not s.health_ok:
+        state_txt = Text(f"{s.agent_state} !{','.join(s.health) or 'health'}", style="bold yellow")
     ack = view.last_ack
     ack_txt = Text(ack[:32], style="red" if "rejected" in ack else "")
     cells = [

@@ -133,8 +133,9 @@ async def test_every_attack_is_dropped_and_counted(gcs, raw, ports: PortBlock) -
            DropReason.UNSIGNED)  # fmt: skip
     attack(MAGIC + b"\x07" + good[3:], DropReason.BAD_VERSION)
     attack(b"GET / HTTP/1.1\r\n\r\n", DropReason.UNDECODABLE)
-    attack(Signer(KEY, 2).seal(state(3, now, 1)), DropReason.SPOOFED)  # insider posing as 3
-    attack(Signer(KEY, 2).seal(Ack(1, 3, AckStatus.DONE)), DropReason.SPOOFED)
+    insider = Signer(KEY, 2)  # holds the key, claims to be vehicle 3 in the body
+    attack(insider.seal(state(3, now, 1)), DropReason.SPOOFED)
+    attack(insider.seal(Ack(1, 3, AckStatus.DONE)), DropReason.SPOOFED)
     assert await until(lambda: ep.stats.dropped == sum(expected.values()))
     raw(good)  # the genuine next state still gets through
     assert await until(lambda: len(inbox.items) == 2)

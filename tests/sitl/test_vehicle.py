@@ -91,6 +91,7 @@ def test_takeoff_spoolup_climb_and_landed_states(make_world: Callable[..., World
     assert v.nav_state == NavState.AUTO_LOITER
     assert states == [LandedState.ON_GROUND, LandedState.TAKEOFF, LandedState.IN_AIR]
     assert abs(-w.phys.pos[0, 2] - 4.5) < 0.2
+    assert w.phys.vmax_up[0] == v.params["MPC_Z_V_AUTO_UP"]  # the takeoff ramp is over
 
 
 def test_land_then_auto_disarm_after_com_disarm_land(make_world: Callable[..., World]) -> None:

@@ -1,0 +1,98 @@
+"""The full stack for the GCS's end-to-end tests: `duss sitl` + one `duss agent` per vehicle.
+
+Every process is a real one started through the test's ProcessGroup (reaped however the test
+ends), on the test's private port block. The vehicles' own reports are read back from the
+agents' flight logs (vehicle-<id>.csv, flushed at least every 0.5 s).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from duss.launch import Child, ProcessGroup, duss_command
+from swarmconfig import LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
+
+
+@dataclass
+class Stack:
+    cfg: SwarmConfig
+    cfg_path: Path
+    run_dir: Path
+    epoch: float
+    sim: Child
+    agents: dict[int, Child]
+
+    def last_rows(self) -> dict[int, dict[str, str]]:
+        """The newest log row of every vehicle that has one."""
+        out: dict[int, dict[str, str]] = {}
+        for vid in self.cfg.vehicle_ids:
+            path = self.run_dir / f"vehicle-{vid}.csv"
+            if not path.exists():
+                continue
+            text = path.read_text()
+            lines = text.strip().splitlines()
+            if len(lines) < 2:
+                continue
+            header, last = lines[0], lines[-1]
+            row = next(csv.DictReader(io.StringIO(header + "\n" + last + "\n")))
+            out[vid] = row
+        return out
+
+    def crashed(self) -> str:
+        """Name and log tail of any process that exited (the stack is broken)."""
+        for c in (self.sim, *self.agents.values()):
+            if not c.alive():
+                return f"{c.name} exited with {c.popen.returncode}:\n{c.log_text()[-3000:]}"
+        return ""
+
+    def wait_rows(self, pred_desc: str, pred: object, timeout: float) -> dict[int, dict[str, str]]:
+        """Poll the logs until `pred(rows)` is true for every vehicle; fail with the last rows."""
+        end = time.monotonic() + timeout
+        rows: dict[int, dict[str, str]] = {}
+        while time.monotonic() < end:
+            rows = self.last_rows()
+            if len(rows) == len(self.cfg.vehicles) and all(pred(r) for r in rows.values()):  # type: ignore[operator]
+                return rows
+            broken = self.crashed()
+            if broken:
+                raise AssertionError(f"stack broken while waiting for {pred_desc}: {broken}")
+            time.sleep(0.2)
+        brief = {v: (r.get("state"), r.get("mode"), r.get("formation"), r.get("z"))
+                 for v, r in rows.items()}  # fmt: skip
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {pred_desc}; "
+                             f"last logged (state, mode, formation, z): {brief}")  # fmt: skip
+
+
+def start_stack(procs: ProcessGroup, ports: object, tmp_path: Path, count: int = 3, *,
+                link: LinkConfig | None = None, name: str = "gcs-e2e") -> Stack:  # fmt: skip
+    cfg = sitl_swarm(
+        count,
+        name=f"{name}-{count}",
+        api_remote_base=ports.api_remote,  # type: ignore[attr-defined]
+        link_gcs_port=ports.link_gcs,  # type: ignore[attr-defined]
+        link_vehicle_base=ports.link_vehicle,  # type: ignore[attr-defined]
+        link=link,
+    )
+    cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    o = cfg.origin
+    sim = procs.start("sitl", duss_command(
+        "sitl", "--count", str(count), "--spacing", "5", "--home", f"{o.lat},{o.lon},{o.alt}",
+        "--api-remote-base", str(ports.api_remote),  # type: ignore[attr-defined]
+        "--api-local-base", str(ports.api_local),  # type: ignore[attr-defined]
+        "--gcs-local-base", str(ports.gcs_local),  # type: ignore[attr-defined]
+        "--gcs-port", str(ports.gcs_remote),  # type: ignore[attr-defined]
+    ))  # fmt: skip
+    epoch = time.time()
+    agents = {
+        v: procs.start(f"agent-{v}", duss_command(
+            "agent", "--config", str(cfg_path), "--id", str(v), "--run-dir", str(run_dir),
+            "--epoch", repr(epoch)))
+        for v in cfg.vehicle_ids
+    }  # fmt: skip
+    return Stack(cfg, cfg_path, run_dir, epoch, sim, agents)
