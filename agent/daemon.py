@@ -67,11 +67,21 @@ log = logging.getLogger("duss.agent")
 EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version")
 #: LAND_ALL: re-send Land this often while the autopilot is not in Land and still flying.
 LAND_REASSERT_S = 1.0
-#: After offboard start, the autopilot must report OFFBOARD within this long (its heartbeat is
-#: 1 Hz, so mode changes reach us up to a second late).
-OFFBOARD_CONFIRM_S = 3.0
+#: After offboard start (acked), the autopilot must report OFFBOARD within this long: the mode
+#: comes only with the 1 Hz heartbeat, which can lag by seconds on a loaded machine.
+OFFBOARD_CONFIRM_S = 5.0
 #: Health marker in VehicleState.health when the agent has no own position: peers skip it.
 NO_POSITION = "no_position"
+#: At start, wait this long at most for the autopilot's mode and landed state before judging
+#: whether we were started over a flying vehicle.
+ADOPT_WAIT_S = 5.0
+#: How often the reported timing percentiles are recomputed.
+STATS_PERIOD_S = 1.0
+#: Peers farther than FAR_FACTOR x comm_range get our state at FAR_RATE_HZ only: they are not
+#: neighbours (paper eq. 1), and every state costs each receiver a verify + decode, which makes
+#: all-to-all reporting O(N^2) for a swarm simulated on one machine.
+FAR_FACTOR = 1.2
+FAR_RATE_HZ = 1.0
 #: Environment variable that enables the test hooks (SIGUSR1 freezes/unfreezes the loop).
 TEST_HOOKS_ENV = "DUSS_TEST_HOOKS"
 
@@ -102,10 +112,11 @@ class Own:
     wall_t: float  # wall-clock time of the position sample
 
 
-def _pct(values: deque[float], q: float) -> float:
+def _p50_p99(values: deque[float]) -> tuple[float, float]:
     if not values:
-        return 0.0
-    return float(np.percentile(np.fromiter(values, float), q))
+        return 0.0, 0.0
+    p50, p99 = np.percentile(np.fromiter(values, float, len(values)), (50, 99))
+    return float(p50), float(p99)
 
 
 class Agent:
@@ -167,11 +178,15 @@ class Agent:
         self._position_lost = False
         self._autopilot_lost = False
         self._battery_low = False
+        self._adopted = False
+        self._started_t = time.monotonic()
         # Timing.
         self.periods: deque[float] = deque(maxlen=400)
         self.missed = 0
         self._tick_errors = 0
         self.nbr_ages: deque[float] = deque(maxlen=400)
+        self._stats_t = -math.inf
+        self._stats: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.state_seq = 0
         # Plumbing.
         self.link: LinkEndpoint | None = None
@@ -527,8 +542,10 @@ class Agent:
         state = self.sm.state
         airborne = state in AIRBORNE_STATES
         # Autopilot link.
+        # Silence of every stream, not MAVSDK's heartbeat-only `connected` flag: heartbeats
+        # (1 Hz) can lag under load while positions still flow.
         silent = now - snap.last_heard_t if math.isfinite(snap.last_heard_t) else math.inf
-        lost = not snap.connected or silent > a.autopilot_timeout_s
+        lost = silent > a.autopilot_timeout_s
         if lost and not self._autopilot_lost:
             self._autopilot_lost = True
             if airborne:
@@ -547,7 +564,14 @@ class Agent:
         reached = (
             math.isfinite(snap.rel_alt) and snap.rel_alt >= self.takeoff_alt - max(0.5, 0.1 * self.takeoff_alt)
         ) or (self._seen_takeoff_mode and snap.flight_mode == "HOLD")
-        self.sm.observe(Observation(snap.armed, snap.in_air, snap.flight_mode, reached))
+        obs = Observation(snap.armed, snap.in_air, snap.flight_mode, reached)
+        if not self._adopted:
+            unknown = snap.flight_mode == "UNKNOWN" or snap.landed_state == "UNKNOWN"
+            if unknown and now - self._started_t < ADOPT_WAIT_S:
+                return  # no heartbeat / landed state yet: armed and in_air are not known
+            self._adopted = True
+            self.sm.adopt(obs)
+        self.sm.observe(obs)
         state = self.sm.state
         airborne = state in AIRBORNE_STATES
         # Offboard rejected or dropped by the autopilot while we fly the formation.
@@ -710,13 +734,30 @@ class Agent:
                 self.flog.flush()
 
     async def _state_tx_task(self) -> None:
-        period = 1.0 / self.cfg.link.state_rate_hz
-        addrs = [self.cfg.gcs_addr, *self.roster.values()]
+        rate = self.cfg.link.state_rate_hz
+        period = 1.0 / rate
+        far_every = max(1, round(rate / FAR_RATE_HZ))
+        k = 0
         while True:
             await asyncio.sleep(period)
+            k += 1
             msg = self.vehicle_state()
             if self.link is not None and not self.link.closed:
-                self.link.send_many(msg, addrs)
+                self.link.send_many(msg, self._state_addrs(far_all=k % far_every == 0))
+
+    def _state_addrs(self, far_all: bool) -> list[tuple[str, int]]:
+        """The GCS and every peer, except far ones on most ticks (see FAR_FACTOR)."""
+        addrs = [self.cfg.gcs_addr]
+        own = self.own
+        if far_all or own is None:
+            addrs.extend(self.roster.values())
+            return addrs
+        limit2 = (FAR_FACTOR * self.params.comm_range) ** 2
+        for vid, addr in self.roster.items():
+            r = self.nbrs.latest(vid)
+            if r is None or (r.x - own.x) ** 2 + (r.y - own.y) ** 2 <= limit2:
+                addrs.append(addr)
+        return addrs
 
     def vehicle_state(self) -> VehicleState:
         """The VehicleState this agent reports now."""
@@ -728,7 +769,11 @@ class Agent:
         plan = self.plan if self.sm.state == FlightState.FORMATION else None
         nbrs = self.last_nbrs
         stats = self.link.stats if self.link is not None else None
-        periods_ms = deque(p * 1000.0 for p in self.periods)
+        now_m = time.monotonic()
+        if now_m - self._stats_t >= STATS_PERIOD_S:  # percentiles are not free: 1 Hz is plenty
+            self._stats_t = now_m
+            self._stats = (*_p50_p99(self.nbr_ages), *_p50_p99(self.periods))
+        age50, age99, per50, per99 = self._stats
         self.state_seq += 1
         offset = plan.offset_of(self.vid) if plan else None
         return VehicleState(
@@ -757,10 +802,10 @@ class Agent:
             link_sent=stats.sent if stats else 0,
             link_received=stats.received if stats else 0,
             link_loss_pct=stats.loss_pct if stats else 0.0,
-            nbr_age_p50=_pct(self.nbr_ages, 50),
-            nbr_age_p99=_pct(self.nbr_ages, 99),
-            loop_p50_ms=_pct(periods_ms, 50),
-            loop_p99_ms=_pct(periods_ms, 99),
+            nbr_age_p50=age50,
+            nbr_age_p99=age99,
+            loop_p50_ms=per50 * 1000.0,
+            loop_p99_ms=per99 * 1000.0,
             missed_deadlines=self.missed,
         )
 

@@ -211,6 +211,17 @@ class FlightStateMachine:
         return Decision(False, reason, self.state, None, False)
 
     # -- autopilot observations ------------------------------------------------------------
+    def adopt(self, obs: Observation) -> Transition | None:
+        """At start: an agent (re)started over a flying vehicle takes the state that matches
+        what the autopilot is doing, without commanding anything (its own failsafe may be
+        bringing the vehicle home)."""
+        if self.state != FlightState.IDLE or not (obs.armed and obs.in_air):
+            return None
+        new = {"LAND": FlightState.LANDING,
+               "RETURN_TO_LAUNCH": FlightState.RETURNING}.get(obs.flight_mode, FlightState.HOLD)  # fmt: skip
+        self._go(new, f"started over a flying vehicle (mode {obs.flight_mode or 'unknown'})")
+        return self.history[-1]
+
     def observe(self, obs: Observation) -> Transition | None:
         """Advance on what the autopilot reports (armed, airborne, altitude reached, landed)."""
         s = self.state

@@ -8,8 +8,9 @@ Idle still costs the stream sends: like PX4, every link streams its default rate
 per vehicle (spread over a few client processes) connects, streams offboard velocity setpoints
 at MAVSDK's 20 Hz, starts OFFBOARD, arms and climbs slowly. CPU is read from /proc via psutil for
 the simulator process alone (clients reported separately); RTF = simulated seconds / wall
-seconds over the window, from the simulator's status prints. The machine may be shared: the
-load average is printed with each row so noisy rows can be recognised.
+seconds over the window, from the simulator's status prints; "%core/sim-s" = CPU per simulated
+second, the cost that is left when a busy machine starves the simulator (RTF < 1). The machine
+may be shared: the load average is printed with each row so noisy rows can be recognised.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 import psutil
 
 ROOT = Path(__file__).resolve().parent.parent
-BASE = 40000  # far from the test port blocks (20000..28000)
+BASE = 55000  # far from the test port blocks (20000..28000) and other helpers
 
 
 def sim_argv(n: int, status_s: float, extra: list[str]) -> list[str]:
@@ -155,13 +156,14 @@ def main() -> int:
     print(f"duss sitl benchmark on {psutil.cpu_count()} cores; window {a.window:.0f} s "
           f"after {a.warmup:.0f} s warm-up; extra sim flags: {extra or 'none'}")
     print(f"{'N':>5} {'clients':>8} {'sim %core':>10} {'%core/veh':>10} {'RTF':>7} "
-          f"{'client %core':>13} {'load1':>6}")
+          f"{'%core/sim-s':>12} {'client %core':>13} {'load1':>6}")
     rows = [(n, 0) for n in a.counts] + [(n, 1) for n in a.clients_counts]
     for n, cl in rows:
         warm = a.warmup + (n * 0.15 if cl else 0.0)
         r = measure(n, cl, warm, a.window, a.client_procs, extra)
         print(f"{n:>5} {('yes' if cl else 'idle'):>8} {r['cpu'] * 100:>10.1f} "
-              f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} {r['client_cpu'] * 100:>13.1f} "
+              f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} {r['cpu'] * 100 / r['rtf']:>12.1f} "
+              f"{r['client_cpu'] * 100:>13.1f} "
               f"{r['load']:>6.2f}", flush=True)
     return 0
 

@@ -80,6 +80,10 @@ class Physics:
 
     def step(self, dt: float) -> None:
         n = self.n
+        if not self.thrust_on.any() and self.on_ground.all() and not self.vel.any():
+            self._step_noise(dt)  # every vehicle is parked: nothing else can change
+            self.time += dt
+            return
         pos, vel = self.pos, self.vel
         # --- position -> velocity setpoint
         e = self.sp_pos - pos
@@ -169,12 +173,15 @@ class Physics:
         rate = np.where(self.thrust_on & ~self.on_ground, rate, 0.0)
         self.yawspeed = rate
         self.yaw = (self.yaw + rate * dt + math.pi) % (2 * math.pi) - math.pi
-        # --- position noise (Gauss-Markov, tau 3 s), applied only to what is reported
+        self._step_noise(dt)
+        self.time += dt
+
+    def _step_noise(self, dt: float) -> None:
+        """Position noise (Gauss-Markov, tau 3 s), applied only to what is reported."""
         if self.noise_sigma > 0:
             tau = 3.0
             self.noise += (-self.noise / tau) * dt + self.noise_sigma * math.sqrt(
-                2.0 * dt / tau) * self.rng.standard_normal((n, 3))
-        self.time += dt
+                2.0 * dt / tau) * self.rng.standard_normal((self.n, 3))
 
 
 def quaternion(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:

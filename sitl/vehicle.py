@@ -166,7 +166,9 @@ class Vehicle:
         self._set_key: tuple[object, ...] = ()
         i = self.index
         ph = self.phys
-        ph.pos[i] = 0.0
+        if not hasattr(self, "_booted"):
+            ph.pos[i] = 0.0  # first boot at the spawn point; a reboot stays where it is
+            self._booted = True
         ph.vel[i] = 0.0
         ph.integ[i] = 0.0
         ph.acc_cmd[i] = 0.0

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import select
-import struct
 import threading
 import time
 import traceback
@@ -22,10 +21,11 @@ import numpy as np
 import pymap3d
 
 from duss.errors import ConfigError
+from sitl.geo import LocalFrames
 from sitl.link import ONBOARD_RATES, STREAMS, Link
 from sitl.mavwire import encoder
 from sitl.modes import LandedState, NavState, base_mode, custom_mode, nav_state_from_set_mode
-from sitl.params import PARAM_DEFS, ParamStore, ParamType, encode_value
+from sitl.params import PARAM_DEFS, ParamStore, encode_value
 from sitl.physics import Physics, quaternion
 from sitl.vehicle import OffboardSetpoint, Result, Severity, Vehicle
 
@@ -175,6 +175,7 @@ class World:
         lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], np.zeros(n), *cfg.home)
         self.origins = np.stack([np.asarray(lat, float), np.asarray(lon, float),
                                  np.asarray(alt, float)], axis=1)
+        self.frames = LocalFrames(self.origins)
         self.vehicles: list[Vehicle] = []
         self.api_links: list[Link] = []
         self.gcs_links: list[Link] = []
@@ -232,6 +233,8 @@ class World:
         self._payload_cache: dict[tuple[str, int], bytes | None] = {}
         self._batches: dict[str, list[bytes | None]] = {}
         self._geo: np.ndarray | None = None
+        self._geo_pos: np.ndarray | None = None
+        self._geo_last = np.zeros((n, 3))
         self._av_payloads: dict[int, bytes] = {}
 
     # --------------------------------------------------------------- clock
@@ -662,13 +665,14 @@ class World:
             d.name.encode(), int(d.type)))
 
     def _geodetic(self) -> np.ndarray:
+        """(N, 3) lat, lon, alt of the reported positions; recomputed only when they moved."""
         if self._geo is None:
             p = self.phys.reported_pos()
-            o = self.origins
-            lat, lon, alt = pymap3d.ned2geodetic(p[:, 0], p[:, 1], p[:, 2], o[:, 0], o[:, 1],
-                                                 o[:, 2])
-            self._geo = np.stack([np.asarray(lat, float), np.asarray(lon, float),
-                                  np.asarray(alt, float)], axis=1)
+            if self._geo_pos is not None and np.array_equal(p, self._geo_pos):
+                self._geo = self._geo_last
+            else:
+                self._geo = self._geo_last = self.frames.ned_to_geodetic(p)
+                self._geo_pos = p.copy()
         return self._geo
 
     def _payload(self, name: str, i: int) -> bytes | None:
@@ -774,6 +778,8 @@ class World:
             thr = 0 if not ph.thrust_on[i] else min(100, max(0, round(50 - 5 * ph.acc_cmd[i, 2])))
             gs = math.hypot(vel[0], vel[1])
             return enc.pack(gs, gs, g[2], -vel[2], hdg, thr)
+        if name == "SYSTEM_TIME":
+            return enc.pack(round(time.time() * 1e6), int(self.sim_time * 1000) & 0xFFFFFFFF)
         if name == "ALTITUDE":
             amsl = v.origin[2] - ph.pos[i, 2]
             local = -ph.pos[i, 2]
@@ -820,10 +826,3 @@ def _param_name(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0]
-
-
-def _i16(x: float) -> int:
-    return max(-32768, min(32767, round(x)))
-
-
-_ = (struct, ParamType)

@@ -67,3 +67,12 @@ def test_wrong_start_fails_with_one_line(procs: ProcessGroup, ports: Any, tmp_pa
     for needle in needles:
         assert needle in errors[0], errors[0]
     assert not (tmp_path / "run" / "vehicle-1.csv").exists()  # nothing started
+
+
+def test_shipped_field_config_refuses_to_start_without_its_key(procs: ProcessGroup,
+                                                               tmp_path: Path) -> None:  # fmt: skip
+    cfg = Path(__file__).resolve().parents[2] / "configs" / "field-3.yaml"
+    rc, lines = _run(procs, cfg, "--id", "1", "--run-dir", str(tmp_path / "run"))
+    errors = [ln for ln in lines if "error" in ln.lower()]
+    assert rc == 2 and len(errors) == 1, lines
+    assert "/etc/duss/swarm.key" in errors[0] and "duss keygen" in errors[0], errors[0]

@@ -173,3 +173,14 @@ def test_landing_by_the_autopilot_itself_is_followed() -> None:
     assert sm.state == S.ARMING
     killed = at(S.KILLED)
     assert killed.observe(Observation(armed=False, in_air=False)) is None
+
+
+def test_restart_over_a_flying_vehicle_adopts_its_mode() -> None:
+    for mode, want in (("LAND", S.LANDING), ("RETURN_TO_LAUNCH", S.RETURNING),
+                       ("POSCTL", S.HOLD), ("OFFBOARD", S.HOLD)):  # fmt: skip
+        sm = FlightStateMachine()
+        tr = sm.adopt(Observation(armed=True, in_air=True, flight_mode=mode))
+        assert tr is not None and sm.state == want
+    ground = FlightStateMachine()
+    assert ground.adopt(Observation(armed=False, in_air=False, flight_mode="HOLD")) is None
+    assert ground.state == S.IDLE

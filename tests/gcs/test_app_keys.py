@@ -216,7 +216,7 @@ async def test_rejection_reason_reaches_event_log_and_table(gcs: Ctx) -> None:
 
 @pytest.mark.parametrize("key", ["ctrl+e", "f12"])
 async def test_emergency_key_sends_land_all_without_confirmation(gcs: Ctx, key: str) -> None:
-    app, pilot, _ = gcs
+    app, _pilot, _ = gcs
     cmds = await press_for(gcs, (key,), CommandKind.LAND_ALL)
     assert all(c.targets == () for c in cmds.values())
     await wait_until(lambda: app.model.land_all is not None

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import shlex
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -84,7 +83,7 @@ class Tmux:
 
 
 def _vehicle_rows(screen: str, vids: tuple[int, ...]) -> dict[int, str]:
-    rows = {}
+    rows: dict[int, str] = {}
     for line in screen.splitlines():
         parts = line.split()
         if parts and parts[0].isdigit() and int(parts[0]) in vids and len(parts) > 3:
@@ -163,4 +162,3 @@ def test_mission_runner_flies_the_paper_structure(
     shapes = [e.detail.split()[0] for e in gcs_events if e.kind == "formation"]
     assert shapes == ["shape=line", "shape=triangle", "shape=line"]
     assert any(e.kind == "goto" for e in gcs_events)
-    assert sys.executable  # the runner ran under this interpreter (duss_command)

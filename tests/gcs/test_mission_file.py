@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,7 @@ def test_paper_mission_is_the_papers_flight() -> None:
     assert kinds[0] is TakeoffStep and kinds[-1] is LandStep
     shapes = [s.shape for s in spec.steps if isinstance(s, SetFormationStep)]
     assert shapes[0] == "line"
-    changes = sum(1 for a, b in zip(shapes, shapes[1:]) if {a, b} == {"line", "triangle"})
+    changes = sum(1 for a, b in itertools.pairwise(shapes) if {a, b} == {"line", "triangle"})
     assert changes >= 3  # line <-> triangle several times
     assert any(isinstance(s, GotoStep) for s in spec.steps)
     # every formation change is followed by a wait until formed

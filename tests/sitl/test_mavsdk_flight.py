@@ -86,8 +86,6 @@ async def _offboard_then_fallback(port: int, sysid: int) -> None:
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:
         await c.wait_for("flight_mode", lambda m: m == FlightMode.POSCTL, 6.0)
-        texts = c.telemetry.subscribe_status_text()
-        del texts
         await c.action.land()
         await c.wait_for("flight_mode", lambda m: m == FlightMode.LAND, 5.0)
         await c.wait_for("landed_state", lambda s: s == LandedState.ON_GROUND, 25.0)

@@ -139,3 +139,19 @@ def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
                     assert np.linalg.norm([m.q1, m.q2, m.q3, m.q4]) == pytest.approx(1.0)
     finally:
         w.close()
+
+
+def test_local_frames_match_pymap3d() -> None:
+    import pymap3d
+
+    from sitl.geo import LocalFrames
+
+    rng = np.random.default_rng(3)
+    origins = np.stack([rng.uniform(-80, 80, 50), rng.uniform(-179, 179, 50),
+                        rng.uniform(-100, 3000, 50)], axis=1)
+    ned = rng.normal(size=(50, 3)) * np.array([2000.0, 2000.0, 100.0])
+    got = LocalFrames(origins).ned_to_geodetic(ned)
+    ref = np.stack(pymap3d.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], origins[:, 0],
+                                        origins[:, 1], origins[:, 2]), axis=1)
+    assert np.abs(got[:, :2] - ref[:, :2]).max() < 1e-9  # degrees: under 0.1 mm
+    assert np.abs(got[:, 2] - ref[:, 2]).max() < 1e-4
