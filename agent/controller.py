@@ -8,7 +8,6 @@ repulsive potential, never the formation-keeping pull.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -157,6 +156,3 @@ def control_step(
         step=step,
     )
 
-
-def finite_xy(p: tuple[float, float] | None) -> bool:
-    return p is not None and all(math.isfinite(c) for c in p)

@@ -44,7 +44,7 @@ from agent.states import (
 )
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
 from cvpf import CvpfParamError, CvpfParams
-from duss.errors import AutopilotError, ConfigError
+from duss.errors import AutopilotError
 from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
 from swarmconfig import SwarmConfig
 from swarmlink import (
@@ -813,8 +813,3 @@ class Agent:
 def test_hooks_enabled() -> bool:
     return os.environ.get(TEST_HOOKS_ENV, "") == "1"
 
-
-def ensure_field_ready(cfg: SwarmConfig) -> None:
-    """Field configs refuse to start without a real key (checked before anything connects)."""
-    if cfg.kind == "field" and cfg.key_file is None:
-        raise ConfigError("field config needs key_file (make one with `duss keygen`)")

@@ -47,7 +47,3 @@ def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
     """An ENU vector as NED: north = y, east = x, down = -z (for set_velocity_ned)."""
     return y, x, -z
 
-
-def yaw_enu_to_ned_deg(yaw_enu_rad: float) -> float:
-    """ENU heading (rad, from east, counter-clockwise) -> NED yaw (deg, from north, clockwise)."""
-    return (90.0 - math.degrees(yaw_enu_rad)) % 360.0

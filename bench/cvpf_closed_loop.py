@@ -34,13 +34,13 @@ def phase_row(label: str, r: RunResult, r_coll: float) -> str:
     tail = np.sqrt(np.mean(e[r.t >= r.t[-1] - 5.0] ** 2))
     settled = np.sqrt(np.mean(e[r.t >= r.t[0] + ts] ** 2)) if np.isfinite(ts) else float("nan")
     dmin = min_separation(r.p)
-    return (f"{label:<34}{ts:>8.1f}{tail:>12.4f}{settled:>10.3f}{dmin:>9.2f}"
+    return (f"{label:<42}{ts:>8.1f}{tail:>12.4f}{settled:>10.3f}{dmin:>9.2f}"
             f"{'yes' if dmin <= r_coll else 'no':>10}")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = CvpfParams()
-    print(f"{'run / phase':<34}{'T_s (s)':>8}{'steady (m)':>12}{'settled':>10}{'d_min':>9}"
+    print(f"{'run / phase':<42}{'T_s (s)':>8}{'steady (m)':>12}{'settled':>10}{'d_min':>9}"
           f"{'collision':>10}")
     cases = [(3, ["line", "triangle", "line", "triangle"], 30.0),
              (10, ["triangle", "line", "wedge"], 40.0),

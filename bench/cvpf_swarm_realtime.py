@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from cvpf import CvpfParams, assign_slots, formation_offsets, swarm_step
+from cvpf import CvpfParams, formation_offsets, swarm_step
 from cvpf.pointmass import PointMassSwarm
 
 RATE_HZ = 20.0
@@ -33,8 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in (1_000, 10_000):
         side = np.sqrt(n * np.pi * params.comm_range**2 / 30)
         p0 = rng.uniform(0.0, side, (n, 2))
-        off = formation_offsets("grid", n, 8.0)
-        off = off[assign_slots(p0, off)]
+        off = formation_offsets("grid", n, 8.0)  # slot order as laid out (no assignment)
         target = p0.mean(axis=0)
         for delay in (None, 0.1):
             sw = PointMassSwarm(p0, delay=delay or 0.0)

@@ -67,7 +67,14 @@ async def wait_states(client: SwarmClient, what: str, pred: object, timeout: flo
         await asyncio.sleep(0.1)
     states: dict[str, int] = {}
     for v in client.model.views():
-        key = "none" if v.state is None else f"{v.state.agent_state}/{v.state.mode}"
+        if v.state is None:
+            key = "never reported"
+        else:
+            key = f"{v.state.agent_state}/{v.state.mode}"
+            if not v.state.health_ok:
+                key += " failing " + ",".join(v.state.health)
+            if v.stale:
+                key += " STALE"
         states[key] = states.get(key, 0) + 1
     raise TimeoutError(f"{what}: not reached in {timeout:.0f} s (states: {states})")
 

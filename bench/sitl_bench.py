@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -84,6 +85,8 @@ async def _client(port: int, climb: bool) -> None:
 
 
 async def _worker(ports: list[int]) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):  # MAVSDK's threads would outlive a normal exit
+        signal.signal(sig, lambda *_: os._exit(0))
     tasks = [asyncio.create_task(_client(p, True)) for p in ports]
     await asyncio.sleep(0)
     print("ready", flush=True)
@@ -162,7 +165,8 @@ def main() -> int:
         warm = a.warmup + (n * 0.15 if cl else 0.0)
         r = measure(n, cl, warm, a.window, a.client_procs, extra)
         print(f"{n:>5} {('yes' if cl else 'idle'):>8} {r['cpu'] * 100:>10.1f} "
-              f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} {r['cpu'] * 100 / r['rtf']:>12.1f} "
+              f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} "
+              f"{r['cpu'] * 100 / max(r['rtf'], 1e-3):>12.1f} "
               f"{r['client_cpu'] * 100:>13.1f} "
               f"{r['load']:>6.2f}", flush=True)
     return 0

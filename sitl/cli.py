@@ -125,6 +125,9 @@ def main(argv: list[str]) -> int:
             stop.wait(wait)
             if a.duration is not None and time.monotonic() - t0 >= a.duration:
                 break
+            if not world.running and not stop.is_set():
+                print("duss sitl: the simulation loop stopped unexpectedly", flush=True)
+                return 1
             if a.status_interval > 0 and not stop.is_set():
                 with world.lock:
                     lines = world.status_lines()

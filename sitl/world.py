@@ -252,6 +252,11 @@ class World:
         self._thread.start()
         return self
 
+    @property
+    def running(self) -> bool:
+        """True while the loop thread started by start() is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self) -> None:
         """Stop the loop and close every socket."""
         self._stop.set()
@@ -284,7 +289,11 @@ class World:
             if duration is not None and now - start >= duration:
                 break
             if now < next_tick:
-                self._receive(next_tick - now)
+                try:
+                    self._receive(next_tick - now)
+                except Exception:  # never let one bad datagram kill the swarm
+                    self.errors += 1
+                    traceback.print_exc()
                 continue
             # catch up after a scheduling hiccup (up to MAX_CATCH_UP_S), then slip: the
             # real-time factor drops below 1 only when the CPU is really short

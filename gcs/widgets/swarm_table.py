@@ -73,7 +73,7 @@ def row_cells(view: VehicleView) -> list[Text]:
     elif not s.health_ok:
         state_txt = Text(f"{s.agent_state} !{','.join(s.health) or 'health'}", style="bold yellow")
     ack = view.last_ack
-    ack_txt = Text(ack[:32], style="red" if "rejected" in ack else "")
+    ack_txt = Text(ack[:26], style="red" if "rejected" in ack else "")
     cells = [
         Text(str(view.vehicle_id), style="bold"),
         link,
@@ -83,7 +83,7 @@ def row_cells(view: VehicleView) -> list[Text]:
         Text("air" if s.in_air else "gnd", style="" if s.in_air else "dim"),
         batt,
         Text(f"{s.position[2]:.1f}"),
-        Text(f"{s.position[0]:7.1f},{s.position[1]:7.1f}"),
+        Text(f"{s.position[0]:6.1f},{s.position[1]:6.1f}"),
         Text(f"{speed:.1f}"),
         Text(",".join(map(str, s.neighbours)) or "-"),
         Text("-" if s.slot < 0 else str(s.slot)),
@@ -101,7 +101,7 @@ class SwarmTable(DataTable[Text]):
     """The swarm table; `refresh_from(views)` repaints changed cells only."""
 
     DEFAULT_CSS = """
-    SwarmTable { height: auto; max-height: 50%; }
+    SwarmTable { height: auto; max-height: 50%; overflow-x: hidden; }
     """
 
     def __init__(self, vehicle_ids: tuple[int, ...], **kwargs: object) -> None:

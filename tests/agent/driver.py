@@ -18,7 +18,14 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup, duss_command
-from swarmconfig import AgentConfig, SwarmConfig, dump_swarm, load_swarm, sitl_swarm
+from swarmconfig import (
+    AgentConfig,
+    LinkConfig,
+    SwarmConfig,
+    dump_swarm,
+    load_swarm,
+    sitl_swarm,
+)
 from swarmlink import (
     Ack,
     Command,
@@ -238,12 +245,13 @@ class Flight:
 async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
                  autopilot: str = "sim", altitude: float = 5.0,
                  agent: AgentConfig | None = None, cvpf: Any = None,
+                 link: LinkConfig | None = None,
                  agent_env: dict[int, dict[str, str]] | None = None,
                  sim_spacing: float = 5.0) -> AsyncIterator[Flight]:
     """Simulator (or real PX4 SITL), `count` agents and a driver, all on the test's ports."""
     cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
                      link_vehicle_base=ports.link_vehicle, altitude=altitude,
-                     agent=agent, cvpf=cvpf)
+                     agent=agent, cvpf=cvpf, link=link)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")

@@ -20,7 +20,7 @@ import pytest
 
 import report
 from duss.launch import ProcessGroup
-from swarmconfig import AgentConfig
+from swarmconfig import AgentConfig, LinkConfig
 from swarmlink import (
     Command,
     CommandKind,
@@ -250,3 +250,72 @@ async def test_garbage_and_forged_datagrams_change_nothing(
         assert e_f(d.states, vids) < 0.5
         assert f.mav.vehicles[1].main_mode == PX4_MAIN_OFFBOARD
 
+
+
+@pytest.mark.xdist_group("agent-flight-1")
+async def test_land_all_lands_at_once_and_wrong_commands_are_rejected(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    vids = (1, 2)
+    async with flight(procs, ports, tmp_path, 2, autopilot=autopilot) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("line", 8.0, target=(2.5, 0.0))
+        await d.wait_for(formed(vids, "line"), 30, "line formed")
+        acks = await d.send(Command.takeoff(d.new_id(), 5.0))
+        assert all(a.status.value == "rejected" and "takeoff" in a.reason
+                   for a in acks.values()), acks  # fmt: skip
+        acks = await d.send(Command.set_formation(d.new_id(), "line", 8.0, slots={1: 0, 2: 5}))
+        assert all(a.status.value == "rejected" for a in acks.values()), acks
+        assert d.sender is not None
+        t0 = time.monotonic()
+        progress = d.sender.land_all()
+        assert await progress.wait(10.0), progress.status
+        t_ack = time.monotonic() - t0
+        while not all((f.mav.vehicles[v].custom_mode >> 16) & 0xFF == 4
+                      and (f.mav.vehicles[v].custom_mode >> 24) & 0xFF == 6 for v in vids):
+            assert time.monotonic() - t0 < 10, "autopilots not in Land"
+            await asyncio.sleep(0.02)
+        t_land = time.monotonic() - t0
+        print(f"\nLAND_ALL: acked by all after {t_ack:.3f} s, every autopilot in Land after "
+              f"{t_land:.2f} s")  # fmt: skip
+        await d.wait_for(d.all_in(vids, "emergency_land", "landed"), 5, "emergency_land")
+        acks = await d.send(Command.simple(CommandKind.HOLD, d.new_id()))
+        assert all(a.status.value == "rejected" and "emergency" in a.reason
+                   for a in acks.values()), acks  # fmt: skip
+        await d.wait_for(lambda st: all(st[v].agent_state == "landed" and not st[v].armed
+                                        for v in vids), 60, "landed")  # fmt: skip
+
+
+@pytest.mark.xdist_group("agent-flight-1")
+async def test_confirmed_kill_disarms_in_the_air(
+        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, altitude=3.0) as f:
+        d = f.driver
+        await f.take_off()
+        assert f.mav.vehicles[1].armed
+        acks = await d.send(Command.kill(d.new_id(), "KILL-DISARM-IN-AIR"))
+        assert acks[1].status.value == "accepted", acks
+        await d.wait_for(lambda st: st[1].agent_state == "killed" and not st[1].armed, 10,
+                         "killed and disarmed")  # fmt: skip
+        t0 = time.monotonic()
+        while f.mav.vehicles[1].armed:
+            assert time.monotonic() - t0 < 5, "autopilot still armed"
+            await asyncio.sleep(0.05)
+
+
+@pytest.mark.xdist_group("agent-flight-3")
+async def test_formation_holds_over_an_impaired_link(procs: ProcessGroup, ports, tmp_path: Path,
+                                                     autopilot: str) -> None:  # fmt: skip
+    """The paper's field link: 200-600 ms delay and loss, applied at every agent's endpoint."""
+    vids = (1, 2, 3)
+    link = LinkConfig(delay="200-600ms", loss="10%", seed=5)
+    async with flight(procs, ports, tmp_path, 3, autopilot=autopilot, link=link) as f:
+        d = f.driver
+        await f.take_off()
+        await f.formation("triangle", 8.0, target=(5.0, 0.0))
+        await d.wait_for(formed(vids, "triangle", tol=1.0), 40, "triangle formed")
+        await hold_for(f, 5.0, vids)
+        assert e_f(d.states, vids) < 1.0
+        ages = [d.states[v].nbr_age_p50 for v in vids]
+        print(f"\nimpaired link: neighbour age p50 {ages} s, e_F {e_f(d.states, vids):.2f} m")
+        assert all(0.2 <= a <= 0.9 for a in ages), ages  # the delay shows up as information age

@@ -154,3 +154,15 @@ def test_watchdog_thread_ignores_stalls_when_not_armed() -> None:
         assert not fired.wait(0.2)
     finally:
         th.stop()
+
+
+# -- link impairment from the config ----------------------------------------------------------
+def test_link_impairment_from_config() -> None:
+    from agent.daemon import link_impairment
+    from swarmconfig import sitl_swarm
+
+    clean = sitl_swarm(2)
+    assert link_impairment(clean) is None
+    imp = link_impairment(clean.with_link(delay="200-600ms", loss="10%", seed=3))
+    assert imp is not None and imp.delay == pytest.approx((0.2, 0.6)) and imp.seed == 3
+    assert imp.loss is not None and imp.loss.mean_loss == pytest.approx(0.1)

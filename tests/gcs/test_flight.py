@@ -22,7 +22,7 @@ from flightlog import read_events
 
 from .stack import Stack, start_stack
 
-pytestmark = [pytest.mark.flight, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.flight, pytest.mark.timeout(300), pytest.mark.xdist_group("gcs-flight")]
 
 ROOT = Path(__file__).resolve().parents[2]
 
