@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import shutil
 import sys
 import tempfile
@@ -27,9 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from duss.launch import ProcessGroup
 from flightlog import read_flight
-from swarmconfig import AgentConfig
+from swarmconfig import LinkConfig
 from swarmlink import Command
-from tests.agent.driver import Flight, flight
+from tests.agent.driver import Flight, flight, tolerant_agent
 
 
 class Ports:
@@ -44,11 +45,11 @@ def _cpu(procs: list[psutil.Process]) -> list[float]:
     return [p.cpu_times().user + p.cpu_times().system for p in procs]
 
 
-async def measure(n: int, base: int, window: float, spacing: float,
-                  keep: bool = False) -> dict[str, float]:  # fmt: skip
+async def measure(n: int, base: int, window: float, spacing: float, control_hz: float,
+                  state_hz: float, keep: bool = False) -> dict[str, float]:  # fmt: skip
     tmp = tempfile.mkdtemp(prefix="duss-bench-")
     try:
-        return await _measure(n, base, window, spacing, Path(tmp))
+        return await _measure(n, base, window, spacing, control_hz, state_hz, Path(tmp))
     finally:
         if keep:
             print(f"(kept {tmp})", flush=True)
@@ -56,11 +57,13 @@ async def measure(n: int, base: int, window: float, spacing: float,
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-async def _measure(n: int, base: int, window: float, spacing: float,
-                   tmp: Path) -> dict[str, float]:  # fmt: skip
+async def _measure(n: int, base: int, window: float, spacing: float, control_hz: float,
+                   state_hz: float, tmp: Path) -> dict[str, float]:  # fmt: skip
     with ProcessGroup(log_dir=tmp / "proc-logs") as procs:
-        agent = AgentConfig(gcs_loss_hold_s=30.0, gcs_loss_land_s=60.0)
-        async with flight(procs, Ports(base), tmp, n, altitude=5.0, agent=agent,
+        agent = tolerant_agent(gcs_loss_hold_s=30.0, gcs_loss_land_s=60.0,
+                               control_rate_hz=control_hz)  # fmt: skip
+        link = LinkConfig(state_rate_hz=state_hz)
+        async with flight(procs, Ports(base), tmp, n, altitude=5.0, agent=agent, link=link,
                           sim_spacing=spacing) as f:  # fmt: skip
             t0 = time.monotonic()
             await f.take_off(timeout=120.0)
@@ -114,16 +117,20 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=20.0, help="measurement window, s")
     ap.add_argument("--base", type=int, default=40000, help="first loopback port")
     ap.add_argument("--spacing", type=float, default=8.0)
+    ap.add_argument("--control-hz", type=float, default=20.0, help="agent.control_rate_hz")
+    ap.add_argument("--state-hz", type=float, default=10.0, help="link.state_rate_hz")
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
     a = ap.parse_args()
     cores = psutil.cpu_count() or 1
-    print(f"agent CPU per vehicle, {cores} cores, control 20 Hz, state 10 Hz, "
+    print(f"agent CPU per vehicle, {cores} cores, control {a.control_hz:g} Hz, state "
+          f"{a.state_hz:g} Hz, load before start {os.getloadavg()[0]:.1f}, "
           f"window {a.window:g} s in formation (grid, {a.spacing:g} m)")  # fmt: skip
-    print("|  N | airborne | agent CPU mean % | agent CPU max % | sim CPU % | period p50 ms "
+    print("|  N | in formation | agent CPU mean % | agent CPU max % | sim CPU % | period p50 ms "
           "| period p99 ms | period max ms | missed | takeoff s |")  # fmt: skip
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in a.counts:
-        r = asyncio.run(measure(n, a.base, a.window, a.spacing, a.keep))
+        r = asyncio.run(measure(n, a.base, a.window, a.spacing, a.control_hz, a.state_hz,
+                                a.keep))  # fmt: skip
         print(f"| {n} | {r['in_formation']} | {r['agent_cpu_mean']:.1f} | {r['agent_cpu_max']:.1f} "
               f"| {r['sim_cpu']:.1f} | {r['period_p50_ms']:.1f} | {r['period_p99_ms']:.1f} "
               f"| {r['period_max_ms']:.1f} | {r['missed']} | {r['takeoff_s']:.1f} |",

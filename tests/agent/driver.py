@@ -241,6 +241,19 @@ class Flight:
         return acks
 
 
+def tolerant_agent(**changes: Any) -> AgentConfig:
+    """Agent settings for tests whose subject is not a timing failsafe.
+
+    The suite runs beside other rooms' flights on 2 cores: a starved process must not trip the
+    loop-stall or position-loss failsafes of a test about something else. Tests of those
+    failsafes pass their own limits.
+    """
+    base = {"loop_stall_s": 1.5, "position_timeout_s": 2.5, "autopilot_timeout_s": 5.0,
+            "neighbour_timeout_s": 2.0}  # fmt: skip
+    base.update(changes)
+    return AgentConfig(**base)
+
+
 @asynccontextmanager
 async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
                  autopilot: str = "sim", altitude: float = 5.0,
@@ -251,7 +264,7 @@ async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     """Simulator (or real PX4 SITL), `count` agents and a driver, all on the test's ports."""
     cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
                      link_vehicle_base=ports.link_vehicle, altitude=altitude,
-                     agent=agent, cvpf=cvpf, link=link)
+                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")

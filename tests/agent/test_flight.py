@@ -20,7 +20,7 @@ import pytest
 
 import report
 from duss.launch import ProcessGroup
-from swarmconfig import AgentConfig, LinkConfig
+from swarmconfig import LinkConfig
 from swarmlink import (
     Command,
     CommandKind,
@@ -31,7 +31,7 @@ from swarmlink import (
     dev_key,
     load_key,
 )
-from tests.agent.driver import GCS_ID, PX4_MAIN_OFFBOARD, Flight, flight
+from tests.agent.driver import GCS_ID, PX4_MAIN_OFFBOARD, Flight, flight, tolerant_agent
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(240)]
 
@@ -143,7 +143,7 @@ async def test_killed_agent_falls_back_and_the_rest_keep_formation(
 async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
         procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
     t1, t2 = 1.5, 4.0
-    agent = AgentConfig(gcs_loss_hold_s=t1, gcs_loss_land_s=t2)
+    agent = tolerant_agent(gcs_loss_hold_s=t1, gcs_loss_land_s=t2)
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent) as f:
         d = f.driver
         await f.take_off()
@@ -169,7 +169,7 @@ async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_frozen_control_loop_is_held_by_the_watchdog(
         procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
-    agent = AgentConfig(loop_stall_s=0.5)
+    agent = tolerant_agent(loop_stall_s=0.5)
     hooks = {1: {"DUSS_TEST_HOOKS": "1"}}
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent,
                       agent_env=hooks) as f:  # fmt: skip

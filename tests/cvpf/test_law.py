@@ -263,3 +263,16 @@ def test_heterogeneous_limits() -> None:
                           np.zeros((2, 2)), np.zeros(2), np.array([500.0, 0]),
                           np.array([2.9, 0.0]), 0.05, P.with_overrides(v_limit=2.0))
     assert np.array_equal(single.cmd, out[1])
+
+
+def test_uniform_age_vector_equals_matrix() -> None:
+    rng = np.random.default_rng(2)
+    n = 8
+    p, v = rng.uniform(-20, 20, (n, 2)), rng.normal(0, 1, (n, 2))
+    off, prev = rng.uniform(-20, 20, (n, 2)), rng.normal(0, 1, (n, 2))
+    mp, mv = p + rng.normal(0, 0.5, (n, 2)), v
+    age = rng.uniform(0, 1, n)
+    full = swarm_step(p, v, off, None, prev, 0.05, P, np.broadcast_to(age, (n, n)), nbr_p=mp,
+                      nbr_v=mv)
+    vec = swarm_step(p, v, off, None, prev, 0.05, P, age, nbr_p=mp, nbr_v=mv)
+    assert np.array_equal(full, vec)
