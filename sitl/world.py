@@ -1,8 +1,8 @@
 """The simulated swarm: N PX4-like vehicles, their MAVLink links, one fixed-rate loop.
 
-One thread runs everything at `rate_hz` in real time: drain incoming datagrams (epoll, so
-commands are handled as they arrive between ticks), step every commander, step the vectorised
-physics, then send each link's due telemetry as one datagram per link. A slow or absent client
+One thread runs everything at `rate_hz` in real time: drain incoming datagrams (epoll over all
+sockets, once per tick, so a command waits at most one tick), step every commander, step the
+vectorised physics, then send each link's due telemetry as one datagram per link. A slow or absent client
 only loses datagrams; it never stalls the loop.
 """
 
@@ -289,11 +289,9 @@ class World:
             if duration is not None and now - start >= duration:
                 break
             if now < next_tick:
-                try:
-                    self._receive(next_tick - now)
-                except Exception:  # never let one bad datagram kill the swarm
-                    self.errors += 1
-                    traceback.print_exc()
+                # Sleep to the tick, then drain every socket at once: waking per datagram costs
+                # more than the datagram (100 clients send ~2000/s); commands wait <= one tick.
+                time.sleep(next_tick - now)
                 continue
             # catch up after a scheduling hiccup (up to MAX_CATCH_UP_S), then slip: the
             # real-time factor drops below 1 only when the CPU is really short
