@@ -13,32 +13,18 @@ import os
 import signal
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 from duss.errors import ConfigError
 from duss.launch import Child, ProcessGroup, duss_command
+from duss.stack import Ports, first_exited, start_agents, start_sim
+from flightlog import new_run_dir
+from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
-
-
-@dataclass(frozen=True)
-class Ports:
-    """The PX4 SITL port layout, optionally shifted to a private block (tests, parallel runs)."""
-
-    api_remote: int = 14540
-    api_local: int = 14580
-    gcs_local: int = 18570
-    gcs_remote: int = 14550
-    link_gcs: int = 15550
-    link_vehicle: int = 15560
-
-    @classmethod
-    def block(cls, base: int) -> Ports:
-        """Same layout as tests/conftest.py's PortBlock."""
-        return cls(base, base + 100, base + 200, base + 300, base + 301, base + 302)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,13 +70,13 @@ def _wait_or_die(children: list[Child], mission: Child, timeout_s: float) -> int
     """Wait for the mission; a crashed simulator or agent aborts the run with its name."""
     deadline = time.monotonic() + timeout_s
     while mission.alive():
-        for c in children:
-            if not c.alive():
-                print(f"duss demo: {c.name} exited early (code {c.popen.returncode}); "
-                      f"see {c.log_path}", file=sys.stderr)
-                mission.signal(signal.SIGINT)  # the runner sends land-all on SIGINT
-                mission.popen.wait(timeout=30)
-                return 1
+        c = first_exited(children)
+        if c is not None:
+            print(f"duss demo: {c.name} exited early (code {c.popen.returncode}); "
+                  f"see {c.log_path}", file=sys.stderr)
+            mission.signal(signal.SIGINT)  # the runner sends land-all on SIGINT
+            mission.popen.wait(timeout=30)
+            return 1
         if time.monotonic() > deadline:
             print("duss demo: flight timed out; landing all", file=sys.stderr)
             mission.signal(signal.SIGINT)
@@ -101,9 +87,6 @@ def _wait_or_die(children: list[Child], mission: Child, timeout_s: float) -> int
 
 
 def run(args: argparse.Namespace) -> int:
-    from flightlog import new_run_dir
-    from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
-
     if args.count < 1:
         raise ConfigError("--count must be at least 1")
     if args.formation_spacing <= 0:
@@ -136,33 +119,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
 
     epoch = time.time()
-    sitl_argv = [
-        "sitl", "--count", str(args.count), "--spacing", str(min(args.formation_spacing, 6.0)),
-        "--home", f"{cfg.origin.lat},{cfg.origin.lon},{cfg.origin.alt}",
-        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
-        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
-    ]
-    if args.wind:
-        sitl_argv += ["--wind", args.wind]
-    if args.gps_noise:
-        sitl_argv += ["--gps-noise", str(args.gps_noise)]
-    if args.px4:
-        sitl_argv += ["--px4", str(args.px4)]
-
     with ProcessGroup(log_dir=run_dir / "processes") as group:
-        sim = group.start("sitl", duss_command(*sitl_argv))
-        agents = [
-            group.start(
-                f"agent-{v.id}",
-                duss_command("agent", "--config", str(cfg_path), "--id", str(v.id),
-                             "--run-dir", str(run_dir), "--epoch", repr(epoch)),
-            )
-            for v in cfg.vehicles
-        ]
+        sim = start_sim(group, cfg, ports, spacing=5.0,
+                        wind=args.wind, gps_noise=args.gps_noise, px4=args.px4)
+        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.
             code = _run_foreground(duss_command("gcs", "--config", str(cfg_path), "--mission",
-                                                str(mission), "--run-dir", str(run_dir)))
+                                                str(mission), "--run-dir", str(run_dir),
+                                                "--epoch", repr(epoch)))
         else:
             runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch)
             try:
@@ -180,18 +145,12 @@ def run(args: argparse.Namespace) -> int:
     return _score(run_dir, code)
 
 
-def _check_impairment(link: object) -> None:
-    """Reject a bad --delay/--loss before any process starts."""
+def _check_impairment(link: LinkConfig) -> None:
+    """Reject a bad --delay/--loss before any process starts (raises ConfigError)."""
     from swarmlink import Impairment
 
-    delay = getattr(link, "delay", None)
-    loss = getattr(link, "loss", None)
-    if delay is None and loss is None:
-        return
-    try:
-        Impairment.from_strings(delay=delay, loss=loss)
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+    if link.delay is not None or link.loss is not None:
+        Impairment.from_strings(delay=link.delay, loss=link.loss)
 
 
 def _start_mission_foreground(

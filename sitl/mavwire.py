@@ -75,6 +75,46 @@ def encoder(name: str) -> Encoder:
     return enc
 
 
+class FastMessage:
+    """A decoded message with pymavlink's attribute names and accessors (fast path)."""
+
+    __slots__ = ("__dict__", "_comp", "_name", "_sys")
+
+    def __init__(self, name: str, sysid: int, compid: int, fields: dict[str, Any]) -> None:
+        self._name = name
+        self._sys = sysid
+        self._comp = compid
+        self.__dict__.update(fields)
+
+    def get_type(self) -> str:
+        return self._name
+
+    def get_srcSystem(self) -> int:
+        return self._sys
+
+    def get_srcComponent(self) -> int:
+        return self._comp
+
+
+class _Fast:
+    __slots__ = ("extra_rev", "fields", "length", "name", "unpack")
+
+    def __init__(self, msgcls: Any) -> None:
+        st = struct.Struct(msgcls.unpacker.format)
+        self.unpack = st.unpack
+        self.length = st.size
+        self.fields = tuple(msgcls.ordered_fieldnames)
+        self.name = str(msgcls.msgname)
+        self.extra_rev = bytes([msgcls.crc_extra]).translate(_REV)
+
+
+# The messages clients stream (offboard setpoints at 20 Hz, heartbeats): decoded without
+# pymavlink's byte-by-byte parser. Everything else goes through pymavlink.
+_FAST = {int(c.id): _Fast(c) for c in (mavlink2.MAVLink_set_position_target_local_ned_message,
+                                       mavlink2.MAVLink_set_position_target_global_int_message,
+                                       mavlink2.MAVLink_heartbeat_message)}
+
+
 @dataclass
 class Decoder:
     """One parser per link (pymavlink keeps per-stream state); never raises on bad input."""
@@ -89,6 +129,9 @@ class Decoder:
 
     def feed(self, data: bytes) -> list[Any]:
         """Every good message in a datagram; bad CRCs, junk and unknown ids are counted."""
+        fast = self._fast(data)
+        if fast is not None:
+            return fast
         out: list[Any] = []
         try:
             msgs = self._mav.parse_buffer(data) or []
@@ -108,6 +151,29 @@ class Decoder:
         if self._mav.buf_len() > 0:
             self._reset()
         return out
+
+    def _fast(self, data: bytes) -> list[Any] | None:
+        """A datagram holding exactly one frequent MAVLink 2 frame; None = use pymavlink."""
+        n = len(data)
+        if n < 12 or data[0] != 0xFD:
+            return None
+        plen = data[1]
+        if n != 12 + plen + (13 if data[2] & 1 else 0):
+            return None
+        spec = _FAST.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if spec is None or plen > spec.length:
+            return None
+        crc = _REV16[_crc_hqx(spec.extra_rev, _crc_hqx(data[1:10 + plen].translate(_REV),
+                                                        0xFFFF))]
+        if crc != data[10 + plen] | (data[11 + plen] << 8):
+            self.bad_frames += 1
+            return []
+        payload = data[10:10 + plen]
+        if plen < spec.length:  # MAVLink 2 trailing-zero truncation
+            payload += bytes(spec.length - plen)
+        values = spec.unpack(payload)
+        return [FastMessage(spec.name, data[5], data[6], dict(zip(spec.fields, values,
+                                                                   strict=True)))]
 
     def _reset(self) -> None:
         self._mav = mavlink2.MAVLink(None)

@@ -73,6 +73,7 @@ CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_PROTOCOL_VERSION = 519
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+_SP_BITS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 1024, 2048)  # x y z vx vy vz ax ay az yaw yawrate
 _TARGET_ZERO_OK = {CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_PROTOCOL_VERSION}
 
 
@@ -632,23 +633,23 @@ class World:
         if tm & 512 and (tm & 448) != 448:
             self._reject_setpoint(v, "force setpoints are not supported")
             return
-        p = tuple(nan if tm & b else float(x) for b, x in zip((1, 2, 4), pos, strict=True))
-        vv = tuple(nan if tm & b else float(x) for b, x in zip((8, 16, 32), vel, strict=True))
-        a = tuple(nan if tm & b else float(x) for b, x in zip((64, 128, 256), acc, strict=True))
-        y = nan if tm & 1024 else float(yaw)
-        yr = nan if tm & 2048 else float(yaw_rate)
-        used = [x for x, b in zip(p + vv + a, (1, 2, 4, 8, 16, 32, 64, 128, 256), strict=True)
-                if not tm & b]
-        extra = [x for x, b in ((y, 1024), (yr, 2048)) if not tm & b]
-        if not used and not extra:
+        if (tm & 0xDFF) == 0xDFF:
             return  # nothing controlled: PX4 publishes no offboard_control_mode
-        if not all(math.isfinite(x) for x in used + extra):
-            self._reject_setpoint(v, "setpoint with NaN/inf values rejected")
-            return
-        if any(abs(x) > 1e6 for x in used):
-            self._reject_setpoint(v, "setpoint out of range rejected")
-            return
-        v.offboard_setpoint(OffboardSetpoint(p, vv, a, y, yr))  # type: ignore[arg-type]
+        vals = (*pos, *vel, *acc, yaw, yaw_rate)
+        out = [nan] * 11
+        finite = math.isfinite
+        for k, bit in enumerate(_SP_BITS):
+            if not tm & bit:
+                x = float(vals[k])
+                if not finite(x):
+                    self._reject_setpoint(v, "setpoint with NaN/inf values rejected")
+                    return
+                if k < 9 and abs(x) > 1e6:
+                    self._reject_setpoint(v, "setpoint out of range rejected")
+                    return
+                out[k] = x
+        v.offboard_setpoint(OffboardSetpoint((out[0], out[1], out[2]), (out[3], out[4], out[5]),
+                                             (out[6], out[7], out[8]), out[9], out[10]))
 
     def _reject_setpoint(self, v: Vehicle, why: str) -> None:
         now = self.sim_time

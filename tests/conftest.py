@@ -11,12 +11,12 @@ import itertools
 import os
 import socket
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from duss.launch import ProcessGroup
+from duss.stack import Ports
 
 PORT_BLOCK = 400
 FIRST_PORT = 20000
@@ -24,48 +24,8 @@ BLOCKS_PER_WORKER = 10
 _counter = itertools.count()
 
 
-@dataclass(frozen=True)
-class PortBlock:
-    """A test's private port range, laid out like PX4 SITL but shifted.
-
-    api_remote+i  : where the vehicle i's onboard/API link sends (MAVSDK listens), PX4 14540+i
-    api_local+i   : the simulator's API socket, PX4 14580+i
-    gcs_local+i   : the simulator's GCS socket, PX4 18570+i
-    gcs_remote    : where every GCS link sends, PX4 14550
-    link_gcs      : the swarm-link port of the GCS
-    link_vehicle+i: the swarm-link port of agent i (i from 0)
-    """
-
-    base: int
-
-    @property
-    def api_remote(self) -> int:
-        return self.base
-
-    @property
-    def api_local(self) -> int:
-        return self.base + 100
-
-    @property
-    def gcs_local(self) -> int:
-        return self.base + 200
-
-    @property
-    def gcs_remote(self) -> int:
-        return self.base + 300
-
-    @property
-    def link_gcs(self) -> int:
-        return self.base + 301
-
-    @property
-    def link_vehicle(self) -> int:
-        return self.base + 302
-
-    @property
-    def spare(self) -> int:
-        """First of a few ports (base+395..399) a test may use for its own sockets."""
-        return self.base + 395
+# The layout of a test's block is the demo's and the benchmarks' (duss.stack.Ports.block).
+PortBlock = Ports
 
 
 def _worker_index() -> int:
@@ -92,7 +52,7 @@ def ports() -> PortBlock:
         if base + PORT_BLOCK > 65000:
             raise RuntimeError("too many xdist workers for the port plan")
         if _block_is_free(base):
-            return PortBlock(base)
+            return Ports.block(base)
     raise RuntimeError("no free port block for this test")
 
 

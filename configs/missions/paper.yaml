@@ -10,7 +10,7 @@ on_failure: land
 steps:
   - takeoff: {altitude: 10, timeout_s: 60}
   - hover: {seconds: 5}
-  - set_formation: {shape: line, spacing: 8, heading_deg: 0}
+  - set_formation: {shape: line, heading_deg: 0}   # spacing: the swarm config's
   - wait_formed: {tolerance: 0.5, hold_s: 15, timeout_s: 90}
   - set_formation: {shape: triangle}
   - wait_formed: {tolerance: 0.5, hold_s: 15, timeout_s: 90}

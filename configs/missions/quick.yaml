@@ -6,11 +6,11 @@ on_failure: land
 steps:
   - takeoff: {altitude: 10, timeout_s: 60}
   - hover: {seconds: 2}
-  - set_formation: {shape: line, spacing: 8, heading_deg: 0}
-  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - set_formation: {shape: line, heading_deg: 0}   # spacing: the swarm config's
+  - wait_formed: {tolerance: 0.5, hold_s: 6, timeout_s: 60}
   - set_formation: {shape: triangle}
-  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - wait_formed: {tolerance: 0.5, hold_s: 6, timeout_s: 60}
   - set_formation: {shape: line}
-  - wait_formed: {tolerance: 0.5, hold_s: 3, timeout_s: 60}
+  - wait_formed: {tolerance: 0.5, hold_s: 6, timeout_s: 60}
   - goto: {x: 12, y: 8, speed: 3.0, tolerance: 1.0, timeout_s: 60}
   - land: {timeout_s: 90}

@@ -155,3 +155,29 @@ def test_local_frames_match_pymap3d() -> None:
                                         origins[:, 1], origins[:, 2]), axis=1)
     assert np.abs(got[:, :2] - ref[:, :2]).max() < 1e-9  # degrees: under 0.1 mm
     assert np.abs(got[:, 2] - ref[:, 2]).max() < 1e-4
+
+
+def test_fast_decoder_agrees_with_pymavlink() -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    msgs = [
+        mavlink2.MAVLink_set_position_target_local_ned_message(
+            123, 3, 1, 1, 0x09C7, 0, 0, 0, 1.5, -2.0, 0.25, 0, 0, 0, 0.5, 0),
+        mavlink2.MAVLink_set_position_target_local_ned_message(  # truncated: trailing zeros
+            0, 0, 0, 0, 0, 1.0, 2.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink2.MAVLink_set_position_target_global_int_message(
+            9, 2, 1, 6, 0x09F8, 473977420, 85455940, 12.5, 0, 0, 0, 0, 0, 0, 1.0, 0),
+        mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
+    ]
+    for msg in msgs:
+        frame = bytes(msg.pack(mav))
+        d = Decoder()
+        (fast,) = d._fast(frame) or [None]
+        assert fast is not None and fast.get_type() == msg.get_type()
+        assert (fast.get_srcSystem(), fast.get_srcComponent()) == (245, 190)
+        ref = mavlink2.MAVLink(None)
+        (slow,) = ref.parse_buffer(frame)
+        for name in msg.get_fieldnames():
+            assert getattr(fast, name) == pytest.approx(getattr(slow, name)), name
+        bad = frame[:-1] + bytes([frame[-1] ^ 1])
+        assert d.feed(bad) == [] and d.bad_frames == 1
+        assert [m.get_type() for m in d.feed(frame + frame)] == [msg.get_type()] * 2  # slow path

@@ -1,0 +1,120 @@
+"""The processes of a simulated flight, started one way for the demo, the benchmarks and the tests.
+
+A stack is `duss sitl` (or real PX4 SITL through `duss sitl --px4`) plus one `duss agent` per
+vehicle, each a real process on loopback exactly as in the field, all children of one
+ProcessGroup so that they are reaped however the caller exits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from duss.launch import Child, ProcessGroup, duss_command
+from swarmconfig import SwarmConfig
+
+
+@dataclass(frozen=True)
+class Ports:
+    """The PX4 SITL port layout, optionally shifted into a private block of 400 ports.
+
+    api_remote+i  : where vehicle i's onboard/API link sends (MAVSDK listens), PX4 14540+i
+    api_local+i   : the simulator's API socket, PX4 14580+i
+    gcs_local+i   : the simulator's GCS socket, PX4 18570+i
+    gcs_remote    : where every GCS link sends (QGroundControl), PX4 14550
+    link_gcs      : the swarm-link port of the GCS
+    link_vehicle+i: the swarm-link port of agent i (i from 0)
+    """
+
+    api_remote: int = 14540
+    api_local: int = 14580
+    gcs_local: int = 18570
+    gcs_remote: int = 14550
+    link_gcs: int = 15550
+    link_vehicle: int = 15560
+
+    @classmethod
+    def block(cls, base: int) -> Ports:
+        """A private block: up to 98 vehicles in base .. base+399."""
+        return cls(base, base + 100, base + 200, base + 300, base + 301, base + 302)
+
+    @property
+    def base(self) -> int:
+        return self.api_remote
+
+    @property
+    def spare(self) -> int:
+        """First of a few ports (base+395..399 of a block) a test may use for its own sockets."""
+        return self.api_remote + 395
+
+
+def sim_argv(
+    cfg: SwarmConfig,
+    ports: Ports,
+    *,
+    spacing: float = 5.0,
+    layout: str = "line",
+    wind: str | None = None,
+    gps_noise: float | None = None,
+    px4: str | Path | None = None,
+    status_interval: float | None = None,
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """`duss sitl` for the vehicles of `cfg`, homes laid out around the swarm origin."""
+    o = cfg.origin
+    argv = [
+        "sitl", "--count", str(len(cfg.vehicles)), "--layout", layout, "--spacing", str(spacing),
+        "--home", f"{o.lat},{o.lon},{o.alt}",
+        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
+        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
+    ]
+    if wind:
+        argv += ["--wind", wind]
+    if gps_noise:
+        argv += ["--gps-noise", str(gps_noise)]
+    if px4 is not None:
+        argv += ["--px4", str(px4)]
+    if status_interval is not None:
+        argv += ["--status-interval", str(status_interval)]
+    return duss_command(*argv, *extra)
+
+
+def agent_argv(
+    cfg_path: Path, vid: int, run_dir: Path, epoch: float, connect_timeout: float | None = None
+) -> list[str]:
+    argv = ["agent", "--config", str(cfg_path), "--id", str(vid), "--run-dir", str(run_dir),
+            "--epoch", repr(epoch)]  # fmt: skip
+    if connect_timeout is not None:
+        argv += ["--connect-timeout", str(connect_timeout)]
+    return duss_command(*argv)
+
+
+def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:
+    return group.start("sitl", sim_argv(cfg, ports, **kwargs))  # type: ignore[arg-type]
+
+
+def start_agents(
+    group: ProcessGroup,
+    cfg_path: Path,
+    run_dir: Path,
+    vids: Iterable[int],
+    epoch: float,
+    *,
+    env: dict[int, dict[str, str]] | None = None,
+    connect_timeout: float | None = None,
+) -> dict[int, Child]:
+    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks)."""
+    return {
+        v: group.start(f"agent-{v}", agent_argv(cfg_path, v, run_dir, epoch, connect_timeout),
+                       env=(env or {}).get(v))
+        for v in vids
+    }
+
+
+def first_exited(children: Iterable[Child]) -> Child | None:
+    """The first child that is no longer running (a broken stack), or None."""
+    for c in children:
+        if not c.alive():
+            return c
+    return None
