@@ -1,0 +1,191 @@
+"""Full-stack scale: simulator + one agent process per vehicle (MAVSDK + swarm link) in formation.
+
+For each N: start `duss sitl --count N` and N `duss agent` processes on a private port block,
+take off, form a grid, hold it for a measurement window, land. Reported per N: the simulator's
+real-time factor (from its status lines), total CPU (% of one core, all processes) and memory,
+control-loop period p50/p99 and missed deadlines (from the agents' CSV logs), steady formation
+error and minimum separation (report/ on the same logs), and where the run stopped if it failed.
+
+    .venv/bin/python bench/swarm_scale.py                    # N = 3, 10, 30, 50, 100
+    .venv/bin/python bench/swarm_scale.py --counts 3 10 --window 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import re
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from duss.launch import ProcessGroup
+from duss.stack import Ports, first_exited, start_agents, start_sim
+from flightlog import read_flight
+from gcs import Mission
+from report import score_run
+from swarmconfig import AgentConfig, FormationConfig, dump_swarm, sitl_swarm
+
+PORT_BASE = 44000
+ALTITUDE = 6.0
+SPACING = 8.0
+RTF_RE = re.compile(r"rtf=([0-9.]+)")
+
+
+@dataclass
+class Row:
+    count: int
+    stage: str = "start"
+    rtf_min: float = float("nan")
+    rtf_mean: float = float("nan")
+    cpu_pct: float = float("nan")  # % of one core, sim + agents, during the window
+    rss_mb: float = float("nan")
+    period_p50_ms: float = float("nan")
+    period_p99_ms: float = float("nan")
+    missed: int = 0
+    steady_err_m: float = float("nan")
+    d_min_m: float = float("nan")
+    notes: list[str] = field(default_factory=list)
+
+
+def _sample_cpu(pids: list[int], seconds: float) -> tuple[float, float]:
+    procs = []
+    for pid in pids:
+        try:
+            p = psutil.Process(pid)
+            p.cpu_times()
+            procs.append(p)
+        except psutil.Error:
+            pass
+    t0 = time.monotonic()
+    before = {p.pid: sum(p.cpu_times()[:2]) for p in procs}
+    time.sleep(seconds)
+    used = 0.0
+    rss = 0.0
+    for p in procs:
+        try:
+            used += sum(p.cpu_times()[:2]) - before[p.pid]
+            rss += p.memory_info().rss
+        except psutil.Error:
+            pass
+    return 100.0 * used / (time.monotonic() - t0), rss / 1e6
+
+
+def _timing(run_dir: Path, t0: float, t1: float) -> tuple[float, float, int]:
+    flight = read_flight(run_dir)
+    periods: list[np.ndarray] = []
+    missed = 0
+    for log in flight.vehicles.values():
+        t = np.asarray(log.columns["t"], dtype=float)
+        sel = (t >= t0) & (t <= t1)
+        if "loop_period" in log.columns:
+            lp = np.asarray(log.columns["loop_period"], dtype=float)[sel]
+            periods.append(lp[np.isfinite(lp)])
+        if "missed_deadlines" in log.columns:
+            md = np.asarray(log.columns["missed_deadlines"], dtype=float)[sel]
+            md = md[np.isfinite(md)]
+            if md.size:
+                missed += int(md.max() - md.min())
+    allp = np.concatenate(periods) if periods else np.array([])
+    if allp.size == 0:
+        return float("nan"), float("nan"), missed
+    return 1e3 * float(np.percentile(allp, 50)), 1e3 * float(np.percentile(allp, 99)), missed
+
+
+async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
+    ports = Ports.block(PORT_BASE)
+    # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
+    cfg = sitl_swarm(
+        count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle, altitude=ALTITUDE,
+        formation=FormationConfig(shape="grid", spacing=SPACING),
+        agent=AgentConfig(loop_stall_s=2.0, position_timeout_s=3.0, autopilot_timeout_s=6.0,
+                          gcs_loss_hold_s=10.0, gcs_loss_land_s=60.0, neighbour_timeout_s=2.0),
+    )
+    run_dir = tmp / f"run-{count}"
+    run_dir.mkdir(parents=True)
+    cfg_path = dump_swarm(cfg, tmp / f"swarm-{count}.yaml")
+    epoch = time.time()
+    with ProcessGroup(log_dir=run_dir / "processes") as group:
+        sim = start_sim(group, cfg, ports, spacing=SPACING, layout="grid", status_interval=2.0)
+        agents = start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
+                              connect_timeout=120.0)
+        children = [sim, *agents.values()]
+        async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as m:
+            try:
+                row.stage = "connect"
+                await m.wait_connected(timeout_s=60.0 + 2.0 * count)
+                row.stage = "takeoff"
+                await m.takeoff(ALTITUDE, timeout_s=60.0 + count)
+                row.stage = "form"
+                await m.set_formation("grid", SPACING)
+                await m.wait_formed(tolerance=1.0, hold_s=3.0, timeout_s=90.0)
+                row.stage = "window"
+                t0 = time.time() - epoch
+                cpu, rss = await asyncio.to_thread(
+                    _sample_cpu, [c.pid for c in children], window)
+                t1 = time.time() - epoch
+                row.cpu_pct, row.rss_mb = cpu, rss
+                row.stage = "land"
+                await m.land(timeout_s=90.0)
+                row.stage = "done"
+            except Exception as exc:  # the row says where and why the stack stopped
+                row.notes.append(f"{row.stage}: {type(exc).__name__}: {str(exc)[:200]}")
+                dead = first_exited(children)
+                if dead is not None:
+                    row.notes.append(f"{dead.name} exited {dead.popen.returncode}")
+                await m.land_all()
+                t0 = t1 = float("nan")
+        for a in agents.values():
+            group.stop(a)
+        group.stop(sim)
+        rtfs = [float(x) for x in RTF_RE.findall(sim.log_text())]
+        if rtfs:
+            row.rtf_min, row.rtf_mean = min(rtfs[1:] or rtfs), float(np.mean(rtfs))
+    if row.stage == "done":
+        row.period_p50_ms, row.period_p99_ms, row.missed = _timing(run_dir, t0, t1)
+        metrics = score_run(run_dir)
+        nan = float("nan")
+        e, d = metrics.steady_formation_error_m, metrics.min_separation_m
+        row.steady_err_m = nan if e is None else e
+        row.d_min_m = nan if d is None else d
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
+    ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
+    args = ap.parse_args(argv)
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory(prefix="swarm-scale-") as tmp:
+        for n in args.counts:
+            print(f"[swarm_scale] N={n}: flying ...", flush=True)
+            row = Row(n)
+            t = time.monotonic()
+            asyncio.run(_fly(n, Path(tmp), args.window, row))
+            rows.append(row)
+            print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
+                  f"{'; '.join(row.notes)}", flush=True)
+    print()
+    print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
+          "| missed | steady e_F m | d_min m |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r.count} | {r.stage} | {r.rtf_min:.3f}/{r.rtf_mean:.3f} | {r.cpu_pct:.0f} "
+              f"| {r.rss_mb:.0f} | {r.period_p50_ms:.1f}/{r.period_p99_ms:.1f} | {r.missed} "
+              f"| {r.steady_err_m:.3f} | {r.d_min_m:.2f} |")
+    for r in rows:
+        for note in r.notes:
+            print(f"N={r.count}: {note}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
