@@ -673,6 +673,10 @@ class Agent:
         members: tuple[int, ...] = ()
         state = self.sm.state
         if state == FlightState.FORMATION and self.plan is not None:
+            if self.target is None and own is not None and nbrs is not None:
+                self.target = centroid(np.array([own.x, own.y]), nbrs)  # no position at entry
+                self.event("info", f"target from the centroid ({self.target[0]:.2f}, "
+                                   f"{self.target[1]:.2f})")  # fmt: skip
             if own is not None and nbrs is not None and self.target is not None:
                 out = control_step(
                     self.vid, np.array([own.x, own.y]), np.array([own.vx, own.vy]), own.z,

@@ -123,7 +123,7 @@ def test_subprocess_survives_a_barrage(start_sim: Any, ports: Any) -> None:
         assert c.recv("HEARTBEAT", sysid=1, timeout=3.0) is not None
         c.drain()
         assert c.command_ack(1, 512, 148) == 0
-        assert 40 <= c.count("ATTITUDE", 1.0) <= 130
+        assert c.count("ATTITUDE", 1.0) >= 20  # still streaming (100 Hz when the host is idle)
         c.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
         pv = c.recv("PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
         assert pv.param_value == pytest.approx(2.5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -73,15 +74,17 @@ async def _offboard_then_fallback(port: int, sysid: int) -> None:
         await c.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await c.offboard.start()
         await c.wait_for("flight_mode", lambda m: m == FlightMode.OFFBOARD, 5.0)
+        t0 = time.monotonic()
         await c.offboard.set_velocity_ned(VelocityNedYaw(1.5, -1.0, 0.0, 0.0))
         await asyncio.sleep(3.0)
         await c.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        commanded = time.monotonic() - t0  # about 3 s; more on a loaded machine
         await asyncio.sleep(2.5)
         end = (await c.telemetry.position_velocity_ned()).position
         dn, de = end.north_m - start.north_m, end.east_m - start.east_m
-        # 3 s at (1.5, -1.0) m/s commanded: about (4.5, -3.0) m, acceleration-limited
-        assert 3.3 < dn < 5.7, (dn, de)
-        assert -3.9 < de < -2.1, (dn, de)
+        # (1.5, -1.0) m/s for `commanded` s: the acceleration-limited start and stop cancel out
+        assert dn == pytest.approx(1.5 * commanded, abs=1.2), (dn, de, commanded)
+        assert de == pytest.approx(-1.0 * commanded, abs=0.8), (dn, de, commanded)
         assert abs(end.down_m - start.down_m) < 0.5
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:

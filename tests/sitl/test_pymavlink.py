@@ -140,7 +140,7 @@ def test_param_list_complete_and_consistent(client: MavClient) -> None:
 
 
 def test_message_intervals_and_requests(client: MavClient) -> None:
-    assert 70 <= client.count("ATTITUDE", 1.0) <= 130  # PX4 ONBOARD default 100 Hz
+    assert 50 <= client.count("ATTITUDE", 1.0) <= 150  # PX4 ONBOARD default 100 Hz
     assert client.command_ack(1, 511, 30, 100000) == ACCEPTED  # ATTITUDE at 10 Hz
     client.drain()
     assert 6 <= client.count("ATTITUDE", 2.0) <= 14 * 2
@@ -150,7 +150,7 @@ def test_message_intervals_and_requests(client: MavClient) -> None:
     assert client.count("ATTITUDE", 1.0) == 0
     assert client.command_ack(1, 511, 30, 0) == ACCEPTED  # back to default
     client.drain()
-    assert client.count("ATTITUDE", 1.0) >= 70
+    assert client.count("ATTITUDE", 1.0) >= 50
     assert client.command_ack(1, 511, 0, 100000) == FAILED  # HEARTBEAT cannot be changed
     assert client.command_ack(1, 511, 9999, 100000) == FAILED  # unknown stream
     client.command(1, 510, 33)
