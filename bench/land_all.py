@@ -31,7 +31,8 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from duss.launch import ProcessGroup, duss_command
+from duss.launch import ProcessGroup
+from duss.stack import Ports, start_agents, start_sim
 from gcs import SwarmClient
 from swarmconfig import AgentConfig, LinkConfig, dump_swarm, sitl_swarm
 from swarmlink import VehicleState
@@ -118,25 +119,19 @@ async def one_trial(client: SwarmClient, count: int, timeout: float) -> Trial:
 async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path) -> Result:
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
-    b = PORT_BASE
-    cfg = sitl_swarm(count, name=f"bench-landall-{count}", api_remote_base=b,
-                     link_gcs_port=b + 301, link_vehicle_base=b + 302, link=link,
-                     altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)))  # fmt: skip
+    ports = Ports.block(PORT_BASE)
+    cfg = sitl_swarm(count, name=f"bench-landall-{count}", api_remote_base=ports.api_remote,
+                     link_gcs_port=ports.link_gcs, link_vehicle_base=ports.link_vehicle,
+                     link=link, altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)))
     cfg_path = dump_swarm(cfg, tmp / f"swarm-{count}-{loss:g}.yaml")
     run_dir = tmp / f"run-{count}-{loss:g}"
     run_dir.mkdir()
-    o = cfg.origin
     with ProcessGroup(log_dir=log_dir / f"n{count}-loss{loss:g}") as procs:
-        procs.start("sitl", duss_command(
-            "sitl", "--count", str(count), "--spacing", "5", "--layout", "grid" if count > 10 else "line",
-            "--home", f"{o.lat},{o.lon},{o.alt}", "--api-remote-base", str(b),
-            "--api-local-base", str(b + 100), "--gcs-local-base", str(b + 200),
-            "--gcs-port", str(b + 300), "--status-interval", "0"))  # fmt: skip
+        start_sim(procs, cfg, ports, spacing=5.0, layout="grid" if count > 10 else "line",
+                  status_interval=0)
         epoch = time.time()
-        for v in cfg.vehicle_ids:
-            procs.start(f"agent-{v}", duss_command(
-                "agent", "--config", str(cfg_path), "--id", str(v), "--run-dir", str(run_dir),
-                "--epoch", repr(epoch), "--connect-timeout", str(60 + 2 * count)))  # fmt: skip
+        start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch,
+                     connect_timeout=60 + 2 * count)
         client = await SwarmClient.open(cfg)
         beat = asyncio.create_task(client.run())
         try:

@@ -13,7 +13,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from duss.launch import Child, ProcessGroup, duss_command
+from duss.launch import Child, ProcessGroup
+from duss.stack import Ports, start_agents, start_sim
 from swarmconfig import LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
 
 
@@ -67,32 +68,20 @@ class Stack:
                              f"last logged (state, mode, formation, z): {brief}")  # fmt: skip
 
 
-def start_stack(procs: ProcessGroup, ports: object, tmp_path: Path, count: int = 3, *,
+def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 3, *,
                 link: LinkConfig | None = None, name: str = "gcs-e2e") -> Stack:  # fmt: skip
     cfg = sitl_swarm(
         count,
         name=f"{name}-{count}",
-        api_remote_base=ports.api_remote,  # type: ignore[attr-defined]
-        link_gcs_port=ports.link_gcs,  # type: ignore[attr-defined]
-        link_vehicle_base=ports.link_vehicle,  # type: ignore[attr-defined]
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
         link=link,
     )
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    o = cfg.origin
-    sim = procs.start("sitl", duss_command(
-        "sitl", "--count", str(count), "--spacing", "5", "--home", f"{o.lat},{o.lon},{o.alt}",
-        "--api-remote-base", str(ports.api_remote),  # type: ignore[attr-defined]
-        "--api-local-base", str(ports.api_local),  # type: ignore[attr-defined]
-        "--gcs-local-base", str(ports.gcs_local),  # type: ignore[attr-defined]
-        "--gcs-port", str(ports.gcs_remote),  # type: ignore[attr-defined]
-    ))  # fmt: skip
+    sim = start_sim(procs, cfg, ports, spacing=5.0)
     epoch = time.time()
-    agents = {
-        v: procs.start(f"agent-{v}", duss_command(
-            "agent", "--config", str(cfg_path), "--id", str(v), "--run-dir", str(run_dir),
-            "--epoch", repr(epoch)))
-        for v in cfg.vehicle_ids
-    }  # fmt: skip
+    agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch)
     return Stack(cfg, cfg_path, run_dir, epoch, sim, agents)
