@@ -98,9 +98,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--px4 {args.px4} is not an executable PX4 binary")
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
 
+    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
+    _check_impairment(link)
     run_dir = args.run_dir or new_run_dir(args.runs)
     run_dir.mkdir(parents=True, exist_ok=True)
-    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
     cfg = sitl_swarm(
         args.count,
         name=f"demo-{args.count}",
@@ -110,7 +111,6 @@ def run(args: argparse.Namespace) -> int:
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
     )
-    _check_impairment(cfg.link)
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
     (run_dir / "conditions.json").write_text(
         json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)

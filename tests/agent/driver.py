@@ -248,7 +248,7 @@ def tolerant_agent(**changes: Any) -> AgentConfig:
     loop-stall or position-loss failsafes of a test about something else. Tests of those
     failsafes pass their own limits.
     """
-    base = {"loop_stall_s": 1.5, "position_timeout_s": 2.5, "autopilot_timeout_s": 5.0,
+    base: dict[str, Any] = {"loop_stall_s": 1.5, "position_timeout_s": 2.5, "autopilot_timeout_s": 5.0,
             "neighbour_timeout_s": 2.0}  # fmt: skip
     base.update(changes)
     return AgentConfig(**base)

@@ -32,7 +32,8 @@ def test_plan_offsets_follow_cvpf_and_slots() -> None:
     plan = FormationPlan.build("line", 8.0, 0.0, {3: 0, 1: 1, 2: 2})
     ref = cvpf.formation_offsets("line", 3, 8.0, 0.0)
     for vid, slot in ((3, 0), (1, 1), (2, 2)):
-        assert np.allclose(plan.offset_of(vid), ref[slot])
+        off = plan.offset_of(vid)
+        assert off is not None and np.allclose(off, ref[slot])
     assert plan.offset_of(7) is None
     by_id = FormationPlan.by_id("triangle", 6.0, 90.0, (5, 2, 9))
     assert dict(by_id.slots) == {2: 0, 5: 1, 9: 2}

@@ -217,7 +217,7 @@ async def test_garbage_and_forged_datagrams_change_nothing(
         real = load_key(f.cfg.key_file, f.cfg.kind, dev_name=f.cfg.name)
         async with await LinkEndpoint.open(GCS_ID, ("127.0.0.1", ports.spare), wrong) as forger:
             me = before[1]
-            forged = [
+            forged: list[Command | GcsHeartbeat] = [
                 Command.simple(CommandKind.LAND_ALL, d.new_id()),
                 Command.kill(d.new_id(), "KILL-DISARM-IN-AIR"),
                 Command.goto(d.new_id(), 500.0, 500.0),

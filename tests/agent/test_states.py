@@ -11,6 +11,7 @@ from agent.states import (
     FlightState,
     FlightStateMachine,
     Observation,
+    Transition,
 )
 
 S = FlightState
@@ -21,7 +22,7 @@ def at(state: FlightState) -> FlightStateMachine:
 
 
 def test_full_flight_sequence_logs_every_transition() -> None:
-    seen = []
+    seen: list[Transition] = []
     sm = FlightStateMachine(on_transition=seen.append)
     d = sm.command("takeoff")
     assert d.accepted and d.action == Action.TAKEOFF and sm.state == S.ARMING

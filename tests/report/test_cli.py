@@ -121,3 +121,23 @@ def test_failsafes_listed_in_report(tmp_path: Path) -> None:
     md = (run / "report.md").read_text()
     assert "## Failsafes" in md and "gcs_lost_hold after 3.0 s" in md
     assert json.loads((run / "metrics.json").read_text())["schema"] == "duss-metrics/1"
+
+
+SITL_RUN = Path(__file__).parent / "data" / "demo-sitl-3"
+
+
+def test_report_reproduces_a_real_demo_run(tmp_path: Path) -> None:
+    """Logs and metrics.json exactly as `duss demo --quick --delay 200-600ms --loss 10%` wrote
+    them (3 agents on the built-in simulator): `duss report` on the logs alone agrees."""
+    run = tmp_path / "run"
+    shutil.copytree(SITL_RUN, run)
+    (run / "metrics.json").unlink()
+    r = subprocess.run([sys.executable, "-m", "duss", "report", str(run)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    new = json.loads((run / "metrics.json").read_text())
+    old = json.loads((SITL_RUN / "metrics.json").read_text())
+    new.pop("source")
+    old.pop("source")
+    assert _compare(new, old) == []
+    assert old["conditions"]["link_delay"] == "200-600ms"
