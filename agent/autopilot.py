@@ -33,6 +33,8 @@ from duss.errors import AutopilotError
 
 #: How long one action may take before we give up on it (MAVSDK itself times out at ~2 s).
 ACTION_TIMEOUT_S = 5.0
+#: How long an acknowledged mode is reported before the heartbeat must confirm it (PX4: 1 Hz).
+ACKED_MODE_S = 1.5
 
 #: Stream rates we ask for (Hz). -1 disables a stream; MAVSDK sends SET_MESSAGE_INTERVAL.
 #: Position/velocity (GLOBAL_POSITION_INT) is set from the control rate in `configure_rates`.
@@ -101,6 +103,12 @@ class Autopilot:
         self._velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._velocity_t = math.nan
         self._flight_mode = "UNKNOWN"
+        # A mode the autopilot acknowledged switching to (COMMAND_ACK ACCEPTED), reported until
+        # its 1 Hz heartbeat shows the same mode or ACKED_MODE_S passes: PX4 acks a mode
+        # command only after the commander made the transition, so the ack is the autopilot's
+        # own word, up to a second before the next heartbeat says it again.
+        self._acked_mode: str | None = None
+        self._acked_t = math.nan
         self._armed = False
         self._in_air = False
         self._landed_state = "UNKNOWN"
@@ -160,6 +168,8 @@ class Autopilot:
 
         def on_mode(m: FlightMode, _ud: Any) -> None:
             heard()
+            if m.name == self._acked_mode:
+                self._acked_mode = None
             if m.name != self._flight_mode:
                 self._flight_mode = m.name
                 self._changed()
@@ -263,7 +273,7 @@ class Autopilot:
             position_t=self._position_t,
             vel_ned=self._velocity,
             velocity_t=self._velocity_t,
-            flight_mode=self._flight_mode,
+            flight_mode=self._reported_mode(),
             armed=self._armed,
             in_air=self._in_air,
             landed_state=self._landed_state,
@@ -273,6 +283,12 @@ class Autopilot:
             health_failing=failing,
             last_heard_t=self._last_heard,
         )
+
+    def _reported_mode(self) -> str:
+        acked = self._acked_mode
+        if acked is not None and time.monotonic() - self._acked_t < ACKED_MODE_S:
+            return acked
+        return self._flight_mode
 
     def heading_deg(self) -> float:
         """Latest heading (deg from north, NaN if unknown): a cached poll, not a stream."""
@@ -285,9 +301,12 @@ class Autopilot:
 
     # -- commanding ------------------------------------------------------------------------
     def begin(self, what: str, start: Callable[[Callable[..., None]], None],
-              ok: Any = ActionResult.SUCCESS) -> asyncio.Future[None]:  # fmt: skip
+              ok: Any = ActionResult.SUCCESS, mode: str | None = None) -> asyncio.Future[None]:  # fmt: skip
         """Issue an action now (the MAVLink command leaves before this returns); the future
-        resolves when the autopilot answers and fails with AutopilotError on refusal."""
+        resolves when the autopilot answers and fails with AutopilotError on refusal.
+
+        `mode` is the flight mode an accepted command puts the autopilot in (see _acked_mode).
+        """
         loop = self._loop
         assert loop is not None
         raw: asyncio.Future[Any] = loop.create_future()
@@ -296,19 +315,23 @@ class Autopilot:
         except (MavsdkError, RuntimeError) as exc:
             raw.cancel()
             raise AutopilotError(f"{what}: {exc}") from None
-        return asyncio.ensure_future(self._outcome(what, raw, ok))
+        return asyncio.ensure_future(self._outcome(what, raw, ok, mode))
 
-    async def _outcome(self, what: str, raw: asyncio.Future[Any], ok: Any) -> None:
+    async def _outcome(self, what: str, raw: asyncio.Future[Any], ok: Any,
+                       mode: str | None = None) -> None:  # fmt: skip
         try:
             result = await asyncio.wait_for(raw, ACTION_TIMEOUT_S)
         except asyncio.TimeoutError:
             raise AutopilotError(f"{what}: no answer within {ACTION_TIMEOUT_S:g} s") from None
         if result != ok:
             raise AutopilotError(f"{what}: {getattr(result, 'name', result)}")
+        if mode is not None and mode != self._flight_mode:
+            self._acked_mode, self._acked_t = mode, time.monotonic()
+            self._changed()
 
     async def _action_call(self, what: str, start: Callable[[Callable[..., None]], None],
-                           ok: Any = ActionResult.SUCCESS) -> None:  # fmt: skip
-        await self.begin(what, start, ok)
+                           ok: Any = ActionResult.SUCCESS, mode: str | None = None) -> None:  # fmt: skip
+        await self.begin(what, start, ok, mode)
 
     def _act(self) -> Action:
         if self._action is None:
@@ -333,17 +356,18 @@ class Autopilot:
         await self._action_call("takeoff", self._act().takeoff_async)
 
     async def land(self) -> None:
-        await self._action_call("land", self._act().land_async)
+        await self._action_call("land", self._act().land_async, mode="LAND")
 
     def land_now(self) -> asyncio.Future[None]:
         """Send Land before returning (LAND_ALL must not wait for the event loop)."""
-        return self.begin("land", self._act().land_async)
+        return self.begin("land", self._act().land_async, mode="LAND")
 
     async def hold(self) -> None:
-        await self._action_call("hold", self._act().hold_async)
+        await self._action_call("hold", self._act().hold_async, mode="HOLD")
 
     async def return_to_launch(self) -> None:
-        await self._action_call("return_to_launch", self._act().return_to_launch_async)
+        await self._action_call("return_to_launch", self._act().return_to_launch_async,
+                                mode="RETURN_TO_LAUNCH")
 
     async def kill(self) -> None:
         await self._action_call("kill", self._act().kill_async)

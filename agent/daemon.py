@@ -197,6 +197,7 @@ class Agent:
         self._action_task: asyncio.Task[None] | None = None
         self._bg: set[asyncio.Task[Any]] = set()
         self._wake = asyncio.Event()
+        self._report_now = asyncio.Event()  # a state change goes out at once, not at the next tick
         self._unfrozen = asyncio.Event()
         self._unfrozen.set()
         self._watchdog_thread: WatchdogThread | None = None
@@ -213,8 +214,14 @@ class Agent:
             self.events.log(self.t(), self.vid, kind, detail)
         log.info("%s: %s", kind, detail)
 
+    def _autopilot_changed(self) -> None:
+        """Mode, armed, landed or link changed: supervise now and report it without waiting."""
+        self._wake.set()
+        self._report_now.set()
+
     def _on_transition(self, tr: Transition) -> None:
         self.event("state", f"{tr.old.value} -> {tr.new.value}: {tr.reason}")
+        self._report_now.set()
         if tr.new != FlightState.FORMATION:
             self._offboard_t0 = None
         if self._takeoff_cmd is not None and self.receiver is not None:
@@ -244,7 +251,7 @@ class Agent:
             path, EXTRA_COLUMNS, vehicle=self.vid, flush_interval=0.5,
         )
         self.events = EventLogWriter(self.run_dir / "events.csv")
-        self.ap.on_change = self._wake.set
+        self.ap.on_change = self._autopilot_changed
         imp = self.link.impairment if self.link is not None else None
         self.event("info", f"agent {self.vid} up: autopilot {self.ap.url}, link "
                            f"{self.vcfg.link_host}:{self.vcfg.link_port}, "
@@ -743,7 +750,9 @@ class Agent:
         far_every = max(1, round(rate / FAR_RATE_HZ))
         k = 0
         while True:
-            await asyncio.sleep(period)
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._report_now.wait(), period)
+            self._report_now.clear()
             k += 1
             msg = self.vehicle_state()
             if self.link is not None and not self.link.closed:

@@ -94,8 +94,12 @@ def _candidate_pairs(pts: FloatArray, radius: float, method: str) -> tuple[IntAr
         dy = pts[b, 1] - pts[a, 1]
         keep = dx * dx + dy * dy < (radius * (1 + 1e-9)) ** 2
         return a[keep].astype(np.intp), b[keep].astype(np.intp)
-    pr = cKDTree(pts).query_pairs(radius * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    return pr[:, 0].astype(np.intp, copy=False), pr[:, 1].astype(np.intp, copy=False)
+    # Unbalanced, non-compact tree: faster to build and to query for ~uniform swarms; the
+    # pair set is the same (exact test afterwards). Contiguous index rows gather faster.
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    pr = tree.query_pairs(radius * (1 + 1e-9) + 1e-9, output_type="ndarray")
+    ab = pr.T.astype(np.intp, order="C")
+    return ab[0], ab[1]
 
 
 # ----------------------------------------------------------------------------- eqs. 5-7
@@ -221,27 +225,72 @@ def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
 
 
 # ----------------------------------------------------------------------------- shared core
-def _pair_terms(dp: FloatArray, d: FloatArray, dv: FloatArray, do: FloatArray,
-                params: CvpfParams) -> FloatArray:
+# Pair data lives in one (8, m) float array G, rows: 0-1 q_j - p_i, 2-3 v_j - v_i, 4-5 o_j - o_i,
+# 6-7 scratch (the look-ahead separation). One contiguous block keeps the per-pair arithmetic
+# to a few whole-array numpy calls: the one-vehicle step is dominated by per-call overhead, the
+# swarm step by memory traffic.
+def _uses_look(params: CvpfParams) -> bool:
+    return params.potential != "printed" and params.t_look > 0.0
+
+
+def _pair_distances(g: FloatArray, look: bool, t_look: float) -> FloatArray:
+    """(2, m) [d, d after t_look] (look) or (1, m) [d]: sqrt(x*x + y*y), as everywhere."""
+    if look:
+        np.multiply(g[2:4], t_look, out=g[6:8])
+        np.add(g[0:2], g[6:8], out=g[6:8])  # f = dp + dv * t_look
+        pf = g.reshape(4, 2, g.shape[1])[::3]  # rows dp and f
+        sq = pf * pf
+        return np.sqrt(sq[:, 0] + sq[:, 1])
+    sq = g[0:2] * g[0:2]
+    return np.sqrt(sq[0:1] + sq[1:2])
+
+
+def _pair_terms(g: FloatArray, r: FloatArray, params: CvpfParams) -> FloatArray:
     """(4, m) per-pair terms in fixed point: potential x, y and formation x, y.
 
-    dp, dv, do: (2, m) relative position (q_j - p_i), velocity (v_j - v_i) and offset
-    (o_j - o_i); d = sqrt(dx*dx + dy*dy). Every term is exactly antisymmetric in (i, j).
+    g: pair block (see above), r: `_pair_distances` of it. Every term is exactly antisymmetric
+    in (i, j). The d used by the potential is min(d now, d after t_look) for the S1 forms
+    (`_effective_distance`).
     """
-    d_eff = _effective_distance(dp, d, dv, params)
+    d_eff = np.minimum(r[0], r[1]) if len(r) == 2 else r[0]
     if params.potential == "s1_tied":
-        c: FloatArray | float = (do * do).sum(axis=0) + params.beta
+        so = g[4:6] * g[4:6]
+        c: FloatArray | float = so[0] + so[1]
+        c += params.beta
     else:
         c = _s1_weight(params, None)
-    phi = _phi(d_eff, params, c)
-    out = np.empty((4, dp.shape[1]))
-    np.multiply(phi, dp, out=out[:2])
-    np.add(dv, params.k_formation * (dp - do), out=out[2:])
+    phi = _phi_fast(d_eff, params, c)
+    out = np.empty((4, g.shape[1]))
+    np.multiply(phi, g[0:2], out=out[:2])
+    np.subtract(g[0:2], g[4:6], out=out[2:])
+    out[2:] *= params.k_formation
+    out[2:] += g[2:4]  # dv + K (dp - do)
     np.minimum(out, _TERM_CLIP, out=out)
     np.maximum(out, -_TERM_CLIP, out=out)
     out *= _Q
     np.rint(out, out=out)
     return out
+
+
+def _phi_fast(d: FloatArray, params: CvpfParams, c: FloatArray | float) -> FloatArray:
+    """`_phi` with the same IEEE operations, in place where it can (large swarms)."""
+    if params.potential == "printed":
+        return _phi(d, params, c)
+    w = d * d
+    w += params.beta
+    phi = w - c
+    phi *= 2.0 * params.alpha
+    w *= w
+    phi /= w
+    if params.potential == "s1_repulsive":
+        return np.minimum(phi, 0.0, out=phi)
+    r = params.comm_range
+    fade = r - d
+    fade /= _FADE * r
+    np.maximum(fade, 0.0, out=fade)
+    np.minimum(fade, 1.0, out=fade)
+    phi *= fade
+    return phi
 
 
 def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
@@ -252,7 +301,7 @@ def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
     present distance starts braking too late on a closing course; looking t_look ahead along the
     relative velocity makes it brake in time and leaves a formation at rest untouched.
     """
-    if params.potential == "printed" or params.t_look <= 0.0:
+    if not _uses_look(params):
         return d
     f = dp + dv * params.t_look
     return np.minimum(d, np.sqrt((f * f).sum(axis=0)))
@@ -299,12 +348,12 @@ def _clip_norm_s(x: float, y: float, limit: float) -> tuple[float, float]:
 
 
 def _finish_scalar(own_x: float, own_y: float, ox: float, oy: float,
-                   target: FloatArray | None, sums: FloatArray, k: int, prev_x: float,
-                   prev_y: float, dt: float, v_limit: float, a_max: float,
+                   target: tuple[float, float] | None, sums: list[float], k: int,
+                   prev_x: float, prev_y: float, dt: float, v_limit: float, a_max: float,
                    params: CvpfParams) -> tuple[float, ...]:
     """`_finish` for one vehicle in Python floats: the same IEEE operations in the same order
     (numpy adds nothing to +, -, *, /, sqrt, min), without numpy's per-call overhead."""
-    s0, s1, s2, s3 = (float(x) for x in sums)
+    s0, s1, s2, s3 = sums
     fx, fy, cx, cy = s0 * _QINV, s1 * _QINV, s2 * _QINV, s3 * _QINV
     if params.normalise:
         kk = float(k) if k > 0 else 1.0
@@ -314,7 +363,7 @@ def _finish_scalar(own_x: float, own_y: float, ox: float, oy: float,
     if target is None:
         vtx, vty = 0.0, 0.0
     else:
-        sx_, sy_ = (float(target[0]) + ox) - own_x, (float(target[1]) + oy) - own_y
+        sx_, sy_ = (target[0] + ox) - own_x, (target[1] + oy) - own_y
         n = math.sqrt(sx_ * sx_ + sy_ * sy_)
         speed = v_limit if n > v_limit * params.zoom else n / params.zoom
         safe = n if n > 0.0 else 1.0
@@ -337,6 +386,104 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
     """One agent tick: own current state, neighbours' latest messages with their ages (s).
 
     The neighbour order does not matter (exact fixed-point sums)."""
+    packed = _pack_vehicle(own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v,
+                           nbr_offset, nbr_age, dt)
+    if packed is None:  # not plain float64 arrays of the expected shapes, or not finite
+        own, tg, npos, nvel, noff, age_in = _checked_vehicle_inputs(
+            own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v, nbr_offset, nbr_age, dt)
+        packed = _pack_vehicle(own[0], own[1], own[2], own[3], tg, npos, nvel, noff, age_in,
+                               dt, check=False)
+        assert packed is not None
+    m, own_l, prev_l, tg_l = packed
+    px, py, _vx, _vy, ox, oy, _a = own_l
+    k_in = m.shape[1] - 1
+    age = m[6, 1:]
+    g = np.empty((8, k_in))
+    if params.delay_aware:  # q_j = p_j + v_j * age_j
+        np.multiply(m[2:4, 1:], age, out=g[6:8])
+        np.add(m[0:2, 1:], g[6:8], out=m[0:2, 1:])
+    np.subtract(m[0:6, 1:], m[0:6, :1], out=g[0:6])
+    r = _pair_distances(g, _uses_look(params), params.t_look)
+    k = k_in
+    age_max = 0.0
+    if k_in:
+        age_max = float(age.max())
+        if not (float(r[0].max()) < params.comm_range and age_max <= params.max_age):
+            keep = (r[0] < params.comm_range) & (age <= params.max_age)
+            k = int(np.count_nonzero(keep))
+            g, r, age = g[:, keep], r[:, keep], age[keep]
+            age_max = float(age.max()) if k else 0.0
+    sums = _pair_terms(g, r, params).sum(axis=1).tolist()
+    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = _finish_scalar(
+        px, py, ox, oy, tg_l, sums, k, prev_l[0], prev_l[1], dt, params.v_limit,
+        params.a_max, params)
+    return StepResult(
+        cmd=np.array((cmdx, cmdy)),
+        v_target=np.array((vtx, vty)),
+        u_formation=np.array((ufx, ufy)),
+        u_potential=np.array((uax, uay)),
+        neighbours=k,
+        nbr_age_max=age_max,
+    )
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
+    return type(x) is np.ndarray and x.dtype == _F64 and x.shape == shape
+
+
+def _pack_vehicle(own_p: object, own_v: object, own_offset: object, prev_cmd: object,
+                  target: object, nbr_p: object, nbr_v: object, nbr_offset: object,
+                  nbr_age: object, dt: object, check: bool = True
+                  ) -> tuple[FloatArray, list[float], list[float], list[float] | None] | None:
+    """Cheap path for well-formed input: one (7, k+1) block [p; v; o; age], column 0 = own.
+
+    Returns None when anything is not a finite float64 array of the expected shape (or dt is
+    bad), so the caller re-checks with `_checked_vehicle_inputs` for the precise message."""
+    if check:
+        if not (type(nbr_p) is np.ndarray and nbr_p.ndim == 2):
+            return None
+        k = nbr_p.shape[0]
+        if not (_is_f64(nbr_p, (k, 2)) and _is_f64(nbr_v, (k, 2))
+                and _is_f64(nbr_offset, (k, 2)) and _is_f64(nbr_age, (k,))
+                and _is_f64(own_p, (2,)) and _is_f64(own_v, (2,))
+                and _is_f64(own_offset, (2,)) and _is_f64(prev_cmd, (2,))
+                and (target is None or _is_f64(target, (2,)))
+                and (isinstance(dt, float) and math.isfinite(dt) or type(dt) is int) and dt > 0):
+            return None
+    assert isinstance(nbr_p, np.ndarray) and isinstance(prev_cmd, np.ndarray)
+    k = nbr_p.shape[0]
+    m = np.empty((7, k + 1))
+    m[0:2, 0] = own_p
+    m[2:4, 0] = own_v
+    m[4:6, 0] = own_offset
+    m[6, 0] = 0.0
+    m[0:2, 1:] = nbr_p.T
+    m[2:4, 1:] = np.asarray(nbr_v).T
+    m[4:6, 1:] = np.asarray(nbr_offset).T
+    m[6, 1:] = nbr_age
+    prev_l = prev_cmd.tolist()
+    tg_l = None if target is None else np.asarray(target).tolist()
+    if check:
+        # Any nan/inf makes the sum non-finite (a finite sum can only overflow: re-checked).
+        fin = math.isfinite(float(np.add.reduce(m, axis=None)))
+        if not (fin and math.isfinite(prev_l[0]) and math.isfinite(prev_l[1])
+                and (tg_l is None or (math.isfinite(tg_l[0]) and math.isfinite(tg_l[1])))
+                and (k == 0 or float(m[6, 1:].min()) >= 0.0)):
+            return None
+    return m, m[:, 0].tolist(), prev_l, tg_l
+
+
+def _checked_vehicle_inputs(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
+                            own_offset: NDArray[np.floating], prev_cmd: NDArray[np.floating],
+                            target: NDArray[np.floating] | None, nbr_p: NDArray[np.floating],
+                            nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
+                            nbr_age: NDArray[np.floating], dt: float
+                            ) -> tuple[FloatArray, FloatArray | None, FloatArray, FloatArray,
+                                       FloatArray, FloatArray]:
+    """Full conversion and validation of `vehicle_step` input, in the documented order."""
     own = np.array((own_p, own_v, own_offset, prev_cmd), dtype=float)
     if own.shape != (4, 2) or not np.isfinite(own).all():
         raise CvpfInputError(
@@ -351,26 +498,7 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
     if age.shape != (k_in,) or not np.isfinite(age).all() or (age < 0.0).any():
         raise CvpfInputError(f"nbr_age must be {k_in} finite ages >= 0, got {nbr_age!r}")
     _check_dt(dt)
-    px, py, _vx, _vy, ox, oy, prx, pry = own.ravel().tolist()
-    q = npos + nvel * age[:, None] if params.delay_aware else npos
-    dp = (q - own[0]).T
-    d = np.sqrt((dp * dp).sum(axis=0))
-    keep = (d < params.comm_range) & (age <= params.max_age)
-    k = int(np.count_nonzero(keep))
-    if k < k_in:
-        dp, d, nvel, noff, age = dp[:, keep], d[keep], nvel[keep], noff[keep], age[keep]
-    terms = _pair_terms(dp, d, (nvel - own[1]).T, (noff - own[2]).T, params)
-    out = _finish_scalar(px, py, ox, oy, tg, terms.sum(axis=1), k, prx, pry, dt,
-                         params.v_limit, params.a_max, params)
-    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = out
-    return StepResult(
-        cmd=np.array((cmdx, cmdy)),
-        v_target=np.array((vtx, vty)),
-        u_formation=np.array((ufx, ufy)),
-        u_potential=np.array((uax, uay)),
-        neighbours=k,
-        nbr_age_max=float(age.max()) if k else 0.0,
-    )
+    return own, tg, npos, nvel, noff, age
 
 
 def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
@@ -400,19 +528,22 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     am = _per_vehicle(a_max, params.a_max, n, "a_max")
     if np.any(params.zoom < vl / am * (1 - 1e-9)):
         raise CvpfInputError("per-vehicle v_limit/a_max inconsistent with zoom (need v/a <= zoom)")
+    look = _uses_look(params)
     if age is None and nbr_p is None and nbr_v is None:
-        pt, vt, ot = pos.T.copy(), vel.T.copy(), off.T.copy()
+        x = _stack_rows(pos, vel, off)
         a, b = _candidate_pairs(pos, params.comm_range, _method(method, n))
-        dp = pt[:, b] - pt[:, a]
-        d = np.sqrt((dp * dp).sum(axis=0))
-        keep = d < params.comm_range
+        g = np.empty((8, len(a)))
+        np.take(x, b, axis=1, out=g[0:6], mode="clip")  # a, b are valid: no bounds buffer
+        g[0:6] -= np.take(x, a, axis=1, mode="clip")
+        r = _pair_distances(g, look, params.t_look)
+        keep = r[0] < params.comm_range
         if not keep.all():
-            a, b, dp, d = a[keep], b[keep], dp[:, keep], d[keep]
-        terms = _pair_terms(dp, d, vt[:, b] - vt[:, a], ot[:, b] - ot[:, a], params)
+            a, b, g, r = a[keep], b[keep], g[:, keep], r[:, keep]
+        terms = _pair_terms(g, r, params)
         # Terms are exactly antisymmetric and the fixed-point sums exact: add both directions.
         sums = np.stack([np.bincount(a, t, n) - np.bincount(b, t, n) for t in terms])
         k = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n)).astype(float)
-        own_x, own_y = pt[0], pt[1]
+        own_x, own_y = x[0], x[1]
     else:
         mp = pos if nbr_p is None else _as_points(nbr_p, "nbr_p", n)
         mv = vel if nbr_v is None else _as_points(nbr_v, "nbr_v", n)
@@ -422,17 +553,31 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
         own, own_v = (pos, vel) if params.delay_aware else (mp, mv)
         i, j = _directed_candidates(own, mp, mv, ag, params, _method(method, n))
         aij = ag[i, j] if ag.ndim == 2 else ag[j]
-        q = mp[j] + mv[j] * aij[:, None] if params.delay_aware else mp[j]
-        dp = (q - own[i]).T
-        d = np.sqrt((dp * dp).sum(axis=0))
-        keep = (d < params.comm_range) & (aij <= params.max_age)
-        i, j, dp, d = i[keep], j[keep], dp[:, keep], d[keep]
-        terms = _pair_terms(dp, d, (mv[j] - own_v[i]).T, (off[j] - off[i]).T, params)
+        g = np.empty((8, len(i)))
+        np.take(_stack_rows(mp, mv, off), j, axis=1, out=g[0:6], mode="clip")
+        if params.delay_aware:  # q_j = p_j + v_j * age_ij
+            np.multiply(g[2:4], aij, out=g[6:8])
+            g[0:2] += g[6:8]
+        g[0:6] -= np.take(_stack_rows(own, own_v, off), i, axis=1, mode="clip")
+        r = _pair_distances(g, look, params.t_look)
+        keep = (r[0] < params.comm_range) & (aij <= params.max_age)
+        i, g, r = i[keep], g[:, keep], r[:, keep]
+        terms = _pair_terms(g, r, params)
         sums = np.stack([np.bincount(i, t, n) for t in terms])
         k = np.bincount(i, minlength=n).astype(float)
         own_x, own_y = own[:, 0], own[:, 1]
-    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1], dt, vl, am, params)
+    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1], dt,
+                  vl, am, params)
     return np.stack((out[0], out[1]), axis=1)
+
+
+def _stack_rows(p: FloatArray, v: FloatArray, o: FloatArray) -> FloatArray:
+    """(6, n) contiguous [x; y; vx; vy; ox; oy]: one gather per pair end instead of six."""
+    x = np.empty((6, len(p)))
+    x[0:2] = p.T
+    x[2:4] = v.T
+    x[4:6] = o.T
+    return x
 
 
 def _directed_candidates(own: FloatArray, mp: FloatArray, mv: FloatArray, ag: FloatArray,
