@@ -386,45 +386,21 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
     """One agent tick: own current state, neighbours' latest messages with their ages (s).
 
     The neighbour order does not matter (exact fixed-point sums)."""
-    packed = _pack_vehicle(own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v,
-                           nbr_offset, nbr_age, dt)
-    if packed is None:  # not plain float64 arrays of the expected shapes, or not finite
-        own, tg, npos, nvel, noff, age_in = _checked_vehicle_inputs(
-            own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v, nbr_offset, nbr_age, dt)
-        packed = _pack_vehicle(own[0], own[1], own[2], own[3], tg, npos, nvel, noff, age_in,
-                               dt, check=False)
-        assert packed is not None
-    m, own_l, prev_l, tg_l = packed
-    px, py, _vx, _vy, ox, oy, _a = own_l
-    k_in = m.shape[1] - 1
-    age = m[6, 1:]
-    g = np.empty((8, k_in))
-    if params.delay_aware:  # q_j = p_j + v_j * age_j
-        np.multiply(m[2:4, 1:], age, out=g[6:8])
-        np.add(m[0:2, 1:], g[6:8], out=m[0:2, 1:])
-    np.subtract(m[0:6, 1:], m[0:6, :1], out=g[0:6])
-    r = _pair_distances(g, _uses_look(params), params.t_look)
-    k = k_in
-    age_max = 0.0
-    if k_in:
-        age_max = float(age.max())
-        if not (float(r[0].max()) < params.comm_range and age_max <= params.max_age):
-            keep = (r[0] < params.comm_range) & (age <= params.max_age)
-            k = int(np.count_nonzero(keep))
-            g, r, age = g[:, keep], r[:, keep], age[keep]
-            age_max = float(age.max()) if k else 0.0
-    sums = _pair_terms(g, r, params).sum(axis=1).tolist()
-    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = _finish_scalar(
-        px, py, ox, oy, tg_l, sums, k, prev_l[0], prev_l[1], dt, params.v_limit,
-        params.a_max, params)
-    return StepResult(
-        cmd=np.array((cmdx, cmdy)),
-        v_target=np.array((vtx, vty)),
-        u_formation=np.array((ufx, ufy)),
-        u_potential=np.array((uax, uay)),
-        neighbours=k,
-        nbr_age_max=age_max,
-    )
+    # A tick is ~50 tiny array operations, so per-call overhead is the cost: well-formed float64
+    # input skips the conversions and its finiteness is checked on the pair block afterwards;
+    # anything else (or a failed check) goes through the full validation, same arithmetic.
+    if _plain_vehicle_input(own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age,
+                            target, prev_cmd, dt):
+        res = _vehicle_core(own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age,
+                            target, prev_cmd, dt, params, True)
+        if res is not None:
+            return res
+    own, tg, npos, nvel, noff, age = _checked_vehicle_inputs(
+        own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v, nbr_offset, nbr_age, dt)
+    res = _vehicle_core(own[0], own[1], own[2], npos, nvel, noff, age, tg, own[3], dt, params,
+                        False)
+    assert res is not None
+    return res
 
 
 _F64 = np.dtype(np.float64)
@@ -434,46 +410,76 @@ def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
     return type(x) is np.ndarray and x.dtype == _F64 and x.shape == shape
 
 
-def _pack_vehicle(own_p: object, own_v: object, own_offset: object, prev_cmd: object,
-                  target: object, nbr_p: object, nbr_v: object, nbr_offset: object,
-                  nbr_age: object, dt: object, check: bool = True
-                  ) -> tuple[FloatArray, list[float], list[float], list[float] | None] | None:
-    """Cheap path for well-formed input: one (7, k+1) block [p; v; o; age], column 0 = own.
-
-    Returns None when anything is not a finite float64 array of the expected shape (or dt is
-    bad), so the caller re-checks with `_checked_vehicle_inputs` for the precise message."""
-    if check:
-        if not (type(nbr_p) is np.ndarray and nbr_p.ndim == 2):
-            return None
-        k = nbr_p.shape[0]
-        if not (_is_f64(nbr_p, (k, 2)) and _is_f64(nbr_v, (k, 2))
-                and _is_f64(nbr_offset, (k, 2)) and _is_f64(nbr_age, (k,))
-                and _is_f64(own_p, (2,)) and _is_f64(own_v, (2,))
-                and _is_f64(own_offset, (2,)) and _is_f64(prev_cmd, (2,))
-                and (target is None or _is_f64(target, (2,)))
-                and (isinstance(dt, float) and math.isfinite(dt) or type(dt) is int) and dt > 0):
-            return None
-    assert isinstance(nbr_p, np.ndarray) and isinstance(prev_cmd, np.ndarray)
+def _plain_vehicle_input(own_p: object, own_v: object, own_offset: object, nbr_p: object,
+                         nbr_v: object, nbr_offset: object, nbr_age: object, target: object,
+                         prev_cmd: object, dt: object) -> bool:
+    """Float64 arrays of the exact shapes and a plain positive dt (finiteness comes later)."""
+    if not (type(nbr_p) is np.ndarray and nbr_p.ndim == 2):
+        return False
     k = nbr_p.shape[0]
-    m = np.empty((7, k + 1))
-    m[0:2, 0] = own_p
-    m[2:4, 0] = own_v
-    m[4:6, 0] = own_offset
-    m[6, 0] = 0.0
-    m[0:2, 1:] = nbr_p.T
-    m[2:4, 1:] = np.asarray(nbr_v).T
-    m[4:6, 1:] = np.asarray(nbr_offset).T
-    m[6, 1:] = nbr_age
-    prev_l = prev_cmd.tolist()
-    tg_l = None if target is None else np.asarray(target).tolist()
+    return (_is_f64(nbr_p, (k, 2)) and _is_f64(nbr_v, (k, 2)) and _is_f64(nbr_offset, (k, 2))
+            and _is_f64(nbr_age, (k,)) and _is_f64(own_p, (2,)) and _is_f64(own_v, (2,))
+            and _is_f64(own_offset, (2,)) and _is_f64(prev_cmd, (2,))
+            and (target is None or _is_f64(target, (2,)))
+            and (type(dt) is int or isinstance(dt, float) and math.isfinite(dt)) and dt > 0)
+
+
+def _vehicle_core(own_p: FloatArray, own_v: FloatArray, own_offset: FloatArray,
+                  nbr_p: FloatArray, nbr_v: FloatArray, nbr_offset: FloatArray,
+                  nbr_age: FloatArray, target: FloatArray | None, prev_cmd: FloatArray,
+                  dt: float, params: CvpfParams, check: bool) -> StepResult | None:
+    """`vehicle_step` on float64 arrays of the right shapes; with `check`, None if not finite."""
+    k_in = len(nbr_p)
+    g = np.empty((8, k_in))
+    gt = g.T  # (k, 8) view: the pair block written in the inputs' (k, 2) layout
+    if params.delay_aware:  # q_j = p_j + v_j * age_j
+        q = gt[:, 6:8]
+        np.multiply(nbr_v, nbr_age[:, None], out=q)
+        np.add(nbr_p, q, out=q)
+        np.subtract(q, own_p, out=gt[:, 0:2])
+    else:
+        np.subtract(nbr_p, own_p, out=gt[:, 0:2])
+    np.subtract(nbr_v, own_v, out=gt[:, 2:4])
+    np.subtract(nbr_offset, own_offset, out=gt[:, 4:6])
+    px, py = own_p.tolist()
+    ox, oy = own_offset.tolist()
+    prx, pry = prev_cmd.tolist()
+    tg = None if target is None else target.tolist()
+    age_max = 0.0
+    if k_in:
+        age_max = float(np.maximum.reduce(nbr_age))
     if check:
-        # Any nan/inf makes the sum non-finite (a finite sum can only overflow: re-checked).
-        fin = math.isfinite(float(np.add.reduce(m, axis=None)))
-        if not (fin and math.isfinite(prev_l[0]) and math.isfinite(prev_l[1])
-                and (tg_l is None or (math.isfinite(tg_l[0]) and math.isfinite(tg_l[1])))
-                and (k == 0 or float(m[6, 1:].min()) >= 0.0)):
+        # nan/inf in any input makes its pair row non-finite (x - nan, inf - inf, inf * 0 ...),
+        # so one sum checks them all; a finite sum can only overflow, which re-checks in full.
+        vx, vy = own_v.tolist()
+        total = px + py + vx + vy + ox + oy + prx + pry + (0.0 if tg is None else tg[0] + tg[1])
+        if k_in:
+            total += float(np.add.reduce(g[0:6], axis=None))
+            if not float(np.minimum.reduce(nbr_age)) >= 0.0:
+                return None
+            total += age_max
+        if not math.isfinite(total):
             return None
-    return m, m[:, 0].tolist(), prev_l, tg_l
+    r = _pair_distances(g, _uses_look(params), params.t_look)
+    k = k_in
+    age = nbr_age
+    if k_in and not (float(np.maximum.reduce(r[0])) < params.comm_range
+                     and age_max <= params.max_age):
+        keep = (r[0] < params.comm_range) & (age <= params.max_age)
+        k = int(np.count_nonzero(keep))
+        g, r, age = g[:, keep], r[:, keep], age[keep]
+        age_max = float(np.maximum.reduce(age)) if k else 0.0
+    sums = np.add.reduce(_pair_terms(g, r, params), axis=1).tolist()
+    cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = _finish_scalar(
+        px, py, ox, oy, tg, sums, k, prx, pry, dt, params.v_limit, params.a_max, params)
+    return StepResult(
+        cmd=np.array((cmdx, cmdy)),
+        v_target=np.array((vtx, vty)),
+        u_formation=np.array((ufx, ufy)),
+        u_potential=np.array((uax, uay)),
+        neighbours=k,
+        nbr_age_max=age_max,
+    )
 
 
 def _checked_vehicle_inputs(own_p: NDArray[np.floating], own_v: NDArray[np.floating],

@@ -17,7 +17,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from duss.launch import Child, ProcessGroup, duss_command
+from duss.launch import Child, ProcessGroup
+from duss.stack import start_agents, start_sim
 from swarmconfig import (
     AgentConfig,
     LinkConfig,
@@ -107,30 +108,6 @@ class Driver:
             return all(v in st and st[v].agent_state in states for v in vids)
 
         return pred
-
-
-def start_sim(procs: ProcessGroup, cfg: SwarmConfig, api_remote: int, api_local: int,
-              gcs_local: int, gcs_remote: int, *, spacing: float = 5.0,
-              extra: Sequence[str] = ()) -> Child:  # fmt: skip
-    o = cfg.origin
-    return procs.start("sitl", duss_command(
-        "sitl", "--count", str(len(cfg.vehicles)), "--home", f"{o.lat},{o.lon},{o.alt}",
-        "--spacing", str(spacing), "--api-remote-base", str(api_remote),
-        "--api-local-base", str(api_local), "--gcs-local-base", str(gcs_local),
-        "--gcs-port", str(gcs_remote), "--status-interval", "0", *extra,
-    ))  # fmt: skip
-
-
-def start_agents(procs: ProcessGroup, cfg_path: Path, run_dir: Path, vids: Sequence[int],
-                 epoch: float, env: dict[str, str] | None = None,
-                 connect_timeout: float = 20.0) -> dict[int, Child]:  # fmt: skip
-    return {
-        v: procs.start(f"agent-{v}", duss_command(
-            "agent", "--config", str(cfg_path), "--id", str(v), "--run-dir", str(run_dir),
-            "--epoch", repr(epoch), "--connect-timeout", str(connect_timeout),
-        ), env=env)
-        for v in vids
-    }
 
 
 def write_config(cfg: SwarmConfig, path: Path) -> Path:
@@ -274,13 +251,10 @@ async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
         binary = px4_bin()
         assert binary, "DUSS_PX4_BIN is not set"
         extra = ("--px4", binary)
-    sim = start_sim(procs, cfg, ports.api_remote, ports.api_local, ports.gcs_local,
-                    ports.gcs_remote, spacing=sim_spacing, extra=extra)
+    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, extra=extra)
     epoch = time.time()
-    agents = {}
-    for v in cfg.vehicle_ids:
-        env = (agent_env or {}).get(v)
-        agents.update(start_agents(procs, cfg_path, run_dir, [v], epoch, env=env))
+    agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
+                          connect_timeout=20.0)
     try:
         async with Driver(cfg) as d:
             yield Flight(cfg, cfg_path, run_dir, epoch, procs, d, mav, sim, agents)
