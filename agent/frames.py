@@ -11,6 +11,11 @@ import math
 from dataclasses import dataclass
 
 import pymap3d
+from pymap3d.ellipsoid import Ellipsoid
+
+#: Built once: pymap3d looks the ellipsoid up by name on every call otherwise (a fifth of the
+#: cost of a conversion, paid 20 times a second by every agent).
+WGS84 = Ellipsoid.from_name("wgs84")
 
 
 @dataclass(frozen=True)
@@ -29,12 +34,13 @@ class SwarmFrame:
 
     def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> tuple[float, float, float]:
         """Geodetic (deg, deg, m AMSL) -> ENU metres about the origin."""
-        e, n, u = pymap3d.geodetic2enu(lat, lon, alt_amsl, self.lat0, self.lon0, self.alt0)
+        e, n, u = pymap3d.geodetic2enu(lat, lon, alt_amsl, self.lat0, self.lon0, self.alt0,
+                                       ell=WGS84)
         return float(e), float(n), float(u)
 
     def enu_to_geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """ENU metres about the origin -> geodetic (deg, deg, m AMSL)."""
-        lat, lon, alt = pymap3d.enu2geodetic(x, y, z, self.lat0, self.lon0, self.alt0)
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, z, self.lat0, self.lon0, self.alt0, ell=WGS84)
         return float(lat), float(lon), float(alt)
 
 

@@ -30,6 +30,7 @@ per vehicle at the clip value).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -41,6 +42,7 @@ from cvpf.params import CvpfParams
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+AnyFloat = NDArray[np.floating]
 
 _Q = float(2**24)  # fixed-point scale of the neighbour sums
 _QINV = 1.0 / _Q
@@ -225,72 +227,100 @@ def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
 
 
 # ----------------------------------------------------------------------------- shared core
-# Pair data lives in one (8, m) float array G, rows: 0-1 q_j - p_i, 2-3 v_j - v_i, 4-5 o_j - o_i,
-# 6-7 scratch (the look-ahead separation). One contiguous block keeps the per-pair arithmetic
-# to a few whole-array numpy calls: the one-vehicle step is dominated by per-call overhead, the
-# swarm step by memory traffic.
-def _uses_look(params: CvpfParams) -> bool:
-    return params.potential != "printed" and params.t_look > 0.0
+# Pair data lives in one C-contiguous (8, m) block, rows 0-1 v_j - v_i, 2-3 o_j - o_i,
+# 4-5 q_j - p_i, 6-7 scratch (the look-ahead separation), and every step below is one numpy
+# call on whole contiguous rows with 0-d constants: for one vehicle (m ~ 50) numpy's per-call
+# overhead is the cost, and strided or broadcast operands take its slower general path; for
+# the swarm (m ~ 150,000) it is memory traffic.
+class _Consts:
+    """Parameter-derived constants as 0-d float64 arrays (numpy's fast path), built once."""
+
+    __slots__ = ("beta", "clip", "comm_range", "fade_width", "k_formation", "look", "nclip",
+                 "one", "q", "s1_c", "t_look", "two_alpha", "zero")
+
+    def __init__(self, params: CvpfParams) -> None:
+        def f(x: float) -> FloatArray:
+            return np.array(x, dtype=np.float64)
+
+        self.look = params.potential != "printed" and params.t_look > 0.0
+        self.t_look = f(params.t_look)
+        self.beta = f(params.beta)
+        self.two_alpha = f(2.0 * params.alpha)
+        self.s1_c = f(0.0 if params.potential == "s1_tied" else float(_s1_weight(params, None)))
+        self.comm_range = f(params.comm_range)
+        self.fade_width = f(_FADE * params.comm_range)
+        self.k_formation = f(params.k_formation)
+        self.zero, self.one = f(0.0), f(1.0)
+        self.clip, self.nclip, self.q = f(_TERM_CLIP), f(-_TERM_CLIP), f(_Q)
 
 
-def _pair_distances(g: FloatArray, look: bool, t_look: float) -> FloatArray:
-    """(2, m) [d, d after t_look] (look) or (1, m) [d]: sqrt(x*x + y*y), as everywhere."""
-    if look:
-        np.multiply(g[2:4], t_look, out=g[6:8])
-        np.add(g[0:2], g[6:8], out=g[6:8])  # f = dp + dv * t_look
-        pf = g.reshape(4, 2, g.shape[1])[::3]  # rows dp and f
-        sq = pf * pf
-        return np.sqrt(sq[:, 0] + sq[:, 1])
-    sq = g[0:2] * g[0:2]
-    return np.sqrt(sq[0:1] + sq[1:2])
+@functools.lru_cache(maxsize=256)
+def _consts(params: CvpfParams) -> _Consts:
+    return _Consts(params)
 
 
-def _pair_terms(g: FloatArray, r: FloatArray, params: CvpfParams) -> FloatArray:
+def _pair_distances(g: FloatArray, c: _Consts) -> tuple[FloatArray, FloatArray]:
+    """(d, d_eff) per pair: d = |q_j - p_i| = sqrt(dx*dx + dy*dy) as everywhere in the law, and
+    the distance the potential sees (`_effective_distance`: min(d, d after t_look) or d)."""
+    if not c.look:
+        s = g[4:6] * g[4:6]
+        d = s[0] + s[1]
+        np.sqrt(d, out=d)
+        return d, d
+    f = g[6:8]
+    np.multiply(g[0:2], c.t_look, out=f)
+    f += g[4:6]  # dp + dv * t_look
+    s = g[4:8] * g[4:8]  # dpx^2, dpy^2, fx^2, fy^2
+    np.add(s[0], s[1], out=s[0])
+    np.add(s[2], s[3], out=s[1])
+    r = s[0:2]
+    np.sqrt(r, out=r)
+    np.minimum(r[0], r[1], out=r[1])
+    return r[0], r[1]
+
+
+def _pair_terms(g: FloatArray, de: FloatArray, params: CvpfParams, c: _Consts) -> FloatArray:
     """(4, m) per-pair terms in fixed point: potential x, y and formation x, y.
 
-    g: pair block (see above), r: `_pair_distances` of it. Every term is exactly antisymmetric
-    in (i, j). The d used by the potential is min(d now, d after t_look) for the S1 forms
-    (`_effective_distance`).
+    g: pair block (see above), de: d_eff of `_pair_distances`. Every term is exactly
+    antisymmetric in (i, j). The S1 branch is `_phi` with the same IEEE operations in place.
     """
-    d_eff = np.minimum(r[0], r[1]) if len(r) == 2 else r[0]
-    if params.potential == "s1_tied":
-        so = g[4:6] * g[4:6]
-        c: FloatArray | float = so[0] + so[1]
-        c += params.beta
-    else:
-        c = _s1_weight(params, None)
-    phi = _phi_fast(d_eff, params, c)
+    dv, do, dp = g[0:2], g[2:4], g[4:6]
+    if params.potential == "printed":
+        phi = _phi(de, params, _s1_weight(params, None))
+    else:  # 2 alpha (w - c) / w^2, w = d^2 + beta
+        w = de * de
+        w += c.beta
+        if params.potential == "s1_tied":
+            so = do * do
+            cc = so[0] + so[1]
+            cc += c.beta
+            phi = w - cc
+        else:
+            phi = w - c.s1_c
+        phi *= c.two_alpha
+        w *= w
+        phi /= w
+        if params.potential == "s1_repulsive":
+            np.minimum(phi, c.zero, out=phi)
+        else:
+            fade = c.comm_range - de
+            fade /= c.fade_width
+            np.maximum(fade, c.zero, out=fade)
+            np.minimum(fade, c.one, out=fade)
+            phi *= fade
     out = np.empty((4, g.shape[1]))
-    np.multiply(phi, g[0:2], out=out[:2])
-    np.subtract(g[0:2], g[4:6], out=out[2:])
-    out[2:] *= params.k_formation
-    out[2:] += g[2:4]  # dv + K (dp - do)
-    np.minimum(out, _TERM_CLIP, out=out)
-    np.maximum(out, -_TERM_CLIP, out=out)
-    out *= _Q
+    np.multiply(phi, dp[0], out=out[0])
+    np.multiply(phi, dp[1], out=out[1])
+    e = out[2:4]
+    np.subtract(dp, do, out=e)
+    e *= c.k_formation
+    e += dv  # dv + K (dp - do)
+    np.minimum(out, c.clip, out=out)
+    np.maximum(out, c.nclip, out=out)
+    out *= c.q
     np.rint(out, out=out)
     return out
-
-
-def _phi_fast(d: FloatArray, params: CvpfParams, c: FloatArray | float) -> FloatArray:
-    """`_phi` with the same IEEE operations, in place where it can (large swarms)."""
-    if params.potential == "printed":
-        return _phi(d, params, c)
-    w = d * d
-    w += params.beta
-    phi = w - c
-    phi *= 2.0 * params.alpha
-    w *= w
-    phi /= w
-    if params.potential == "s1_repulsive":
-        return np.minimum(phi, 0.0, out=phi)
-    r = params.comm_range
-    fade = r - d
-    fade /= _FADE * r
-    np.maximum(fade, 0.0, out=fade)
-    np.minimum(fade, 1.0, out=fade)
-    phi *= fade
-    return phi
 
 
 def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
@@ -301,7 +331,7 @@ def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
     present distance starts braking too late on a closing course; looking t_look ahead along the
     relative velocity makes it brake in time and leaves a formation at rest untouched.
     """
-    if not _uses_look(params):
+    if params.potential == "printed" or params.t_look <= 0.0:
         return d
     f = dp + dv * params.t_look
     return np.minimum(d, np.sqrt((f * f).sum(axis=0)))
@@ -386,8 +416,8 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
     """One agent tick: own current state, neighbours' latest messages with their ages (s).
 
     The neighbour order does not matter (exact fixed-point sums)."""
-    # A tick is ~50 tiny array operations, so per-call overhead is the cost: well-formed float64
-    # input skips the conversions and its finiteness is checked on the pair block afterwards;
+    # A tick is ~40 tiny array operations, so per-call overhead is the cost: well-formed float64
+    # input skips the conversions and is checked for finiteness once, on the packed block;
     # anything else (or a failed check) goes through the full validation, same arithmetic.
     if _plain_vehicle_input(own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age,
                             target, prev_cmd, dt):
@@ -406,70 +436,65 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
 _F64 = np.dtype(np.float64)
 
 
-def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
-    return type(x) is np.ndarray and x.dtype == _F64 and x.shape == shape
-
-
 def _plain_vehicle_input(own_p: object, own_v: object, own_offset: object, nbr_p: object,
                          nbr_v: object, nbr_offset: object, nbr_age: object, target: object,
                          prev_cmd: object, dt: object) -> bool:
     """Float64 arrays of the exact shapes and a plain positive dt (finiteness comes later)."""
-    if not (type(nbr_p) is np.ndarray and nbr_p.ndim == 2):
+    arr, f64 = np.ndarray, _F64
+    if not (type(nbr_p) is arr and nbr_p.ndim == 2 and nbr_p.dtype == f64):
         return False
     k = nbr_p.shape[0]
-    return (_is_f64(nbr_p, (k, 2)) and _is_f64(nbr_v, (k, 2)) and _is_f64(nbr_offset, (k, 2))
-            and _is_f64(nbr_age, (k,)) and _is_f64(own_p, (2,)) and _is_f64(own_v, (2,))
-            and _is_f64(own_offset, (2,)) and _is_f64(prev_cmd, (2,))
-            and (target is None or _is_f64(target, (2,)))
-            and (type(dt) is int or isinstance(dt, float) and math.isfinite(dt)) and dt > 0)
+    k2, two = (k, 2), (2,)
+    return (nbr_p.shape == k2
+            and type(nbr_v) is arr and nbr_v.dtype == f64 and nbr_v.shape == k2
+            and type(nbr_offset) is arr and nbr_offset.dtype == f64 and nbr_offset.shape == k2
+            and type(nbr_age) is arr and nbr_age.dtype == f64 and nbr_age.shape == (k,)
+            and type(own_p) is arr and own_p.dtype == f64 and own_p.shape == two
+            and type(own_v) is arr and own_v.dtype == f64 and own_v.shape == two
+            and type(own_offset) is arr and own_offset.dtype == f64 and own_offset.shape == two
+            and type(prev_cmd) is arr and prev_cmd.dtype == f64 and prev_cmd.shape == two
+            and (target is None
+                 or (type(target) is arr and target.dtype == f64 and target.shape == two))
+            and (type(dt) is int or (isinstance(dt, float) and math.isfinite(dt))) and dt > 0)
 
 
-def _vehicle_core(own_p: FloatArray, own_v: FloatArray, own_offset: FloatArray,
-                  nbr_p: FloatArray, nbr_v: FloatArray, nbr_offset: FloatArray,
-                  nbr_age: FloatArray, target: FloatArray | None, prev_cmd: FloatArray,
-                  dt: float, params: CvpfParams, check: bool) -> StepResult | None:
+def _vehicle_core(own_p: AnyFloat, own_v: AnyFloat, own_offset: AnyFloat, nbr_p: AnyFloat,
+                  nbr_v: AnyFloat, nbr_offset: AnyFloat, nbr_age: AnyFloat,
+                  target: AnyFloat | None, prev_cmd: AnyFloat, dt: float, params: CvpfParams,
+                  check: bool) -> StepResult | None:
     """`vehicle_step` on float64 arrays of the right shapes; with `check`, None if not finite."""
     k_in = len(nbr_p)
-    g = np.empty((8, k_in))
-    gt = g.T  # (k, 8) view: the pair block written in the inputs' (k, 2) layout
-    if params.delay_aware:  # q_j = p_j + v_j * age_j
-        q = gt[:, 6:8]
-        np.multiply(nbr_v, nbr_age[:, None], out=q)
-        np.add(nbr_p, q, out=q)
-        np.subtract(q, own_p, out=gt[:, 0:2])
-    else:
-        np.subtract(nbr_p, own_p, out=gt[:, 0:2])
-    np.subtract(nbr_v, own_v, out=gt[:, 2:4])
-    np.subtract(nbr_offset, own_offset, out=gt[:, 4:6])
-    px, py = own_p.tolist()
-    ox, oy = own_offset.tolist()
+    own = np.concatenate((own_v, own_offset, own_p))
+    vx, vy, ox, oy, px, py = own.tolist()
     prx, pry = prev_cmd.tolist()
     tg = None if target is None else target.tolist()
-    age_max = 0.0
-    if k_in:
-        age_max = float(np.maximum.reduce(nbr_age))
-    if check:
-        # nan/inf in any input makes its pair row non-finite (x - nan, inf - inf, inf * 0 ...),
-        # so one sum checks them all; a finite sum can only overflow, which re-checks in full.
-        vx, vy = own_v.tolist()
-        total = px + py + vx + vy + ox + oy + prx + pry + (0.0 if tg is None else tg[0] + tg[1])
-        if k_in:
-            total += float(np.add.reduce(g[0:6], axis=None))
-            if not float(np.minimum.reduce(nbr_age)) >= 0.0:
-                return None
-            total += age_max
-        if not math.isfinite(total):
+    g = np.empty((8, k_in))
+    g[0:2] = nbr_v.T
+    g[2:4] = nbr_offset.T
+    g[4:6] = nbr_p.T
+    g[6:8] = nbr_age
+    age_max = float(np.maximum.reduce(nbr_age)) if k_in else 0.0
+    if check:  # before any arithmetic, so bad input raises without numpy warnings first
+        total = vx + vy + ox + oy + px + py + prx + pry + (0.0 if tg is None else tg[0] + tg[1])
+        if not math.isfinite(total):  # nan/inf (or a harmless overflow: re-checked in full)
             return None
-    r = _pair_distances(g, _uses_look(params), params.t_look)
+        if k_in and not (np.isfinite(g).all() and float(np.minimum.reduce(nbr_age)) >= 0.0):
+            return None
+    if params.delay_aware:  # q_j = p_j + v_j * age_j
+        q = g[4:6]
+        q += g[0:2] * g[6:8]
+    rel = g[0:6]
+    rel -= own.reshape(6, 1)
+    c = _consts(params)
+    d, de = _pair_distances(g, c)
     k = k_in
-    age = nbr_age
-    if k_in and not (float(np.maximum.reduce(r[0])) < params.comm_range
+    if k_in and not (float(np.maximum.reduce(d)) < params.comm_range
                      and age_max <= params.max_age):
-        keep = (r[0] < params.comm_range) & (age <= params.max_age)
+        keep = (d < params.comm_range) & (nbr_age <= params.max_age)
         k = int(np.count_nonzero(keep))
-        g, r, age = g[:, keep], r[:, keep], age[keep]
+        g, de, age = g[:, keep], de[keep], nbr_age[keep]
         age_max = float(np.maximum.reduce(age)) if k else 0.0
-    sums = np.add.reduce(_pair_terms(g, r, params), axis=1).tolist()
+    sums = np.add.reduce(_pair_terms(g, de, params, c), axis=1).tolist()
     cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = _finish_scalar(
         px, py, ox, oy, tg, sums, k, prx, pry, dt, params.v_limit, params.a_max, params)
     return StepResult(
@@ -534,22 +559,23 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     am = _per_vehicle(a_max, params.a_max, n, "a_max")
     if np.any(params.zoom < vl / am * (1 - 1e-9)):
         raise CvpfInputError("per-vehicle v_limit/a_max inconsistent with zoom (need v/a <= zoom)")
-    look = _uses_look(params)
+    c = _consts(params)
     if age is None and nbr_p is None and nbr_v is None:
-        x = _stack_rows(pos, vel, off)
+        x = _stack_rows(vel, off, pos)
         a, b = _candidate_pairs(pos, params.comm_range, _method(method, n))
         g = np.empty((8, len(a)))
-        np.take(x, b, axis=1, out=g[0:6], mode="clip")  # a, b are valid: no bounds buffer
-        g[0:6] -= np.take(x, a, axis=1, mode="clip")
-        r = _pair_distances(g, look, params.t_look)
-        keep = r[0] < params.comm_range
+        rel = g[0:6]
+        np.take(x, b, axis=1, out=rel, mode="clip")  # a, b are valid: no bounds buffer
+        rel -= np.take(x, a, axis=1, mode="clip")
+        d, de = _pair_distances(g, c)
+        keep = d < params.comm_range
         if not keep.all():
-            a, b, g, r = a[keep], b[keep], g[:, keep], r[:, keep]
-        terms = _pair_terms(g, r, params)
+            a, b, g, de = a[keep], b[keep], g[:, keep], de[keep]
+        terms = _pair_terms(g, de, params, c)
         # Terms are exactly antisymmetric and the fixed-point sums exact: add both directions.
         sums = np.stack([np.bincount(a, t, n) - np.bincount(b, t, n) for t in terms])
         k = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n)).astype(float)
-        own_x, own_y = x[0], x[1]
+        own_x, own_y = x[4], x[5]
     else:
         mp = pos if nbr_p is None else _as_points(nbr_p, "nbr_p", n)
         mv = vel if nbr_v is None else _as_points(nbr_v, "nbr_v", n)
@@ -560,15 +586,16 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
         i, j = _directed_candidates(own, mp, mv, ag, params, _method(method, n))
         aij = ag[i, j] if ag.ndim == 2 else ag[j]
         g = np.empty((8, len(i)))
-        np.take(_stack_rows(mp, mv, off), j, axis=1, out=g[0:6], mode="clip")
+        rel = g[0:6]
+        np.take(_stack_rows(mv, off, mp), j, axis=1, out=rel, mode="clip")
         if params.delay_aware:  # q_j = p_j + v_j * age_ij
-            np.multiply(g[2:4], aij, out=g[6:8])
-            g[0:2] += g[6:8]
-        g[0:6] -= np.take(_stack_rows(own, own_v, off), i, axis=1, mode="clip")
-        r = _pair_distances(g, look, params.t_look)
-        keep = (r[0] < params.comm_range) & (aij <= params.max_age)
-        i, g, r = i[keep], g[:, keep], r[:, keep]
-        terms = _pair_terms(g, r, params)
+            q = g[4:6]
+            q += g[0:2] * aij
+        rel -= np.take(_stack_rows(own_v, off, own), i, axis=1, mode="clip")
+        d, de = _pair_distances(g, c)
+        keep = (d < params.comm_range) & (aij <= params.max_age)
+        i, g, de = i[keep], g[:, keep], de[keep]
+        terms = _pair_terms(g, de, params, c)
         sums = np.stack([np.bincount(i, t, n) for t in terms])
         k = np.bincount(i, minlength=n).astype(float)
         own_x, own_y = own[:, 0], own[:, 1]
@@ -577,12 +604,13 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
     return np.stack((out[0], out[1]), axis=1)
 
 
-def _stack_rows(p: FloatArray, v: FloatArray, o: FloatArray) -> FloatArray:
-    """(6, n) contiguous [x; y; vx; vy; ox; oy]: one gather per pair end instead of six."""
+def _stack_rows(v: FloatArray, o: FloatArray, p: FloatArray) -> FloatArray:
+    """(6, n) contiguous [vx; vy; ox; oy; x; y] (the pair block's rows): one gather per pair
+    end instead of six."""
     x = np.empty((6, len(p)))
-    x[0:2] = p.T
-    x[2:4] = v.T
-    x[4:6] = o.T
+    x[0:2] = v.T
+    x[2:4] = o.T
+    x[4:6] = p.T
     return x
 
 
