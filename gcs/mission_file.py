@@ -25,10 +25,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
 
-import yaml
-
 from cvpf import FORMATIONS
 from duss.errors import ConfigError
+from swarmconfig import read_yaml
 
 ON_FAILURE = ("land", "land_all", "hold", "none")
 SHAPES = tuple(f for f in FORMATIONS if f != "custom")  # custom needs offsets a file lacks
@@ -226,14 +225,7 @@ def parse_mission(raw: Any, source: Path | None = None) -> MissionSpec:
 
 def load_mission(path: str | Path) -> MissionSpec:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read mission file {path}: {exc.strerror}") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    raw = read_yaml(path, "mission file")
     try:
         return parse_mission(raw, source=path.resolve())
     except ConfigError as exc:

@@ -218,16 +218,22 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
     return cfg
 
 
-def load_swarm(path: str | Path) -> SwarmConfig:
+def read_yaml(path: str | Path, what: str) -> Any:
+    """The parsed YAML of a file, or a one-line ConfigError naming `what` it should have been."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError(f"cannot read swarm config {path}: {exc.strerror}") from None
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from None
     try:
-        raw = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {_one_line(exc)}") from None
+
+
+def load_swarm(path: str | Path) -> SwarmConfig:
+    path = Path(path)
+    raw = read_yaml(path, "swarm config")
     try:
         return parse_swarm(raw, source=path.resolve())
     except ConfigError as exc:
