@@ -173,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
                   f"{'; '.join(row.notes)}", flush=True)
-    print()
+    print(f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
+          f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores")
     print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
           "| missed | steady e_F m | d_min m |")
     print("|---|---|---|---|---|---|---|---|---|")
