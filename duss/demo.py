@@ -18,13 +18,15 @@ from pathlib import Path
 
 from duss.errors import ConfigError
 from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import Ports, first_exited, start_agents, start_sim
+from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
 from flightlog import new_run_dir
 from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
+MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
+MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
     p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
     p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
-    p.add_argument("--wind", default=None, help="simulator wind: SPEED,DIR_DEG[,GUST] (m/s, deg)")
+    p.add_argument("--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)")
     p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
     p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
     p.add_argument("--loss", default=None, help="swarm-link loss: 10%% (Bernoulli) or ge (bursty)")
@@ -96,12 +98,17 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"mission file {mission} does not exist")
     if args.px4 is not None and not os.access(args.px4, os.X_OK):
         raise ConfigError(f"--px4 {args.px4} is not an executable PX4 binary")
+    if args.count > MAX_BLOCK_VEHICLES:
+        raise ConfigError(f"--count: at most {MAX_BLOCK_VEHICLES} vehicles in one demo")
+    if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
+        raise ConfigError(f"--count {args.count}: PX4's ports (14540+i, 14580+i) overlap beyond "
+                          f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
+    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
+        raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
 
     link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
     _check_impairment(link)
-    run_dir = args.run_dir or new_run_dir(args.runs)
-    run_dir.mkdir(parents=True, exist_ok=True)
     cfg = sitl_swarm(
         args.count,
         name=f"demo-{args.count}",
@@ -111,6 +118,10 @@ def run(args: argparse.Namespace) -> int:
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
     )
+    sim_options = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    check_sim(cfg, ports, **sim_options)
+    run_dir = args.run_dir or new_run_dir(args.runs)
+    run_dir.mkdir(parents=True, exist_ok=True)
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
     (run_dir / "conditions.json").write_text(
         json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
@@ -120,8 +131,7 @@ def run(args: argparse.Namespace) -> int:
 
     epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
-        sim = start_sim(group, cfg, ports, spacing=5.0,
-                        wind=args.wind, gps_noise=args.gps_noise, px4=args.px4)
+        sim = start_sim(group, cfg, ports, **sim_options)
         agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.

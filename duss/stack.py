@@ -90,6 +90,16 @@ def agent_argv(
     return duss_command(*argv)
 
 
+def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
+    """Validate the simulator's options here (ConfigError), before any process starts."""
+    from sitl.cli import build_parser, config_from_args
+
+    argv = sim_argv(cfg, ports, **kwargs)  # type: ignore[arg-type]
+    args = build_parser().parse_args(argv[argv.index("sitl") + 1:])
+    if args.px4 is None:
+        config_from_args(args)
+
+
 def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:
     return group.start("sitl", sim_argv(cfg, ports, **kwargs))  # type: ignore[arg-type]
 

@@ -86,6 +86,8 @@ def test_demo_meets_the_targets_with_delay_and_loss(
         (["--delay", "soon"], "delay"),
         (["--count", "0"], "--count"),
         (["--mission", "/nonexistent/mission.yaml"], "does not exist"),
+        (["--wind", "5"], "--wind"),
+        (["--count", "50"], "--port-base"),
     ],
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:
