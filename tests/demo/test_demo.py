@@ -87,14 +87,23 @@ def test_demo_meets_the_targets_with_delay_and_loss(
         (["--count", "0"], "--count"),
         (["--mission", "/nonexistent/mission.yaml"], "does not exist"),
         (["--wind", "5"], "--wind"),
-        (["--count", "50"], "--port-base"),
+        (["--count", "120"], "at most 98"),
+        (["--port-base", "70000"], "--port-base"),
     ],
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:
+    ports = [] if "--port-base" in args else ["--port-base", "59000"]
     out = subprocess.run([sys.executable, "-m", "duss", "demo", *args, "--run-dir",
-                          str(tmp_path / "run"), "--port-base", "59000"],
+                          str(tmp_path / "run"), *ports],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert out.returncode == 2, out.stdout + out.stderr
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and message in err[0], out.stderr
-    assert not (tmp_path / "run" / "vehicle-1.csv").exists()
+    assert not (tmp_path / "run").exists()
+
+
+def test_demo_refuses_more_vehicles_than_the_px4_port_layout_holds(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "duss", "demo", "--count", "41", "--run-dir",
+                          str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--port-base" in out.stderr, out.stderr
+    assert not (tmp_path / "run").exists()
