@@ -70,9 +70,9 @@ def sim_argv(
         "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
     ]
     if wind:
-        argv += ["--wind", wind]
+        argv.append(f"--wind={wind}")  # "=" so that a value starting with "-" stays a value
     if gps_noise:
-        argv += ["--gps-noise", str(gps_noise)]
+        argv.append(f"--gps-noise={gps_noise}")
     if px4 is not None:
         argv += ["--px4", str(px4)]
     if status_interval is not None:
