@@ -308,6 +308,14 @@ class Agent:
         if self.link is not None:
             self.link.close()
         if self.flog is not None:
+            # One last row: the state the GCS was last told (sent at once on every change) is
+            # then also the log's last word, e.g. landed and disarmed just before a stop.
+            try:
+                snap = self.ap.snapshot()
+                self._log_row(snap, self._own_from(snap, time.monotonic()), self.last_nbrs,
+                              math.nan)
+            except Exception as exc:  # a failing last row must not lose the rows before it
+                log.error("final log row not written: %r", exc)
             self.flog.close()
         if self.events is not None:
             self.events.close()
