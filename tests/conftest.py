@@ -3,6 +3,8 @@
 Parallel tests (pytest-xdist) must never share a UDP port: MAVSDK's udpin socket lets a second
 process bind the same port, so a leftover client could keep another test's vehicle flying. Each
 test gets its own block of PORT_BLOCK ports, chosen from the worker id and a per-worker counter.
+Two suites run at once on one machine (two checkouts, say) keep apart by giving each its own
+DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports from there.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from duss.launch import ProcessGroup
 from duss.stack import Ports
 
 PORT_BLOCK = 400
-FIRST_PORT = 20000
+FIRST_PORT = int(os.environ.get("DUSS_TEST_PORT_BASE", "20000"))
 BLOCKS_PER_WORKER = 10
 _counter = itertools.count()
 
