@@ -118,10 +118,12 @@ def run(args: argparse.Namespace) -> int:
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
     )
-    sim_options = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
     check_sim(cfg, ports, **sim_options)
     run_dir = args.run_dir or new_run_dir(args.runs)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if args.px4 is not None:  # PX4's working dirs and ULogs belong to the run
+        sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
     (run_dir / "conditions.json").write_text(
         json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)

@@ -58,10 +58,15 @@ def sim_argv(
     wind: str | None = None,
     gps_noise: float | None = None,
     px4: str | Path | None = None,
+    work_dir: str | Path | None = None,
     status_interval: float | None = None,
     extra: Sequence[str] = (),
 ) -> list[str]:
-    """`duss sitl` for the vehicles of `cfg`, homes laid out around the swarm origin."""
+    """`duss sitl` for the vehicles of `cfg`, homes laid out around the swarm origin.
+
+    With `px4`, `work_dir` is where the PX4 instances keep their files and ULogs (a run
+    directory's `px4/`); without it `duss sitl --px4` makes a temporary one.
+    """
     o = cfg.origin
     argv = [
         "sitl", "--count", str(len(cfg.vehicles)), "--layout", layout, "--spacing", str(spacing),
@@ -75,6 +80,8 @@ def sim_argv(
         argv.append(f"--gps-noise={gps_noise}")
     if px4 is not None:
         argv += ["--px4", str(px4)]
+        if work_dir is not None:
+            argv += ["--work-dir", str(work_dir)]
     if status_interval is not None:
         argv += ["--status-interval", str(status_interval)]
     return duss_command(*argv, *extra)
@@ -92,12 +99,15 @@ def agent_argv(
 
 def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
     """Validate the simulator's options here (ConfigError), before any process starts."""
-    from sitl.cli import build_parser, config_from_args
+    from sitl.cli import build_parser, validated_config
 
     argv = sim_argv(cfg, ports, **kwargs)  # type: ignore[arg-type]
+    from sitl.px4 import Px4Build
+
     args = build_parser().parse_args(argv[argv.index("sitl") + 1:])
-    if args.px4 is None:
-        config_from_args(args)
+    validated_config(args)
+    if args.px4 is not None:
+        Px4Build.locate(args.px4)
 
 
 def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:

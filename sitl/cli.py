@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import re
 import signal
 import sys
 import threading
@@ -61,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--px4", default=None, metavar="PATH",
                     help="run real PX4 SITL SIH instances from this px4 binary instead")
+    ap.add_argument("--work-dir", default=None, metavar="DIR",
+                    help="--px4: directory for the instances' files (etc copy, parameters, "
+                         "console logs, ULogs); default a new temporary directory, kept")
+    ap.add_argument("--ready-timeout", type=float, default=60.0,
+                    help="--px4: seconds allowed until every instance has its links and a "
+                         "global position (default 60)")
     return ap
 
 
@@ -95,14 +103,47 @@ def config_from_args(a: argparse.Namespace) -> WorldConfig:
         rate_cap_hz=a.rate_cap, gcs_link=not a.no_gcs_link, seed=a.seed)
 
 
+# Options of the built-in simulator that real PX4 has no counterpart for, with their defaults.
+_BUILTIN_ONLY = {"wind": None, "gps_noise": 0.0, "rate": 100.0, "rate_cap": None, "no_gps": "",
+                 "boot_s": 1.0, "bind": "127.0.0.1"}
+
+
+def _check_px4_options(a: argparse.Namespace) -> None:
+    for name, default in _BUILTIN_ONLY.items():
+        if getattr(a, name) != default:
+            raise ConfigError(f"--{name.replace('_', '-')} is an option of the built-in "
+                              f"simulator; real PX4 (--px4) has no such setting")
+    if not (math.isfinite(a.ready_timeout) and a.ready_timeout > 0):
+        raise ConfigError("--ready-timeout must be > 0")
+
+
+_PX4_PARAM_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+
+
+def validated_config(a: argparse.Namespace) -> WorldConfig:
+    """The WorldConfig of parsed options, every check done (ConfigError), for either backend."""
+    cfg = config_from_args(a)
+    if a.px4:
+        _check_px4_options(a)
+        for name in cfg.params:  # real PX4 has parameters the built-in simulator does not model
+            if not _PX4_PARAM_NAME.fullmatch(name):
+                raise ConfigError(f"--param {name}: not a PX4 parameter name")
+        dataclasses.replace(cfg, params={}).validate()
+    else:
+        if a.work_dir is not None:
+            raise ConfigError("--work-dir is for --px4 (the built-in simulator writes no files)")
+        cfg.validate()
+    return cfg
+
+
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
-    cfg = config_from_args(a)
-    cfg.validate()
+    cfg = validated_config(a)
     if a.px4:
         from sitl.px4 import run_px4
 
-        return run_px4(a.px4, cfg, status_interval=a.status_interval, duration=a.duration)
+        return run_px4(a.px4, cfg, status_interval=a.status_interval, duration=a.duration,
+                       work_dir=a.work_dir, ready_timeout=a.ready_timeout)
     world = World(cfg)
     stop = threading.Event()
 

@@ -45,8 +45,8 @@ def _block_is_free(base: int) -> bool:
     return True
 
 
-@pytest.fixture
-def ports() -> PortBlock:
+def free_block() -> PortBlock:
+    """The next free block of this worker (a test that needs two calls this once more)."""
     worker = _worker_index()
     for _ in range(BLOCKS_PER_WORKER):
         slot = next(_counter) % BLOCKS_PER_WORKER
@@ -56,6 +56,11 @@ def ports() -> PortBlock:
         if _block_is_free(base):
             return Ports.block(base)
     raise RuntimeError("no free port block for this test")
+
+
+@pytest.fixture
+def ports() -> PortBlock:
+    return free_block()
 
 
 @pytest.fixture

@@ -246,12 +246,12 @@ async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     run_dir.mkdir()
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     mav = await MavMonitor().open(ports.gcs_remote)
-    extra: tuple[str, ...] = ()
+    px4: str | None = None
     if autopilot == "px4":
-        binary = px4_bin()
-        assert binary, "DUSS_PX4_BIN is not set"
-        extra = ("--px4", binary)
-    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, extra=extra)
+        px4 = px4_bin()
+        assert px4, "DUSS_PX4_BIN is not set"
+    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
+                    work_dir=run_dir / "px4" if px4 else None)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)
