@@ -20,8 +20,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# Real PX4 SITL for the PX4 tests: DUSS_PX4_BIN if set (empty: none), else the shared build
+# beside the checkout when it exists. With a binary named, a PX4 test that skips fails.
+PX4_SHARED := ../shared/px4-v1.16.0-sitl/bin/px4
+
 test: lint
-	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs $(ARGS)
+	DUSS_PX4_BIN="$${DUSS_PX4_BIN-$(abspath $(wildcard $(PX4_SHARED)))}" \
+		$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs $(ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py

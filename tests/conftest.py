@@ -5,6 +5,11 @@ process bind the same port, so a leftover client could keep another test's vehic
 test gets its own block of PORT_BLOCK ports, chosen from the worker id and a per-worker counter.
 Two suites run at once on one machine (two checkouts, say) keep apart by giving each its own
 DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports from there.
+
+Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test` sets it to
+../shared/px4-v1.16.0-sitl/bin/px4 when that exists and the variable is unset). Without it the
+tests marked `px4` skip; with it, a `px4` test that skips is a failure, so a CI that has PX4
+runs every PX4 test or fails.
 """
 
 from __future__ import annotations
@@ -56,6 +61,38 @@ def free_block() -> PortBlock:
         if _block_is_free(base):
             return Ports.block(base)
     raise RuntimeError("no free port block for this test")
+
+
+def px4_bin() -> str | None:
+    """The PX4 binary the PX4 tests fly, or None (they skip)."""
+    return os.environ.get("DUSS_PX4_BIN") or None
+
+
+AUTOPILOTS = [
+    pytest.param("sim", id="sim"),
+    pytest.param("px4", id="px4", marks=[
+        pytest.mark.px4,
+        pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)"),
+    ]),
+]  # fmt: skip
+
+
+@pytest.fixture(params=AUTOPILOTS)
+def autopilot(request: pytest.FixtureRequest) -> str:
+    """'sim' (our simulator) or 'px4' (real PX4 SITL via `duss sitl --px4`)."""
+    return str(request.param)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """With DUSS_PX4_BIN set, a skipped PX4 test fails: PX4 was named, so it must have run."""
+    outcome = yield
+    rep = outcome.get_result()  # type: ignore[attr-defined]
+    if rep.skipped and px4_bin() is not None and item.get_closest_marker("px4") is not None:
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.outcome = "failed"
+        rep.longrepr = (f"PX4 test skipped although DUSS_PX4_BIN={px4_bin()} names a PX4 "
+                        f"binary: {reason}")
 
 
 @pytest.fixture

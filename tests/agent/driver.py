@@ -7,7 +7,6 @@ real GCS, and the processes it talks to are real `duss sitl` / `duss agent` proc
 from __future__ import annotations
 
 import asyncio
-import os
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -36,6 +35,7 @@ from swarmlink import (
     VehicleState,
     load_key,
 )
+from tests.conftest import px4_bin
 
 GCS_ID = 255  # any id that is not a vehicle's
 
@@ -175,10 +175,6 @@ class MavMonitor:
 
 
 # ------------------------------------------------------------------------------ a flight
-def px4_bin() -> str | None:
-    return os.environ.get("DUSS_PX4_BIN") or None
-
-
 @dataclass
 class Flight:
     cfg: SwarmConfig

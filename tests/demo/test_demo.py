@@ -14,12 +14,14 @@ from pathlib import Path
 import pytest
 
 from duss.launch import ProcessGroup, duss_command
-from tests.conftest import PortBlock
+from tests.conftest import PortBlock, px4_bin
 
 PLOTS = ("trajectories.png", "velocities.png", "formation_error.png", "min_separation.png")
 
 
-def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str) -> dict:
+def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str,
+          codes: tuple[int, ...] = (0,)) -> dict:
+    """Run the quick demo; its exit code must be one of `codes` (3: flown, targets missed)."""
     child = procs.start("demo", duss_command(
         "demo", "--quick", "--count", "3", "--port-base", str(ports.base),
         "--run-dir", str(run_dir), *extra))  # fmt: skip
@@ -28,7 +30,7 @@ def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str) -> 
     except subprocess.TimeoutExpired:
         pytest.fail(f"duss demo did not finish in 420 s:\n{child.log_text()[-4000:]}")
     log = child.log_text()
-    assert code == 0, f"duss demo exited {code}:\n{log[-4000:]}"
+    assert code in codes, f"duss demo exited {code}:\n{log[-4000:]}"
     assert "mission quick: OK" in log
     for name in ("vehicle-1.csv", "vehicle-2.csv", "vehicle-3.csv", "report.md", "metrics.json",
                  "conditions.json", "events.csv", *PLOTS):
@@ -77,6 +79,31 @@ def test_demo_meets_the_targets_with_delay_and_loss(
     assert m["min_separation_m"] >= 3.0
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
+
+
+@pytest.mark.flight
+@pytest.mark.px4
+@pytest.mark.xdist_group("demo")
+@pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
+def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports: PortBlock,
+                                                     tmp_path: Path) -> None:
+    """`duss demo --px4`: the same mission and targets on real PX4 SITL; PX4's own logs (one
+    ULog per vehicle) stay in the run directory and are scored with the agents' logs."""
+    binary = px4_bin()
+    assert binary is not None
+    run_dir = tmp_path / "run"
+    metrics = _demo(procs, ports, run_dir, "--px4", binary, codes=(0, 3))
+    conditions = json.loads((run_dir / "conditions.json").read_text())
+    assert conditions["simulator"].startswith("PX4 SITL")
+    for v in (1, 2, 3):
+        ulogs = list((run_dir / "px4" / f"vehicle-{v}" / "log").rglob("*.ulg"))
+        assert len(ulogs) == 1 and ulogs[0].stat().st_size > 100_000, ulogs
+    m = _headline(metrics)
+    assert m["min_separation_m"] >= 3.0
+    assert m["collisions"] == 0
+    assert m["all_landed_disarmed"] is True
+    # Last, as the one open item: CVPF is not yet tuned for PX4 (issue 10); measured 0.302 m.
+    assert m["steady_formation_error_m"] <= 0.3, "steady e_F on PX4 above the demo's target"
 
 
 @pytest.mark.parametrize(

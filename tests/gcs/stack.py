@@ -69,7 +69,9 @@ class Stack:
 
 
 def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 3, *,
-                link: LinkConfig | None = None, name: str = "gcs-e2e") -> Stack:  # fmt: skip
+                link: LinkConfig | None = None, name: str = "gcs-e2e",
+                px4: str | None = None) -> Stack:  # fmt: skip
+    """The stack on the built-in simulator, or on real PX4 SITL when `px4` names its binary."""
     cfg = sitl_swarm(
         count,
         name=f"{name}-{count}",
@@ -81,7 +83,8 @@ def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    sim = start_sim(procs, cfg, ports, spacing=5.0)
+    sim = start_sim(procs, cfg, ports, spacing=5.0, px4=px4,
+                    work_dir=run_dir / "px4" if px4 else None)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch)
     return Stack(cfg, cfg_path, run_dir, epoch, sim, agents)

@@ -19,6 +19,7 @@ import pytest
 
 from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
+from tests.conftest import px4_bin
 
 from .stack import Stack, start_stack
 
@@ -137,10 +138,11 @@ def test_tui_in_a_real_terminal_takeoff_formation_land_all(
 
 
 def test_mission_runner_flies_the_paper_structure(
-    procs: ProcessGroup, ports: object, tmp_path: Path
+    procs: ProcessGroup, ports: object, tmp_path: Path, autopilot: str
 ) -> None:
     """quick.yaml: paper.yaml's structure (take off, hover, line -> triangle -> line, goto, land)."""
-    stack = start_stack(procs, ports, tmp_path, 3, name="gcs-mission")
+    stack = start_stack(procs, ports, tmp_path, 3, name="gcs-mission",
+                        px4=px4_bin() if autopilot == "px4" else None)
     mission = ROOT / "configs" / "missions" / "quick.yaml"
     runner = procs.start("mission", duss_command(
         "mission", "run", str(mission), "--config", str(stack.cfg_path),

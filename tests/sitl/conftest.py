@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
 from duss.launch import Child, ProcessGroup, duss_command
+from tests.conftest import px4_bin
 
 
 def sim_args(ports: object, count: int, *extra: str) -> list[str]:
@@ -20,8 +22,8 @@ def sim_args(ports: object, count: int, *extra: str) -> list[str]:
         "--status-interval", "2", *extra)
 
 
-def wait_ready(child: Child, timeout: float = 20.0) -> None:
-    """The banner is printed once every socket is bound."""
+def wait_ready(child: Child, timeout: float = 60.0) -> None:
+    """The banner is printed once every socket is bound (with --px4: once PX4 is ready)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if "duss sitl:" in child.log_text():
@@ -33,8 +35,14 @@ def wait_ready(child: Child, timeout: float = 20.0) -> None:
 
 
 @pytest.fixture
-def start_sim(procs: ProcessGroup, ports: object) -> Callable[..., Child]:
-    def _start(count: int, *extra: str, name: str = "sitl") -> Child:
+def start_sim(procs: ProcessGroup, ports: object, tmp_path: Path) -> Callable[..., Child]:
+    """Start the simulator; `px4=True` starts real PX4 (DUSS_PX4_BIN) instead."""
+
+    def _start(count: int, *extra: str, name: str = "sitl", px4: bool = False) -> Child:
+        if px4:
+            binary = px4_bin()
+            assert binary, "DUSS_PX4_BIN is not set"
+            extra = ("--px4", binary, "--work-dir", str(tmp_path / f"{name}-px4"), *extra)
         child = procs.start(name, sim_args(ports, count, *extra))
         wait_ready(child)
         return child

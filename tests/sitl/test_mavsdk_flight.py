@@ -64,7 +64,7 @@ async def connect(port: int) -> AsyncIterator[Client]:
         yield Client(system)
 
 
-async def _offboard_then_fallback(port: int, sysid: int) -> None:
+async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None:
     async with connect(port) as c:
         assert await c.system.get_system_id() == sysid
         await c.wait_healthy()
@@ -82,10 +82,17 @@ async def _offboard_then_fallback(port: int, sysid: int) -> None:
         await asyncio.sleep(2.5)
         end = (await c.telemetry.position_velocity_ned()).position
         dn, de = end.north_m - start.north_m, end.east_m - start.east_m
-        # (1.5, -1.0) m/s for `commanded` s: the acceleration-limited start and stop cancel out
-        assert dn == pytest.approx(1.5 * commanded, abs=1.2), (dn, de, commanded)
-        assert de == pytest.approx(-1.0 * commanded, abs=0.8), (dn, de, commanded)
-        assert abs(end.down_m - start.down_m) < 0.5
+        print(f"\n{autopilot} v{sysid}: offboard step moved dn {dn:.2f} de {de:.2f} m in "
+              f"{commanded:.2f} s")
+        # (1.5, -1.0) m/s for `commanded` s, less what each autopilot loses to its response:
+        # built-in: the acceleration-limited start and stop cancel out (lag 0 s);
+        # PX4 v1.16 SIH: the response starts late and brakes hard, about 0.9 s of the step is
+        # lost (measured dn 3.0-3.5 m, de -1.6 to -2.7 m for 3.0 s); velocity-only setpoints
+        # hold no altitude there (measured up to 0.8 m of climb).
+        lag, tol_n, tol_e, tol_d = {"sim": (0.0, 1.2, 0.8, 0.5), "px4": (0.9, 0.8, 1.0, 1.0)}[autopilot]
+        assert dn == pytest.approx(1.5 * (commanded - lag), abs=tol_n), (dn, de, commanded)
+        assert de == pytest.approx(-1.0 * (commanded - lag), abs=tol_e), (dn, de, commanded)
+        assert abs(end.down_m - start.down_m) < tol_d, (end.down_m, start.down_m)
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:
         await c.wait_for("flight_mode", lambda m: m == FlightMode.POSCTL, 6.0)
@@ -95,9 +102,10 @@ async def _offboard_then_fallback(port: int, sysid: int) -> None:
         await c.wait_for("armed", lambda a: not a, 6.0)
 
 
-async def test_three_vehicles_offboard_flight_and_fallback(start_sim: Any, ports: Any) -> None:
-    start_sim(3)
-    await asyncio.gather(*(_offboard_then_fallback(ports.api_remote + i, i + 1)
+async def test_three_vehicles_offboard_flight_and_fallback(start_sim: Any, ports: Any,
+                                                          autopilot: str) -> None:
+    start_sim(3, px4=autopilot == "px4")
+    await asyncio.gather(*(_offboard_then_fallback(ports.api_remote + i, i + 1, autopilot)
                            for i in range(3)))
 
 

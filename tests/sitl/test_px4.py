@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -28,10 +27,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
 from sitl.world import DEFAULT_HOME
-from tests.conftest import PortBlock, free_block
+from tests.conftest import PortBlock, free_block, px4_bin
 from tests.sitl.conftest import sim_args, wait_ready
 
-PX4_BIN = os.environ.get("DUSS_PX4_BIN") or None
+PX4_BIN = px4_bin()
 F = TypeVar("F", bound=Callable[..., Any])
 
 
