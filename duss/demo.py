@@ -125,13 +125,13 @@ def run(args: argparse.Namespace) -> int:
     if args.px4 is not None:  # PX4's working dirs and ULogs belong to the run
         sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
-    (run_dir / "conditions.json").write_text(
-        json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
-    )
+    epoch = time.time()  # t = 0 of every log; with the origin it places PX4's ULogs (report/)
+    conditions = {**_conditions(args, dict(cfg.cvpf.to_mapping())), "epoch_unix": epoch,
+                  "origin": asdict(cfg.origin)}
+    (run_dir / "conditions.json").write_text(json.dumps(conditions, indent=2, default=str))
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
 
-    epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, **sim_options)
         agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())

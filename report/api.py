@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -14,7 +16,7 @@ from .conditions import complete_conditions, load_conditions
 from .metrics import Analysis, RunMetrics, compute
 from .plots import write_plots
 from .render import render_markdown, write_metrics_json
-from .ulog import ulog_to_logs
+from .ulog import find_run_ulogs, ulog_to_logs, ulog_with_agent_logs
 
 Source = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
@@ -66,9 +68,41 @@ def analyse(source: Source, hz: float = 10.0, work_dir: Path | None = None) -> A
     given, _ = load_conditions(flight.source)
     conditions = complete_conditions({**extra, **given}, flight)
     try:
-        return compute(flight, conditions, hz=hz)
+        an = compute(flight, conditions, hz=hz)
     except FlightLogError as e:
         raise ConfigError(str(e)) from None
+    if not ulgs and len(paths) == 1 and paths[0].is_dir() and find_run_ulogs(paths[0]):
+        px4, notes = _px4_views(paths[0], given, conditions, hz)
+        an = dataclasses.replace(an, px4=px4, px4_notes=tuple(notes))
+    return an
+
+
+def _px4_views(run_dir: Path, given: dict[str, Any], conditions: dict[str, Any],
+               hz: float) -> tuple[dict[str, RunMetrics], list[str]]:
+    """Score a --px4 run again from PX4's ULogs: alone, and with the agents' slots."""
+    out: dict[str, RunMetrics] = {}
+    notes: list[str] = []
+    runs = find_run_ulogs(run_dir)
+    with tempfile.TemporaryDirectory(prefix="duss-ulog-") as tmp:
+        d, extra = ulog_to_logs([r.path for r in runs], Path(tmp) / "alone")
+        alone = read_flight(sorted(d.glob("vehicle-*.csv")))
+        out["ulog_only"] = compute(alone, {**conditions, **extra}, hz=hz).metrics
+        epoch, origin = given.get("epoch_unix"), given.get("origin")
+        if not isinstance(epoch, (int, float)) or not isinstance(origin, dict):
+            notes.append("the run states no epoch_unix and origin (conditions.json): PX4's "
+                         "ULogs cannot be placed on the agents' clock and frame")
+            return out, notes
+        try:
+            d, more = ulog_with_agent_logs(
+                run_dir, Path(tmp) / "slots", float(epoch),
+                (float(origin["lat"]), float(origin["lon"]), float(origin["alt"])))
+        except (ConfigError, KeyError, ValueError, TypeError) as e:
+            notes.append(f"ULogs not scored with the agents' slots: {e}")
+            return out, notes
+        notes += more
+        merged = read_flight(d)
+        out["ulog_with_slots"] = compute(merged, conditions, hz=hz).metrics
+    return out, notes
 
 
 def score_run(run_dir: Source, hz: float = 10.0) -> RunMetrics:
@@ -85,6 +119,6 @@ def write_report(run_dir: Source, out_dir: str | os.PathLike[str] | None = None,
     out.mkdir(parents=True, exist_ok=True)
     source = ", ".join(str(p) for p in _paths(run_dir))
     plots = write_plots(an, out)
-    write_metrics_json(an.metrics, out / "metrics.json", source)
+    write_metrics_json(an.metrics, out / "metrics.json", source, an.px4)
     (out / "report.md").write_text(render_markdown(an, plots, source), encoding="utf-8")
     return an.metrics

@@ -36,6 +36,9 @@ GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation
 GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
 USED_COLUMNS = ("x", "y", "z", "vx", "vy", "state", "formation", "in_air", "armed", "spacing",
                 "target_x", "target_y")  # resampled for cross-vehicle metrics
+NO_SLOTS = ("no formation slots in these logs (PX4 ULogs hold none), so formation error, "
+            "settling, edge RMS, velocity consensus and goto target error cannot be scored; "
+            "score the agents' vehicle-<id>.csv logs for those")
 EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
 
 
@@ -108,6 +111,7 @@ class RunMetrics:
     link: dict[int, dict[str, float | None]]
     conditions: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    formation_logged: bool = True  # False: the logs hold no formation slots (a PX4 ULog)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN as null, vehicle-keyed maps with string keys."""
@@ -131,7 +135,9 @@ class RunMetrics:
             STEADY_TARGET_IMPAIRED_M if self.impaired() else STEADY_TARGET_M)
         out: list[str] = []
         e = self.steady_formation_error_m
-        if e is None:
+        if not self.formation_logged:
+            out.append(NO_SLOTS)
+        elif e is None:
             out.append("formation never settled (no steady formation error)")
         elif e > limit:
             out.append(f"steady formation error {e:.3f} m > {limit:g} m")
@@ -149,6 +155,11 @@ class RunMetrics:
     def passed(self, max_steady_error_m: float | None = None) -> bool:
         return not self.failures(max_steady_error_m)
 
+    def _verdict(self, fails: list[str]) -> str:
+        if not fails:
+            return "met"
+        return ("MISSED: " if self.formation_logged else "not judged: ") + "; ".join(fails)
+
     def summary(self) -> str:
         """A few lines for a terminal."""
         def f(v: float | None, unit: str, d: int = 3) -> str:
@@ -164,7 +175,7 @@ class RunMetrics:
             f"collisions {self.collisions}",
             f"  target error            {f(self.target_error_m, 'm')}",
             f"  landed and disarmed     {'yes' if self.all_landed_disarmed else 'no'}",
-            f"  targets                 {'met' if not fails else 'MISSED: ' + '; '.join(fails)}",
+            f"  targets                 {self._verdict(fails)}",
         ])
 
 
@@ -208,6 +219,10 @@ class Analysis:
     metrics: RunMetrics
     series: Series
     flight: Flight
+    # Of a --px4 run: the same flight scored from PX4's own ULogs ("ulog_with_slots": with the
+    # agents' slots; "ulog_only": the ULogs alone), and why either is missing.
+    px4: dict[str, RunMetrics] = field(default_factory=dict)
+    px4_notes: tuple[str, ...] = ()
 
 
 def _f(v: float | np.floating | None) -> float | None:
@@ -394,6 +409,8 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
     # differ (a goto reaching them at different times), so prefer the offsets when logged.
     use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
+    formation_logged = any(flight[v].has(c) for v in flight.ids
+                           for c in ("offset_x", "slot_x", "formation"))
     ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
     names = [*USED_COLUMNS, *ocols]
     rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
@@ -587,7 +604,7 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         target_error_m=gotos[-1].error_m if gotos else None, gotos=tuple(gotos),
         all_landed_disarmed=bool(landed) and all(landed.values()), landed_disarmed=landed,
         phases=tuple(phases), control=control, link=link,
-        conditions=dict(conditions or {}), notes=tuple(notes),
+        conditions=dict(conditions or {}), notes=tuple(notes), formation_logged=formation_logged,
     )
     series = Series(t=t, ids=ids, x=x, y=y, z=z, vx=rs["vx"], vy=rs["vy"], in_formation=inf,
                     airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=min_sep,

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .metrics import Analysis, RunMetrics
+from .metrics import NO_SLOTS, Analysis, RunMetrics
 
 METRICS_SCHEMA = "duss-metrics/1"
 
@@ -21,13 +21,73 @@ def fmt(v: Any, unit: str = "", digits: int = 3) -> str:
     return f"{v}{(' ' + unit) if unit else ''}"
 
 
-def metrics_json(m: RunMetrics, source: str) -> dict[str, Any]:
-    return {"schema": METRICS_SCHEMA, "source": source, **m.to_dict()}
+def metrics_json(m: RunMetrics, source: str,
+                 px4: dict[str, RunMetrics] | None = None) -> dict[str, Any]:
+    out = {"schema": METRICS_SCHEMA, "source": source, **m.to_dict()}
+    if px4:
+        out["px4_ulog"] = {k: v.to_dict() for k, v in px4.items()}
+    return out
 
 
-def write_metrics_json(m: RunMetrics, path: Path, source: str) -> None:
-    path.write_text(json.dumps(metrics_json(m, source), indent=2, sort_keys=False) + "\n",
+def write_metrics_json(m: RunMetrics, path: Path, source: str,
+                       px4: dict[str, RunMetrics] | None = None) -> None:
+    path.write_text(json.dumps(metrics_json(m, source, px4), indent=2, sort_keys=False) + "\n",
                     encoding="utf-8")
+
+
+NOT_IN_ULOG = "not in a ULog"
+
+
+def _px4_section(an: Analysis) -> list[str]:
+    """The flight scored again from PX4's own ULogs, and what a ULog alone cannot give."""
+    if not an.px4 and not an.px4_notes:
+        return []
+    views = [("agents' logs", an.metrics), ("PX4 ULog + agents' slots",
+                                            an.px4.get("ulog_with_slots")),
+             ("PX4 ULog alone", an.px4.get("ulog_only"))]
+
+    def settles(m: RunMetrics) -> str:
+        return ", ".join(fmt(s, digits=1) if s is not None else "not settled"
+                         for s in m.settling_times_s) or "n/a"
+
+    rows: list[tuple[str, Any]] = [
+        ("steady formation error (m)", lambda m: fmt(m.steady_formation_error_m)),
+        ("settling per formation command (s)", settles),
+        ("oscillation edge RMS (m)", lambda m: fmt(m.oscillation_edge_rms_m)),
+        ("velocity consensus error (m/s)", lambda m: fmt(m.velocity_consensus_error_mps)),
+        ("goto target error (m)", lambda m: fmt(m.target_error_m)),
+        ("minimum separation (m)", lambda m: fmt(m.min_separation_m, digits=2)),
+        ("collision events", lambda m: str(m.collisions)),
+        ("landed and disarmed", lambda m: fmt(m.all_landed_disarmed)),
+        ("logged (s)", lambda m: fmt(m.duration_s, digits=1)),
+    ]
+    lines = ["", "## PX4's own logs (ULog)", "",
+             "The run kept one PX4 ULog per vehicle (px4/vehicle-<id>/log/). They are scored "
+             "again here: with the formation slots the agents logged (PX4's own position estimate "
+             "against the slot each agent was given, on the agents' clock), and alone.", "",
+             "| metric | " + " | ".join(name for name, _ in views) + " |",
+             "|---|" + "---|" * len(views)]
+    for label, get in rows:
+        cells = []
+        for _, m in views:
+            if m is None:
+                cells.append("n/a")
+            elif not m.formation_logged and label.split(" (")[0] in FORMATION_ROWS:
+                cells.append(NOT_IN_ULOG)
+            else:
+                cells.append(get(m))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "A ULog alone cannot give the formation error, settling times, oscillation "
+              "over formation edges, velocity consensus or the goto target error: PX4 logs no "
+              "formation slots or targets. Those need the agents' vehicle-<id>.csv logs; "
+              "separation, collisions, landing and the trajectories come from either."]
+    lines += [f"- {n}" for n in an.px4_notes]
+    return lines
+
+
+FORMATION_ROWS = frozenset({"steady formation error", "settling per formation command",
+                            "oscillation edge RMS", "velocity consensus error",
+                            "goto target error"})
 
 
 def render_markdown(an: Analysis, plots: dict[str, Path], source: str) -> str:
@@ -72,6 +132,8 @@ def render_markdown(an: Analysis, plots: dict[str, Path], source: str) -> str:
         f"{fmt(m.oscillation_freq_hz, 'Hz')} / {fmt(m.oscillation_amp_m, 'm')} |",
         f"| target error at the end of the last goto | {fmt(m.target_error_m, 'm')} |",
         f"| every vehicle landed and disarmed | {fmt(m.all_landed_disarmed)} |",
+        *([] if m.formation_logged else ["", f"Formation metrics: {NO_SLOTS}."]),
+        *_px4_section(an),
         "",
         "## Formation phases",
         "",

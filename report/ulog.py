@@ -5,10 +5,17 @@ through each log's EKF origin (ref_lat/ref_lon/ref_alt) or, failing that, from
 vehicle_global_position; NED becomes ENU here. Logs share a clock through GPS UTC time
 (sensor_gps / vehicle_gps_position time_utc_usec); without it each log starts at t = 0 and the
 report says the clocks are not shared. Formation columns stay empty: PX4 does not log slots.
+
+A `duss sitl --px4` run keeps each vehicle's ULogs in RUN_DIR/px4/vehicle-<id>/log/ beside a
+clock.csv of (unix time, PX4 boot time) pairs (SIH logs no UTC time). With the run's epoch
+(conditions.json `epoch_unix`) that places the ULog on the agents' clock, and
+`ulog_with_agent_logs` then scores PX4's own position estimate against the formation slots the
+agents logged: the formation metrics a ULog alone cannot give.
 """
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +27,7 @@ from pyulog import ULog
 
 from duss.errors import ConfigError
 from flightlog import FlightLogWriter, vehicle_log_path
+from flightlog.schema import STANDARD_COLUMNS
 
 NAV_STATE_NAMES = {
     0: "manual", 1: "altctl", 2: "posctl", 3: "mission", 4: "hold", 5: "return_to_launch",
@@ -135,6 +143,142 @@ def load_ulog(path: Path) -> UlogVehicle:
                        utc_offset_s=utc, ref=ref, columns=cols, global_lla=glla)
 
 
+CLOCK_FILE = "clock.csv"  # written by `duss sitl --px4` beside each vehicle's logs
+SLOT_COLUMNS = ("state", "formation", "offset_x", "offset_y", "slot_x", "slot_y", "spacing",
+                "target_x", "target_y", "members", "neighbours")
+"""What a ULog lacks and the agents' logs give: the formation the vehicle was asked to hold."""
+
+
+@dataclass(frozen=True)
+class RunUlog:
+    """A vehicle's PX4 ULog inside a run directory and the clock pairs that date it."""
+
+    vehicle: int
+    path: Path
+    clock: Path | None
+    others: tuple[Path, ...] = ()  # further ULogs of the same vehicle (not scored)
+
+
+def find_run_ulogs(run_dir: Path) -> list[RunUlog]:
+    """The ULogs a `duss sitl --px4` run left in RUN_DIR/px4/vehicle-<id>/ (largest first)."""
+    out: list[RunUlog] = []
+    for d in sorted((run_dir / "px4").glob("vehicle-*")):
+        try:
+            vid = int(d.name.split("-", 1)[1])
+        except ValueError:
+            continue
+        ulgs = sorted(d.glob("log/**/*.ulg"), key=lambda p: p.stat().st_size, reverse=True)
+        if ulgs:
+            clock = d / CLOCK_FILE
+            out.append(RunUlog(vid, ulgs[0], clock if clock.is_file() else None,
+                               tuple(ulgs[1:])))
+    return out
+
+
+def read_clock(path: Path) -> tuple[float, float]:
+    """(a, b) with unix = a + b * boot, fitted to the pairs of a clock.csv (one pair: b = 1)."""
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: not a clock file: {e}") from None
+    if data.shape[0] == 0 or data.shape[1] != 2:
+        raise ConfigError(f"{path}: no (unix_s, px4_boot_s) pairs")
+    unix, boot = data[:, 0], data[:, 1]
+    if len(unix) == 1 or np.ptp(boot) < 1.0:
+        return float(np.median(unix - boot)), 1.0
+    b, a = np.polyfit(boot, unix, 1)
+    return float(a), float(b)
+
+
+def _boot_to_unix(v: UlogVehicle, clock: Path | None) -> np.ndarray | None:
+    if v.utc_offset_s is not None:
+        return v.t_boot + v.utc_offset_s
+    if clock is not None:
+        a, b = read_clock(clock)
+        return a + b * v.t_boot
+    return None
+
+
+def _frame(v: UlogVehicle, origin: tuple[float, float, float]) -> dict[str, np.ndarray]:
+    """The vehicle's columns with x, y, z in the ENU frame about `origin`."""
+    c = dict(v.columns)
+    if v.ref is not None:
+        e, n, u = pymap3d.geodetic2enu(v.ref[0], v.ref[1], v.ref[2], *origin)
+        c["x"], c["y"], c["z"] = c["x"] + e, c["y"] + n, c["z"] + u
+    elif v.global_lla is not None:
+        tg, lat, lon, alt = v.global_lla
+        e, n, u = pymap3d.geodetic2enu(lat, lon, alt, *origin)
+        c["x"], c["y"], c["z"] = (np.interp(v.t_boot, tg, e), np.interp(v.t_boot, tg, n),
+                                  np.interp(v.t_boot, tg, u))
+    return c
+
+
+def _hold_any(t_src: np.ndarray, values: np.ndarray, t: np.ndarray,
+              max_age_s: float = 1.0) -> list[Any]:
+    """Zero-order hold of any column (strings too); None where the source has no recent row."""
+    if len(t_src) == 0:
+        return [None] * len(t)
+    k = np.searchsorted(t_src, t, side="right") - 1
+    ok = (k >= 0) & (t - t_src[np.clip(k, 0, len(t_src) - 1)] <= max_age_s)
+    return [values[j] if good else None for j, good in zip(k, ok, strict=True)]
+
+
+def _write_rows(path: Path, vid: int, t: np.ndarray, cols: dict[str, Any]) -> None:
+    if path.exists():
+        path.unlink()
+    extras = [c for c in cols if c not in STANDARD_COLUMNS]
+    with FlightLogWriter(path, extras, vehicle=vid) as w:
+        for k in range(len(t)):
+            row: dict[str, Any] = {"t": float(t[k])}
+            for name, arr in cols.items():
+                val = arr[k]
+                if name in ("armed", "in_air"):
+                    row[name] = bool(val > 0.5) if val is not None and np.isfinite(val) else None
+                else:
+                    row[name] = val
+            w.write(row)
+
+
+def ulog_with_agent_logs(run_dir: Path, out_dir: Path, epoch_unix: float,
+                         origin: tuple[float, float, float]) -> tuple[Path, list[str]]:
+    """Vehicle CSVs of PX4's own estimate (the ULogs of a --px4 run) carrying the agents'
+    formation slots, on the agents' clock and in their frame; returns out_dir and notes."""
+    from flightlog import read_flight
+
+    agents = read_flight(run_dir)
+    notes: list[str] = []
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = 0
+    for ru in find_run_ulogs(run_dir):
+        if ru.vehicle not in agents.ids:
+            notes.append(f"vehicle {ru.vehicle}: a ULog but no agent log; left out")
+            continue
+        v = load_ulog(ru.path)
+        unix = _boot_to_unix(v, ru.clock)
+        if unix is None:
+            notes.append(f"vehicle {ru.vehicle}: no GPS UTC time and no {CLOCK_FILE}: cannot "
+                         "place its ULog on the agents' clock; left out")
+            continue
+        if ru.others:
+            notes.append(f"vehicle {ru.vehicle}: scored {ru.path.name}, the largest of "
+                         f"{1 + len(ru.others)} ULogs")
+        t = unix - epoch_unix
+        cols: dict[str, Any] = _frame(v, origin)
+        log = agents[ru.vehicle]
+        for name in SLOT_COLUMNS:
+            if name in log.present:
+                known = log.known(name)
+                cols[name] = _hold_any(log.t[known], log[name][known], t)
+        _write_rows(out_dir / f"vehicle-{ru.vehicle}.csv", ru.vehicle, t, cols)
+        written += 1
+    if not written:
+        raise ConfigError(f"{run_dir}: no PX4 ULog could be placed on the agents' clock")
+    events = run_dir / "events.csv"
+    if events.is_file():
+        shutil.copyfile(events, out_dir / "events.csv")
+    return out_dir, notes
+
+
 def ulog_to_logs(paths: Sequence[str | Path], out_dir: Path) -> tuple[Path, dict[str, Any]]:
     """Convert .ulg files (one per vehicle) into vehicle-<id>.csv files in out_dir.
 
@@ -162,31 +306,11 @@ def ulog_to_logs(paths: Sequence[str | Path], out_dir: Path) -> tuple[Path, dict
         notes.append("no EKF origin or global position: each vehicle in its own local frame")
     out_dir.mkdir(parents=True, exist_ok=True)
     for vid, v in zip(ids, vehicles, strict=True):
-        c = dict(v.columns)
-        if origin is not None and v.ref is not None:
-            e, n, u = pymap3d.geodetic2enu(v.ref[0], v.ref[1], v.ref[2], *origin)
-            c["x"], c["y"], c["z"] = c["x"] + e, c["y"] + n, c["z"] + u
-        elif origin is not None and v.global_lla is not None:
-            tg, lat, lon, alt = v.global_lla
-            e, n, u = pymap3d.geodetic2enu(lat, lon, alt, *origin)
-            c["x"], c["y"], c["z"] = (np.interp(v.t_boot, tg, e), np.interp(v.t_boot, tg, n),
-                                      np.interp(v.t_boot, tg, u))
-        elif origin is not None:
+        c = _frame(v, origin) if origin is not None else dict(v.columns)
+        if origin is not None and v.ref is None and v.global_lla is None:
             notes.append(f"{v.path.name}: no EKF origin or global position, local frame kept")
         t = (v.t_boot + (v.utc_offset_s or 0.0) - epoch) if shared_clock else v.t_boot - v.t_boot[0]
-        p = vehicle_log_path(out_dir, vid)
-        if p.exists():
-            p.unlink()
-        with FlightLogWriter(p, vehicle=vid) as w:
-            for k in range(len(t)):
-                row: dict[str, Any] = {"t": float(t[k])}
-                for name, arr in c.items():
-                    val = arr[k]
-                    if name in ("armed", "in_air"):
-                        row[name] = bool(val > 0.5) if np.isfinite(val) else None
-                    else:
-                        row[name] = val
-                w.write(row)
+        _write_rows(vehicle_log_path(out_dir, vid), vid, t, c)
     cond: dict[str, Any] = {"simulator": "unknown (PX4 ULog)", "source": [str(p) for p in paths]}
     if origin is not None:
         cond["origin"] = {"lat": origin[0], "lon": origin[1], "alt": origin[2]}

@@ -6,7 +6,8 @@ Design (docs/sitl.md, "Real PX4"):
   build's start-up scripts, `bin/`, the `px4-<module>` client links PX4's scripts call (a copied
   build may have lost them), and one `vehicle-<sysid>/` per vehicle: its working directory,
   where PX4 keeps parameters, dataman, its console output (`out.log`) and its ULog files
-  (`log/<date>/<time>.ulg`).
+  (`log/<date>/<time>.ulg`), and `clock.csv`: (unix time, PX4 boot time) pairs sampled every
+  5 s, which place the ULog on the agents' clock (SIH logs no GPS UTC time).
 - Links. The copy's `px4-rc.mavlink` opens exactly the links the layout asks for, from
   environment variables: API `api_local+i -> api_remote+i` (onboard mode, as PX4's API link) and,
   unless `--no-gcs-link`, GCS `gcs_local+i -> gcs_port` with PX4's GCS stream rates. PX4's
@@ -314,6 +315,39 @@ def _listener(build: Px4Build, instance: int, topic: str) -> dict[str, str]:
     return fields
 
 
+_AGO_RE = re.compile(r"timestamp: (\d+) \(([\d.]+) seconds ago\)")
+CLOCK_FILE = "clock.csv"
+CLOCK_INTERVAL_S = 5.0
+
+
+def px4_boot_time(build: Px4Build, instance: int) -> tuple[float, float] | None:
+    """(unix time, PX4's boot clock in s) at one moment: what ties its ULog to wall time.
+
+    SIH has no GPS UTC time, and PX4's lockstep clock can fall behind the wall clock on a busy
+    machine, so the pair is sampled along the run (clock.csv beside the ULogs).
+    """
+    t0 = time.time()
+    out = px4_client(build, instance, "listener", "vehicle_status", "-n", "1")
+    t1 = time.time()
+    m = _AGO_RE.search(out)
+    if m is None:
+        return None
+    return (t0 + t1) / 2, int(m.group(1)) * 1e-6 + float(m.group(2))
+
+
+def sample_clocks(build: Px4Build, vehicles: list[Px4Vehicle]) -> None:
+    for v in vehicles:
+        pair = px4_boot_time(build, v.instance)
+        if pair is None:
+            continue
+        path = v.cwd / CLOCK_FILE
+        new = not path.exists()
+        with open(path, "a") as f:
+            if new:
+                f.write("unix_s,px4_boot_s\n")
+            f.write(f"{pair[0]:.6f},{pair[1]:.6f}\n")
+
+
 def home_position(build: Px4Build, instance: int) -> tuple[float, float, float] | None:
     """PX4's home (lat, lon, alt AMSL) if it has a valid horizontal one."""
     f = _listener(build, instance, "home_position")
@@ -440,11 +474,16 @@ def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
             home = home_position(build, v.instance)
             print(f"v{v.sysid:<3} px4 -i {v.instance} home {home} links {v.links()} "
                   f"log {v.cwd / 'log'}", flush=True)
+        sample_clocks(build, vehicles)
         t0 = time.monotonic()
         next_status = t0 + status_interval
+        next_clock = t0 + CLOCK_INTERVAL_S
         while not stop.is_set():
             stop.wait(0.2)
             now = time.monotonic()
+            if now >= next_clock:
+                next_clock = now + CLOCK_INTERVAL_S
+                sample_clocks(build, vehicles)
             dead = [i for i in instances if i.popen.poll() is not None]
             if dead and not stop.is_set():
                 for i in dead:
@@ -464,6 +503,8 @@ def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
         print(f"duss sitl --px4: {e}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        if instances and all(i.popen.poll() is None for i in instances):
+            sample_clocks(build, vehicles)
         stop_instances(instances)
     print("duss sitl: stopped", flush=True)
     return code

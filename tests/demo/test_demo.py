@@ -98,11 +98,25 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
     for v in (1, 2, 3):
         ulogs = list((run_dir / "px4" / f"vehicle-{v}" / "log").rglob("*.ulg"))
         assert len(ulogs) == 1 and ulogs[0].stat().st_size > 100_000, ulogs
+    for v in (1, 2, 3):
+        assert (run_dir / "px4" / f"vehicle-{v}" / "clock.csv").is_file()
     m = _headline(metrics)
+    # PX4's own estimate (ULog) against the agents' slots gives the same flight (measured:
+    # e_F 0.318 vs 0.322 m, d_min 4.79 vs 4.79 m); a ULog alone has no formation metrics.
+    px4 = metrics["px4_ulog"]
+    assert px4["ulog_only"]["formation_logged"] is False
+    assert px4["ulog_only"]["steady_formation_error_m"] is None
+    mine = px4["ulog_with_slots"]
+    assert mine["steady_formation_error_m"] == pytest.approx(m["steady_formation_error_m"],
+                                                             abs=0.05)
+    assert mine["min_separation_m"] == pytest.approx(m["min_separation_m"], abs=0.3)
+    assert mine["all_landed_disarmed"] is True
+    assert "A ULog alone cannot give" in (run_dir / "report.md").read_text()
     assert m["min_separation_m"] >= 3.0
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
-    # Last, as the one open item: CVPF is not yet tuned for PX4 (issue 10); measured 0.302 m.
+    # Last, as the one open item: CVPF is not yet tuned for PX4 (issue 10); measured 0.302 and
+    # 0.322 m on the quick mission.
     assert m["steady_formation_error_m"] <= 0.3, "steady e_F on PX4 above the demo's target"
 
 

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pymap3d
 import pytest
 from pyulog import ULog
 
 from duss.errors import ConfigError
+from flightlog import FlightLogWriter, read_flight
 from report import load_ulog, score_run, write_report
 from report.cli import main
+from report.ulog import find_run_ulogs, read_clock, ulog_with_agent_logs
 
 from .ulog_writer import ULogBuilder
 
@@ -135,3 +139,68 @@ def test_global_position_when_no_ekf_origin(tmp_path: Path) -> None:
                      north_local=8.0, sys_id=2, with_ref=False)
     m = score_run([a, b])
     assert m.min_separation_m == pytest.approx(10.0, abs=0.01)
+
+
+# ------------------------------------------------------------------ a real PX4 ULog
+REAL = Path(__file__).parent / "data" / "px4-sih-hop"  # tests/report/make_px4_ulog.py
+
+
+def test_a_real_px4_ulog_reads_and_scores(tmp_path: Path) -> None:
+    """Real PX4 v1.16 SIH: take off to 3 m, 3 s at 1 m/s north in offboard, land, disarm."""
+    v = load_ulog(REAL / "vehicle-1.ulg")
+    assert v.sys_id == 1 and v.utc_offset_s is None  # SIH logs no GPS UTC time
+    assert v.ref is not None
+    e, n, _ = pymap3d.geodetic2enu(v.ref[0], v.ref[1], v.ref[2], LAT0, LON0, ALT0)
+    assert math.hypot(e, n) < 1.0  # the EKF origin is the SIH home given before boot
+    modes = v.columns["mode"]
+    changes = [modes[0]] + [modes[k] for k in range(1, len(modes)) if modes[k] != modes[k - 1]]
+    assert changes[:6] == ["hold", "takeoff", "hold", "offboard", "hold", "land"], changes
+    assert 2.0 < float(np.nanmax(v.columns["z"])) < 3.5
+    offboard = modes == "offboard"
+    moved = v.columns["y"][offboard][-1] - v.columns["y"][offboard][0]
+    assert 1.5 < moved < 3.5, moved  # north, ENU y
+    m = write_report([REAL / "vehicle-1.ulg"], tmp_path / "rep")
+    assert m.vehicles == (1,) and m.all_landed_disarmed
+    assert 25.0 < m.duration_s < 35.0
+    assert not m.formation_logged and m.steady_formation_error_m is None
+    assert "not judged" in m.summary() and "MISSED" not in m.summary()
+    assert "PX4 ULogs hold none" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_the_sitl_clock_places_a_real_ulog_on_wall_time() -> None:
+    a, b = read_clock(REAL / "clock.csv")
+    assert 0.95 < b < 1.05  # PX4's lockstep clock runs about 1 % slow here
+    pairs = np.loadtxt(REAL / "clock.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert np.allclose(a + b * pairs[:, 1], pairs[:, 0], atol=0.05)
+
+
+def test_ulog_of_a_px4_run_carries_the_agents_slots(tmp_path: Path) -> None:
+    """A --px4 run directory: the agent's log says when the vehicle was in formation; the
+    merged log holds PX4's positions with those columns at the same wall-clock times."""
+    run = tmp_path / "run"
+    logs = run / "px4" / "vehicle-1" / "log" / "2026-01-01"
+    logs.mkdir(parents=True)
+    shutil.copyfile(REAL / "vehicle-1.ulg", logs / "10_00_00.ulg")
+    shutil.copyfile(REAL / "clock.csv", run / "px4" / "vehicle-1" / "clock.csv")
+    a, b = read_clock(REAL / "clock.csv")
+    boot = load_ulog(REAL / "vehicle-1.ulg").t_boot
+    epoch = a + b * boot[0] - 3.0  # the agents' t = 0, 3 s before PX4's log starts
+    t_in, t_out = 15.0, 20.0  # agent t: in formation between these
+    with FlightLogWriter(run / "vehicle-1.csv", ["offset_x", "offset_y"], vehicle=1) as w:
+        for k in range(0, 400):
+            t = k * 0.1
+            inside = t_in <= t < t_out
+            w.write({"t": t, "x": 0.0, "y": 0.0, "z": 0.0, "state": "formation" if inside
+                     else "hovering", "formation": "line" if inside else "",
+                     "offset_x": 0.0 if inside else None, "offset_y": 0.0 if inside else None})
+    assert [r.vehicle for r in find_run_ulogs(run)] == [1]
+    out, notes = ulog_with_agent_logs(run, tmp_path / "merged", epoch, (LAT0, LON0, ALT0))
+    assert notes == []
+    merged = read_flight(out)[1]
+    states = merged["state"]
+    t = merged.t
+    inside = np.array([s == "formation" for s in states])
+    assert inside.any()
+    assert t[inside].min() == pytest.approx(t_in, abs=0.15)
+    assert t[inside].max() == pytest.approx(t_out, abs=0.15)
+    assert np.nanmax(merged["z"]) > 2.0  # PX4's altitude, not the agent's zeros
