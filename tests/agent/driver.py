@@ -126,6 +126,7 @@ class MavVehicle:
     custom_mode: int = 0
     armed: bool = False
     heartbeats: int = 0
+    last_rx: float = 0.0  # time.monotonic() of the newest HEARTBEAT
 
     @property
     def main_mode(self) -> int:
@@ -149,6 +150,7 @@ class MavMonitor:
     def __init__(self) -> None:
         self.vehicles: dict[int, MavVehicle] = {}
         self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True  # skip what `common` does not know (PX4 sends more)
         self._transport: asyncio.DatagramTransport | None = None
 
     async def open(self, port: int) -> MavMonitor:
@@ -168,6 +170,18 @@ class MavMonitor:
                 v.custom_mode = msg.custom_mode
                 v.armed = bool(msg.base_mode & 128)
                 v.heartbeats += 1
+                v.last_rx = time.monotonic()
+
+    async def fresh(self, sysid: int, timeout: float = 3.0) -> MavVehicle:
+        """The vehicle's view from a HEARTBEAT received after this call (1 Hz on PX4)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = self.vehicles.get(sysid)
+            if v is not None and v.last_rx > t0:
+                return v
+            await asyncio.sleep(0.02)
+        raise AssertionError(f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
+                             f"({self.vehicles.get(sysid)})")
 
     def close(self) -> None:
         if self._transport is not None:

@@ -118,7 +118,7 @@ async def test_killed_agent_falls_back_and_the_rest_keep_formation(
         await f.take_off()
         await f.formation("line", 8.0, target=(5.0, 0.0))
         await d.wait_for(formed((1, 2, 3), "line"), 30, "line formed")
-        assert f.mav.vehicles[2].main_mode == PX4_MAIN_OFFBOARD
+        assert (await f.mav.fresh(2)).main_mode == PX4_MAIN_OFFBOARD
         f.agents[2].signal(signal.SIGKILL)
         t_kill = time.monotonic()
         # The autopilot's own offboard-loss failsafe takes vehicle 2 out of Offboard.
@@ -248,7 +248,7 @@ async def test_garbage_and_forged_datagrams_change_nothing(
             assert after[v].last_cmd_id == before[v].last_cmd_id
             assert after[v].armed and f.agents[v].alive()
         assert e_f(d.states, vids) < 0.5
-        assert f.mav.vehicles[1].main_mode == PX4_MAIN_OFFBOARD
+        assert (await f.mav.fresh(1)).main_mode == PX4_MAIN_OFFBOARD
 
 
 
@@ -292,7 +292,7 @@ async def test_confirmed_kill_disarms_in_the_air(
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, altitude=3.0) as f:
         d = f.driver
         await f.take_off()
-        assert f.mav.vehicles[1].armed
+        assert (await f.mav.fresh(1)).armed
         acks = await d.send(Command.kill(d.new_id(), "KILL-DISARM-IN-AIR"))
         assert acks[1].status.value == "accepted", acks
         await d.wait_for(lambda st: st[1].agent_state == "killed" and not st[1].armed, 10,

@@ -8,6 +8,7 @@ runs on disjoint port blocks that do not interfere, clear errors, every PX4 proc
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import socket
 import subprocess
@@ -53,7 +54,13 @@ def _start(procs: ProcessGroup, ports: PortBlock, count: int, work: Path, *extra
 
 
 def _px4_processes(child: Child) -> list[psutil.Process]:
-    return [p for p in psutil.Process(child.pid).children() if p.name() == "px4"]
+    """The autopilots the simulator started (not its short-lived `px4-listener` clients)."""
+    out = []
+    for p in psutil.Process(child.pid).children():
+        with contextlib.suppress(psutil.NoSuchProcess):
+            if p.name() == "px4" and "-i" in p.cmdline():
+                out.append(p)
+    return out
 
 
 async def _healthy(tel: Any) -> None:
@@ -142,17 +149,20 @@ async def test_px4_opens_exactly_the_links_of_the_layout(
         while time.monotonic() < deadline and (
                 any(not expect[p] <= seen[p] for p in socks) or len(homes) < 2):
             for port, s in socks.items():
-                try:
-                    data, addr = s.recvfrom(4096)
-                except BlockingIOError:
-                    continue
-                for msg in parsers[port].parse_buffer(data) or []:
-                    if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                        seen[port].add((msg.get_srcSystem(), addr[1]))
-                    if msg.get_type() == "HOME_POSITION" and port != ports.gcs_remote:
-                        homes[msg.get_srcSystem()] = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+                while True:  # drain: PX4 streams hundreds of messages a second per link
+                    try:
+                        data, addr = s.recvfrom(65536)
+                    except BlockingIOError:
+                        break
+                    for msg in parsers[port].parse_buffer(data) or []:
+                        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                            seen[port].add((msg.get_srcSystem(), addr[1]))
+                        if msg.get_type() == "HOME_POSITION" and port != ports.gcs_remote:
+                            homes[msg.get_srcSystem()] = (msg.latitude * 1e-7,
+                                                          msg.longitude * 1e-7)
             await asyncio.sleep(0.005)
         assert seen == expect, seen
+        assert set(homes) == {1, 2}, homes
         # Homes from the layout (line east, 5 m): vehicle 2 is 5 m east of vehicle 1.
         lat0, lon0, alt0 = DEFAULT_HOME
         for sysid, east in ((1, 0.0), (2, 5.0)):
