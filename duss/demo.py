@@ -16,9 +16,16 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from duss.errors import ConfigError
+from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
+from duss.stack import (
+    Ports,
+    check_sim,
+    first_exited,
+    start_agents,
+    start_sim,
+    wait_sim_ready,
+)
 from flightlog import new_run_dir
 from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
 
@@ -134,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
 
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, **sim_options)
+        try:
+            wait_sim_ready(sim)
+        except DussError as exc:
+            print(f"duss demo: {exc}", file=sys.stderr)
+            return 1
         agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.

@@ -7,10 +7,12 @@ ProcessGroup so that they are reaped however the caller exits.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command
 from swarmconfig import SwarmConfig
 
@@ -112,6 +114,26 @@ def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
 
 def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:
     return group.start("sitl", sim_argv(cfg, ports, **kwargs))  # type: ignore[arg-type]
+
+
+SIM_BANNER = "duss sitl:"  # printed by either backend once its vehicles can be connected to
+SIM_READY_TIMEOUT_S = 120.0
+
+
+def wait_sim_ready(sim: Child, timeout_s: float = SIM_READY_TIMEOUT_S) -> float:
+    """Block until the simulator printed its banner (built-in: sockets bound; real PX4: links
+    up and a global position); returns the wait. Agents started earlier could spend their
+    connect timeout on PX4's boot. A simulator that exits or stays silent is an error."""
+    t0 = time.monotonic()
+    while SIM_BANNER not in sim.log_text():
+        if not sim.alive():
+            raise DussError(f"the simulator exited (code {sim.popen.returncode}) before it was "
+                            f"ready:\n{sim.log_text()[-2000:]}")
+        if time.monotonic() - t0 > timeout_s:
+            raise DussError(f"the simulator was not ready after {timeout_s:g} s; see "
+                            f"{sim.log_path}")
+        time.sleep(0.05)
+    return time.monotonic() - t0
 
 
 def start_agents(

@@ -17,7 +17,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import start_agents, start_sim
+from duss.stack import start_agents, start_sim, wait_sim_ready
 from swarmconfig import (
     AgentConfig,
     LinkConfig,
@@ -262,6 +262,7 @@ async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
         assert px4, "DUSS_PX4_BIN is not set"
     sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
                     work_dir=run_dir / "px4" if px4 else None)
+    await asyncio.to_thread(wait_sim_ready, sim)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)

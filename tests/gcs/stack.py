@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import Ports, start_agents, start_sim
+from duss.stack import Ports, start_agents, start_sim, wait_sim_ready
 from swarmconfig import LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
 
 
@@ -85,6 +85,7 @@ def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, px4=px4,
                     work_dir=run_dir / "px4" if px4 else None)
+    wait_sim_ready(sim)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch)
     return Stack(cfg, cfg_path, run_dir, epoch, sim, agents)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
+from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command
+from duss.stack import wait_sim_ready
 from tests.conftest import px4_bin
 
 
@@ -24,14 +25,10 @@ def sim_args(ports: object, count: int, *extra: str) -> list[str]:
 
 def wait_ready(child: Child, timeout: float = 60.0) -> None:
     """The banner is printed once every socket is bound (with --px4: once PX4 is ready)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if "duss sitl:" in child.log_text():
-            return
-        if not child.alive():
-            raise AssertionError(f"simulator exited early:\n{child.log_text()}")
-        time.sleep(0.05)
-    raise AssertionError(f"simulator not ready:\n{child.log_text()}")
+    try:
+        wait_sim_ready(child, timeout)
+    except DussError as e:
+        raise AssertionError(str(e)) from None
 
 
 @pytest.fixture
