@@ -7,6 +7,7 @@ real GCS, and the processes it talks to are real `duss sitl` / `duss agent` proc
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -141,6 +142,28 @@ class _MavProtocol(asyncio.DatagramProtocol):
         self.monitor._feed(data)
 
 
+def heartbeat_frames(data: bytes) -> list[bytes]:
+    """The MAVLink 2 HEARTBEAT frames of a datagram, found by their headers alone.
+
+    A GCS link streams hundreds of messages a second per vehicle (PX4's SITL rates); decoding
+    only the heartbeats keeps this test process light on a loaded machine.
+    """
+    out = []
+    i = data.find(b"\xfd")
+    while i >= 0 and i + 12 <= len(data):
+        plen, incompat = data[i + 1], data[i + 2]
+        if plen <= 9 and data[i + 7] == data[i + 8] == data[i + 9] == 0:  # message id 0
+            # a candidate: the caller's parser checks its CRC (a false start fails it)
+            out.append(data[i:i + 12 + plen + (13 if incompat & 1 else 0)])
+        i = data.find(b"\xfd", i + 1)
+    return out
+
+
+#: Ask for this much receive buffer: a starved test loop must not drop the 1 Hz heartbeats
+#: among a GCS link's other datagrams (the kernel caps it at net.core.rmem_max).
+MONITOR_RCVBUF = 4 << 20
+
+
 class MavMonitor:
     """Listens where the simulator's GCS links send (QGC's port) and keeps each vehicle's mode.
 
@@ -149,21 +172,27 @@ class MavMonitor:
 
     def __init__(self) -> None:
         self.vehicles: dict[int, MavVehicle] = {}
-        self._mav = mavlink2.MAVLink(None)
-        self._mav.robust_parsing = True  # skip what `common` does not know (PX4 sends more)
         self._transport: asyncio.DatagramTransport | None = None
 
     async def open(self, port: int) -> MavMonitor:
         loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, MONITOR_RCVBUF)
+        sock.bind(("127.0.0.1", port))
         self._transport, _ = await loop.create_datagram_endpoint(
-            lambda: _MavProtocol(self), local_addr=("127.0.0.1", port))
+            lambda: _MavProtocol(self), sock=sock)
         return self
 
     def _feed(self, data: bytes) -> None:
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception:
-            return
+        msgs = []
+        for frame in heartbeat_frames(data):
+            parser = mavlink2.MAVLink(None)  # one per frame: a false start leaves no state
+            parser.robust_parsing = True
+            try:
+                msgs += [m for m in parser.parse_buffer(frame) or []
+                         if m.get_type() == "HEARTBEAT"]
+            except Exception:
+                continue
         for msg in msgs:
             if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 v = self.vehicles.setdefault(msg.get_srcSystem(), MavVehicle())

@@ -200,17 +200,16 @@ async def test_two_px4_runs_at_once_on_different_port_blocks_both_fly(
 
 
 @px4_test
-async def test_px4_instances_on_the_same_port_layout(procs: ProcessGroup, ports: PortBlock,
-                                                     tmp_path: Path) -> None:
-    child = _start(procs, ports, 2, tmp_path / "work")
-    for i in range(2):
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpin://127.0.0.1:{ports.api_remote + i}")
-            system = await m.first_autopilot(timeout_s=30.0)
-            assert system is not None, child.log_text()
-            assert await system.get_system_id() == i + 1
-            await asyncio.wait_for(_healthy(TelemetryAsync(system)), 30.0)
+def test_a_dead_instance_is_reported_and_the_rest_reaped(procs: ProcessGroup, ports: PortBlock,
+                                                        tmp_path: Path) -> None:
+    child = _start(procs, ports, 2, tmp_path / "work", "--no-gcs-link")
+    pids = _px4_processes(child)
+    victim = next(p for p in pids if f"-i {ports.api_local + 1}" in " ".join(p.cmdline()))
+    victim.kill()
+    assert child.popen.wait(timeout=30) == 1, child.log_text()
+    assert (f"vehicle 2 (PX4 instance {ports.api_local + 1}) exited with code -9"
+            in child.log_text()), child.log_text()
+    assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in pids)
 
 
 @px4_test
