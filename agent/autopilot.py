@@ -35,6 +35,14 @@ from duss.errors import AutopilotError
 ACTION_TIMEOUT_S = 5.0
 #: How long an acknowledged mode is reported before the heartbeat must confirm it (PX4: 1 Hz).
 ACKED_MODE_S = 1.5
+#: Modes the agent arms in: Hold (its mode on the ground) and Takeoff (PX4 accepts a takeoff
+#: while disarmed and stays in it). Any other mode is left for Hold first: after a landing PX4
+#: goes back to the mode it flew before the landing (e.g. OFFBOARD), and it refuses to arm in
+#: OFFBOARD without setpoints, in Land/Return (they prevent arming) and in the stick modes
+#: without RC (docs/sitl.md, land detector and arming).
+ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
+#: How often a wait for a mode confirmation looks at the newest heartbeat.
+MODE_POLL_S = 0.05
 
 #: Stream rates we ask for (Hz). -1 disables a stream; MAVSDK sends SET_MESSAGE_INTERVAL.
 #: Position/velocity (GLOBAL_POSITION_INT) is set from the control rate in `configure_rates`.
@@ -351,6 +359,26 @@ class Autopilot:
 
     async def arm(self) -> None:
         await self._action_call("arm", self._act().arm_async)
+
+    async def select_arming_mode(self, timeout_s: float) -> str:
+        """Leave a mode the autopilot will not arm in for Hold, and wait until its heartbeat
+        shows Hold (the command's ack alone is not enough: PX4 acks a mode change from its
+        MAVLink receiver before the commander has decided). Returns the mode left, "" if the
+        current one was fine; AutopilotError names the mode it is stuck in."""
+        mode = self._flight_mode
+        if mode in ARMING_MODES:
+            return ""
+        try:
+            await self._action_call("hold", self._act().hold_async)
+        except AutopilotError as exc:
+            raise AutopilotError(f"autopilot in {mode}, which cannot arm: {exc}") from None
+        end = time.monotonic() + timeout_s
+        while self._flight_mode != "HOLD":
+            if time.monotonic() > end:
+                raise AutopilotError(f"autopilot in {self._flight_mode}, which cannot arm: "
+                                     f"Hold not confirmed within {timeout_s:g} s")  # fmt: skip
+            await asyncio.sleep(MODE_POLL_S)
+        return mode
 
     async def takeoff(self) -> None:
         await self._action_call("takeoff", self._act().takeoff_async)

@@ -6,10 +6,14 @@ Tasks (named, so a stuck one shows up by name in a dump):
 - `control`    the fixed-rate loop: CVPF -> velocity setpoint, one log row per tick, measures
                its own period and counts missed deadlines.
 - `state-tx`   broadcasts VehicleState to the GCS and every other vehicle.
-- `watchdog`   GCS heartbeat loss (T1 hold, T2 land); the loop-stall watchdog is a thread
+- `watchdog`   GCS heartbeat loss (T1 hold, T2 land) and a note of datagrams refused from
+               nodes with no business sending them; the loop-stall watchdog is a thread
                (`loop-watchdog`) so it also catches a blocked event loop.
 - `flightlog`  flushes the CSV at 2 Hz even when the loop is stalled.
 Link receive is callbacks (LinkEndpoint -> CommandReceiver / neighbour table / heartbeats).
+The endpoint takes commands and GCS heartbeats only from the configured GCS id(s) and states
+only from the other vehicles of the swarm: every node holds the swarm key, so the node id is
+what says who may command (anything else is dropped and counted as `unauthorized`).
 """
 
 from __future__ import annotations
@@ -82,6 +86,11 @@ STATS_PERIOD_S = 1.0
 #: all-to-all reporting O(N^2) for a swarm simulated on one machine.
 FAR_FACTOR = 1.2
 FAR_RATE_HZ = 1.0
+#: How often at most the agent notes datagrams refused from unauthorized nodes in its events.
+REFUSED_NOTE_S = 10.0
+#: Before arming, a mode other than Hold must give way to Hold within this long (the mode is
+#: confirmed by the autopilot's 1 Hz heartbeat, so allow for a loaded machine).
+ARM_MODE_CONFIRM_S = 5.0
 #: Environment variable that enables the test hooks (SIGUSR1 freezes/unfreezes the loop).
 TEST_HOOKS_ENV = "DUSS_TEST_HOOKS"
 
@@ -153,6 +162,9 @@ class Agent:
         self.period = 1.0 / a.control_rate_hz
         self.roster = {v: addr for v, addr in cfg.roster().items() if v != vid}
         self.vehicle_ids = cfg.vehicle_ids
+        self.gcs_ids = cfg.gcs_ids
+        self._refused_noted: dict[int, int] = {}  # sender -> unauthorized count already noted
+        self._refused_t = -math.inf
         # Formation and motion.
         self.plan: FormationPlan | None = None
         self.target: tuple[float, float] | None = None
@@ -231,16 +243,18 @@ class Agent:
                 self.receiver.complete(cmd_id, sender)
             elif tr.new not in (FlightState.ARMING, FlightState.TAKING_OFF):
                 self._takeoff_cmd = None
-                self.receiver.complete(cmd_id, sender, f"takeoff ended in {tr.new.value}",
-                                       AckStatus.REJECTED)  # fmt: skip
+                self.receiver.complete(cmd_id, sender, f"takeoff ended in {tr.new.value}: "
+                                       f"{tr.reason}", AckStatus.REJECTED)  # fmt: skip
 
     # ------------------------------------------------------------------------------ start
     async def open_link(self) -> None:
         """Bind the swarm link first: a busy port fails before we wait for the autopilot."""
         self._loop = asyncio.get_running_loop()
+        allow = {Command: self.gcs_ids, GcsHeartbeat: self.gcs_ids,
+                 VehicleState: frozenset(self.roster)}  # fmt: skip
         self.link = await LinkEndpoint.open(
             self.vid, self.vcfg.link_addr, self.key, link_impairment(self.cfg),
-            on_message=self._on_message,
+            on_message=self._on_message, allow=allow,
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
 
@@ -338,22 +352,23 @@ class Agent:
     # ------------------------------------------------------------------------------ link rx
     def _on_message(self, msg: Any, sender: int, addr: tuple[str, int]) -> None:
         if isinstance(msg, VehicleState):
-            if sender == self.vid or sender not in self.roster or NO_POSITION in msg.health:
+            if NO_POSITION in msg.health:  # the link takes states from the other vehicles only
                 return
             self.nbrs.update(NeighbourState(
                 vid=sender, t=msg.timestamp, x=msg.position[0], y=msg.position[1],
                 z=msg.position[2], vx=msg.velocity[0], vy=msg.velocity[1],
                 offset=msg.offset if msg.slot >= 0 else None, state=msg.agent_state,
             ))  # fmt: skip
-        elif isinstance(msg, GcsHeartbeat) and sender not in self.vehicle_ids:
+        elif isinstance(msg, GcsHeartbeat):  # from a GCS id: the link drops every other one
             self.gcs_wd.heartbeat(time.monotonic())
 
     # ------------------------------------------------------------------------------ commands
     def _execute(self, cmd: Command, sender: int) -> tuple[AckStatus, str]:
-        """Run one command (CommandReceiver calls this once per command id)."""
-        if sender in self.vehicle_ids:
-            return AckStatus.REJECTED, "commands are only taken from the GCS"
-        self.gcs_wd.heartbeat(time.monotonic())  # a GCS that commands is alive
+        """Run one command (CommandReceiver calls this once per command id).
+
+        Only a GCS id gets here (the link's sender policy), so a command also proves the GCS alive.
+        """
+        self.gcs_wd.heartbeat(time.monotonic())
         self.last_cmd_id = cmd.cmd_id
         status, reason = self._decide(cmd, sender)
         self.event("command", f"{cmd.kind.value} id={cmd.cmd_id} {status.value}"
@@ -378,6 +393,7 @@ class Agent:
                 self.takeoff_alt = float(cmd.altitude or self.cfg.altitude)
                 self._seen_takeoff_mode = False
                 self._takeoff_cmd = (cmd.cmd_id, sender)
+                self._new_sortie()
             return self._finish(d)
         if kind is CommandKind.SET_FORMATION:
             try:
@@ -416,6 +432,14 @@ class Agent:
                 CommandKind.START_MISSION: "start_mission",
                 CommandKind.STOP_MISSION: "stop_mission"}[kind]  # fmt: skip
         return self._finish(self.sm.command(name))
+
+    def _new_sortie(self) -> None:
+        """A takeoff starts a new sortie: nothing of the last one's motion carries over."""
+        self.plan = None
+        self.target = None
+        self.speed_cap = None
+        self.z_target = self.cfg.altitude
+        self._battery_low = False  # re-armed: a still-low battery triggers its failsafe again
 
     def _finish(self, d: Decision) -> tuple[AckStatus, str]:
         if not d.accepted:
@@ -467,6 +491,10 @@ class Agent:
                     await ap.set_takeoff_altitude(self.takeoff_alt)
                 except AutopilotError as exc:
                     self.event("info", f"takeoff altitude not set ({exc}); autopilot default")
+                left = await ap.select_arming_mode(ARM_MODE_CONFIRM_S)
+                if left:
+                    self.event("info", f"autopilot was in {left} on the ground: Hold selected "
+                                       "before arming")  # fmt: skip
                 await ap.arm()
                 await ap.takeoff()
             elif action == Action.START_OFFBOARD:
@@ -621,6 +649,7 @@ class Agent:
     async def _watchdog_task(self) -> None:
         while True:
             await asyncio.sleep(0.1)
+            self._note_refused()
             lvl = self.gcs_wd.escalation(time.monotonic())
             if lvl is None:
                 continue
@@ -633,6 +662,22 @@ class Agent:
                     self._apply_failsafe("gcs_lost_hold", "hold")
                 else:
                     self._apply_failsafe("gcs_lost_land", "land")
+
+    def _note_refused(self) -> None:
+        """Name the nodes whose datagrams the link refused (e.g. commands from a non-GCS id)."""
+        now = time.monotonic()
+        if self.link is None or now - self._refused_t < REFUSED_NOTE_S:
+            return
+        new = {sid: p.unauthorized for sid, p in self.link.stats.peers.items()
+               if p.unauthorized > self._refused_noted.get(sid, 0)}  # fmt: skip
+        if not new:
+            return
+        self._refused_t = now
+        self._refused_noted.update(new)
+        parts = ", ".join(f"node {sid}: {n}" for sid, n in sorted(new.items()))
+        self.event("info", f"refused datagrams from nodes that may not send them (total so "
+                           f"far {parts}); commands are taken from GCS id(s) "
+                           f"{','.join(map(str, sorted(self.gcs_ids)))} only")  # fmt: skip
 
     async def _control_task(self) -> None:
         loop = asyncio.get_running_loop()

@@ -1,8 +1,11 @@
 """`duss gcs --config CFG` (the TUI) and `duss mission run MISSION.yaml --config CFG` (headless).
 
 The mission runner prints a progress bar with the current step on a TTY and one plain line per
-step otherwise (CI logs); it exits 0 only if every step succeeded. Ctrl-C sends EMERGENCY
-LAND-ALL and waits for the acks before exiting (130).
+step otherwise (CI logs); it exits 0 only if every step succeeded with every vehicle. When the
+mission ends (done or failed) it keeps the swarm link and its GCS heartbeats up for as long as a
+vehicle still reports being armed or in the air, so that no vehicle falls into its GCS-loss
+failsafe because the runner quit. Ctrl-C sends EMERGENCY LAND-ALL and waits for the acks before
+exiting (130).
 """
 
 from __future__ import annotations
@@ -14,11 +17,14 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from duss.errors import ConfigError
 from gcs.mission_file import MissionSpec, load_mission
 from swarmconfig import SwarmConfig, load_swarm
+
+if TYPE_CHECKING:  # the runner's modules load only when a mission flies
+    from gcs.mission import MissionResult
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -77,6 +83,9 @@ class ProgressPrinter:
         assert isinstance(p, Progress)
         label = "" if p.index < 0 else f"step {p.index + 1}/{p.total} "
         done = max(0, p.index + (1 if p.kind == "ok" else 0))
+        if p.kind == "lost":
+            self.line(f"{label}{p.step}: {p.detail}")
+            return
         if self.tty:
             if p.kind == "tick" and time.monotonic() - self._last_tick < 0.25:
                 return
@@ -101,6 +110,11 @@ class ProgressPrinter:
                 print(f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
                       + (f": {p.detail}" if p.detail else "") + f"  {self._bar(done, p.total)}",
                       file=self.out, flush=True)  # fmt: skip
+
+    def line(self, text: str) -> None:
+        """One line of its own (the progress bar, if any, is redrawn by the next tick)."""
+        self._clear()
+        print(text, file=self.out, flush=True)
 
     def _clear(self) -> None:
         if self._line_len:
@@ -144,7 +158,21 @@ async def run_mission(
     printer = ProgressPrinter(out)
     loop = asyncio.get_running_loop()
     async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as mission:
-        task = asyncio.create_task(mission.run(spec, printer, connect_timeout_s))
+
+        async def fly() -> MissionResult:
+            result = await mission.run(spec, printer, connect_timeout_s)
+            printer.finish()
+            print(_result_line(spec, result), file=out, flush=True)
+
+            def flying(ids: tuple[int, ...]) -> None:
+                printer.line(f"vehicle(s) {', '.join(map(str, ids))} still armed or in the air: "
+                             "keeping the swarm link up until they are on the ground "
+                             "(Ctrl-C: EMERGENCY LAND-ALL)")  # fmt: skip
+
+            await mission.keep_link_while_flying(flying)
+            return result
+
+        task = asyncio.create_task(fly())
         interrupted = asyncio.Event()
 
         def on_signal() -> None:
@@ -165,7 +193,8 @@ async def run_mission(
             acks = await mission.land_all()
             for vid in cfg.vehicle_ids:
                 a = acks.get(vid)
-                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}", file=out)
+                lost = " (lost)" if vid in mission.lost else ""
+                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=out)
             missing = [v for v in cfg.vehicle_ids if v not in acks]
             print("land-all acked by every vehicle" if not missing
                   else f"land-all NOT acked by {missing}", file=out, flush=True)  # fmt: skip
@@ -174,17 +203,20 @@ async def run_mission(
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
-        printer.finish()
-        if result.ok:
-            total = sum(o.duration_s for o in result.outcomes)
-            print(f"mission {spec.name}: OK, {len(result.outcomes)} steps in {total:.0f} s",
-                  file=out, flush=True)  # fmt: skip
-            return EXIT_OK
-        failed = result.failed_step
-        where = f"step {failed.index + 1} {failed.step}" if failed and failed.index >= 0 else "connect"
-        print(f"mission {spec.name}: FAILED at {where}: {result.reason} "
-              f"(on_failure: {spec.on_failure})", file=out, flush=True)  # fmt: skip
-        return EXIT_FAILED
+        return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _result_line(spec: MissionSpec, result: MissionResult) -> str:
+    if result.ok:
+        total = sum(o.duration_s for o in result.outcomes)
+        return f"mission {spec.name}: OK, {len(result.outcomes)} steps in {total:.0f} s"
+    failed = result.failed_step
+    if failed is None:  # every step done, but without some vehicles
+        return (f"mission {spec.name}: INCOMPLETE, {result.reason} "
+                f"(on_vehicle_lost: {spec.on_vehicle_lost})")  # fmt: skip
+    where = f"step {failed.index + 1} {failed.step}" if failed.index >= 0 else "connect"
+    sent = result.followup or "nothing sent: nothing took off"
+    return f"mission {spec.name}: FAILED at {where}: {result.reason} ({sent})"
 
 
 def main_mission(argv: list[str]) -> int:
@@ -194,7 +226,7 @@ def main_mission(argv: list[str]) -> int:
         from gcs.mission_file import describe
 
         print(f"mission {spec.name}: {len(spec.steps)} steps, on_failure {spec.on_failure}, "
-              f"at most {spec.total_timeout_s:.0f} s")  # fmt: skip
+              f"on_vehicle_lost {spec.on_vehicle_lost}, at most {spec.total_timeout_s:.0f} s")  # fmt: skip
         for i, s in enumerate(spec.steps):
             print(f"  {i + 1:2d}. {describe(s)}")
         return EXIT_OK

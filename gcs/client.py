@@ -18,7 +18,7 @@ import numpy as np
 from cvpf import CvpfParams, assign_slots, formation_offsets
 from duss.errors import DussError
 from gcs.model import SwarmModel
-from swarmconfig import SwarmConfig
+from swarmconfig import DEFAULT_GCS_ID, SwarmConfig
 from swarmlink import (
     KILL_CONFIRM,
     Ack,
@@ -35,8 +35,9 @@ from swarmlink import (
     load_key,
 )
 
-#: The GCS's swarm-link node id (MAVLink's GCS system id by convention; vehicle ids are 1..250).
-GCS_ID = 255
+#: The default GCS swarm-link node id (MAVLink's GCS system id; vehicle ids are 1..250). The
+#: one in use is the swarm YAML's `gcs.id` (SwarmConfig.gcs_id): agents take commands from it only.
+GCS_ID = DEFAULT_GCS_ID
 
 EventFn = Callable[[str, str], None]
 Addr = tuple[str, int]
@@ -79,6 +80,7 @@ class SwarmClient:
         self.land_all_progress: LandAllProgress | None = None
         self._labels: dict[int, str] = {}
         self._seen_acks: set[tuple[int, int, AckStatus]] = set()
+        self._latest: dict[int, dict[int, Ack]] = {}  # cmd id -> vehicle -> newest answer
         self._failsafe: dict[int, str] = {}
         self._hb_seq = 0
         self._warned_unknown: set[int] = set()
@@ -94,7 +96,7 @@ class SwarmClient:
         bind: Addr | None = None,
     ) -> SwarmClient:
         key = load_key(config.key_file, config.kind, dev_name=config.name)
-        endpoint = await LinkEndpoint.open(GCS_ID, bind or config.gcs_addr, key,
+        endpoint = await LinkEndpoint.open(config.gcs_id, bind or config.gcs_addr, key,
                                            link_impairment(config))  # fmt: skip
         if model is None:
             model = SwarmModel(config.vehicle_ids, clock=clock)
@@ -110,7 +112,8 @@ class SwarmClient:
         addrs = list(self.roster.values())
         while not self.endpoint.closed:
             self._hb_seq += 1
-            self.endpoint.send_many(GcsHeartbeat(GCS_ID, self._hb_seq, time.time()), addrs)
+            self.endpoint.send_many(GcsHeartbeat(self.config.gcs_id, self._hb_seq, time.time()),
+                                    addrs)  # fmt: skip
             await asyncio.sleep(period)
 
     async def close(self) -> None:
@@ -146,6 +149,10 @@ class SwarmClient:
         if key in self._seen_acks:
             return
         self._seen_acks.add(key)
+        latest = self._latest.setdefault(ack.cmd_id, {})
+        prev = latest.get(ack.vehicle_id)
+        if prev is None or ack.status is not AckStatus.ACCEPTED:  # a late ACCEPTED changes nothing
+            latest[ack.vehicle_id] = ack
         label = self._labels.get(ack.cmd_id, f"command {ack.cmd_id}")
         self.model.record_ack(ack, label)
         la = self.land_all_progress
@@ -156,6 +163,11 @@ class SwarmClient:
                         f"{ack.reason or 'no reason given'}")  # fmt: skip
         else:
             self._event("ack", f"vehicle {ack.vehicle_id} {ack.status.value} {label}")
+
+    def latest_acks(self, cmd_id: int) -> dict[int, Ack]:
+        """Each vehicle's newest answer to a command: a takeoff first ACCEPTED can end DONE, or
+        REJECTED with the reason it failed (the agent reports that when it happens)."""
+        return dict(self._latest.get(cmd_id, {}))
 
     # --- commands ----------------------------------------------------------------------------
     def _who(self, targets: tuple[int, ...]) -> str:

@@ -3,6 +3,7 @@
 ```yaml
 name: paper
 on_failure: land          # land | land_all | hold | none: what the runner sends if a step fails
+on_vehicle_lost: continue # continue | hold | land_all | abort: when a vehicle goes silent
 steps:
   - takeoff: {altitude: 10, timeout_s: 60}
   - hover: {seconds: 5}
@@ -30,6 +31,12 @@ from duss.errors import ConfigError
 from swarmconfig import read_yaml
 
 ON_FAILURE = ("land", "land_all", "hold", "none")
+#: What the runner does when a vehicle stops reporting (silent for gcs.model.LOST_AFTER_S):
+#: continue the mission with the others (the default: a distributed swarm flies on without a
+#: member), HOLD every other vehicle and end the mission, LAND_ALL and end it, or abort (end the
+#: mission as a failed step and send `on_failure`).
+ON_VEHICLE_LOST = ("continue", "hold", "land_all", "abort")
+DEFAULT_ON_VEHICLE_LOST = "continue"
 SHAPES = tuple(f for f in FORMATIONS if f != "custom")  # custom needs offsets a file lacks
 
 
@@ -129,6 +136,7 @@ class MissionSpec:
     description: str = ""
     on_failure: str = "land"
     source: Path | None = None
+    on_vehicle_lost: str = DEFAULT_ON_VEHICLE_LOST
 
     @property
     def total_timeout_s(self) -> float:
@@ -202,10 +210,11 @@ def parse_mission(raw: Any, source: Path | None = None) -> MissionSpec:
     """Validate a parsed YAML document into a MissionSpec (ConfigError names the bad key)."""
     if not isinstance(raw, Mapping):
         raise ConfigError("mission: expected a mapping with name and steps")
-    unknown = sorted(set(raw) - {"name", "description", "on_failure", "steps"})
+    known = ("name", "description", "on_failure", "on_vehicle_lost", "steps")
+    unknown = sorted(set(raw) - set(known))
     if unknown:
         raise ConfigError(f"mission: unknown key(s) {', '.join(map(str, unknown))} "
-                          "(known: name, description, on_failure, steps)")  # fmt: skip
+                          f"(known: {', '.join(known)})")  # fmt: skip
     name = raw.get("name", source.stem if source else "")
     if not isinstance(name, str) or not name:
         raise ConfigError("name: expected a non-empty string")
@@ -215,12 +224,16 @@ def parse_mission(raw: Any, source: Path | None = None) -> MissionSpec:
     on_failure = raw.get("on_failure", "land")
     if on_failure not in ON_FAILURE:
         raise ConfigError(f"on_failure: must be one of {', '.join(ON_FAILURE)}, got {on_failure!r}")
+    on_lost = raw.get("on_vehicle_lost", DEFAULT_ON_VEHICLE_LOST)
+    if on_lost not in ON_VEHICLE_LOST:
+        raise ConfigError(f"on_vehicle_lost: must be one of {', '.join(ON_VEHICLE_LOST)}, "
+                          f"got {on_lost!r}")  # fmt: skip
     steps_raw = raw.get("steps")
     if not isinstance(steps_raw, list) or not steps_raw:
         raise ConfigError("steps: expected a non-empty list of steps")
     steps = tuple(_parse_step(s, f"steps[{i}]") for i, s in enumerate(steps_raw))
     return MissionSpec(name=name, steps=steps, description=description.strip(),
-                       on_failure=on_failure, source=source)  # fmt: skip
+                       on_failure=on_failure, source=source, on_vehicle_lost=on_lost)  # fmt: skip
 
 
 def load_mission(path: str | Path) -> MissionSpec:

@@ -64,7 +64,9 @@ _DLL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_L
 # modes that need manual control (sticks); in SITL without RC PX4 descends in them
 _NEEDS_RC = frozenset({NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavState.STAB,
                        NavState.ACRO})
-_LANDING = frozenset({NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND})
+# modes PX4 never arms in (mode_requirements.cpp: mode_req_prevent_arming)
+_PREVENTS_ARMING = frozenset({NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND,
+                              NavState.TERMINATION})
 
 LAND_GROUND_CONTACT_S = 0.35
 LAND_MAYBE_LANDED_S = 0.25
@@ -129,7 +131,9 @@ class Vehicle:
         self.terminated = False
         self.user_mode = NavState.AUTO_LOITER
         self.nav_state = NavState.AUTO_LOITER
-        self.pre_landing_mode = NavState.AUTO_LOITER
+        # UserModeIntention's _nav_state_after_disarming: the last user mode that allows arming
+        # and is not Takeoff; a disarm returns to it (after Offboard -> Land: Offboard again).
+        self.mode_after_disarm = NavState.AUTO_LOITER
         self.failsafe: str | None = None
         self.mode_entry_time = now
         self.landed = True
@@ -192,6 +196,8 @@ class Vehicle:
         p = self.params
         if self.terminated:
             return "Arming denied: flight termination active, reboot required"
+        if mode in _PREVENTS_ARMING:  # PX4 says why in an event; its STATUSTEXT is generic
+            return "Arming denied: Resolve system health failures first"
         if mode in (NavState.AUTO_LOITER, NavState.AUTO_TAKEOFF, NavState.AUTO_RTL,
                     NavState.AUTO_MISSION, NavState.AUTO_LAND):
             if not self.gps_ok:
@@ -240,8 +246,7 @@ class Vehicle:
         self.armed = False
         self.phys.thrust_on[self.index] = False
         self.text(Severity.INFO, reason)
-        if self.user_mode in _LANDING or self.user_mode == NavState.AUTO_TAKEOFF:
-            self.user_mode = self.pre_landing_mode
+        self.user_mode = self.mode_after_disarm  # UserModeIntention::onDisarm
         self.failsafe = None
         self.reposition = None
         self._update_nav_state()
@@ -271,9 +276,8 @@ class Vehicle:
         return mode not in _NEEDS_RC
 
     def _enter_user_mode(self, mode: NavState) -> None:
-        if mode in _LANDING and self.user_mode not in _LANDING:
-            self.pre_landing_mode = (self.user_mode if self.user_mode != NavState.AUTO_TAKEOFF
-                                     else NavState.AUTO_LOITER)
+        if mode not in _PREVENTS_ARMING and mode != NavState.AUTO_TAKEOFF:
+            self.mode_after_disarm = mode
         self.user_mode = mode
         if mode != NavState.AUTO_LOITER:
             self.reposition = None

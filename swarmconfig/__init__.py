@@ -6,6 +6,7 @@ dataclasses, validated at load with unknown keys rejected and every error naming
 
 from swarmconfig.loader import dump_swarm, load_swarm, parse_swarm, read_yaml, sitl_swarm
 from swarmconfig.schema import (
+    DEFAULT_GCS_ID,
     AgentConfig,
     FormationConfig,
     LinkConfig,
@@ -15,6 +16,7 @@ from swarmconfig.schema import (
 )
 
 __all__ = [
+    "DEFAULT_GCS_ID",
     "AgentConfig",
     "FormationConfig",
     "LinkConfig",

@@ -19,8 +19,10 @@ import yaml
 from cvpf import CvpfParamError, CvpfParams
 from duss.errors import ConfigError
 from swarmconfig.schema import (
+    DEFAULT_GCS_ID,
     FAILSAFE_ACTIONS,
     KINDS,
+    MAX_NODE_ID,
     AgentConfig,
     FormationConfig,
     LinkConfig,
@@ -187,8 +189,9 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         if not key_path.is_absolute() and base_dir is not None:
             key_path = base_dir / key_path
     gcs = raw.get("gcs") or {}
-    if not isinstance(gcs, Mapping) or set(gcs) - {"host", "port"}:
-        raise ConfigError("gcs: expected {host: ..., port: ...}")
+    if not isinstance(gcs, Mapping) or set(gcs) - {"host", "port", "id"}:
+        raise ConfigError("gcs: expected {host: ..., port: ..., id: ...} (id optional, default "
+                          f"{DEFAULT_GCS_ID})")  # fmt: skip
     agent = _section(AgentConfig, raw.get("agent"), "agent")
     _validate_agent(agent)
     link = _section(LinkConfig, raw.get("link"), "link")
@@ -207,6 +210,7 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         altitude=altitude,
         gcs_host=_coerce(gcs.get("host", "127.0.0.1"), str, "gcs.host"),
         gcs_port=_coerce(gcs.get("port", 15550), int, "gcs.port"),
+        gcs_id=_coerce(gcs.get("id", DEFAULT_GCS_ID), int, "gcs.id"),
         link=link,
         cvpf=_parse_cvpf(raw.get("cvpf"), base_dir),
         formation=formation,
@@ -215,7 +219,16 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
     )
     if cfg.gcs_addr in cfg.roster().values():
         raise ConfigError("gcs: the GCS swarm-link address is also a vehicle's address")
+    _validate_gcs_id(cfg.gcs_id, cfg.vehicle_ids)
     return cfg
+
+
+def _validate_gcs_id(gcs_id: int, vehicle_ids: tuple[int, ...]) -> None:
+    if not 1 <= gcs_id <= MAX_NODE_ID:
+        raise ConfigError(f"gcs.id: must be a node id in 1..{MAX_NODE_ID}, got {gcs_id}")
+    if gcs_id in vehicle_ids:
+        raise ConfigError(f"gcs.id: {gcs_id} is also a vehicle id (commands are taken from the "
+                          "GCS id only)")  # fmt: skip
 
 
 def read_yaml(path: str | Path, what: str) -> Any:
@@ -248,7 +261,7 @@ def to_mapping(cfg: SwarmConfig) -> dict[str, Any]:
         "key_file": str(cfg.key_file) if cfg.key_file is not None else None,
         "origin": dataclasses.asdict(cfg.origin),
         "altitude": cfg.altitude,
-        "gcs": {"host": cfg.gcs_host, "port": cfg.gcs_port},
+        "gcs": {"host": cfg.gcs_host, "port": cfg.gcs_port, "id": cfg.gcs_id},
         "link": dataclasses.asdict(cfg.link),
         "cvpf": dict(cfg.cvpf.to_mapping()),
         "formation": dataclasses.asdict(cfg.formation),
@@ -285,6 +298,7 @@ def sitl_swarm(
     cvpf: CvpfParams | None = None,
     link: LinkConfig | None = None,
     agent: AgentConfig | None = None,
+    gcs_id: int = DEFAULT_GCS_ID,
 ) -> SwarmConfig:
     """The config of an N-vehicle SITL swarm on loopback, in the PX4 SITL port layout."""
     if count < 1:
@@ -305,10 +319,12 @@ def sitl_swarm(
         origin=origin or Origin(),
         altitude=altitude,
         gcs_port=link_gcs_port,
+        gcs_id=gcs_id,
         link=link or LinkConfig(),
         cvpf=cvpf or CvpfParams(),
         formation=formation or FormationConfig(),
         agent=agent or AgentConfig(),
     )
     _validate_agent(cfg.agent)
+    _validate_gcs_id(cfg.gcs_id, cfg.vehicle_ids)
     return cfg

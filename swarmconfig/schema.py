@@ -9,6 +9,11 @@ from cvpf import CvpfParams
 
 KINDS = ("sitl", "field")
 FAILSAFE_ACTIONS = ("hold", "return", "land")
+#: The GCS's swarm-link node id unless the YAML says otherwise (`gcs.id`): MAVLink's GCS system
+#: id by convention. Agents take commands and GCS heartbeats from this id only.
+DEFAULT_GCS_ID = 255
+#: Node ids are the swarm link's 16-bit sender field (docs/swarmlink.md, wire format).
+MAX_NODE_ID = 0xFFFF
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,7 @@ class SwarmConfig:
     altitude: float = 10.0
     gcs_host: str = "127.0.0.1"
     gcs_port: int = 15550
+    gcs_id: int = DEFAULT_GCS_ID
     link: LinkConfig = field(default_factory=LinkConfig)
     cvpf: CvpfParams = field(default_factory=CvpfParams)
     formation: FormationConfig = field(default_factory=FormationConfig)
@@ -86,6 +92,11 @@ class SwarmConfig:
     @property
     def gcs_addr(self) -> tuple[str, int]:
         return (self.gcs_host, self.gcs_port)
+
+    @property
+    def gcs_ids(self) -> frozenset[int]:
+        """The node ids commands and GCS heartbeats are accepted from."""
+        return frozenset({self.gcs_id})
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:

@@ -47,6 +47,7 @@ class DropReason(str, Enum):
     REPLAYED = "replayed"  # sequence number already seen (duplicate or replay), or old boot
     REORDERED = "reordered"  # older than the newest accepted sequence number from that sender
     SPOOFED = "spoofed"  # body names another vehicle than the authenticated sender
+    UNAUTHORIZED = "unauthorized"  # an authenticated node this endpoint takes no such message from
 
 
 class DecodeError(LinkError):

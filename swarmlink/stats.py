@@ -19,6 +19,7 @@ class PeerStats:
     first_state_seq: int | None = None
     last_state_seq: int = 0
     last_rx_time: float = 0.0
+    unauthorized: int = 0  # datagrams of a type this node may not send us (dropped)
 
     @property
     def loss_pct(self) -> float:

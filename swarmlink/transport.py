@@ -1,9 +1,14 @@
 """LinkEndpoint: one asyncio UDP socket that seals, sends, verifies and dispatches messages.
 
 Receive path: size/version/tag checks (Signer.verify) -> timestamp window and per-sender
-sequence (ReplayGuard) -> body decode -> sender-id consistency -> newest-state-only -> callbacks. Every rejection is
-counted in `stats.drops[reason]`; nothing raises out of it, and a callback that raises is
-logged and counted (`stats.handler_errors`) instead of killing the socket.
+sequence (ReplayGuard) -> body decode -> sender-id consistency -> sender allowed for this
+message type -> newest-state-only -> callbacks. Every rejection is counted in
+`stats.drops[reason]`; nothing raises out of it, and a callback that raises is logged and
+counted (`stats.handler_errors`) instead of killing the socket.
+
+The per-type sender policy (`allow`) is the node's role check: every key holder can sign, so an
+agent names who may command it (the GCS ids) and whose states it takes (the swarm's vehicles);
+a datagram from anyone else is dropped as `unauthorized` before any callback sees it.
 
 Send path: seal once, then per destination ask the impairment shim (if any) how many copies to
 send and when (loop.call_later for delayed copies).
@@ -18,7 +23,7 @@ import logging
 import socket
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable, Mapping
 from typing import Any, TypeVar
 
 from duss.errors import LinkError
@@ -34,6 +39,8 @@ log = logging.getLogger(__name__)
 
 Addr = tuple[str, int]
 MessageCallback = Callable[[Message, int, Addr], None]
+#: Message type -> the sender ids it is accepted from (a type not named: from every sender).
+SenderPolicy = Mapping[type, Collection[int]]
 M = TypeVar("M", bound=Message)
 
 
@@ -68,7 +75,8 @@ class LinkEndpoint:
     def __init__(self, sender_id: int, key: SwarmKey | bytes,
                  impairment: Impairment | None = None, *,
                  clock: Callable[[], float] = time.time,
-                 on_message: MessageCallback | None = None) -> None:  # fmt: skip
+                 on_message: MessageCallback | None = None,
+                 allow: SenderPolicy | None = None) -> None:  # fmt: skip
         self.sender_id = sender_id
         self.signer = Signer(key, sender_id, clock=clock)
         self.guard = ReplayGuard()
@@ -86,6 +94,9 @@ class LinkEndpoint:
         self._keys = itertools.count()
         self._newest_state: dict[int, tuple[int, int]] = {}  # sender -> (boot, header seq)
         self._group: Addr | None = None
+        self._allowed: dict[type, frozenset[int]] = {}
+        for msg_type, ids in (allow or {}).items():
+            self.allow_senders(msg_type, ids)
         self.address: Addr = ("", 0)
 
     @classmethod
@@ -94,8 +105,12 @@ class LinkEndpoint:
                    on_message: MessageCallback | None = None,
                    clock: Callable[[], float] = time.time,
                    multicast: Addr | None = None,
-                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0) -> LinkEndpoint:  # fmt: skip
+                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0,
+                   allow: SenderPolicy | None = None) -> LinkEndpoint:  # fmt: skip
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
+
+        allow={MsgType: sender ids} drops (and counts as `unauthorized`) a message of that type
+        from any other sender; see `allow_senders`.
 
         multicast=(group, port) also joins that group on interface `multicast_if` and lets
         `send_group` reach every member with one datagram; bind's port must equal the group port
@@ -104,7 +119,7 @@ class LinkEndpoint:
         every multicast datagram on this host; a field mesh passes its interface address and
         multicast_ttl=1.
         """
-        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message)
+        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow)
         loop = asyncio.get_running_loop()
         try:
             if multicast is None:
@@ -148,6 +163,13 @@ class LinkEndpoint:
                 lst.remove(callback)
 
         return unsubscribe
+
+    def allow_senders(self, msg_type: type, ids: Collection[int] | None) -> None:
+        """Accept `msg_type` only from `ids` (None: from every authenticated sender again)."""
+        if ids is None:
+            self._allowed.pop(msg_type, None)
+        else:
+            self._allowed[msg_type] = frozenset(ids)
 
     # --- sending ------------------------------------------------------------------------------
 
@@ -228,6 +250,11 @@ class LinkEndpoint:
         claimed = _claimed_sender(msg)
         if claimed is not None and claimed != raw.sender_id:
             stats.drop(DropReason.SPOOFED)
+            return
+        allowed = self._allowed.get(type(msg))
+        if allowed is not None and raw.sender_id not in allowed:
+            stats.drop(DropReason.UNAUTHORIZED)
+            stats.peer(raw.sender_id).unauthorized += 1
             return
         if type(msg) is VehicleState:  # newest state only: one sent earlier is superseded
             newest = self._newest_state.get(raw.sender_id)

@@ -37,7 +37,7 @@ from swarmlink import (
     load_key,
 )
 
-GCS_ID = 255  # any id that is not a vehicle's
+GCS_ID = 255  # the default GCS id (swarm YAML gcs.id); the driver uses its config's
 
 
 class Driver:
@@ -54,7 +54,7 @@ class Driver:
 
     async def __aenter__(self) -> Driver:
         key = load_key(self.cfg.key_file, self.cfg.kind, dev_name=self.cfg.name)
-        self.link = await LinkEndpoint.open(GCS_ID, self.cfg.gcs_addr, key,
+        self.link = await LinkEndpoint.open(self.cfg.gcs_id, self.cfg.gcs_addr, key,
                                             on_message=self._on_message)  # fmt: skip
         self.sender = CommandSender(self.link, self.cfg.roster())
         self._hb_task = asyncio.create_task(self._heartbeat(), name="driver-heartbeat")
@@ -79,7 +79,7 @@ class Driver:
         while True:
             if self.heartbeats and self.link is not None:
                 seq += 1
-                self.link.send_many(GcsHeartbeat(GCS_ID, seq, time.time()),
+                self.link.send_many(GcsHeartbeat(self.cfg.gcs_id, seq, time.time()),
                                     self.cfg.roster().values())  # fmt: skip
             await asyncio.sleep(period)
 
