@@ -7,6 +7,7 @@ description: >
   point, land. Each formation is held for 15 s after it settles so the steady formation error
   can be scored from the logs.
 on_failure: land
+on_vehicle_lost: continue   # a silent vehicle: fly on with the others
 steps:
   - takeoff: {altitude: 10, timeout_s: 60}
   - hover: {seconds: 5}

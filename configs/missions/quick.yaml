@@ -3,6 +3,7 @@
 name: quick
 description: The paper's flight with short holds and a short goto, for tests.
 on_failure: land
+on_vehicle_lost: continue   # a silent vehicle: fly on with the others
 steps:
   - takeoff: {altitude: 10, timeout_s: 60}
   - hover: {seconds: 2}

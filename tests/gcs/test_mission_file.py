@@ -56,6 +56,10 @@ def test_step_forms_and_defaults() -> None:
     assert takeoff == TakeoffStep(altitude=None)
     assert describe(goto) == "goto x=1 y=2 tolerance=1"
     assert spec.on_failure == "land"
+    assert spec.on_vehicle_lost == "continue"  # the default: fly on without a lost vehicle
+    for policy in ("continue", "hold", "land_all", "abort"):
+        assert parse_mission({"name": "x", "on_vehicle_lost": policy,
+                              "steps": ["land"]}).on_vehicle_lost == policy  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -71,6 +75,9 @@ def test_step_forms_and_defaults() -> None:
         ({"name": "x", "steps": [{"wait_formed": {"hold_s": 70, "timeout_s": 60}}]},
          "hold_s (70) must be shorter than timeout_s"),
         ({"name": "x", "on_failure": "panic", "steps": ["land"]}, "on_failure: must be one of"),
+        ({"name": "x", "on_vehicle_lost": "ignore", "steps": ["land"]},
+         "on_vehicle_lost: must be one of continue, hold, land_all, abort, got 'ignore'"),
+        ({"name": "x", "on_vehicle_lost": ["hold"], "steps": ["land"]}, "on_vehicle_lost: must be"),
         ({"name": "x", "stepz": ["land"]}, "unknown key(s) stepz"),
         ({"name": "x", "steps": [{"land": {}, "hover": 2}]}, "a step is one of"),
     ],
@@ -78,7 +85,7 @@ def test_step_forms_and_defaults() -> None:
 def test_errors_name_the_problem(doc: dict[str, object], message: str) -> None:
     with pytest.raises(ConfigError) as exc:
         parse_mission(doc)
-    assert message in str(exc.value)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
 
 
 def test_file_errors(tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
 from gcs import Mission, parse_mission
 from swarmconfig import dump_swarm
-from swarmlink import CommandKind
+from swarmlink import AckStatus, CommandKind
 
 from .linkswarm import LinkSwarm, swarm_config, wait_until
 
@@ -168,3 +168,101 @@ async def test_cli_failure_exits_1_with_plain_progress(
     assert "step 1/1 takeoff altitude=5: FAILED" in out
     assert "mission cli: FAILED at step 1 takeoff altitude=5: takeoff rejected (vehicle 1: not idle: hold)" in out
     assert (tmp_path / "events.csv").exists()
+
+
+async def test_a_failure_the_agent_reports_ends_the_step_at_once(ports: object) -> None:
+    """A takeoff first accepted and then reported failed (the agent could not arm) does not
+    wait out the step's timeout: the step fails with the agent's reason."""
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "on_failure": "land",
+                          "steps": [{"takeoff": {"altitude": 5, "timeout_s": 60}}]})  # fmt: skip
+    reason = "takeoff ended in idle: takeoff failed: arm: COMMAND_DENIED"
+    async with LinkSwarm(cfg) as swarm:
+        swarm.stream()
+        async with Mission.connect(cfg) as m:
+            task = asyncio.create_task(m.run(spec, connect_timeout_s=5))
+            v2 = swarm[2]
+            await wait_until(lambda: CommandKind.TAKEOFF in v2.kinds(), timeout=10, what="takeoff")
+            await asyncio.sleep(0.5)  # accepted, then the arming fails on that vehicle
+            v2.receiver.complete(v2.commands[-1].cmd_id, cfg.gcs_id, reason, AckStatus.REJECTED)
+            result = await asyncio.wait_for(task, 20)
+    assert not result.ok and result.failed_step is not None
+    assert result.reason == f"takeoff failed (vehicle 2: {reason})"
+    assert result.failed_step.duration_s < 30  # not the 60 s timeout
+    assert result.followup == "on_failure: land"
+    assert all(CommandKind.LAND in v.kinds() for v in swarm.all())
+
+
+LOST_POLICY_STEPS = [{"hover": 8}, {"set_formation": {"shape": "line", "spacing": 6}},
+                     {"hover": 1}]  # fmt: skip
+
+
+@pytest.mark.parametrize("policy", ["continue", "hold", "land_all", "abort"])
+async def test_lost_vehicle_policy(ports: object, tmp_path: Path, policy: str) -> None:
+    """Vehicle 2 goes silent during the first hover; each policy does what the file says."""
+    cfg = swarm_config(ports)
+    spec = parse_mission({"name": "t", "on_failure": "land", "on_vehicle_lost": policy,
+                          "steps": LOST_POLICY_STEPS})  # fmt: skip
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        async with Mission.connect(cfg, run_dir=tmp_path) as m:
+            task = asyncio.create_task(m.run(spec, connect_timeout_s=5))
+            await asyncio.sleep(1.0)
+            swarm.silent.add(2)
+            result = await asyncio.wait_for(task, 30)
+    survivors = [swarm[1], swarm[3]]
+    assert not result.ok and result.lost == (2,)
+    # Nothing is sent to a silent vehicle, but LAND_ALL, which goes to every vehicle (one that
+    # can still hear lands too) ...
+    assert swarm[2].kinds() == ([CommandKind.LAND_ALL] if policy == "land_all" else [])
+    if policy == "continue":  # ... the mission goes on with the others
+        assert result.failed_step is None and len(result.outcomes) == 3
+        assert result.reason.startswith("completed without vehicle(s) 2: vehicle 2 silent for")
+        assert "(lost at step 1 hover seconds=8)" in result.reason
+        for v in survivors:
+            cmd = v.commands[-1]
+            assert cmd.kind is CommandKind.SET_FORMATION and set(cmd.slots) == {1, 3}
+            assert cmd.targets == (1, 3)
+        details = [e.detail for e in read_events(tmp_path / "events.csv")]
+        assert any("continuing without it (on_vehicle_lost: continue)" in d for d in details)
+        return
+    assert result.failed_step is not None and result.failed_step.index == 0
+    assert result.reason.startswith("vehicle 2 silent for")
+    sent = {"hold": CommandKind.HOLD, "land_all": CommandKind.LAND_ALL, "abort": CommandKind.LAND}
+    assert result.followup == {"hold": "on_vehicle_lost: hold", "abort": "on_failure: land",
+                               "land_all": "on_vehicle_lost: land_all"}[policy]  # fmt: skip
+    assert all(v.kinds() == [sent[policy]] for v in survivors), [v.kinds() for v in survivors]
+
+
+async def test_cli_keeps_the_link_up_while_vehicles_fly(
+    ports: object, tmp_path: Path, procs: ProcessGroup
+) -> None:
+    """A failed mission with on_failure none leaves the swarm flying: the runner must not take
+    the GCS heartbeats away (the vehicles would fall into their GCS-loss failsafe)."""
+    cfg = swarm_config(ports)
+    cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
+    p = tmp_path / "m.yaml"
+    import yaml
+
+    p.write_text(yaml.safe_dump({"name": "cli", "on_failure": "none", "on_vehicle_lost": "abort",
+                                 "steps": [{"hover": 60}]}))  # fmt: skip
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        child = procs.start("mission", duss_command("mission", "run", str(p), "--config",
+                                                    str(cfg_path)))  # fmt: skip
+        await wait_until(lambda: "hover" in child.log_text(), timeout=30, what="hover step")
+        swarm.silent.add(2)
+        await wait_until(lambda: "keeping the swarm link up" in child.log_text(), timeout=15,
+                         what="the runner waiting for the vehicles")  # fmt: skip
+        assert "mission cli: FAILED at step 1 hover seconds=60: vehicle 2 silent for" in child.log_text()
+        assert "vehicle(s) 1, 3 still armed or in the air" in child.log_text()
+        beats = len(swarm[1].heartbeats)
+        gcs_loss_land = cfg.agent.gcs_loss_land_s
+        await asyncio.sleep(3.0)  # the runner stays; its heartbeats go on
+        assert child.alive() and len(swarm[1].heartbeats) >= beats + 3, gcs_loss_land
+        for v in (1, 3):
+            swarm[v].send_state(agent_state="landed", armed=False, in_air=False, position=(0.0, 0.0, 0.0))
+        await wait_until(lambda: not child.alive(), timeout=15, what="runner exit after landing")
+    assert child.popen.returncode == 1, child.log_text()

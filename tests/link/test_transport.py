@@ -145,6 +145,38 @@ async def test_every_attack_is_dropped_and_counted(gcs, raw, ports: PortBlock) -
     assert ep.stats.received == 2
 
 
+async def test_sender_policy_drops_and_counts_other_key_holders(ports: PortBlock) -> None:
+    """An agent's policy: commands and heartbeats from the GCS id only, states from vehicles."""
+    inbox = Inbox()
+    allow = {Command: {GCS}, GcsHeartbeat: {GCS}, VehicleState: {2, 3}}
+    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY, on_message=inbox,
+                                       allow=allow) as agent:  # fmt: skip
+        commands: list[Command] = []
+        agent.subscribe(Command, lambda m, s, a: commands.append(m))
+        gcs, other, peer, stranger = (Signer(KEY, n) for n in (GCS, 254, 2, 9))
+        now = time.time()
+        bad = [other.seal(Command.simple(CommandKind.LAND, 7)),  # every node holds the key
+               other.seal(GcsHeartbeat(254, 1, now)),
+               peer.seal(Command.simple(CommandKind.HOLD, 8)),  # a vehicle is no GCS
+               stranger.seal(state(9, now, 1))]  # not a vehicle of this swarm
+        good = [gcs.seal(Command.simple(CommandKind.LAND, 9)), gcs.seal(GcsHeartbeat(GCS, 1, now)),
+                peer.seal(state(2, now, 1)), stranger.seal(Ack(3, 9, AckStatus.DONE))]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for data in bad + good:
+                s.sendto(data, agent.address)
+            assert await until(lambda: len(inbox.items) == len(good))
+            await settle()
+        assert [type(m) for m in inbox.msgs] == [Command, GcsHeartbeat, VehicleState, Ack]
+        assert [c.cmd_id for c in commands] == [9]  # typed listeners see nothing refused either
+        assert agent.stats.drops[DropReason.UNAUTHORIZED] == len(bad) == agent.stats.dropped
+        assert {sid: agent.stats.peers[sid].unauthorized for sid in (254, 2, 9, GCS)} == {
+            254: 2, 2: 1, 9: 1, GCS: 0}
+        agent.allow_senders(Command, None)  # no policy for the type: every key holder again
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(other.seal(Command.simple(CommandKind.LAND, 10)), agent.address)
+            assert await until(lambda: [c.cmd_id for c in commands] == [9, 10])
+
+
 async def test_reordered_command_inside_window_is_accepted_once(gcs, raw) -> None:  # type: ignore[no-untyped-def]
     ep, inbox = gcs
     gcs2 = Signer(KEY, 300)

@@ -106,7 +106,33 @@ def test_land_then_auto_disarm_after_com_disarm_land(make_world: Callable[..., W
     run(w, 5, until=lambda: not v.armed)
     assert not v.armed
     assert 1.9 <= w.sim_time - touchdown <= 2.2  # COM_DISARM_LAND 2 s
-    assert v.nav_state == NavState.AUTO_LOITER  # back to the pre-landing mode
+    assert v.nav_state == NavState.AUTO_LOITER  # back to the mode before the landing
+
+
+def test_disarm_after_an_offboard_flight_returns_to_offboard_where_arming_is_refused(
+        make_world: Callable[..., World]) -> None:  # fmt: skip
+    """PX4's UserModeIntention: a disarm goes back to the last mode the user chose that allows
+    arming (not Takeoff, not Land/Return); after Offboard -> Land that is OFFBOARD, where
+    arming needs setpoints. Hold is then selectable on the ground and arms."""
+    w = make_world()
+    v = airborne(w, 3.0)
+    feed = lambda: v.offboard_setpoint(vel_sp(0.0, 0.0, 0.0))  # noqa: E731
+    run(w, 0.3, each=feed)
+    assert v.set_mode(NavState.OFFBOARD) == Result.ACCEPTED
+    run(w, 1.0, each=feed)
+    assert v.land() == Result.ACCEPTED  # straight from Offboard, as an agent does
+    run(w, 30, until=lambda: not v.armed)  # the client stopped streaming when Land began
+    assert not v.armed and v.nav_state == NavState.OFFBOARD
+    assert v.arm(False) == Result.TEMPORARILY_REJECTED and v.system_status == 0
+    assert v.set_mode(NavState.AUTO_LAND) == Result.ACCEPTED  # any mode while disarmed
+    assert v.arm(False) == Result.TEMPORARILY_REJECTED  # Land prevents arming
+    assert v.set_mode(NavState.AUTO_LOITER) == Result.ACCEPTED
+    assert v.arm(False) == Result.ACCEPTED
+    assert v.takeoff(math.nan, math.nan, math.nan) == Result.ACCEPTED
+    run(w, 20, until=lambda: v.nav_state == NavState.AUTO_LOITER)
+    assert v.land() == Result.ACCEPTED
+    run(w, 30, until=lambda: not v.armed)
+    assert v.nav_state == NavState.AUTO_LOITER  # Hold, then Takeoff (not stored), then Land
 
 
 def test_disarm_in_air_refused_kill_accepted(make_world: Callable[..., World]) -> None:

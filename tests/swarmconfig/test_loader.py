@@ -42,6 +42,18 @@ def test_generated_config_round_trips(tmp_path: Path) -> None:
     assert again.vehicle(5).autopilot == "udpin://127.0.0.1:30004"
 
 
+def test_gcs_id_defaults_to_255_and_round_trips(tmp_path: Path) -> None:
+    assert parse_swarm(_minimal()).gcs_id == 255
+    raw = _minimal()
+    raw["gcs"] = {"port": 15550, "id": 200}
+    cfg = parse_swarm(raw)
+    assert cfg.gcs_id == 200 and cfg.gcs_ids == frozenset({200})
+    assert load_swarm(dump_swarm(cfg, tmp_path / "swarm.yaml")).gcs_id == 200
+    assert sitl_swarm(2, gcs_id=254).gcs_id == 254
+    with pytest.raises(ConfigError, match=r"gcs\.id: 1 is also a vehicle id"):
+        sitl_swarm(2, gcs_id=1)
+
+
 def test_per_vehicle_overrides_reach_cvpf() -> None:
     raw = _minimal()
     raw["vehicles"][1]["v_limit"] = 1.5
@@ -65,6 +77,11 @@ def test_per_vehicle_overrides_reach_cvpf() -> None:
         (lambda r: r.update(altitude=float("nan")), "altitude: must be finite"),
         (lambda r: r.update(cvpf={"no_such_gain": 1.0}), "cvpf:"),
         (lambda r: r.update(gcs={"host": "127.0.0.1", "port": 15560}), "also a vehicle's address"),
+        (lambda r: r.update(gcs={"id": 2}), "gcs.id: 2 is also a vehicle id"),
+        (lambda r: r.update(gcs={"id": 0}), "gcs.id: must be a node id in 1..65535, got 0"),
+        (lambda r: r.update(gcs={"id": 70000}), "gcs.id: must be a node id in 1..65535"),
+        (lambda r: r.update(gcs={"id": "255"}), "gcs.id: expected an integer"),
+        (lambda r: r.update(gcs={"ids": [255]}), "gcs: expected {host: ..., port: ..., id: ...}"),
     ],
 )
 def test_bad_configs_name_the_problem(mutate, message: str) -> None:

@@ -1,0 +1,130 @@
+"""Who an agent listens to: commands and GCS heartbeats from the configured GCS id only, states
+from the swarm's vehicles only. Every node holds the swarm key, so these frames are genuine
+(signed with it); only the sender id says they have no business here.
+
+A real Agent with its real swarm-link endpoint on loopback; its autopilot is never connected
+(nothing here needs one: an idle agent rejects motion commands, which still shows they ran).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+
+from agent import Agent, Autopilot, swarm_key
+from swarmconfig import sitl_swarm
+from swarmlink import (
+    Ack,
+    Command,
+    CommandKind,
+    DropReason,
+    GcsHeartbeat,
+    LinkEndpoint,
+    VehicleState,
+)
+from tests.conftest import PortBlock
+
+
+async def wait_until(cond, timeout: float = 5.0) -> bool:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            return False
+        await asyncio.sleep(0.01)
+    return True
+
+
+@pytest.fixture(params=[None, 200], ids=["default-gcs-id", "gcs-id-200"])
+async def agent(request: pytest.FixtureRequest, ports: PortBlock,
+                tmp_path: Path) -> AsyncIterator[Agent]:  # fmt: skip
+    kw = {} if request.param is None else {"gcs_id": request.param}
+    cfg = sitl_swarm(3, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
+                     link_vehicle_base=ports.link_vehicle, **kw)  # fmt: skip
+    ap = Autopilot(cfg.vehicle(1).autopilot)
+    a = Agent(cfg, 1, run_dir=tmp_path, epoch=time.time(), key=swarm_key(cfg), autopilot=ap)
+    await a.open_link()
+    try:
+        yield a
+    finally:
+        assert a.link is not None and a.receiver is not None
+        a.receiver.close()
+        a.link.close()
+        ap.close()
+
+
+class Node:
+    """Another key holder on the link, with node id `sender`; keeps the acks it gets."""
+
+    def __init__(self, ep: LinkEndpoint) -> None:
+        self.ep = ep
+        self.acks: list[Ack] = []
+        ep.subscribe(Ack, lambda m, s, addr: self.acks.append(m))
+
+    def send(self, msg: Command | GcsHeartbeat | VehicleState, addr: tuple[str, int]) -> None:
+        self.ep.send(msg, addr)
+
+    def close(self) -> None:
+        self.ep.close()
+
+
+async def node(a: Agent, sender: int, port: int) -> Node:
+    return Node(await LinkEndpoint.open(sender, ("127.0.0.1", port), swarm_key(a.cfg)))
+
+
+async def test_commands_and_heartbeats_only_from_the_configured_gcs_id(agent: Agent,
+                                                                       ports: PortBlock) -> None:  # fmt: skip
+    a = agent
+    assert a.link is not None and a.receiver is not None
+    gcs_id = a.cfg.gcs_id
+    impostor_id = 255 if gcs_id != 255 else 254  # the default id is no GCS once another is set
+    impostor = await node(a, impostor_id, ports.spare)
+    vehicle = await node(a, 2, ports.spare + 1)  # a swarm vehicle is no GCS either
+    gcs = await node(a, gcs_id, ports.link_gcs)
+    target = a.vcfg.link_addr
+    try:
+        t0 = time.monotonic()
+        for seq in range(1, 11):
+            impostor.send(GcsHeartbeat(impostor_id, seq, time.time()), target)
+            vehicle.send(Command.simple(CommandKind.HOLD, 100 + seq), target)
+            await asyncio.sleep(0.05)
+        impostor.send(Command.simple(CommandKind.LAND_ALL, 7), target)
+        impostor.send(Command.kill(8, "KILL-DISARM-IN-AIR"), target)
+        assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 22)
+        await asyncio.sleep(0.3)  # any answer would be back by now
+        assert a.receiver.executed == 0 and a.last_cmd_id == 0
+        assert impostor.acks == [] and vehicle.acks == []
+        assert a.gcs_wd.heartbeats == 0  # the GCS-loss watchdog was never reset ...
+        assert a.gcs_wd.silent_for(time.monotonic()) >= time.monotonic() - t0  # ... still counting
+        peers = a.link.stats.peers
+        assert (peers[impostor_id].unauthorized, peers[2].unauthorized) == (12, 10)
+        # The configured GCS is heard: its heartbeat resets the watchdog, its command runs.
+        gcs.send(GcsHeartbeat(gcs_id, 1, time.time()), target)
+        assert await wait_until(lambda: a.gcs_wd.heartbeats == 1)
+        gcs.send(Command.simple(CommandKind.LAND_ALL, 9), target)
+        assert await wait_until(lambda: len(gcs.acks) == 1)
+        assert a.receiver.executed == 1 and a.last_cmd_id == 9
+        assert a.link.stats.drops[DropReason.UNAUTHORIZED] == 22
+    finally:
+        for ep in (impostor, vehicle, gcs):
+            ep.close()
+
+
+async def test_states_only_from_vehicles_of_the_swarm(agent: Agent, ports: PortBlock) -> None:
+    a = agent
+    assert a.link is not None
+    stranger = await node(a, 9, ports.spare)  # holds the key, is not in the roster
+    peer = await node(a, 3, ports.spare + 1)
+    try:
+        now = time.time()
+        stranger.send(VehicleState(9, now, (1.0, 1.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
+        peer.send(VehicleState(3, now, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
+        assert await wait_until(lambda: a.nbrs.latest(3) is not None)
+        assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 1)
+        assert a.nbrs.latest(9) is None and a.link.stats.peers[9].unauthorized == 1
+    finally:
+        stranger.close()
+        peer.close()
