@@ -7,7 +7,7 @@ kind: field                       # field: refuses to start without the key file
 key_file: /etc/duss/swarm.key     # `duss keygen /etc/duss/swarm.key`, copied to every node, chmod 600
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}   # take-off field, altitude AMSL
 altitude: 20.0                    # formation altitude, m above the origin
-gcs: {host: 10.42.0.1, port: 15550}
+gcs: {host: 10.42.0.1, port: 15550, id: 255}   # id: the only node id agents take commands from
 link: {state_rate_hz: 10.0, gcs_heartbeat_hz: 2.0}
 cvpf: cvpf.yaml
 formation: {shape: line, spacing: 10.0, heading_deg: 0.0}

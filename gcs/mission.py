@@ -24,7 +24,6 @@ import time
 from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from duss.errors import DussError
 from flightlog import EventLogWriter
@@ -134,7 +133,6 @@ class Mission:
         self._tick: Callable[[str], None] = lambda _detail: None
         self._note_lost: Callable[[str], None] = lambda _detail: None
         self._step_text = ""
-        self._bg: set[asyncio.Task[Any]] = set()
 
     @classmethod
     @contextlib.asynccontextmanager
@@ -427,8 +425,8 @@ class Mission:
 
     async def land_all(self, timeout_s: float = LAND_ALL_TIMEOUT_S) -> dict[int, Ack]:
         """EMERGENCY LAND-ALL to every vehicle; returns the acks received once every active one
-        has acked (or `timeout_s`). It keeps repeating to the others (a lost vehicle that comes
-        back lands too) until the link closes."""
+        has acked (or `timeout_s`). The link keeps repeating it to the others (a lost vehicle
+        that comes back lands too) until they ack or the client closes."""
         self.log("command", "land_all")
         task = asyncio.ensure_future(self.client.land_all())
         await asyncio.sleep(0)  # the burst is out and land_all_progress is this one
@@ -438,11 +436,17 @@ class Mission:
             if want <= set(self.client.land_all_acks()):
                 break
             await asyncio.sleep(0.01)
+        await asyncio.wait({task}, timeout=0.05)  # every vehicle acked: it ends at once
         if task.done():
             return task.result()
-        self._bg.add(task)  # ends when every vehicle acked, or when the client closes
-        task.add_done_callback(self._bg.discard)
-        return self.client.land_all_acks()
+        task.cancel()  # stops only our wait: the sender's repeats go on
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        acks = self.client.land_all_acks()
+        missing = sorted(set(self.model.vehicle_ids) - set(acks))
+        if missing:
+            self.log("info", f"land_all: no ack yet from {missing}; still repeating it to them")
+        return acks
 
     # --- whole missions ----------------------------------------------------------------------
     async def run_step(self, step: Step) -> None:

@@ -180,13 +180,14 @@ def px4_bin() -> str | None:
 
 
 @dataclass
-class Flight:
+class Rig:
+    """The simulator (or PX4) and the agents of a test, and an independent MAVLink view."""
+
     cfg: SwarmConfig
     cfg_path: Path
     run_dir: Path
     epoch: float
     procs: ProcessGroup
-    driver: Driver
     mav: MavMonitor
     sim: Child
     agents: dict[int, Child] = field(default_factory=dict)
@@ -194,6 +195,20 @@ class Flight:
     @property
     def vids(self) -> tuple[int, ...]:
         return self.cfg.vehicle_ids
+
+    def crashed(self) -> str:
+        """Name and log tail of a process of the rig that exited (the rig is broken), or ""."""
+        for c in (self.sim, *self.agents.values()):
+            if not c.alive():
+                return f"{c.name} exited with {c.popen.returncode}:\n{c.log_text()[-3000:]}"
+        return ""
+
+
+@dataclass
+class Flight(Rig):
+    """A rig plus the test driver standing in for the GCS."""
+
+    driver: Driver = field(kw_only=True)
 
     async def healthy(self, timeout: float = 40.0) -> None:
         d = self.driver
@@ -232,16 +247,16 @@ def tolerant_agent(**changes: Any) -> AgentConfig:
 
 
 @asynccontextmanager
-async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
-                 autopilot: str = "sim", altitude: float = 5.0,
-                 agent: AgentConfig | None = None, cvpf: Any = None,
-                 link: LinkConfig | None = None,
-                 agent_env: dict[int, dict[str, str]] | None = None,
-                 sim_spacing: float = 5.0) -> AsyncIterator[Flight]:
-    """Simulator (or real PX4 SITL), `count` agents and a driver, all on the test's ports."""
+async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
+              autopilot: str = "sim", altitude: float = 5.0,
+              agent: AgentConfig | None = None, cvpf: Any = None,
+              link: LinkConfig | None = None,
+              agent_env: dict[int, dict[str, str]] | None = None,
+              sim_spacing: float = 5.0, gcs_id: int = GCS_ID) -> AsyncIterator[Rig]:
+    """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports."""
     cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
                      link_vehicle_base=ports.link_vehicle, altitude=altitude,
-                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link)
+                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link, gcs_id=gcs_id)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
@@ -256,7 +271,15 @@ async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)
     try:
-        async with Driver(cfg) as d:
-            yield Flight(cfg, cfg_path, run_dir, epoch, procs, d, mav, sim, agents)
+        yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
     finally:
         mav.close()
+
+
+@asynccontextmanager
+async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int,
+                 **kwargs: Any) -> AsyncIterator[Flight]:  # fmt: skip
+    """A rig (same options) and a driver standing in for the GCS."""
+    async with rig(procs, ports, tmp_path, count, **kwargs) as r, Driver(r.cfg) as d:
+        yield Flight(r.cfg, r.cfg_path, r.run_dir, r.epoch, r.procs, r.mav, r.sim, r.agents,
+                     driver=d)  # fmt: skip

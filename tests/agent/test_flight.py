@@ -20,6 +20,7 @@ import pytest
 
 import report
 from duss.launch import ProcessGroup
+from flightlog import read_events
 from swarmconfig import LinkConfig
 from swarmlink import (
     Command,
@@ -149,14 +150,36 @@ async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
         await f.take_off()
         await f.formation("line", 8.0, slots={1: 0})
         await d.wait_for(formed((1,), "line"), 20, "in formation")
+        # A node that holds the swarm key but is not the GCS keeps sending heartbeats and a
+        # command: neither may keep the vehicle from its GCS-loss failsafe.
+        key = load_key(f.cfg.key_file, f.cfg.kind, dev_name=f.cfg.name)
+        impostor = await LinkEndpoint.open(254, ("127.0.0.1", ports.spare), key)
+        answers: list[object] = []
+        impostor.on_message = lambda msg, sender, addr: answers.append(msg)
+
+        async def impersonate() -> None:
+            seq = 0
+            while True:
+                seq += 1
+                impostor.send(GcsHeartbeat(254, seq, time.time()), f.cfg.vehicle(1).link_addr)
+                if seq % 5 == 1:
+                    impostor.send(Command.goto(d.new_id(), 0.0, 30.0), f.cfg.vehicle(1).link_addr)
+                await asyncio.sleep(0.2)
+
         d.heartbeats = False
         t0 = time.monotonic()
-        await d.wait_for(lambda st: st[1].agent_state == "hold"
-                         and st[1].failsafe == "gcs_lost_hold", 15, "hold")  # fmt: skip
-        t_hold = time.monotonic() - t0
-        await d.wait_for(lambda st: st[1].agent_state in ("landing", "landed")
-                         and st[1].failsafe == "gcs_lost_land", 20, "landing")  # fmt: skip
-        t_land = time.monotonic() - t0
+        task = asyncio.create_task(impersonate())
+        try:
+            await d.wait_for(lambda st: st[1].agent_state == "hold"
+                             and st[1].failsafe == "gcs_lost_hold", 15, "hold")  # fmt: skip
+            t_hold = time.monotonic() - t0
+            await d.wait_for(lambda st: st[1].agent_state in ("landing", "landed")
+                             and st[1].failsafe == "gcs_lost_land", 20, "landing")  # fmt: skip
+            t_land = time.monotonic() - t0
+        finally:
+            task.cancel()
+            impostor.close()
+        assert answers == []  # not even a rejection: the agent does not talk to it
         print(f"\nGCS loss: hold after {t_hold:.2f} s (T1 {t1}), land after {t_land:.2f} s "
               f"(T2 {t2})")  # fmt: skip
         # Never early: the last heartbeat went out at most one period before t0.
@@ -164,6 +187,9 @@ async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
         assert t_hold >= t1 - period and t_land >= t2 - period
         await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60,
                          "landed")  # fmt: skip
+    refused = [e.detail for e in read_events(f.run_dir / "events.csv")
+               if str(e.vehicle) == "1" and "refused datagrams" in e.detail]  # fmt: skip
+    assert refused and "node 254" in refused[0] and "GCS id(s) 255 only" in refused[0], refused
 
 
 @pytest.mark.xdist_group("agent-flight-1")

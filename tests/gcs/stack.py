@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import csv
 import io
+import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from duss.launch import Child, ProcessGroup
 from duss.stack import Ports, start_agents, start_sim
-from swarmconfig import LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
+from swarmconfig import AgentConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
 
 
 @dataclass
@@ -26,6 +27,16 @@ class Stack:
     epoch: float
     sim: Child
     agents: dict[int, Child]
+    killed: set[int] = field(default_factory=set)  # agents the test killed on purpose
+
+    def kill_agent(self, vid: int) -> None:
+        """kill -9 an agent (no clean shutdown: its vehicle is left to its autopilot)."""
+        self.killed.add(vid)
+        self.agents[vid].signal(signal.SIGKILL)
+
+    @property
+    def live_ids(self) -> tuple[int, ...]:
+        return tuple(v for v in self.cfg.vehicle_ids if v not in self.killed)
 
     def last_rows(self) -> dict[int, dict[str, str]]:
         """The newest log row of every vehicle that has one."""
@@ -45,18 +56,20 @@ class Stack:
 
     def crashed(self) -> str:
         """Name and log tail of any process that exited (the stack is broken)."""
-        for c in (self.sim, *self.agents.values()):
+        live = [c for v, c in self.agents.items() if v not in self.killed]
+        for c in (self.sim, *live):
             if not c.alive():
                 return f"{c.name} exited with {c.popen.returncode}:\n{c.log_text()[-3000:]}"
         return ""
 
     def wait_rows(self, pred_desc: str, pred: object, timeout: float) -> dict[int, dict[str, str]]:
-        """Poll the logs until `pred(rows)` is true for every vehicle; fail with the last rows."""
+        """Poll the logs until `pred(rows)` is true for every vehicle whose agent lives; fail with
+        the last rows."""
         end = time.monotonic() + timeout
         rows: dict[int, dict[str, str]] = {}
         while time.monotonic() < end:
-            rows = self.last_rows()
-            if len(rows) == len(self.cfg.vehicles) and all(pred(r) for r in rows.values()):  # type: ignore[operator]
+            rows = {v: r for v, r in self.last_rows().items() if v not in self.killed}
+            if len(rows) == len(self.live_ids) and all(pred(r) for r in rows.values()):  # type: ignore[operator]
                 return rows
             broken = self.crashed()
             if broken:
@@ -69,7 +82,8 @@ class Stack:
 
 
 def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 3, *,
-                link: LinkConfig | None = None, name: str = "gcs-e2e") -> Stack:  # fmt: skip
+                link: LinkConfig | None = None, name: str = "gcs-e2e",
+                agent: AgentConfig | None = None) -> Stack:  # fmt: skip
     cfg = sitl_swarm(
         count,
         name=f"{name}-{count}",
@@ -77,6 +91,7 @@ def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 
         link_gcs_port=ports.link_gcs,
         link_vehicle_base=ports.link_vehicle,
         link=link,
+        agent=agent,
     )
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     run_dir = tmp_path / "run"
