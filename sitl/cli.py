@@ -47,6 +47,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gcs-port", type=int, default=14550)
     ap.add_argument("--bind", default="127.0.0.1",
                     help="address to bind (default loopback; 0.0.0.0 for a remote QGC)")
+    ap.add_argument("--first-id", type=int, default=1,
+                    help="system id of the first vehicle (default 1): one swarm across several "
+                         "simulators; ports and spawn points follow the id (base + id - 1)")
+    ap.add_argument("--api-remote-host", default="127.0.0.1", metavar="HOST[,HOST...]",
+                    help="where the API links send until a client latches (PX4 mavlink -t): "
+                         "one host, or one per vehicle (agents on their own machines)")
+    ap.add_argument("--gcs-remote-host", default="127.0.0.1", metavar="HOST",
+                    help="where the GCS links send (the QGroundControl host)")
+    ap.add_argument("--serial-api", nargs="?", const="pty", default=None,
+                    metavar="DEV[,DEV...]",
+                    help="API links on serial ports instead of UDP: a pseudo-terminal pair per "
+                         "vehicle (no value; the paths are printed) or one device per vehicle")
+    ap.add_argument("--serial-baud", type=int, default=921600,
+                    help="baud rate of --serial-api (default 921600, TELEM2)")
     ap.add_argument("--rate", type=float, default=100.0, help="physics/loop rate, Hz")
     ap.add_argument("--rate-cap", type=float, default=None,
                     help="cap every telemetry stream at this rate, Hz (default: PX4 rates)")
@@ -100,12 +114,18 @@ def config_from_args(a: argparse.Namespace) -> WorldConfig:
         api_remote_base=a.api_remote_base, api_local_base=a.api_local_base,
         gcs_local_base=a.gcs_local_base, gcs_port=a.gcs_port, bind=a.bind, rate_hz=a.rate,
         wind=wind, gps_noise=a.gps_noise, no_gps=no_gps, boot_s=a.boot_s, params=params,
-        rate_cap_hz=a.rate_cap, gcs_link=not a.no_gcs_link, seed=a.seed)
+        rate_cap_hz=a.rate_cap, gcs_link=not a.no_gcs_link, seed=a.seed, first_id=a.first_id,
+        api_remote_hosts=tuple(h.strip() for h in a.api_remote_host.split(",")),
+        gcs_remote_host=a.gcs_remote_host, serial_api=a.serial_api is not None,
+        serial_devices=() if a.serial_api in (None, "pty") else tuple(a.serial_api.split(",")),
+        serial_baud=a.serial_baud)
 
 
 # Options of the built-in simulator that real PX4 has no counterpart for, with their defaults.
 _BUILTIN_ONLY = {"wind": None, "gps_noise": 0.0, "rate": 100.0, "rate_cap": None, "no_gps": "",
-                 "boot_s": 1.0, "bind": "127.0.0.1"}
+                 "boot_s": 1.0, "bind": "127.0.0.1", "first_id": 1,
+                 "api_remote_host": "127.0.0.1", "gcs_remote_host": "127.0.0.1",
+                 "serial_api": None, "serial_baud": 921600}
 
 
 def _check_px4_options(a: argparse.Namespace) -> None:
@@ -153,9 +173,16 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
-    print(f"duss sitl: {cfg.count} vehicle(s); API udp {cfg.bind}:{cfg.api_local_base}+i -> "
-          f"127.0.0.1:{cfg.api_remote_base}+i; GCS udp {cfg.bind}:{cfg.gcs_local_base}+i -> "
-          f"127.0.0.1:{cfg.gcs_port}" + ("" if cfg.gcs_link else " (disabled)"), flush=True)
+    f = cfg.first_index
+    api = (f"serial {cfg.serial_baud} baud" if cfg.serial_api else
+           f"udp {cfg.bind}:{cfg.api_local_base + f}+i -> "
+           f"{','.join(cfg.api_remote_hosts)}:{cfg.api_remote_base + f}+i")
+    print(f"duss sitl: {cfg.count} vehicle(s), ids {cfg.first_id}..{cfg.first_id + cfg.count - 1};"
+          f" API {api}; GCS udp {cfg.bind}:{cfg.gcs_local_base + f}+i -> "
+          f"{cfg.gcs_remote_host}:{cfg.gcs_port}" + ("" if cfg.gcs_link else " (disabled)"),
+          flush=True)
+    if cfg.serial_api:
+        print("\n".join(world.api_link_lines()), flush=True)
     world.start()
     t0 = time.monotonic()
     try:

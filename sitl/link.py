@@ -1,15 +1,25 @@
-"""One PX4-style UDP MAVLink link of one vehicle: socket, partner latching, stream schedule.
+"""One PX4-style MAVLink link of one vehicle: UDP socket or serial port, stream schedule.
 
-PX4 binds the link's local port, sends to 127.0.0.1:remote from the start, and latches onto
-the source address of the first datagram it receives (it never changes partner afterwards).
-Messages of one tick are batched into one datagram (PX4 buffers a loop's output the same way),
-kept under MAX_DATAGRAM bytes so every client's receive buffer holds it.
+UDP: PX4 binds the link's local port, sends to its partner address (`mavlink start -t`, by
+default 127.0.0.1) at the remote port from the start, and latches onto the source address of
+the first datagram it receives (it never changes partner afterwards). Messages of one tick are
+batched into one datagram (PX4 buffers a loop's output the same way), kept under MAX_DATAGRAM
+bytes so every client's receive buffer holds it.
+
+Serial: a companion computer on TELEM2 (`MAV_1_CONFIG`, `SER_TEL2_BAUD`). The port is a
+pseudo-terminal pair the simulator creates (the client opens the slave `/dev/pts/N`) or a real
+device. The byte stream is paced at the baud rate (10 bits a byte) through a small transmit
+buffer; what does not fit is dropped whole, as PX4 does when a UART's buffer is full.
 """
 
 from __future__ import annotations
 
 import errno
+import os
 import socket
+import termios
+import time
+import tty
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,13 +71,11 @@ class Link:
     """A vehicle's UDP link in PX4 ONBOARD (API) or NORMAL (GCS) mode."""
 
     name: str
-    bind: tuple[str, int]
-    default_remote: tuple[str, int]
     onboard: bool
     intervals: np.ndarray  # (len(STREAMS),) seconds, inf = off; a row view of the world's table
     next_due: np.ndarray  # (len(STREAMS),) sim time of the next send; a row view as well
     rate_cap_hz: float | None = None
-    sock: socket.socket = field(init=False)
+    sock: socket.socket = field(init=False, repr=False)
     partner: tuple[str, int] | None = None
     seq: int = 0
     decoder: Decoder = field(default_factory=Decoder)
@@ -75,8 +83,15 @@ class Link:
     param_queue: list[int] = field(default_factory=list)
     _out: list[bytes] = field(default_factory=list)
     _out_len: int = 0
+    bind: tuple[str, int] = field(default=("127.0.0.1", 0), kw_only=True)
+    default_remote: tuple[str, int] = field(default=("127.0.0.1", 0), kw_only=True)
 
     def __post_init__(self) -> None:
+        self._open()
+        for k, name in enumerate(STREAMS):
+            self.intervals[k] = default_interval(name, self.onboard, self.rate_cap_hz)
+
+    def _open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
@@ -88,8 +103,13 @@ class Link:
                             f"{exc.strerror}") from exc
         s.setblocking(False)
         self.sock = s
-        for k, name in enumerate(STREAMS):
-            self.intervals[k] = default_interval(name, self.onboard, self.rate_cap_hz)
+
+    def fileno(self) -> int:
+        """The descriptor the world's epoll waits on."""
+        return self.sock.fileno()
+
+    def describe(self) -> str:
+        return f"udp {self.bind[0]}:{self.bind[1]} -> {self.default_remote[0]}:{self.default_remote[1]}"
 
     def interval(self, name: str) -> float:
         return float(self.intervals[STREAM_INDEX[name]])
@@ -156,3 +176,135 @@ class Link:
             self.sock.close()
         except OSError:
             pass
+
+
+#: termios speed constants by baud rate (the ones Linux UARTs and ptys take).
+BAUD_RATES: dict[int, int] = {
+    b: getattr(termios, f"B{b}") for b in (57600, 115200, 230400, 460800, 500000, 576000,
+                                           921600, 1000000, 1500000, 2000000, 3000000)
+    if hasattr(termios, f"B{b}")
+}
+#: Transmit buffer of a serial link (PX4's UART TX buffer is of this order).
+SERIAL_TX_BUFFER = 4096
+
+
+def _configure_tty(fd: int, baud: int) -> None:
+    """Raw 8N1 at `baud`, no echo, no flow control (what MAVSDK and PX4 set as well)."""
+    tty.setraw(fd)
+    attrs = termios.tcgetattr(fd)
+    speed = BAUD_RATES[baud]
+    attrs[4] = attrs[5] = speed  # ispeed, ospeed
+    attrs[2] &= ~termios.CRTSCTS
+    attrs[2] |= termios.CLOCAL | termios.CREAD
+    termios.tcsetattr(fd, termios.TCSANOW, attrs)
+
+
+@dataclass
+class SerialLink(Link):
+    """A vehicle's API link on a serial port: a pty pair made here (device None) or a device.
+
+    `path` is what the client opens (`serial://PATH:BAUD`). The slave end of a pty stays open
+    here too, so a client that closes and reopens the port (an agent restart) finds it as it
+    was, like a UART that is always there.
+    """
+
+    device: str | None = field(default=None, kw_only=True)
+    baud: int = field(default=921600, kw_only=True)
+    path: str = field(init=False, default="")
+    _fd: int = field(init=False, default=-1)
+    _slave: int = field(init=False, default=-1)
+    _tx: bytearray = field(init=False, default_factory=bytearray)
+    _credit: float = field(init=False, default=0.0)
+    _credit_t: float = field(init=False, default=0.0)
+
+    def _open(self) -> None:
+        if self.baud not in BAUD_RATES:
+            raise LinkError(f"{self.name}: baud rate {self.baud} is not one of "
+                            f"{', '.join(map(str, BAUD_RATES))}")
+        self.decoder = Decoder(stream=True)
+        try:
+            if self.device is None:
+                master, slave = os.openpty()
+                self._fd, self._slave = master, slave
+                _configure_tty(slave, self.baud)
+                self.path = os.ttyname(slave)
+            else:
+                self._fd = os.open(self.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+                _configure_tty(self._fd, self.baud)
+                self.path = self.device
+            os.set_blocking(self._fd, False)
+        except OSError as exc:
+            self.close()
+            where = self.device or "a pseudo-terminal"
+            raise LinkError(f"cannot open {self.name} serial port {where}: "
+                            f"{exc.strerror or exc}") from exc
+        self._credit_t = time.monotonic()
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def describe(self) -> str:
+        return f"serial {self.path} {self.baud} baud"
+
+    @property
+    def dest(self) -> tuple[str, int]:
+        return (self.path, self.baud)
+
+    def flush(self) -> None:
+        if self._out:
+            data = b"".join(self._out)
+            self._out.clear()
+            self._out_len = 0
+            if len(self._tx) + len(data) > SERIAL_TX_BUFFER:
+                self.stats.tx_errors += 1  # buffer full: the tick's messages are dropped whole
+            else:
+                self._tx += data
+                self.stats.tx_datagrams += 1
+        self._drain()
+
+    def _drain(self) -> None:
+        """Write what the baud rate allows since the last write (10 bits a byte)."""
+        now = time.monotonic()
+        rate = self.baud / 10.0
+        self._credit = min(self._credit + (now - self._credit_t) * rate, SERIAL_TX_BUFFER)
+        self._credit_t = now
+        n = min(len(self._tx), int(self._credit))
+        if n <= 0:
+            return
+        try:
+            written = os.write(self._fd, self._tx[:n])
+        except BlockingIOError:  # nobody reads the port: the pty's buffer is full
+            return
+        except OSError as exc:
+            self.stats.tx_errors += 1
+            if exc.errno not in (errno.EIO, errno.EAGAIN):
+                self.stats.tx_other_errors += 1
+            return
+        del self._tx[:written]
+        self._credit -= written
+
+    def receive(self, limit: int = 64) -> list[tuple[bytes, tuple[str, int]]]:
+        out: list[tuple[bytes, tuple[str, int]]] = []
+        for _ in range(limit):
+            try:
+                data = os.read(self._fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # EIO: no client has the port open
+                break
+            if not data:
+                break
+            self.stats.rx_datagrams += 1
+            if self.partner is None:
+                self.partner = self.dest
+            out.append((data, self.dest))
+        return out
+
+    def close(self) -> None:
+        for fd in (self._fd, self._slave):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._fd = self._slave = -1

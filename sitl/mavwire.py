@@ -117,8 +117,13 @@ _FAST = {int(c.id): _Fast(c) for c in (mavlink2.MAVLink_set_position_target_loca
 
 @dataclass
 class Decoder:
-    """One parser per link (pymavlink keeps per-stream state); never raises on bad input."""
+    """One parser per link (pymavlink keeps per-stream state); never raises on bad input.
 
+    stream=True (a serial port): reads cut frames anywhere, so a partial frame is kept for the
+    next read instead of being discarded at the end of a datagram.
+    """
+
+    stream: bool = False
     bad_frames: int = 0
     unknown: int = 0
     _mav: Any = field(default=None, repr=False)
@@ -129,9 +134,10 @@ class Decoder:
 
     def feed(self, data: bytes) -> list[Any]:
         """Every good message in a datagram; bad CRCs, junk and unknown ids are counted."""
-        fast = self._fast(data)
-        if fast is not None:
-            return fast
+        if not self.stream:
+            fast = self._fast(data)
+            if fast is not None:
+                return fast
         out: list[Any] = []
         try:
             msgs = self._mav.parse_buffer(data) or []
@@ -148,7 +154,7 @@ class Decoder:
             else:
                 out.append(m)
         # A datagram is a whole unit on UDP: never carry a partial frame into the next one.
-        if self._mav.buf_len() > 0:
+        if not self.stream and self._mav.buf_len() > 0:
             self._reset()
         return out
 

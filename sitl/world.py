@@ -22,7 +22,7 @@ import pymap3d
 
 from duss.errors import ConfigError
 from sitl.geo import LocalFrames
-from sitl.link import ONBOARD_RATES, STREAMS, Link
+from sitl.link import BAUD_RATES, ONBOARD_RATES, STREAMS, Link, SerialLink
 from sitl.mavwire import encoder
 from sitl.modes import LandedState, NavState, base_mode, custom_mode, nav_state_from_set_mode
 from sitl.params import PARAM_DEFS, ParamStore, encode_value
@@ -119,10 +119,45 @@ class WorldConfig:
     gcs_link: bool = True
     flush_ticks: int = 2  # telemetry of this many ticks goes out in one datagram per link
     seed: int = 0
+    # The first vehicle's system id: one swarm can span several simulators (or machines), each
+    # serving its own ids. Ports, spawn points and ids are those of the vehicle's place in the
+    # whole swarm (vehicle id k: api ports base+k-1), so every part uses the same bases.
+    first_id: int = 1
+    # Where the API links send until a client latches (PX4's `mavlink start -t`): one host for
+    # every vehicle or one per vehicle (agents on their own machines); same for the GCS links.
+    api_remote_hosts: tuple[str, ...] = ("127.0.0.1",)
+    gcs_remote_host: str = "127.0.0.1"
+    # API links on serial ports instead of UDP: True = a pty pair per vehicle, or device paths
+    # (one per vehicle) in serial_devices; at serial_baud (TELEM2's 921600 by default).
+    serial_api: bool = False
+    serial_devices: tuple[str, ...] = ()
+    serial_baud: int = 921600
+
+    @property
+    def first_index(self) -> int:
+        """The swarm-wide 0-based index of this simulator's first vehicle."""
+        return self.first_id - 1
+
+    def api_remote_host(self, i: int) -> str:
+        h = self.api_remote_hosts
+        return h[i] if len(h) > 1 else h[0]
 
     def validate(self) -> None:
         if not 1 <= self.count <= 250:
             raise ConfigError(f"count must be 1..250 (MAVLink system ids), not {self.count}")
+        if not 1 <= self.first_id <= 251 - self.count:
+            raise ConfigError(f"first id {self.first_id} with {self.count} vehicles leaves the "
+                              f"MAVLink system ids 1..250")
+        if len(self.api_remote_hosts) not in (1, self.count):
+            raise ConfigError(f"api remote hosts: give one host or one per vehicle "
+                              f"({self.count}), not {len(self.api_remote_hosts)}")
+        if self.serial_devices and (not self.serial_api
+                                    or len(self.serial_devices) != self.count):
+            raise ConfigError(f"serial devices: give one per vehicle ({self.count}), not "
+                              f"{len(self.serial_devices)}")
+        if self.serial_baud not in BAUD_RATES:
+            raise ConfigError(f"serial baud {self.serial_baud} is not one of "
+                              f"{', '.join(map(str, BAUD_RATES))}")
         if not 10.0 <= self.rate_hz <= 1000.0:
             raise ConfigError("rate_hz must be within 10..1000")
         if not 1 <= self.flush_ticks <= 10:
@@ -132,11 +167,13 @@ class WorldConfig:
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
             raise ConfigError(f"bad home {self.home}")
         n = self.count
-        ranges = {"api remote (--api-remote-base)": self.api_remote_base,
-                  "api local (--api-local-base)": self.api_local_base}
+        ranges = {"api remote (--api-remote-base)": self.api_remote_base}
+        if not self.serial_api:
+            ranges["api local (--api-local-base)"] = self.api_local_base
         if self.gcs_link:
             ranges["gcs local (--gcs-local-base)"] = self.gcs_local_base
-        spans = [(b, b + n - 1, name) for name, b in ranges.items()]
+        f = self.first_index
+        spans = [(b + f, b + f + n - 1, name) for name, b in ranges.items()]
         if self.gcs_link:
             spans.append((self.gcs_port, self.gcs_port, "gcs port (--gcs-port)"))
         for lo, hi, name in spans:
@@ -172,7 +209,8 @@ class World:
         self.phys.noise_sigma = cfg.gps_noise
         self._t0_wall = time.monotonic()
         self.sim_time = 0.0
-        enu = layout_positions(n, cfg.layout, cfg.spacing)
+        f = cfg.first_index
+        enu = layout_positions(f + n, cfg.layout, cfg.spacing)[f:]
         lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], np.zeros(n), *cfg.home)
         self.origins = np.stack([np.asarray(lat, float), np.asarray(lon, float),
                                  np.asarray(alt, float)], axis=1)
@@ -190,22 +228,31 @@ class World:
                 params = ParamStore(cfg.params)
                 v = Vehicle(i, self.phys, tuple(self.origins[i]), params, self.clock,
                             has_gps=i not in cfg.no_gps, boot_s=cfg.boot_s)
+                v.sysid = f + i + 1
+                v.params["MAV_SYS_ID"] = v.sysid
                 v.statustext_sink = self._statustext
                 self.vehicles.append(v)
                 row = len(self._all_links)
-                api = Link(f"vehicle {i} API", (cfg.bind, cfg.api_local_base + i),
-                           ("127.0.0.1", cfg.api_remote_base + i), onboard=True,
-                           intervals=self._iv[row], next_due=self._nd[row],
-                           rate_cap_hz=cfg.rate_cap_hz)
+                api: Link
+                if cfg.serial_api:
+                    api = SerialLink(f"vehicle {f + i} API", onboard=True,
+                                     intervals=self._iv[row], next_due=self._nd[row],
+                                     rate_cap_hz=cfg.rate_cap_hz, baud=cfg.serial_baud,
+                                     device=cfg.serial_devices[i] if cfg.serial_devices else None)
+                else:
+                    api = Link(f"vehicle {f + i} API", onboard=True, intervals=self._iv[row],
+                               next_due=self._nd[row], rate_cap_hz=cfg.rate_cap_hz,
+                               bind=(cfg.bind, cfg.api_local_base + f + i),
+                               default_remote=(cfg.api_remote_host(i), cfg.api_remote_base + f + i))
                 self.api_links.append(api)
                 self._all_links.append(api)
                 self._link_vehicle.append(i)
                 if cfg.gcs_link:
                     row += 1
-                    gcs = Link(f"vehicle {i} GCS", (cfg.bind, cfg.gcs_local_base + i),
-                               ("127.0.0.1", cfg.gcs_port), onboard=False,
-                               intervals=self._iv[row], next_due=self._nd[row],
-                               rate_cap_hz=cfg.rate_cap_hz)
+                    gcs = Link(f"vehicle {f + i} GCS", onboard=False, intervals=self._iv[row],
+                               next_due=self._nd[row], rate_cap_hz=cfg.rate_cap_hz,
+                               bind=(cfg.bind, cfg.gcs_local_base + f + i),
+                               default_remote=(cfg.gcs_remote_host, cfg.gcs_port))
                     self.gcs_links.append(gcs)
                     self._all_links.append(gcs)
                     self._link_vehicle.append(i)
@@ -214,14 +261,15 @@ class World:
             raise
         self._nd[np.isinf(self._iv)] = np.inf
         self._sysids = [v.sysid for v in self.vehicles]
+        self._index_of = {v.sysid: i for i, v in enumerate(self.vehicles)}
         self._links_of = [[self.api_links[i]] + ([self.gcs_links[i]] if cfg.gcs_link else [])
                           for i in range(n)]
         self._fd_map: dict[int, tuple[int, Link]] = {}
         self._poll = select.epoll()
         for i, links in enumerate(self._links_of):
             for lk in links:
-                self._fd_map[lk.sock.fileno()] = (i, lk)
-                self._poll.register(lk.sock.fileno(), select.EPOLLIN)
+                self._fd_map[lk.fileno()] = (i, lk)
+                self._poll.register(lk.fileno(), select.EPOLLIN)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.lock = threading.RLock()
@@ -265,6 +313,11 @@ class World:
             self._thread.join(timeout=5.0)
             self._thread = None
         self.close()
+
+    def api_link_lines(self) -> list[str]:
+        """`vehicle <id> API <link>` per vehicle: where clients connect (serial: the pty path)."""
+        return [f"vehicle {v.sysid} API {lk.describe()}"
+                for v, lk in zip(self.vehicles, self.api_links, strict=True)]
 
     def close(self) -> None:
         for lk in self.api_links + self.gcs_links:
@@ -659,10 +712,11 @@ class World:
 
     # ------------------------------------------------------------ telemetry
     def _statustext(self, sysid: int, severity: int, text: str) -> None:
-        i = sysid - 1
+        if not hasattr(self, "_links_of"):  # a vehicle talking while the world is being built
+            return
         raw = text.encode("utf-8")[:50]
         payload = encoder("STATUSTEXT").payload.pack(severity, raw, 0, 0)
-        for lk in self._links_of[i] if hasattr(self, "_links_of") else ():
+        for lk in self._links_of[self._index_of[sysid]]:
             lk.queue(encoder("STATUSTEXT").frame_payload(lk.next_seq(), sysid, COMPID, payload))
 
     def _send_param(self, v: Vehicle, lk: Link, idx: int) -> None:
@@ -822,7 +876,7 @@ class World:
             i = v.index
             p = self.phys.pos[i]
             lk = self.api_links[i]
-            peer = f"{lk.partner[0]}:{lk.partner[1]}" if lk.partner else "-"
+            peer = f"{lk.partner[0]}:{lk.partner[1]}" if lk.partner else "-"  # serial: path:baud
             lines.append(
                 f"v{v.sysid:<3} {v.nav_state.name:<12} {'ARMED' if v.armed else 'disarm':<6} "
                 f"{LandedState(v.landed_state).name:<9} N{p[0]:8.1f} E{p[1]:8.1f} "

@@ -7,7 +7,9 @@ real GCS, and the processes it talks to are real `duss sitl` / `duss agent` proc
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import os
+import re
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -252,21 +254,31 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
               agent: AgentConfig | None = None, cvpf: Any = None,
               link: LinkConfig | None = None,
               agent_env: dict[int, dict[str, str]] | None = None,
-              sim_spacing: float = 5.0, gcs_id: int = GCS_ID) -> AsyncIterator[Rig]:
-    """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports."""
+              sim_spacing: float = 5.0, gcs_id: int = GCS_ID,
+              serial: bool = False) -> AsyncIterator[Rig]:
+    """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports.
+
+    serial=True: the simulator serves every API link on a pty pair (`--serial-api`) and each
+    agent's autopilot URL is `serial:///dev/pts/N:921600`, read from the simulator's output.
+    """
     cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
                      link_vehicle_base=ports.link_vehicle, altitude=altitude,
                      agent=agent or tolerant_agent(), cvpf=cvpf, link=link, gcs_id=gcs_id)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     mav = await MavMonitor().open(ports.gcs_remote)
     px4: str | None = None
     if autopilot == "px4":
         px4 = px4_bin()
         assert px4, "DUSS_PX4_BIN is not set"
     sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
-                    work_dir=run_dir / "px4" if px4 else None)
+                    work_dir=run_dir / "px4" if px4 else None,
+                    extra=["--serial-api"] if serial else ())
+    if serial:
+        urls = await serial_urls(sim, count)
+        cfg = dataclasses.replace(cfg, vehicles=tuple(
+            dataclasses.replace(v, autopilot=urls[v.id]) for v in cfg.vehicles))
+    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)
@@ -274,6 +286,23 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
         yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
     finally:
         mav.close()
+
+
+_SERIAL_LINE = re.compile(r"^vehicle (\d+) API serial (\S+) (\d+) baud$", re.M)
+
+
+async def serial_urls(sim: Child, count: int, timeout: float = 20.0) -> dict[int, str]:
+    """MAVSDK URLs of the simulator's serial API links (`serial://PATH:BAUD`), by vehicle id."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = {int(m[1]): f"serial://{m[2]}:{m[3]}" for m in _SERIAL_LINE.finditer(sim.log_text())}
+        if len(found) >= count:
+            return found
+        if not sim.alive():
+            break
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"the simulator printed no serial paths for {count} vehicles:\n"
+                         f"{sim.log_text()[-2000:]}")
 
 
 @asynccontextmanager
