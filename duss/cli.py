@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "gcs": ("gcs.cli:main_tui", "the Textual ground control station"),
     "mission": ("gcs.cli:main_mission", "run a mission file headless (duss mission run FILE)"),
     "demo": ("duss.demo:main", "fly the paper's experiment on the built-in simulator"),
+    "netlab": ("duss.netlab:main", "network namespaces: every node on a host of its own"),
     "report": ("report.cli:main", "score a flight from its logs: metrics, plots, report.md"),
     "keygen": ("swarmlink.cli:main_keygen", "write a new swarm key file"),
 }

@@ -15,12 +15,16 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError
-from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
+from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.stack import Ports, check_sim, first_exited, netns_sim_options, start_agents, start_sim
 from flightlog import new_run_dir
-from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
+from swarmconfig import FormationConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
+
+if TYPE_CHECKING:
+    from duss.netlab import Netlab
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
@@ -51,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-base", type=int, default=None,
                    help="shift every port into a private block starting here (default: PX4 ports)")
     p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
+    p.add_argument("--netns", action="store_true",
+                   help="every node on a network host of its own: the GCS, the simulator and "
+                        "each agent in a Linux network namespace with its own address, joined "
+                        "by a bridge (duss netlab; needs root or CAP_SYS_ADMIN), removed after")
     return p
 
 
@@ -106,6 +114,16 @@ def run(args: argparse.Namespace) -> int:
     if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
         raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
+    lab = None
+    if args.netns:
+        from duss.netlab import Netlab, NetlabError, unavailable_reason
+
+        if args.px4 is not None:
+            raise ConfigError("--netns is for the built-in simulator (PX4 SITL sends to 127.0.0.1)")
+        why = unavailable_reason()
+        if why is not None:
+            raise NetlabError(f"--netns: {why}")
+        lab = Netlab(args.count)
 
     link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
     _check_impairment(link)
@@ -117,8 +135,13 @@ def run(args: argparse.Namespace) -> int:
         link_vehicle_base=ports.link_vehicle,
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
+        gcs_host=lab.gcs.address if lab is not None else "127.0.0.1",
+        vehicle_hosts=None if lab is None else [lab.agent(v).address
+                                                for v in range(1, args.count + 1)],
     )
     sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    if lab is not None:
+        sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)
     check_sim(cfg, ports, **sim_options)
     run_dir = args.run_dir or new_run_dir(args.runs)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -130,18 +153,34 @@ def run(args: argparse.Namespace) -> int:
     )
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
+    if lab is None:
+        return _score(run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir))
+    with lab:
+        print(lab.describe())
+        (run_dir / "netlab.json").write_text(json.dumps(
+            {h.role: {"netns": h.netns, "address": h.address} for h in lab.hosts.values()}))
+        code = _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, lab)
+    return _score(run_dir, code)
 
+
+def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Ports,
+         sim_options: dict[str, object], mission: Path, run_dir: Path,
+         lab: Netlab | None = None) -> int:  # fmt: skip
+    """Simulator, agents and the mission (each on its own lab host with --netns); exit code."""
+    gcs_ns = lab.gcs.netns if lab is not None else None
+    agent_ns = {v: lab.agent(v).netns for v in cfg.vehicle_ids} if lab is not None else None
     epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
-        sim = start_sim(group, cfg, ports, **sim_options)
-        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
+        sim = start_sim(group, cfg, ports, netns=lab.sim.netns if lab else None, **sim_options)
+        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
+                                   netns=agent_ns).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.
-            code = _run_foreground(duss_command("gcs", "--config", str(cfg_path), "--mission",
-                                                str(mission), "--run-dir", str(run_dir),
-                                                "--epoch", repr(epoch)))
+            code = _run_foreground(in_netns(gcs_ns, duss_command(
+                "gcs", "--config", str(cfg_path), "--mission", str(mission), "--run-dir",
+                str(run_dir), "--epoch", repr(epoch))))
         else:
-            runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch)
+            runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch, gcs_ns)
             try:
                 code = _wait_or_die([sim, *agents], runner, args.timeout)
             except KeyboardInterrupt:
@@ -153,8 +192,7 @@ def run(args: argparse.Namespace) -> int:
         for a in agents:
             group.stop(a)
         group.stop(sim)
-
-    return _score(run_dir, code)
+    return code
 
 
 def _check_impairment(link: LinkConfig) -> None:
@@ -166,13 +204,14 @@ def _check_impairment(link: LinkConfig) -> None:
 
 
 def _start_mission_foreground(
-    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float
+    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float,
+    netns: str | None = None,
 ) -> Child:
     """The mission runner's progress goes straight to the user's terminal."""
     import subprocess
 
-    argv = duss_command("mission", "run", str(mission), "--config", str(cfg_path),
-                        "--run-dir", str(run_dir), "--epoch", repr(epoch))
+    argv = in_netns(netns, duss_command("mission", "run", str(mission), "--config", str(cfg_path),
+                                        "--run-dir", str(run_dir), "--epoch", repr(epoch)))
     popen = subprocess.Popen(argv, start_new_session=True, stdin=subprocess.DEVNULL)
     child = Child("mission", popen, None)
     group.children.append(child)

@@ -25,6 +25,11 @@ def duss_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "duss", *args]
 
 
+def in_netns(netns: str | None, argv: Sequence[str]) -> list[str]:
+    """`argv` run in a network namespace (`ip netns exec` execs it: the pid stays the same)."""
+    return list(argv) if netns is None else ["ip", "netns", "exec", netns, *argv]
+
+
 @dataclass
 class Child:
     name: str

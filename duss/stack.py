@@ -11,7 +11,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from duss.launch import Child, ProcessGroup, duss_command
+from duss.launch import Child, ProcessGroup, duss_command, in_netns
 from swarmconfig import SwarmConfig
 
 
@@ -110,8 +110,18 @@ def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
         Px4Build.locate(args.px4)
 
 
-def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:
-    return group.start("sitl", sim_argv(cfg, ports, **kwargs))  # type: ignore[arg-type]
+def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, *, netns: str | None = None,
+              **kwargs: object) -> Child:
+    """`duss sitl` (in network namespace `netns` if given)."""
+    return group.start("sitl", in_netns(netns, sim_argv(cfg, ports, **kwargs)))  # type: ignore[arg-type]
+
+
+def netns_sim_options(cfg: SwarmConfig, sim_address: str) -> list[str]:
+    """`duss sitl` options for a simulator on a host of its own: bind its address, send each
+    vehicle's API link to its agent's host and the GCS links to the GCS host."""
+    hosts = [v.link_host for v in cfg.vehicles]
+    return ["--bind", sim_address, "--api-remote-host", ",".join(hosts),
+            "--gcs-remote-host", cfg.gcs_host]
 
 
 def start_agents(
@@ -123,10 +133,14 @@ def start_agents(
     *,
     env: dict[int, dict[str, str]] | None = None,
     connect_timeout: float | None = None,
+    netns: dict[int, str] | None = None,
 ) -> dict[int, Child]:
-    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks)."""
+    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks),
+    `netns` the network namespace each agent runs in."""
     return {
-        v: group.start(f"agent-{v}", agent_argv(cfg_path, v, run_dir, epoch, connect_timeout),
+        v: group.start(f"agent-{v}",
+                       in_netns((netns or {}).get(v),
+                                agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)),
                        env=(env or {}).get(v))
         for v in vids
     }

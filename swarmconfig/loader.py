@@ -10,7 +10,7 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -299,15 +299,24 @@ def sitl_swarm(
     link: LinkConfig | None = None,
     agent: AgentConfig | None = None,
     gcs_id: int = DEFAULT_GCS_ID,
+    gcs_host: str = "127.0.0.1",
+    vehicle_hosts: Sequence[str] | None = None,
 ) -> SwarmConfig:
-    """The config of an N-vehicle SITL swarm on loopback, in the PX4 SITL port layout."""
+    """The config of an N-vehicle SITL swarm in the PX4 SITL port layout.
+
+    On loopback by default; `vehicle_hosts` (one address per vehicle) puts each agent on a host
+    of its own (its swarm link and its MAVSDK listener on that address) and `gcs_host` the GCS.
+    """
     if count < 1:
         raise ConfigError(f"count: must be >= 1, got {count}")
+    hosts = list(vehicle_hosts) if vehicle_hosts is not None else ["127.0.0.1"] * count
+    if len(hosts) != count:
+        raise ConfigError(f"vehicle_hosts: {len(hosts)} addresses for {count} vehicles")
     vehicles = tuple(
         VehicleConfig(
             id=i + 1,
-            autopilot=f"udpin://127.0.0.1:{api_remote_base + i}",
-            link_host="127.0.0.1",
+            autopilot=f"udpin://{hosts[i]}:{api_remote_base + i}",
+            link_host=hosts[i],
             link_port=link_vehicle_base + i,
         )
         for i in range(count)
@@ -318,6 +327,7 @@ def sitl_swarm(
         vehicles=vehicles,
         origin=origin or Origin(),
         altitude=altitude,
+        gcs_host=gcs_host,
         gcs_port=link_gcs_port,
         gcs_id=gcs_id,
         link=link or LinkConfig(),

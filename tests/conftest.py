@@ -12,12 +12,14 @@ from __future__ import annotations
 import itertools
 import os
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from duss.launch import ProcessGroup
+from duss.netlab import Netlab
 from duss.stack import Ports
 
 PORT_BLOCK = 400
@@ -71,3 +73,30 @@ def procs(tmp_path: Path) -> Iterator[ProcessGroup]:
         yield group
     finally:
         group.stop_all()
+
+
+@pytest.fixture
+def netlab(procs: ProcessGroup) -> Iterator[Callable[..., Netlab]]:
+    """Make a `duss.netlab.Netlab` (GCS, simulator and agent hosts in network namespaces).
+
+    Skips, saying why, where namespaces cannot be created. Every process of the test is
+    stopped before the lab's namespaces are removed, pass or fail.
+    """
+    from duss.netlab import unavailable_reason
+
+    why = unavailable_reason()
+    if why is not None:
+        pytest.skip(f"network namespaces unavailable: {why}")
+    labs: list[Netlab] = []
+
+    def make(count: int, **kwargs: Any) -> Netlab:
+        lab = Netlab(count, **kwargs).up()
+        labs.append(lab)
+        return lab
+
+    try:
+        yield make
+    finally:
+        procs.stop_all()
+        for lab in labs:
+            lab.down()
