@@ -62,6 +62,7 @@ from swarmlink import (
     LinkEndpoint,
     SwarmKey,
     VehicleState,
+    carrier_for,
     load_key,
 )
 
@@ -255,6 +256,7 @@ class Agent:
         self.link = await LinkEndpoint.open(
             self.vid, self.vcfg.link_addr, self.key, link_impairment(self.cfg),
             on_message=self._on_message, allow=allow,
+            zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
 

@@ -1,11 +1,19 @@
 """Swarm-link benchmark: codec+HMAC throughput per core and loopback command latency.
 
     .venv/bin/python bench/link_bench.py [--seconds 2] [--receivers 100] [--rounds 40]
+        [--transports udp,zenoh] [--sizes 10,50] [--port-base 30000]
 
 Throughput runs in this one process (one core). Latency uses real LinkEndpoints on 127.0.0.1
 (ephemeral ports), all in one asyncio loop, so it includes handling 100 datagrams in turn:
 "delivery" is send -> handler ran on a receiver, "all acked" is send -> every ack back.
 Prints markdown tables; nothing here is asserted (machines are noisy).
+
+The transport table runs the same swarm over UDP and over Zenoh side by side: N vehicle
+endpoints and a GCS, all in this process. Zenoh runs in peer mode on 127.0.0.1 (TCP endpoints
+from --port-base, multicast scouting off), every vehicle connected to the GCS's endpoint (a
+star: N sessions of a full mesh in one process would measure the mesh, not the link).
+"states/s/core" = VehicleStates the GCS accepted (verified, decoded) per CPU second of the whole
+process (senders, receivers and Zenoh's threads).
 """
 
 from __future__ import annotations
@@ -29,9 +37,11 @@ from swarmlink import (
     LinkEndpoint,
     Signer,
     VehicleState,
+    ZenohCarrier,
     decode,
     dev_key,
     encode,
+    zenoh_available,
 )
 
 KEY = dev_key("link-bench")
@@ -93,6 +103,75 @@ def _pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
 
+async def open_nodes(n: int, transport: str, port_base: int,
+                     impairment: Impairment | None = None) -> tuple[LinkEndpoint, list[LinkEndpoint]]:  # fmt: skip
+    """A GCS (id 250) and n vehicle endpoints over `transport` (udp: ephemeral ports)."""
+    if transport == "udp":
+        eps = [await LinkEndpoint.open(i + 1, ("127.0.0.1", 0), KEY, impairment)
+               for i in range(n)]  # fmt: skip
+        return await LinkEndpoint.open(250, ("127.0.0.1", 0), KEY, impairment), eps
+    nodes = {i + 1: ("127.0.0.1", port_base + i) for i in range(n)}
+    nodes[250] = ("127.0.0.1", port_base + n)
+    gcs_ep = f"tcp/127.0.0.1:{port_base + n}"
+    gcs = await LinkEndpoint.open(250, nodes[250], KEY, impairment,
+                                  zenoh=ZenohCarrier("bench", 250, nodes, connect=[]))
+    eps = [await LinkEndpoint.open(i, nodes[i], KEY, impairment, zenoh=ZenohCarrier(
+        "bench", i, nodes, listen=[], connect=[gcs_ep])) for i in range(1, n + 1)]
+    return gcs, eps
+
+
+async def states_per_core(gcs: LinkEndpoint, eps: list[LinkEndpoint], seconds: float) -> float:
+    """VehicleStates the GCS accepted per CPU second, every vehicle sending as fast as it can."""
+    got = [0]
+    unsub = gcs.subscribe(VehicleState, lambda m, s, a: got.__setitem__(0, got[0] + 1))
+    seq = 0
+    c0, w0 = time.process_time(), time.perf_counter()
+    while time.perf_counter() - w0 < seconds:
+        seq += 1
+        now = time.time()
+        for ep in eps:
+            ep.send_many(sample_state(ep.sender_id, now, seq), [gcs.address])
+        await asyncio.sleep(0)
+    await asyncio.sleep(0.3)  # what is in flight arrives
+    unsub()
+    return got[0] / max(1e-9, time.process_time() - c0)
+
+
+async def transport_row(transport: str, n: int, rounds: int, seconds: float,
+                        port_base: int) -> tuple[float, dict[str, list[float]]]:  # fmt: skip
+    gcs, eps = await open_nodes(n, transport, port_base)
+    try:
+        for ep in eps:
+            CommandReceiver(ep, lambda c, s: AckStatus.ACCEPTED)
+        sender = CommandSender(gcs, {ep.sender_id: ep.address for ep in eps})
+        # warm-up: every session connected and every path used once
+        await sender.send(Command.simple(CommandKind.HOLD, sender.new_cmd_id()), deadline_s=30.0)
+        rate = await states_per_core(gcs, eps, seconds)
+        await asyncio.sleep(0.5)
+        rtt: list[float] = []
+        land: list[float] = []
+        for r in range(rounds):
+            t0 = time.perf_counter()
+            acks = await sender.send(Command.goto(sender.new_cmd_id(), float(r), 0.0, speed=2.0),
+                                     deadline_s=30.0)  # fmt: skip
+            if len(acks) == n:
+                rtt.append(time.perf_counter() - t0)
+            await asyncio.sleep(0.01)
+        for _ in range(max(5, rounds // 2)):
+            t0 = time.perf_counter()
+            progress = sender.land_all()
+            await progress.wait(30.0)
+            if progress.complete:
+                land.append(time.perf_counter() - t0)
+            await asyncio.sleep(0.05)
+        sender.close()
+    finally:
+        gcs.close()
+        for ep in eps:
+            ep.close()
+    return rate, {"rtt": rtt, "land": land}
+
+
 async def latency(n: int, rounds: int, impairment: Impairment | None) -> dict[str, list[float]]:
     sent_at: dict[int, float] = {}
     delivery: dict[CommandKind, list[float]] = {CommandKind.GOTO: [], CommandKind.LAND_ALL: []}
@@ -144,7 +223,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0, help="per throughput row")
     ap.add_argument("--receivers", type=int, default=100)
     ap.add_argument("--rounds", type=int, default=40)
+    ap.add_argument("--transports", default="udp,zenoh", help="transport table: udp,zenoh")
+    ap.add_argument("--sizes", default="10,50", help="transport table: swarm sizes")
+    ap.add_argument("--port-base", type=int, default=30000,
+                    help="Zenoh TCP endpoints on 127.0.0.1 from here (N+1 ports)")
+    ap.add_argument("--only-transports", action="store_true", help="print only that table")
     ns = ap.parse_args(argv)
+
+    transports = [t for t in ns.transports.split(",") if t]
+    if "zenoh" in transports and not zenoh_available():
+        print("(zenoh: eclipse-zenoh not installed, pip install 'duss[zenoh]': UDP only)\n")
+        transports.remove("zenoh")
+    print("## Transports side by side (one process, clean loopback)\n")
+    print("| transport | N | states/s/core | command round trip p50 ms | p99 ms | "
+          "land-all p50 ms | land-all p99 ms |\n|---|---:|---:|---:|---:|---:|---:|")
+    for n in (int(x) for x in ns.sizes.split(",")):
+        for t in transports:
+            rate, res = asyncio.run(transport_row(t, n, ns.rounds, ns.seconds, ns.port_base))
+            rtt, land = res["rtt"], res["land"]
+            fmt = (lambda xs, q: f"{1e3 * _pct(xs, q):.1f}" if xs else "-")  # noqa: E731
+            print(f"| {t} | {n} | {rate:,.0f} | {fmt(rtt, 0.5)} | {fmt(rtt, 0.99)} | "
+                  f"{fmt(land, 0.5)} | {fmt(land, 0.99)} |", flush=True)
+    if ns.only_transports:
+        return 0
 
     print("## Throughput per core (messages per CPU second; VehicleState, 31 fields)\n")
     print("| operation | messages/s | note |\n|---|---:|---|")

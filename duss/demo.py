@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-base", type=int, default=None,
                    help="shift every port into a private block starting here (default: PX4 ports)")
     p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
+    p.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
+                   help="swarm-link carrier (default udp; zenoh needs pip install 'duss[zenoh]')")
     p.add_argument("--netns", action="store_true",
                    help="every node on a network host of its own: the GCS, the simulator and "
                         "each agent in a Linux network namespace with its own address, joined "
@@ -71,6 +73,7 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
         "position_noise_m": args.gps_noise or 0.0,
         "link_delay": args.delay or "none",
         "link_loss": args.loss or "none",
+        "link_transport": args.transport,
         "cvpf": cvpf_mapping,
         "potential_form": cvpf_mapping.get("potential"),
     }
@@ -125,7 +128,13 @@ def run(args: argparse.Namespace) -> int:
             raise NetlabError(f"--netns: {why}")
         lab = Netlab(args.count)
 
-    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
+    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed, transport=args.transport)
+    if args.transport == "zenoh":
+        from swarmlink import zenoh_available
+
+        if not zenoh_available():
+            raise ConfigError("--transport zenoh needs the eclipse-zenoh package: "
+                              "pip install 'duss[zenoh]'")
     _check_impairment(link)
     cfg = sitl_swarm(
         args.count,

@@ -32,6 +32,7 @@ from swarmlink import (
     LinkEndpoint,
     Message,
     VehicleState,
+    carrier_for,
     load_key,
 )
 
@@ -96,8 +97,9 @@ class SwarmClient:
         bind: Addr | None = None,
     ) -> SwarmClient:
         key = load_key(config.key_file, config.kind, dev_name=config.name)
-        endpoint = await LinkEndpoint.open(config.gcs_id, bind or config.gcs_addr, key,
-                                           link_impairment(config))  # fmt: skip
+        endpoint = await LinkEndpoint.open(
+            config.gcs_id, bind or config.gcs_addr, key, link_impairment(config),
+            zenoh=carrier_for(config.name, config.gcs_id, config.nodes(), config.link))
         if model is None:
             model = SwarmModel(config.vehicle_ids, clock=clock)
         return cls(config, endpoint, model=model, on_event=on_event)

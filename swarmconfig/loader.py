@@ -197,6 +197,12 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
     link = _section(LinkConfig, raw.get("link"), "link")
     _positive(link.state_rate_hz, "link.state_rate_hz")
     _positive(link.gcs_heartbeat_hz, "link.gcs_heartbeat_hz")
+    if link.transport not in ("udp", "zenoh"):
+        raise ConfigError(f"link.transport: {link.transport!r} is not udp or zenoh")
+    if link.zenoh_mode not in ("peer", "client", "router"):
+        raise ConfigError(f"link.zenoh_mode: {link.zenoh_mode!r} is not peer, client or router")
+    if link.transport == "zenoh" and link.multicast:
+        raise ConfigError("link.multicast is a UDP option; Zenoh does its own fan-out")
     formation = _section(FormationConfig, raw.get("formation"), "formation")
     _positive(formation.spacing, "formation.spacing")
     altitude = _coerce(raw.get("altitude", 10.0), float, "altitude")

@@ -48,6 +48,19 @@ class LinkConfig:
     delay: str | None = None
     loss: str | None = None
     seed: int | None = None
+    # What carries the sealed frames: "udp" (default, what field radios carry) or "zenoh"
+    # (optional extra duss[zenoh]; docs/swarmlink.md). zenoh_mode peer | client | router;
+    # zenoh_listen / zenoh_connect: comma-separated Zenoh endpoints (tcp/HOST:PORT) replacing
+    # the defaults (peer: listen on the node's own link address, connect to every other node).
+    transport: str = "udp"
+    zenoh_mode: str = "peer"
+    zenoh_listen: str | None = None
+    zenoh_connect: str | None = None
+
+    def zenoh_endpoints(self, which: str) -> list[str] | None:
+        """zenoh_listen / zenoh_connect as a list; None = the defaults."""
+        raw = self.zenoh_listen if which == "listen" else self.zenoh_connect
+        return None if raw is None else [e.strip() for e in raw.split(",") if e.strip()]
 
 
 @dataclass(frozen=True)
@@ -113,6 +126,10 @@ class SwarmConfig:
     def roster(self) -> dict[int, tuple[str, int]]:
         """Swarm-link address of every vehicle, keyed by vehicle id."""
         return {v.id: v.link_addr for v in self.vehicles}
+
+    def nodes(self) -> dict[int, tuple[str, int]]:
+        """Swarm-link address of every node: the vehicles and the GCS."""
+        return {**self.roster(), self.gcs_id: self.gcs_addr}
 
     def cvpf_for(self, vid: int) -> CvpfParams:
         """CVPF parameters of one vehicle, with its per-vehicle overrides (heterogeneous swarms)."""

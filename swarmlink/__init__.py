@@ -38,6 +38,7 @@ from swarmlink.schema import (
 from swarmlink.signing import Frame, Signer
 from swarmlink.stats import LinkStats, PeerStats
 from swarmlink.transport import Addr, LinkEndpoint
+from swarmlink.zenoh_link import ZenohCarrier, carrier_for, zenoh_available
 
 __all__ = [
     "KILL_CONFIRM",
@@ -67,7 +68,9 @@ __all__ = [
     "Signer",
     "SwarmKey",
     "VehicleState",
+    "ZenohCarrier",
     "add_impairment_args",
+    "carrier_for",
     "decode",
     "dev_key",
     "encode",
@@ -76,4 +79,5 @@ __all__ = [
     "parse_delay",
     "parse_loss",
     "write_key_file",
+    "zenoh_available",
 ]  # fmt: skip

@@ -34,6 +34,7 @@ from swarmlink.replay import ReplayGuard
 from swarmlink.schema import Ack, GcsHeartbeat, Message, VehicleState
 from swarmlink.signing import Signer
 from swarmlink.stats import LinkStats
+from swarmlink.zenoh_link import ZenohCarrier
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +99,7 @@ class LinkEndpoint:
         for msg_type, ids in (allow or {}).items():
             self.allow_senders(msg_type, ids)
         self.address: Addr = ("", 0)
+        self._carrier: ZenohCarrier | None = None
 
     @classmethod
     async def open(cls, sender_id: int, bind: Addr, key: SwarmKey | bytes,
@@ -106,8 +108,13 @@ class LinkEndpoint:
                    clock: Callable[[], float] = time.time,
                    multicast: Addr | None = None,
                    multicast_if: str = "127.0.0.1", multicast_ttl: int = 0,
-                   allow: SenderPolicy | None = None) -> LinkEndpoint:  # fmt: skip
+                   allow: SenderPolicy | None = None,
+                   zenoh: ZenohCarrier | None = None) -> LinkEndpoint:  # fmt: skip
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
+
+        zenoh=ZenohCarrier(...): carry the same sealed frames over Zenoh instead of UDP (no UDP
+        socket then; `bind` is only this node's address). Everything above the carrier (replay
+        guard, sender policy, impairment shim, acks and retries) is the same.
 
         allow={MsgType: sender ids} drops (and counts as `unauthorized`) a message of that type
         from any other sender; see `allow_senders`.
@@ -121,6 +128,17 @@ class LinkEndpoint:
         """
         ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow)
         loop = asyncio.get_running_loop()
+        if zenoh is not None:
+            ep._loop = loop
+
+            def deliver(data: bytes, addr: Addr) -> None:  # on a Zenoh thread
+                with contextlib.suppress(RuntimeError):  # the loop already closed
+                    loop.call_soon_threadsafe(ep._receive, data, addr)
+
+            zenoh.open(deliver)
+            ep._carrier = zenoh
+            ep.address = bind
+            return ep
         try:
             if multicast is None:
                 transport, _ = await loop.create_datagram_endpoint(
@@ -147,7 +165,7 @@ class LinkEndpoint:
 
     @property
     def closed(self) -> bool:
-        return self._transport is None
+        return self._transport is None and self._carrier is None
 
     def subscribe(self, msg_type: type[M], callback: Callable[[M, int, Addr], None]
                   ) -> Callable[[], None]:  # fmt: skip
@@ -179,9 +197,13 @@ class LinkEndpoint:
 
     def send_many(self, msg: Message, addrs: Iterable[Addr]) -> None:
         """Seal once and send the same datagram to every address (e.g. a state to the roster)."""
-        if self._transport is None:
+        if self.closed:
             raise LinkError("swarm link endpoint is closed")
         data = self.signer.seal(msg)
+        if self._carrier is not None:  # one put per key; the shim plans per key as per address
+            for k in self._carrier.keys_for(msg, addrs):
+                self._send_raw(data, (k, 0))
+            return
         for addr in addrs:
             self._send_raw(data, addr)
 
@@ -217,6 +239,13 @@ class LinkEndpoint:
         self._sendto(data, addr)
 
     def _sendto(self, data: bytes, addr: Addr) -> None:
+        if self._carrier is not None:
+            try:
+                self._carrier.put(addr[0], data)
+                self.stats.sent += 1
+            except Exception:  # a Zenoh error loses this frame, like a failed sendto
+                self.stats.send_errors += 1
+            return
         t = self._transport
         if t is None:
             return
@@ -293,6 +322,9 @@ class LinkEndpoint:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        if self._carrier is not None:
+            self._carrier.close()
+            self._carrier = None
 
 
 def _multicast_socket(bind: Addr, group: Addr, iface: str, ttl: int) -> socket.socket:

@@ -79,6 +79,47 @@ def test_demo_meets_the_targets_with_delay_and_loss(
     assert m["all_landed_disarmed"] is True
 
 
+@pytest.mark.flight
+@pytest.mark.xdist_group("demo")
+def test_demo_over_zenoh_meets_the_same_targets(procs: ProcessGroup, ports: PortBlock,
+                                                tmp_path: Path) -> None:  # fmt: skip
+    from swarmlink import zenoh_available
+
+    if not zenoh_available():
+        pytest.skip("eclipse-zenoh not installed (pip install 'duss[zenoh]')")
+    run_dir = tmp_path / "run"
+    m = _headline(_demo(procs, ports, run_dir, "--transport", "zenoh"))
+    assert json.loads((run_dir / "conditions.json").read_text())["link_transport"] == "zenoh"
+    assert "transport: zenoh" in (run_dir / "swarm.yaml").read_text()
+    assert m["steady_formation_error_m"] <= 0.3
+    assert m["min_separation_m"] >= 3.0
+    assert m["collisions"] == 0
+    assert m["all_landed_disarmed"] is True
+
+
+@pytest.mark.flight
+@pytest.mark.xdist_group("demo")
+def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
+                                        tmp_path: Path) -> None:  # fmt: skip
+    from duss.netlab import lab_namespaces, unavailable_reason
+
+    why = unavailable_reason()
+    if why is not None:
+        pytest.skip(f"network namespaces unavailable: {why}")
+    run_dir = tmp_path / "run"
+    m = _headline(_demo(procs, ports, run_dir, "--netns"))
+    hosts = json.loads((run_dir / "netlab.json").read_text())
+    addrs = {h["address"] for h in hosts.values()}
+    assert len(addrs) == 5 and "127.0.0.1" not in addrs  # gcs, sim, 3 agents
+    swarm = (run_dir / "swarm.yaml").read_text()
+    assert all(hosts[f"a{v}"]["address"] in swarm for v in (1, 2, 3))
+    assert all(not lab_namespaces(h["netns"].rsplit("-", 1)[0]) for h in hosts.values())
+    assert m["steady_formation_error_m"] <= 0.3
+    assert m["min_separation_m"] >= 3.0
+    assert m["collisions"] == 0
+    assert m["all_landed_disarmed"] is True
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
