@@ -16,9 +16,16 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from duss.errors import ConfigError
+from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
+from duss.stack import (
+    Ports,
+    check_sim,
+    first_exited,
+    start_agents,
+    start_sim,
+    wait_sim_ready,
+)
 from flightlog import new_run_dir
 from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
 
@@ -125,15 +132,20 @@ def run(args: argparse.Namespace) -> int:
     if args.px4 is not None:  # PX4's working dirs and ULogs belong to the run
         sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
-    (run_dir / "conditions.json").write_text(
-        json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
-    )
+    epoch = time.time()  # t = 0 of every log; with the origin it places PX4's ULogs (report/)
+    conditions = {**_conditions(args, dict(cfg.cvpf.to_mapping())), "epoch_unix": epoch,
+                  "origin": asdict(cfg.origin)}
+    (run_dir / "conditions.json").write_text(json.dumps(conditions, indent=2, default=str))
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
 
-    epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, **sim_options)
+        try:
+            wait_sim_ready(sim)
+        except DussError as exc:
+            print(f"duss demo: {exc}", file=sys.stderr)
+            return 1
         agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.

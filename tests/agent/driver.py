@@ -7,7 +7,6 @@ real GCS, and the processes it talks to are real `duss sitl` / `duss agent` proc
 from __future__ import annotations
 
 import asyncio
-import os
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -18,7 +17,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import start_agents, start_sim
+from duss.stack import start_agents, start_sim, wait_sim_ready
 from swarmconfig import (
     AgentConfig,
     LinkConfig,
@@ -36,6 +35,7 @@ from swarmlink import (
     VehicleState,
     load_key,
 )
+from tests.conftest import px4_bin
 
 GCS_ID = 255  # the default GCS id (swarm YAML gcs.id); the driver uses its config's
 
@@ -126,6 +126,7 @@ class MavVehicle:
     custom_mode: int = 0
     armed: bool = False
     heartbeats: int = 0
+    last_rx: float = 0.0  # time.monotonic() of the newest HEARTBEAT
 
     @property
     def main_mode(self) -> int:
@@ -149,6 +150,7 @@ class MavMonitor:
     def __init__(self) -> None:
         self.vehicles: dict[int, MavVehicle] = {}
         self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True  # skip what `common` does not know (PX4 sends more)
         self._transport: asyncio.DatagramTransport | None = None
 
     async def open(self, port: int) -> MavMonitor:
@@ -168,6 +170,18 @@ class MavMonitor:
                 v.custom_mode = msg.custom_mode
                 v.armed = bool(msg.base_mode & 128)
                 v.heartbeats += 1
+                v.last_rx = time.monotonic()
+
+    async def fresh(self, sysid: int, timeout: float = 3.0) -> MavVehicle:
+        """The vehicle's view from a HEARTBEAT received after this call (1 Hz on PX4)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = self.vehicles.get(sysid)
+            if v is not None and v.last_rx > t0:
+                return v
+            await asyncio.sleep(0.02)
+        raise AssertionError(f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
+                             f"({self.vehicles.get(sysid)})")
 
     def close(self) -> None:
         if self._transport is not None:
@@ -175,10 +189,6 @@ class MavMonitor:
 
 
 # ------------------------------------------------------------------------------ a flight
-def px4_bin() -> str | None:
-    return os.environ.get("DUSS_PX4_BIN") or None
-
-
 @dataclass
 class Rig:
     """The simulator (or PX4) and the agents of a test, and an independent MAVLink view."""
@@ -267,6 +277,7 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
         assert px4, "DUSS_PX4_BIN is not set"
     sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
                     work_dir=run_dir / "px4" if px4 else None)
+    await asyncio.to_thread(wait_sim_ready, sim)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
+from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command
+from duss.stack import wait_sim_ready
+from tests.conftest import px4_bin
 
 
 def sim_args(ports: object, count: int, *extra: str) -> list[str]:
@@ -20,21 +23,23 @@ def sim_args(ports: object, count: int, *extra: str) -> list[str]:
         "--status-interval", "2", *extra)
 
 
-def wait_ready(child: Child, timeout: float = 20.0) -> None:
-    """The banner is printed once every socket is bound."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if "duss sitl:" in child.log_text():
-            return
-        if not child.alive():
-            raise AssertionError(f"simulator exited early:\n{child.log_text()}")
-        time.sleep(0.05)
-    raise AssertionError(f"simulator not ready:\n{child.log_text()}")
+def wait_ready(child: Child, timeout: float = 60.0) -> None:
+    """The banner is printed once every socket is bound (with --px4: once PX4 is ready)."""
+    try:
+        wait_sim_ready(child, timeout)
+    except DussError as e:
+        raise AssertionError(str(e)) from None
 
 
 @pytest.fixture
-def start_sim(procs: ProcessGroup, ports: object) -> Callable[..., Child]:
-    def _start(count: int, *extra: str, name: str = "sitl") -> Child:
+def start_sim(procs: ProcessGroup, ports: object, tmp_path: Path) -> Callable[..., Child]:
+    """Start the simulator; `px4=True` starts real PX4 (DUSS_PX4_BIN) instead."""
+
+    def _start(count: int, *extra: str, name: str = "sitl", px4: bool = False) -> Child:
+        if px4:
+            binary = px4_bin()
+            assert binary, "DUSS_PX4_BIN is not set"
+            extra = ("--px4", binary, "--work-dir", str(tmp_path / f"{name}-px4"), *extra)
         child = procs.start(name, sim_args(ports, count, *extra))
         wait_ready(child)
         return child
