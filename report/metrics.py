@@ -1,4 +1,4 @@
-"""The metrics of shared/metrics.md computed from a flight's logs alone.
+"""The metrics of docs/metrics.md computed from a flight's logs alone.
 
 Everything cross-vehicle is computed on one resampled grid (default 10 Hz, linear interpolation
 inside each vehicle's own data). Formation metrics use only the samples where a vehicle is in
@@ -262,6 +262,22 @@ def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray,
     return out
 
 
+def _consistent(inf: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vehicle set a phase or goto is scored over, and its samples among `idx`.
+
+    The set is the one in formation at most of the samples (ties: the larger set, then the
+    earlier); only the samples where exactly that set is in formation count. So a metric never
+    mixes vehicle sets: at a goto's end, a vehicle that already switched to landing would move
+    the centroid of the other two by its slot offset (2.3 m on a default demo run, issue 13).
+    Returns (members mask over vehicles, the kept sample indexes).
+    """
+    sets = inf[:, idx].T  # one row per sample
+    uniq, first, counts = np.unique(sets, axis=0, return_index=True, return_counts=True)
+    best = max(range(len(uniq)), key=lambda u: (counts[u], int(uniq[u].sum()), -first[u]))
+    members = uniq[best]
+    return members, idx[(sets == members).all(axis=1)]
+
+
 def _majority(values: np.ndarray, mask: np.ndarray) -> str:
     vals = [str(v) for v, m in zip(values, mask, strict=True) if m and str(v)]
     if not vals:
@@ -345,7 +361,9 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
     starting within 3 s after a goto command in events.csv when there are any; otherwise those
     whose target moved more than GOTO_MIN_DISTANCE_M from the previous run's target (the first
     run: from the centroid of the airborne vehicles). The error is |centroid - target| at the
-    run's last in-formation sample, the centroid over the vehicles in formation.
+    run's last sample, the centroid over the run's vehicle set (_consistent: only samples where
+    that same set is in formation count, so one vehicle switching to landing first cannot move
+    the centroid).
     """
     tgt = np.full((2, len(t)), np.nan)
     for kk in np.flatnonzero(active):
@@ -378,7 +396,12 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
         prev = here
         if not is_goto:
             continue
-        c0, c1 = centroid(ka, inf), centroid(kb, inf)
+        members, kept = _consistent(inf, np.arange(ka, kb + 1))
+        ka, kb = int(kept[0]), int(kept[-1])
+        here = tgt[:, kb]
+        only = np.zeros_like(inf)
+        only[members] = True
+        c0, c1 = centroid(ka, only), centroid(kb, only)
         out.append(GotoResult(start_s=float(t[ka]), end_s=float(t[kb]),
                               target=(float(here[0]), float(here[1])),
                               start_distance_m=float(np.hypot(*(c0 - here))),
@@ -389,7 +412,7 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
 
 def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
             r_coll: float = R_COLL_M) -> Analysis:
-    """Score a flight: every metric of metrics.md, per phase and overall."""
+    """Score a flight: every metric of docs/metrics.md, per phase and overall."""
     # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
     # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
     # differ (a goto reaching them at different times), so prefer the offsets when logged.
@@ -421,8 +444,10 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         in_phase = (t >= start - 1e-9) & (t < end - 1e-9) & active
         if not in_phase.any():
             continue
-        idx = np.flatnonzero(in_phase)
-        members = tuple(vid for n, vid in enumerate(ids) if inf[n, idx].any())
+        member_mask, idx = _consistent(inf, np.flatnonzero(in_phase))
+        in_phase = np.zeros(len(t), dtype=bool)
+        in_phase[idx] = True
+        members = tuple(vid for n, vid in enumerate(ids) if member_mask[n])
         d_med = _f(np.nanmedian(diam[idx])) if np.isfinite(diam[idx]).any() else None
         thr = max(SETTLE_FRACTION * d_med, SETTLE_FLOOR_M) if d_med is not None else None
         settle_t: float | None = None

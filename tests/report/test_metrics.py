@@ -1,4 +1,4 @@
-"""Metrics against hand-computed cases (shared/metrics.md definitions)."""
+"""Metrics against hand-computed cases (docs/metrics.md definitions)."""
 
 from __future__ import annotations
 
@@ -236,6 +236,33 @@ def test_target_error_at_end_of_goto(tmp_path: Path) -> None:
     assert g.target == (50.0, 0.0) and g.start_distance_m == pytest.approx(50.0, abs=0.3)
     assert m.target_error_m == pytest.approx(1.5, abs=1e-6)
     assert g.end_s == pytest.approx(40.0, abs=0.15)
+
+
+def test_target_error_over_one_vehicle_set_when_landing_starts_unevenly(tmp_path: Path) -> None:
+    """Issue 13: the formation sits exactly on the goto target; at the end the vehicles switch
+    to landing 0.3 s apart (vehicle 3 first). The goto is scored over the vehicles that flew it,
+    all three, up to the last sample where all three are in formation: error 0, not the 4 m
+    that the centroid of vehicles 1 and 2 alone is off the target."""
+    target = (30.0, 20.0)
+    land_at = {3: 40.0, 1: 40.3, 2: 40.6}
+
+    def row(vid: int, t: float) -> dict:
+        o = LINE3[vid]
+        cx, cy = target  # already there: the goto commanded at t = 10 has nothing to do
+        if t >= land_at[vid]:
+            return formation_row(cx + o[0], cy + o[1], o, state="landing")
+        return formation_row(cx + o[0], cy + o[1], o, target=target if t >= 10.0 else (0, 0))
+
+    write_flight(tmp_path, IDS, 45.0, row, events=((10.0, "goto", "x=30 y=20"),))
+    m = score_run(tmp_path)
+    assert len(m.gotos) == 1
+    g = m.gotos[0]
+    assert m.target_error_m == pytest.approx(0.0, abs=1e-9)
+    assert g.end_s == pytest.approx(40.0, abs=0.15)  # the last sample with all three in formation
+    # the last formation phase is scored over the same three vehicles, and its samples end there
+    last = m.phases[-1]
+    assert last.vehicles == (1, 2, 3) and last.end_s == pytest.approx(40.0, abs=0.15)
+    assert last.max_error_m == pytest.approx(0.0, abs=1e-9)
 
 
 def test_landed_and_disarmed_from_last_rows(tmp_path: Path) -> None:
