@@ -5,7 +5,7 @@ Why it looks like this:
   attribute write under the GIL, no event-loop wake-up per message), and the control loop reads
   a snapshot at its own rate. That keeps an agent cheap enough to run 100 per machine.
 - PX4 streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 Hz on the onboard link by default
-  (shared/px4-contract.md section 2); `configure_rates` lowers what we use and turns down what we
+  (docs/px4-contract.md section 2); `configure_rates` lowers what we use and turns down what we
   do not, so neither the autopilot link nor MAVSDK's parser does work nobody reads.
 - Actions use MAVSDK's callback (`*_async`) variants resolved into asyncio futures, so no thread
   blocks for the 2 s a command can take to time out. Errors become `AutopilotError`.

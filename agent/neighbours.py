@@ -1,6 +1,6 @@
 """Latest state of every neighbour, stamped with the sender's clock, with staleness and range.
 
-The CVPF analysis (shared/cvpf-analysis.md section 2) shows why: each vehicle must use its own
+The delay analysis (docs/cvpf.md, section Delay) shows why: each vehicle must use its own
 current state and only the newest message of each neighbour, drop stale ones, and know each
 message's age so cvpf can extrapolate it. An older message arriving late never replaces a newer
 one (UDP reorders).

@@ -1,4 +1,4 @@
-"""Closed-loop metrics of the CVPF law on the point-mass swarm (metrics.md definitions).
+"""Closed-loop metrics of the CVPF law on the point-mass swarm (docs/metrics.md definitions).
 
 Conditions: point masses with 0.5 s first-order velocity lag and a_max 5 m/s^2, law at 20 Hz,
 states broadcast at 10 Hz with 0.1 s delay (0.6 s in the delay rows), no wind, no position

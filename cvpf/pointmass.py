@@ -4,7 +4,7 @@ Each vehicle is a double integrator whose velocity follows the commanded velocit
 autopilot's velocity loop: first-order lag `vel_lag` with the acceleration clipped to a_max.
 Vehicles broadcast their state at `msg_rate_hz`; a message reaches everyone `delay` seconds
 later (uniform delay), carrying its send time, so a receiver knows each state's age.
-The small metrics here follow ../shared/metrics.md but only what the cvpf tests need.
+The small metrics here follow docs/metrics.md, but only what the cvpf tests need.
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ def fly_shapes(swarm: PointMassSwarm, shapes: Sequence[str], each: float, params
 
 # ----------------------------------------------------------------------------- metrics
 def formation_error(p: FloatArray, offsets: FloatArray) -> FloatArray:
-    """e_F per tick: RMS of (p_i - p_bar) - (o_i - o_bar), translation aligned (metrics.md)."""
+    """e_F per tick: RMS of (p_i - p_bar) - (o_i - o_bar), translation aligned (docs/metrics.md)."""
     e = (p - p.mean(axis=-2, keepdims=True)) - (offsets - offsets.mean(axis=-2, keepdims=True))
     return np.asarray(np.sqrt((e**2).sum(axis=-1).mean(axis=-1)), dtype=float)
 
@@ -178,6 +178,6 @@ def settling_time(t: FloatArray, e: FloatArray, t_cmd: float, threshold: float,
 
 
 def threshold_for(offsets: FloatArray) -> float:
-    """metrics.md settling band: max(5 % of the formation diameter, 0.5 m)."""
+    """docs/metrics.md settling band: max(5 % of the formation diameter, 0.5 m)."""
     d = np.sqrt(((offsets[:, None, :] - offsets[None, :, :]) ** 2).sum(axis=-1))
     return max(0.05 * float(d.max()), 0.5)

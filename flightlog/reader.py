@@ -241,7 +241,7 @@ def _parse_bool(s: str, where: str) -> bool:
 
 def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = None,
                      strict: bool = True) -> VehicleLog:
-    """Parse one vehicle CSV; `strict` requires every column of metrics.md."""
+    """Parse one vehicle CSV; `strict` requires every column of docs/metrics.md."""
     p = Path(path)
     warns = warnings if warnings is not None else []
     try:

@@ -1,7 +1,7 @@
 """Column names and types of the flight log, shared by the writer and the reader.
 
-The required names come from shared/metrics.md and stay stable so that external tools can score
-any flight; the standard extras are what DUSS agents add on top.
+The required names are those of docs/metrics.md (log format) and stay stable so that external
+tools can score any flight; the standard extras are what DUSS agents add on top.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ REQUIRED_COLUMNS: tuple[str, ...] = (
     "t", "vehicle", "mode", "armed", "x", "y", "z", "vx", "vy", "vz",
     "cmd_vx", "cmd_vy", "cmd_vz", "slot_x", "slot_y", "formation", "neighbours",
 )
-"""Columns every scored log must have (metrics.md), in file order."""
+"""Columns every scored log must have (docs/metrics.md), in file order."""
 
 EXTRA_STANDARD_COLUMNS: tuple[str, ...] = (
     "state", "in_air", "battery", "target_x", "target_y", "loop_period",

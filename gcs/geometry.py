@@ -1,4 +1,4 @@
-"""Swarm figures the GCS shows and the mission runner waits on, as metrics.md defines them.
+"""Swarm figures the GCS shows and the mission runner waits on, as docs/metrics.md defines them.
 
 Pure numpy, no state: the model calls these on the latest reported positions, and the tests call
 them on hand-made arrays.
@@ -17,7 +17,7 @@ FloatArray = npt.NDArray[np.float64]
 def formation_error(positions: FloatArray, slots: FloatArray) -> tuple[float, FloatArray]:
     """Translation-aligned formation error e_F and each vehicle's contribution.
 
-    e_F = sqrt(mean_i |(p_i - p_bar) - (o_i - o_bar)|^2) in the horizontal plane (metrics.md).
+    e_F = sqrt(mean_i |(p_i - p_bar) - (o_i - o_bar)|^2) in the horizontal plane (docs/metrics.md).
     `slots` may be offsets or absolute slot positions (target + offset): the means cancel the
     difference. Returns (e_F, per-vehicle |(p_i - p_bar) - (o_i - o_bar)|).
     """

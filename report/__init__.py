@@ -1,4 +1,4 @@
-"""Flight reports: the metrics of shared/metrics.md, figures, report.md and metrics.json.
+"""Flight reports: the metrics of docs/metrics.md, figures, report.md and metrics.json.
 
 Reads logs through flightlog only, so a DUSS run, a set of external CSVs and PX4 ULog files are
 all scored the same way.

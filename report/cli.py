@@ -14,7 +14,7 @@ from .api import default_out_dir, write_report
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(
         prog="duss report",
-        description="Score a flight from its logs (metrics of shared/metrics.md) and write "
+        description="Score a flight from its logs (metrics of docs/metrics.md) and write "
         "report.md, metrics.json and PNG plots. Accepts a run directory, vehicle CSV files, "
         "or PX4 ULog (.ulg) files, one per vehicle.")
     ap.add_argument("logs", nargs="+", help="run directory, CSV logs, or .ulg files")

@@ -1,4 +1,4 @@
-"""The conditions block every scored run states (metrics.md): read, completed, shown.
+"""The conditions block every scored run states (docs/metrics.md): read, completed, shown.
 
 The demo writes conditions.json (or .yaml) into the run directory; a bare set of logs has none,
 so whatever the logs themselves tell (vehicle count, spacing) is filled in and the rest is said

@@ -39,7 +39,7 @@ def render_markdown(an: Analysis, plots: dict[str, Path], source: str) -> str:
         "",
         f"Source: `{source}`; {len(m.vehicles)} vehicles {list(m.vehicles)}, "
         f"{m.duration_s:.1f} s logged, metrics on a {m.resample_hz:g} Hz common grid "
-        "(definitions: shared/metrics.md).",
+        "(definitions: docs/metrics.md in the DUSS repository).",
         "",
         "## Conditions",
         "",

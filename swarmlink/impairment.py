@@ -1,6 +1,6 @@
 """A seeded loss / delay / duplicate / reorder shim on an endpoint's send path.
 
-It models the paper's radio mesh for tests and the demo (cvpf-analysis.md section 2): Bernoulli
+It models the paper's radio mesh for tests and the demo (docs/cvpf.md, section Delay): Bernoulli
 or bursty Gilbert-Elliott loss, a uniform delay range (the field saw 200-600 ms), duplication and
 reordering. `Impairment` is the frozen description (what a scored run states as its link
 conditions); `Impairment.start(salt)` makes the stateful shim one endpoint uses, with its own

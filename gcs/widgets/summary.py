@@ -1,6 +1,6 @@
 """Swarm summary: formation, formation error, minimum separation now, CVPF version per vehicle.
 
-Minimum separation at or below the 3 m collision radius (metrics.md) is shown in reverse red;
+Minimum separation at or below the 3 m collision radius (docs/metrics.md) is shown in reverse red;
 differing CVPF parameter versions are shown in yellow so a half-applied broadcast is obvious.
 """
 

@@ -117,7 +117,7 @@ def write_config(cfg: SwarmConfig, path: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------ MAVLink view
-#: PX4 custom_mode main modes (shared/px4-contract.md section 1).
+#: PX4 custom_mode main modes (docs/px4-contract.md section 1).
 PX4_MAIN_OFFBOARD = 6
 
 

@@ -39,7 +39,7 @@ PX4_MAIN_AUTO, PX4_SUB_LOITER = 4, 3
 
 
 def e_f(states: dict[int, VehicleState], vids: Sequence[int]) -> float:
-    """Translation-aligned formation error (metrics.md) from the reported states."""
+    """Translation-aligned formation error (docs/metrics.md) from the reported states."""
     p = np.array([states[v].position[:2] for v in vids])
     o = np.array([states[v].offset for v in vids])
     d = (p - p.mean(axis=0)) - (o - o.mean(axis=0))

@@ -34,7 +34,7 @@ def fly(swarm: PointMassSwarm, shapes: list[str], each: float, params: CvpfParam
 def steady_error(r: RunResult, last: float = 5.0) -> tuple[float, float]:
     """(settling time, RMS e_F over the last `last` s) of one formation phase.
 
-    metrics.md's settling band is 5 % of the diameter (3.6 m for 50 vehicles), too wide to
+    docs/metrics.md's settling band is 5 % of the diameter (3.6 m for 50 vehicles), too wide to
     judge "steady": the steady value is taken once the motion has died out.
     """
     e = formation_error(r.p, r.offsets)
@@ -100,7 +100,7 @@ def test_no_look_ahead_is_too_late() -> None:
 
 
 def edge_oscillation(r: RunResult, after: float) -> float:
-    """RMS of (d_ij - d_ij*) over formation edges after `after` s (metrics.md)."""
+    """RMS of (d_ij - d_ij*) over formation edges after `after` s (docs/metrics.md)."""
     sel = r.t >= after
     p, o = r.p[sel], r.offsets[0]
     a, b = np.triu_indices(len(o), 1)

@@ -1,4 +1,4 @@
-"""The swarm model and its figures (metrics.md definitions), fed hand-made VehicleStates."""
+"""The swarm model and its figures (docs/metrics.md definitions), fed hand-made VehicleStates."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 World.tick() advances simulated time by one step, so these flights run much faster than real
 time and are deterministic; the time ranges checked are those observed on PX4 v1.16 SITL
-(../shared/px4-contract.md section 9).
+(docs/px4-contract.md section 9).
 """
 
 from __future__ import annotations
