@@ -17,9 +17,17 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from duss.errors import ConfigError
+from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
-from duss.stack import Ports, check_sim, first_exited, netns_sim_options, start_agents, start_sim
+from duss.stack import (
+    Ports,
+    check_sim,
+    first_exited,
+    netns_sim_options,
+    start_agents,
+    start_sim,
+    wait_sim_ready,
+)
 from flightlog import new_run_dir
 from swarmconfig import FormationConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
 
@@ -157,30 +165,36 @@ def run(args: argparse.Namespace) -> int:
     if args.px4 is not None:  # PX4's working dirs and ULogs belong to the run
         sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
-    (run_dir / "conditions.json").write_text(
-        json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
-    )
+    epoch = time.time()  # t = 0 of every log; with the origin it places PX4's ULogs (report/)
+    conditions = {**_conditions(args, dict(cfg.cvpf.to_mapping())), "epoch_unix": epoch,
+                  "origin": asdict(cfg.origin)}
+    (run_dir / "conditions.json").write_text(json.dumps(conditions, indent=2, default=str))
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
     if lab is None:
-        return _score(run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir))
+        return _score(run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir,
+                                    epoch))
     with lab:
         print(lab.describe())
         (run_dir / "netlab.json").write_text(json.dumps(
             {h.role: {"netns": h.netns, "address": h.address} for h in lab.hosts.values()}))
-        code = _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, lab)
+        code = _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, epoch, lab)
     return _score(run_dir, code)
 
 
 def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Ports,
-         sim_options: dict[str, object], mission: Path, run_dir: Path,
+         sim_options: dict[str, object], mission: Path, run_dir: Path, epoch: float,
          lab: Netlab | None = None) -> int:  # fmt: skip
     """Simulator, agents and the mission (each on its own lab host with --netns); exit code."""
     gcs_ns = lab.gcs.netns if lab is not None else None
     agent_ns = {v: lab.agent(v).netns for v in cfg.vehicle_ids} if lab is not None else None
-    epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, netns=lab.sim.netns if lab else None, **sim_options)
+        try:
+            wait_sim_ready(sim)
+        except DussError as exc:
+            print(f"duss demo: {exc}", file=sys.stderr)
+            return 1
         agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
                                    netns=agent_ns).values())
         if args.tui:

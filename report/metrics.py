@@ -1,4 +1,4 @@
-"""The metrics of shared/metrics.md computed from a flight's logs alone.
+"""The metrics of docs/metrics.md computed from a flight's logs alone.
 
 Everything cross-vehicle is computed on one resampled grid (default 10 Hz, linear interpolation
 inside each vehicle's own data). Formation metrics use only the samples where a vehicle is in
@@ -36,6 +36,9 @@ GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation
 GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
 USED_COLUMNS = ("x", "y", "z", "vx", "vy", "state", "formation", "in_air", "armed", "spacing",
                 "target_x", "target_y")  # resampled for cross-vehicle metrics
+NO_SLOTS = ("no formation slots in these logs (PX4 ULogs hold none), so formation error, "
+            "settling, edge RMS, velocity consensus and goto target error cannot be scored; "
+            "score the agents' vehicle-<id>.csv logs for those")
 EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
 
 
@@ -108,6 +111,7 @@ class RunMetrics:
     link: dict[int, dict[str, float | None]]
     conditions: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    formation_logged: bool = True  # False: the logs hold no formation slots (a PX4 ULog)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN as null, vehicle-keyed maps with string keys."""
@@ -131,7 +135,9 @@ class RunMetrics:
             STEADY_TARGET_IMPAIRED_M if self.impaired() else STEADY_TARGET_M)
         out: list[str] = []
         e = self.steady_formation_error_m
-        if e is None:
+        if not self.formation_logged:
+            out.append(NO_SLOTS)
+        elif e is None:
             out.append("formation never settled (no steady formation error)")
         elif e > limit:
             out.append(f"steady formation error {e:.3f} m > {limit:g} m")
@@ -149,6 +155,11 @@ class RunMetrics:
     def passed(self, max_steady_error_m: float | None = None) -> bool:
         return not self.failures(max_steady_error_m)
 
+    def _verdict(self, fails: list[str]) -> str:
+        if not fails:
+            return "met"
+        return ("MISSED: " if self.formation_logged else "not judged: ") + "; ".join(fails)
+
     def summary(self) -> str:
         """A few lines for a terminal."""
         def f(v: float | None, unit: str, d: int = 3) -> str:
@@ -164,7 +175,7 @@ class RunMetrics:
             f"collisions {self.collisions}",
             f"  target error            {f(self.target_error_m, 'm')}",
             f"  landed and disarmed     {'yes' if self.all_landed_disarmed else 'no'}",
-            f"  targets                 {'met' if not fails else 'MISSED: ' + '; '.join(fails)}",
+            f"  targets                 {self._verdict(fails)}",
         ])
 
 
@@ -208,6 +219,10 @@ class Analysis:
     metrics: RunMetrics
     series: Series
     flight: Flight
+    # Of a --px4 run: the same flight scored from PX4's own ULogs ("ulog_with_slots": with the
+    # agents' slots; "ulog_only": the ULogs alone), and why either is missing.
+    px4: dict[str, RunMetrics] = field(default_factory=dict)
+    px4_notes: tuple[str, ...] = ()
 
 
 def _f(v: float | np.floating | None) -> float | None:
@@ -260,6 +275,22 @@ def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray,
         ok &= np.isfinite(ox[n]) & np.isfinite(oy[n])
         out[n] = m & ok & rs.valid[n]
     return out
+
+
+def _consistent(inf: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vehicle set a phase or goto is scored over, and its samples among `idx`.
+
+    The set is the one in formation at most of the samples (ties: the larger set, then the
+    earlier); only the samples where exactly that set is in formation count. So a metric never
+    mixes vehicle sets: at a goto's end, a vehicle that already switched to landing would move
+    the centroid of the other two by its slot offset (2.3 m on a default demo run, issue 13).
+    Returns (members mask over vehicles, the kept sample indexes).
+    """
+    sets = inf[:, idx].T  # one row per sample
+    uniq, first, counts = np.unique(sets, axis=0, return_index=True, return_counts=True)
+    best = max(range(len(uniq)), key=lambda u: (counts[u], int(uniq[u].sum()), -first[u]))
+    members = uniq[best]
+    return members, idx[(sets == members).all(axis=1)]
 
 
 def _majority(values: np.ndarray, mask: np.ndarray) -> str:
@@ -345,7 +376,9 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
     starting within 3 s after a goto command in events.csv when there are any; otherwise those
     whose target moved more than GOTO_MIN_DISTANCE_M from the previous run's target (the first
     run: from the centroid of the airborne vehicles). The error is |centroid - target| at the
-    run's last in-formation sample, the centroid over the vehicles in formation.
+    run's last sample, the centroid over the run's vehicle set (_consistent: only samples where
+    that same set is in formation count, so one vehicle switching to landing first cannot move
+    the centroid).
     """
     tgt = np.full((2, len(t)), np.nan)
     for kk in np.flatnonzero(active):
@@ -378,7 +411,12 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
         prev = here
         if not is_goto:
             continue
-        c0, c1 = centroid(ka, inf), centroid(kb, inf)
+        members, kept = _consistent(inf, np.arange(ka, kb + 1))
+        ka, kb = int(kept[0]), int(kept[-1])
+        here = tgt[:, kb]
+        only = np.zeros_like(inf)
+        only[members] = True
+        c0, c1 = centroid(ka, only), centroid(kb, only)
         out.append(GotoResult(start_s=float(t[ka]), end_s=float(t[kb]),
                               target=(float(here[0]), float(here[1])),
                               start_distance_m=float(np.hypot(*(c0 - here))),
@@ -389,11 +427,13 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
 
 def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
             r_coll: float = R_COLL_M) -> Analysis:
-    """Score a flight: every metric of metrics.md, per phase and overall."""
+    """Score a flight: every metric of docs/metrics.md, per phase and overall."""
     # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
     # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
     # differ (a goto reaching them at different times), so prefer the offsets when logged.
     use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
+    formation_logged = any(flight[v].has(c) for v in flight.ids
+                           for c in ("offset_x", "slot_x", "formation"))
     ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
     names = [*USED_COLUMNS, *ocols]
     rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
@@ -421,8 +461,10 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         in_phase = (t >= start - 1e-9) & (t < end - 1e-9) & active
         if not in_phase.any():
             continue
-        idx = np.flatnonzero(in_phase)
-        members = tuple(vid for n, vid in enumerate(ids) if inf[n, idx].any())
+        member_mask, idx = _consistent(inf, np.flatnonzero(in_phase))
+        in_phase = np.zeros(len(t), dtype=bool)
+        in_phase[idx] = True
+        members = tuple(vid for n, vid in enumerate(ids) if member_mask[n])
         d_med = _f(np.nanmedian(diam[idx])) if np.isfinite(diam[idx]).any() else None
         thr = max(SETTLE_FRACTION * d_med, SETTLE_FLOOR_M) if d_med is not None else None
         settle_t: float | None = None
@@ -587,7 +629,7 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         target_error_m=gotos[-1].error_m if gotos else None, gotos=tuple(gotos),
         all_landed_disarmed=bool(landed) and all(landed.values()), landed_disarmed=landed,
         phases=tuple(phases), control=control, link=link,
-        conditions=dict(conditions or {}), notes=tuple(notes),
+        conditions=dict(conditions or {}), notes=tuple(notes), formation_logged=formation_logged,
     )
     series = Series(t=t, ids=ids, x=x, y=y, z=z, vx=rs["vx"], vy=rs["vy"], in_formation=inf,
                     airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=min_sep,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import os
 import re
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -20,7 +19,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import start_agents, start_sim
+from duss.stack import start_agents, start_sim, wait_sim_ready
 from swarmconfig import (
     AgentConfig,
     LinkConfig,
@@ -38,6 +37,7 @@ from swarmlink import (
     VehicleState,
     load_key,
 )
+from tests.conftest import px4_bin
 
 GCS_ID = 255  # the default GCS id (swarm YAML gcs.id); the driver uses its config's
 
@@ -119,7 +119,7 @@ def write_config(cfg: SwarmConfig, path: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------ MAVLink view
-#: PX4 custom_mode main modes (shared/px4-contract.md section 1).
+#: PX4 custom_mode main modes (docs/px4-contract.md section 1).
 PX4_MAIN_OFFBOARD = 6
 
 
@@ -128,6 +128,7 @@ class MavVehicle:
     custom_mode: int = 0
     armed: bool = False
     heartbeats: int = 0
+    last_rx: float = 0.0  # time.monotonic() of the newest HEARTBEAT
 
     @property
     def main_mode(self) -> int:
@@ -151,6 +152,7 @@ class MavMonitor:
     def __init__(self) -> None:
         self.vehicles: dict[int, MavVehicle] = {}
         self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True  # skip what `common` does not know (PX4 sends more)
         self._transport: asyncio.DatagramTransport | None = None
 
     async def open(self, port: int) -> MavMonitor:
@@ -170,6 +172,18 @@ class MavMonitor:
                 v.custom_mode = msg.custom_mode
                 v.armed = bool(msg.base_mode & 128)
                 v.heartbeats += 1
+                v.last_rx = time.monotonic()
+
+    async def fresh(self, sysid: int, timeout: float = 3.0) -> MavVehicle:
+        """The vehicle's view from a HEARTBEAT received after this call (1 Hz on PX4)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = self.vehicles.get(sysid)
+            if v is not None and v.last_rx > t0:
+                return v
+            await asyncio.sleep(0.02)
+        raise AssertionError(f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
+                             f"({self.vehicles.get(sysid)})")
 
     def close(self) -> None:
         if self._transport is not None:
@@ -177,10 +191,6 @@ class MavMonitor:
 
 
 # ------------------------------------------------------------------------------ a flight
-def px4_bin() -> str | None:
-    return os.environ.get("DUSS_PX4_BIN") or None
-
-
 @dataclass
 class Rig:
     """The simulator (or PX4) and the agents of a test, and an independent MAVLink view."""
@@ -274,6 +284,7 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
                     work_dir=run_dir / "px4" if px4 else None,
                     extra=["--serial-api"] if serial else ())
+    await asyncio.to_thread(wait_sim_ready, sim)
     if serial:
         urls = await serial_urls(sim, count)
         cfg = dataclasses.replace(cfg, vehicles=tuple(

@@ -14,12 +14,14 @@ from pathlib import Path
 import pytest
 
 from duss.launch import ProcessGroup, duss_command
-from tests.conftest import PortBlock
+from tests.conftest import PortBlock, px4_bin
 
 PLOTS = ("trajectories.png", "velocities.png", "formation_error.png", "min_separation.png")
 
 
-def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str) -> dict:
+def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str,
+          codes: tuple[int, ...] = (0,)) -> dict:
+    """Run the quick demo; its exit code must be one of `codes` (3: flown, targets missed)."""
     child = procs.start("demo", duss_command(
         "demo", "--quick", "--count", "3", "--port-base", str(ports.base),
         "--run-dir", str(run_dir), *extra))  # fmt: skip
@@ -28,7 +30,7 @@ def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str) -> 
     except subprocess.TimeoutExpired:
         pytest.fail(f"duss demo did not finish in 420 s:\n{child.log_text()[-4000:]}")
     log = child.log_text()
-    assert code == 0, f"duss demo exited {code}:\n{log[-4000:]}"
+    assert code in codes, f"duss demo exited {code}:\n{log[-4000:]}"
     assert "mission quick: OK" in log
     for name in ("vehicle-1.csv", "vehicle-2.csv", "vehicle-3.csv", "report.md", "metrics.json",
                  "conditions.json", "events.csv", *PLOTS):
@@ -118,6 +120,44 @@ def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
     assert m["min_separation_m"] >= 3.0
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
+
+
+@pytest.mark.px4
+@pytest.mark.xdist_group("demo")
+@pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
+def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports: PortBlock,
+                                                     tmp_path: Path) -> None:
+    """`duss demo --px4`: the same mission and targets on real PX4 SITL; PX4's own logs (one
+    ULog per vehicle) stay in the run directory and are scored with the agents' logs."""
+    binary = px4_bin()
+    assert binary is not None
+    run_dir = tmp_path / "run"
+    metrics = _demo(procs, ports, run_dir, "--px4", binary, codes=(0, 3))
+    conditions = json.loads((run_dir / "conditions.json").read_text())
+    assert conditions["simulator"].startswith("PX4 SITL")
+    for v in (1, 2, 3):
+        ulogs = list((run_dir / "px4" / f"vehicle-{v}" / "log").rglob("*.ulg"))
+        assert len(ulogs) == 1 and ulogs[0].stat().st_size > 100_000, ulogs
+    for v in (1, 2, 3):
+        assert (run_dir / "px4" / f"vehicle-{v}" / "clock.csv").is_file()
+    m = _headline(metrics)
+    # PX4's own estimate (ULog) against the agents' slots gives the same flight (measured:
+    # e_F 0.318 vs 0.322 m, d_min 4.79 vs 4.79 m); a ULog alone has no formation metrics.
+    px4 = metrics["px4_ulog"]
+    assert px4["ulog_only"]["formation_logged"] is False
+    assert px4["ulog_only"]["steady_formation_error_m"] is None
+    mine = px4["ulog_with_slots"]
+    assert mine["steady_formation_error_m"] == pytest.approx(m["steady_formation_error_m"],
+                                                             abs=0.05)
+    assert mine["min_separation_m"] == pytest.approx(m["min_separation_m"], abs=0.3)
+    assert mine["all_landed_disarmed"] is True
+    assert "A ULog alone cannot give" in (run_dir / "report.md").read_text()
+    assert m["min_separation_m"] >= 3.0
+    assert m["collisions"] == 0
+    assert m["all_landed_disarmed"] is True
+    # Last, as the one open item: CVPF is not yet tuned for PX4 (issue 10); measured 0.302 and
+    # 0.322 m on the quick mission.
+    assert m["steady_formation_error_m"] <= 0.3, "steady e_F on PX4 above the demo's target"
 
 
 @pytest.mark.parametrize(
