@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -42,6 +43,7 @@ from agent.states import (
     Observation,
     Transition,
 )
+from agent.velocity_bias import VelocityBiasObserver
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
 from cvpf import CvpfParamError, CvpfParams
 from duss.errors import AutopilotError
@@ -63,8 +65,11 @@ from swarmlink import (
 
 log = logging.getLogger("duss.agent")
 
-#: Extra log columns beyond flightlog's standard ones.
-EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version")
+#: Extra log columns beyond flightlog's standard ones. vbias_x/y: the velocity-bias observer's
+#: estimate (agent/velocity_bias.py); vx/vy are the autopilot's reported velocity, the law and
+#: the neighbours use vx + vbias_x, and cmd_vx is the setpoint sent (the law's command - vbias).
+EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version", "vbias_x",
+                 "vbias_y")
 #: LAND_ALL: re-send Land this often while the autopilot is not in Land and still flying.
 LAND_REASSERT_S = 1.0
 #: After offboard start (acked), the autopilot must report OFFBOARD within this long: the mode
@@ -101,7 +106,10 @@ def link_impairment(cfg: SwarmConfig) -> Impairment | None:
 
 @dataclass
 class Own:
-    """The vehicle's own state in the swarm frame, from the newest telemetry."""
+    """The vehicle's own state in the swarm frame, from the newest telemetry.
+
+    vx, vy are the velocity the position moves at: the autopilot's report plus `bias`, the
+    velocity-bias observer's estimate of what that report misses (zero when it is off)."""
 
     x: float
     y: float
@@ -110,6 +118,7 @@ class Own:
     vy: float
     vz: float
     wall_t: float  # wall-clock time of the position sample
+    bias: tuple[float, float] = (0.0, 0.0)
 
 
 def _p50_p99(values: deque[float]) -> tuple[float, float]:
@@ -185,6 +194,8 @@ class Agent:
         self.missed = 0
         self._tick_errors = 0
         self.nbr_ages: deque[float] = deque(maxlen=400)
+        self.vbias = VelocityBiasObserver(a.velocity_bias_bw, a.velocity_bias_max)
+        self._vbias_t = math.nan
         self._stats_t = -math.inf
         self._stats: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.state_seq = 0
@@ -675,6 +686,12 @@ class Agent:
         snap = self.ap.snapshot()
         now_m = time.monotonic()
         own = self._own_from(snap, now_m)
+        if own is not None and snap.position_t != self._vbias_t:
+            self._vbias_t = snap.position_t
+            self.vbias.update(snap.position_t, own.x, own.y, own.vx, own.vy)
+        if own is not None and self.vbias.enabled:
+            bx, by = self.vbias.bias
+            own = dataclasses.replace(own, vx=own.vx + bx, vy=own.vy + by, bias=(bx, by))
         self.own = own
         wall = time.time()
         nbrs = self.nbrs.select(wall, (own.x, own.y) if own else (0.0, 0.0),
@@ -703,6 +720,8 @@ class Agent:
             else:
                 cmd = (0.0, 0.0, 0.0)  # no own position: stop (the failsafe follows)
                 self.prev_cmd = np.zeros(2)
+            if own is not None:  # the autopilot holds its velocity estimate: ask for what it misses
+                cmd = (cmd[0] - own.bias[0], cmd[1] - own.bias[1], cmd[2])
             try:
                 self.ap.set_velocity_ned(*enu_to_ned(*cmd), self.yaw_deg)
             except AutopilotError as exc:
@@ -726,10 +745,11 @@ class Agent:
             return
         nan = math.nan
         plan = self.plan if self.sm.state == FlightState.FORMATION else None
+        bias = own.bias if own else (nan, nan)
         self.flog.write({
             "t": self.t(), "mode": snap.flight_mode, "armed": snap.armed,
             "x": own.x if own else nan, "y": own.y if own else nan, "z": own.z if own else nan,
-            "vx": own.vx if own else nan, "vy": own.vy if own else nan,
+            "vx": own.vx - bias[0] if own else nan, "vy": own.vy - bias[1] if own else nan,
             "vz": own.vz if own else nan,
             "cmd_vx": self.last_cmd[0], "cmd_vy": self.last_cmd[1], "cmd_vz": self.last_cmd[2],
             "slot_x": self.last_slot[0], "slot_y": self.last_slot[1],
@@ -744,6 +764,7 @@ class Agent:
             "failsafe": self.failsafe,
             "offset_x": self.last_offset[0], "offset_y": self.last_offset[1],
             "members": self.last_members, "cvpf_version": self.params_version,
+            "vbias_x": bias[0], "vbias_y": bias[1],
         })  # fmt: skip
 
     async def _flightlog_task(self) -> None:

@@ -97,6 +97,10 @@ def _validate_agent(a: AgentConfig) -> None:
     for name in ("control_rate_hz", "gcs_loss_hold_s", "gcs_loss_land_s", "loop_stall_s",
                  "neighbour_timeout_s", "position_timeout_s", "autopilot_timeout_s"):
         _positive(getattr(a, name), f"agent.{name}")
+    for name in ("velocity_bias_bw", "velocity_bias_max"):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"agent.{name}: must be a finite number >= 0, got {v}")
     if a.gcs_loss_land_s <= a.gcs_loss_hold_s:
         raise ConfigError("agent.gcs_loss_land_s: must be longer than agent.gcs_loss_hold_s")
     if not 0.0 <= a.battery_low < 1.0:
@@ -126,6 +130,11 @@ def _parse_cvpf(raw: Any, base_dir: Path | None) -> CvpfParams:
         return CvpfParams.from_mapping(raw)
     except CvpfParamError as exc:
         raise ConfigError(f"cvpf: {exc}") from None
+
+
+def load_cvpf(path: str | Path) -> CvpfParams:
+    """A CVPF parameter file (e.g. configs/cvpf-tuned.yaml); ConfigError naming the problem."""
+    return _parse_cvpf(str(path), None)
 
 
 def _parse_vehicles(raw: Any) -> tuple[VehicleConfig, ...]:

@@ -65,6 +65,10 @@ class AgentConfig:
     battery_action: str = "return"
     position_loss_action: str = "hold"
     log_dir: str = "runs"
+    # Velocity-bias observer (agent/velocity_bias.py): bandwidth in rad/s (0 turns it off) and
+    # the largest correction it may apply, m/s. Defaults derived in docs/cvpf.md, "Real PX4".
+    velocity_bias_bw: float = 2.0
+    velocity_bias_max: float = 1.0
 
 
 @dataclass(frozen=True)
