@@ -7,7 +7,7 @@ origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
 altitude: 10.0
 gcs: {host: 127.0.0.1, port: 15550}
 link: {state_rate_hz: 10.0, gcs_heartbeat_hz: 2.0}
-cvpf: cvpf.yaml
+cvpf: cvpf-tuned.yaml
 formation: {shape: line, spacing: 8.0, heading_deg: 0.0}
 agent:
   control_rate_hz: 20.0

@@ -20,11 +20,12 @@ from duss.errors import ConfigError
 from duss.launch import Child, ProcessGroup, duss_command
 from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
 from flightlog import new_run_dir
-from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
+from swarmconfig import FormationConfig, LinkConfig, dump_swarm, load_cvpf, sitl_swarm
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
+DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
 MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
 MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
 
@@ -39,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
     p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
     p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
+    p.add_argument("--cvpf", type=Path, default=DEFAULT_CVPF,
+                   help="CVPF parameter file (default configs/cvpf-tuned.yaml; configs/cvpf.yaml "
+                        "is the paper's Table 2)")
     p.add_argument("--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)")
     p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
     p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
@@ -117,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         link_vehicle_base=ports.link_vehicle,
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
+        cvpf=load_cvpf(args.cvpf),
     )
     sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
     check_sim(cfg, ports, **sim_options)
