@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
@@ -187,6 +188,180 @@ def estimate_error(tr: UlogTrack, t0: float, t1: float, hz: float = 20.0
         shift = ned_offset(tr.gt_ref, tr.est_ref)  # est frame origin in the truth frame
         est[:, 0:2] = est[:, 0:2] + shift
     return t, est - gt, gt
+
+
+# ----------------------------------------------------------------------------- run phases
+@dataclass(frozen=True)
+class PhaseData:
+    """One formation phase of a scored run, as the replay needs it (agents' clock, ENU)."""
+
+    start: float  # formation command
+    settled: float | None  # scored settling instant
+    end: float
+    threshold: float  # settling threshold of metrics.md
+    t: np.ndarray  # report grid over [start, end]
+    p0: np.ndarray  # (n, 2) positions at the command
+    v0: np.ndarray
+    offsets: np.ndarray  # (n, 2)
+    target: np.ndarray  # (2,)
+    c: np.ndarray  # (T, n, 2) measured c = dp/dt - v on t
+    e_f: np.ndarray  # measured (scored) e_F on t
+
+
+def held(t: np.ndarray, ts: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Zero-order hold of a logged column onto the grid t."""
+    k = np.searchsorted(ts, t, side="right") - 1
+    return np.where(k >= 0, np.asarray(v, float)[np.clip(k, 0, len(v) - 1)], np.nan)
+
+
+def disturbance(x: np.ndarray, vx: np.ndarray, hz: float, win_s: float = 1.0) -> np.ndarray:
+    """c = (p(t + w/2) - p(t - w/2)) / w - mean v over the window, on a uniform grid."""
+    n = max(2, round(win_s * hz))
+    out = np.full(len(x), np.nan)
+    dp = (x[n:] - x[:-n]) * hz / n
+    mv = np.convolve(vx, np.ones(n + 1) / (n + 1), "valid")[: len(dp)]
+    out[n // 2: n // 2 + len(dp)] = dp - mv
+    return out
+
+
+def load_phases(an: object) -> list[PhaseData]:
+    """Every formation phase of a report Analysis (report.api.analyse) with its inputs."""
+    m, s, fl = an.metrics, an.series, an.flight  # type: ignore[attr-defined]
+    t = s.t
+    hz = 1.0 / float(np.median(np.diff(t)))
+    ids = list(s.ids)
+    ox = np.where(s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_x"])
+                                             for v in ids]), np.nan)
+    oy = np.where(s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_y"])
+                                             for v in ids]), np.nan)
+    tx = np.vstack([held(t, fl[v]["t"], fl[v]["target_x"]) for v in ids])
+    ty = np.vstack([held(t, fl[v]["t"], fl[v]["target_y"]) for v in ids])
+    c = np.stack([np.stack([disturbance(np.nan_to_num(s.x[i]), np.nan_to_num(s.vx[i]), hz),
+                            disturbance(np.nan_to_num(s.y[i]), np.nan_to_num(s.vy[i]), hz)], 1)
+                  for i in range(len(ids))], 1)
+    out = []
+    for ph in m.phases:
+        k0 = int(np.searchsorted(t, ph.start_s))
+        k1 = int(np.searchsorted(t, ph.end_s, side="right"))
+        k_off = min(k0 + 5, k1 - 1)
+        off = np.stack([ox[:, k_off], oy[:, k_off]], 1)
+        tgt = np.array([np.nanmean(tx[:, k_off]), np.nanmean(ty[:, k_off])])
+        if not (np.isfinite(off).all() and np.isfinite(tgt).all()) or ph.threshold_m is None:
+            continue
+        out.append(PhaseData(
+            ph.start_s, None if ph.settling_time_s is None else ph.start_s + ph.settling_time_s,
+            ph.end_s, ph.threshold_m, t[k0:k1], np.stack([s.x[:, k0], s.y[:, k0]], 1),
+            np.stack([s.vx[:, k0], s.vy[:, k0]], 1), off, tgt, c[k0:k1], s.e_f[k0:k1]))
+    return out
+
+
+def settle_and_steady(t: np.ndarray, e: np.ndarray, thr: float, hold_s: float = 5.0
+                      ) -> tuple[float | None, float | None]:  # fmt: skip
+    """metrics.md settling time (from t[0]) and the steady RMS after it, for one phase."""
+    below = np.isfinite(e) & (e < thr)
+    k = 0
+    while k < len(t):
+        if below[k]:
+            j = k
+            while j < len(t) and below[j]:
+                j += 1
+            if t[j - 1] - t[k] >= hold_s - 1e-6:
+                tail = e[k:]
+                return float(t[k] - t[0]), float(np.sqrt(np.nanmean(tail * tail)))
+            k = j
+        else:
+            k += 1
+    return None, None
+
+
+# ----------------------------------------------------------------------------- replay
+@dataclass(frozen=True)
+class Px4Plant:
+    """PX4's horizontal velocity loop on the SIH quadrotor, reduced to what the formation sees.
+
+    acc_sp = kp (v_sp - v) + ki int(v_sp - v) (MPC_XY_VEL_P_ACC, MPC_XY_VEL_I_ACC defaults),
+    reached `dead` s later (attitude loop, thrust lag, sampling), against a linear drag
+    (SIH_KDV / SIH_MASS): v' = acc - drag v. Identified on real PX4 by px4_response.py:
+    |v/v_sp| 0.76, 0.70, 0.65, 0.46, 0.33 at 0.05, 0.1, 0.2, 0.4, 0.8 Hz (model 0.75, 0.68,
+    0.62, 0.50, 0.34)."""
+
+    kp: float = 1.8
+    ki: float = 0.4
+    drag: float = 1.0
+    dead: float = 0.18
+    acc_max: float = 9.8  # tilt limit 45 deg
+
+    def describe(self) -> str:
+        return (f"PX4 velocity PI {self.kp:g}/{self.ki:g}, drag {self.drag:g}/s, "
+                f"dead time {self.dead:g} s")
+
+
+def replay(t: np.ndarray, p0: np.ndarray, v0: np.ndarray, offsets: np.ndarray,
+           target: np.ndarray, params: object, plant: Px4Plant, c: np.ndarray | None = None,
+           observer: float | None = None, dt: float = 0.05, nbr_delay: float = 0.0,
+           msg_hz: float = 10.0) -> tuple[np.ndarray, float]:
+    """e_F(t) of the CVPF law (cvpf.swarm_step at 1/dt Hz) flying vehicles with `plant`'s
+    velocity loop whose positions also move at c(t) ((T, n, 2) on the grid t: the part of the
+    motion the velocity estimate misses), and the minimum pair distance. Neighbour states are
+    broadcast at msg_hz and arrive nbr_delay s later (extrapolated by the law). With `observer`
+    (rad/s) the agent's velocity-bias observer runs as in agent/daemon.py."""
+    from agent.velocity_bias import VelocityBiasObserver
+    from cvpf import swarm_step
+
+    n = len(p0)
+    p, v = p0.astype(float).copy(), v0.astype(float).copy()
+    integ = np.zeros_like(v)
+    prev = v.copy()
+    k_dead = max(0, round(plant.dead / dt))
+    acc_hist: list[np.ndarray] = []
+    tt = np.arange(t[0], t[-1], dt)
+    e = np.empty(len(tt))
+    cg = None if c is None else np.stack([np.stack([np.interp(tt, t, np.nan_to_num(c[:, i, k]))
+                                                    for k in (0, 1)], 1) for i in range(n)], 1)
+    obs = [VelocityBiasObserver(observer, 1.0) for _ in range(n)] if observer else None
+    sent: list[tuple[float, np.ndarray, np.ndarray]] = []
+    dmin = math.inf
+    for k in range(len(tt)):
+        bias = np.zeros_like(v)
+        if obs is not None:
+            for i, o in enumerate(obs):
+                o.update(float(tt[k]), float(p[i, 0]), float(p[i, 1]), float(v[i, 0]),
+                         float(v[i, 1]))
+                bias[i] = o.bias
+        vu = v + bias
+        if k % max(1, round(1.0 / (msg_hz * dt))) == 0:
+            sent.append((float(tt[k]), p.copy(), vu.copy()))
+        while len(sent) > 1 and sent[1][0] <= tt[k] - nbr_delay + 1e-9:
+            sent.pop(0)
+        t_msg, mp, mv = sent[0]
+        age = np.full(n, max(0.0, float(tt[k]) - t_msg))
+        cmd = swarm_step(p, vu, offsets, target, prev, dt, params, age,  # type: ignore[arg-type]
+                         nbr_p=mp, nbr_v=mv)
+        dmin = min(dmin, _min_pair(p))
+        prev = cmd
+        sp = cmd - bias
+        err = sp - v
+        integ += err * dt
+        acc = plant.kp * err + plant.ki * integ
+        nrm = np.hypot(acc[:, 0], acc[:, 1])[:, None]
+        acc = np.where(nrm > plant.acc_max, acc * plant.acc_max / np.maximum(nrm, 1e-9), acc)
+        acc_hist.append(acc)
+        a_now = acc_hist[-1 - k_dead] if len(acc_hist) > k_dead else np.zeros_like(acc)
+        v = v + (a_now - plant.drag * v) * dt
+        dp = v * dt
+        if cg is not None:
+            dp = dp + cg[k] * dt
+        p = p + dp
+        dx = (p[:, 0] - p[:, 0].mean()) - (offsets[:, 0] - offsets[:, 0].mean())
+        dy = (p[:, 1] - p[:, 1].mean()) - (offsets[:, 1] - offsets[:, 1].mean())
+        e[k] = float(np.sqrt(np.mean(dx * dx + dy * dy)))
+    return np.interp(t, tt, e), dmin
+
+
+def _min_pair(p: np.ndarray) -> float:
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    d[np.diag_indices(len(p))] = np.inf
+    return float(d.min())
 
 
 # ----------------------------------------------------------------------------- signals

@@ -103,7 +103,12 @@ class Recorder:
 
 
 async def fly(args: argparse.Namespace, out: Path) -> Path:
-    px4 = Px4Instance.start(Path(args.px4), args.instance, args.api_local, args.api_remote, HOME)
+    params = {}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        params[name] = float(value)
+    px4 = Px4Instance.start(Path(args.px4), args.instance, args.api_local, args.api_remote, HOME,
+                            params)
     print(f"PX4 instance {args.instance} in {px4.workdir}", flush=True)
     ap = Autopilot(f"udpin://127.0.0.1:{args.api_remote}")
     try:
@@ -333,6 +338,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="slot-hold segments: gain k (1/s), or k:w with the velocity-bias "
                         "observer at bandwidth w (rad/s)")
     p.add_argument("--freqs", type=float, nargs="*", default=[0.05, 0.1, 0.2, 0.4, 0.8, 1.5])
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="PX4 parameter set before boot (e.g. EKF2_GYR_NOISE=0.1)")
     p.add_argument("--analyse", type=Path, default=None, help="only analyse this recorded run")
     a = p.parse_args(argv)
     if a.analyse is not None:
