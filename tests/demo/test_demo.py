@@ -89,6 +89,7 @@ def test_demo_meets_the_targets_with_delay_and_loss(
         (["--wind", "5"], "--wind"),
         (["--count", "120"], "at most 98"),
         (["--port-base", "70000"], "--port-base"),
+        (["--cvpf", "/nonexistent/cvpf.yaml"], "cannot read"),
     ],
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from cvpf import CvpfParams
 from duss.errors import ConfigError
-from swarmconfig import dump_swarm, load_swarm, parse_swarm, sitl_swarm
+from swarmconfig import dump_swarm, load_cvpf, load_swarm, parse_swarm, sitl_swarm
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -94,3 +95,12 @@ def test_relative_cvpf_file_is_resolved_next_to_the_config(tmp_path: Path) -> No
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({"v_limit": 2.0}))
     (tmp_path / "swarm.yaml").write_text(yaml.safe_dump(raw))
     assert load_swarm(tmp_path / "swarm.yaml").cvpf.v_limit == 2.0
+
+
+def test_tuned_cvpf_file_is_table_2_but_the_consensus_gains() -> None:
+    tuned = load_cvpf(CONFIGS / "cvpf-tuned.yaml")
+    table2 = load_cvpf(CONFIGS / "cvpf.yaml")
+    assert table2 == CvpfParams()
+    assert (tuned.k_velocity, tuned.k_formation) == (0.6, 1.5)
+    assert tuned.with_overrides(k_velocity=1.2, k_formation=0.1) == table2
+    assert load_swarm(CONFIGS / "sitl-3.yaml").cvpf == tuned
