@@ -170,10 +170,12 @@ def main(argv: list[str] | None = None) -> int:
         inf = np.asarray(f["state"]) == "formation"
         per = f["loop_period"][inf]
         age = f["nbr_age_max"][inf]
+        ratio = _speed_ratio(f)
         print(f"   vehicle {v}: control period p50 {np.nanpercentile(per, 50) * 1e3:.1f} ms "
               f"p99 {np.nanpercentile(per, 99) * 1e3:.1f} ms; neighbour age p50 "
               f"{np.nanpercentile(age, 50) * 1e3:.0f} ms p99 {np.nanpercentile(age, 99) * 1e3:.0f}"
-              " ms")
+              f" ms; moving faster than 1.8 m/s, the position moves at {ratio:.3f} x the reported"
+              " velocity (below 1: the simulator ran slower than real time)")
     print("\n5. lag from commanded to reported velocity (agent log, formation flight)")
     for v in ids:
         f = fl[v]
@@ -208,6 +210,18 @@ def main(argv: list[str] | None = None) -> int:
           f"c {100 * share_c / tot[2] ** 2:.0f} %, unexplained "
           f"{100 * max(0.0, tot[2] ** 2 - tot[1] ** 2) / tot[2] ** 2:.0f} %")
     return 0
+
+
+def _speed_ratio(f: object) -> float:
+    """Median |dp/dt| / |v| over 1 s windows at speed > 1.8 m/s (NaN if never that fast)."""
+    t, x, y = f["t"], f["x"], f["y"]  # type: ignore[index]
+    sp = np.hypot(f["vx"], f["vy"])  # type: ignore[index]
+    out = []
+    for k in np.flatnonzero(sp > 1.8)[::10]:
+        j = int(np.searchsorted(t, t[k] + 1.0))
+        if j < len(t) and np.nanmin(sp[k:j]) > 1.8:
+            out.append(np.hypot(x[j] - x[k], y[j] - y[k]) / (t[j] - t[k]) / np.nanmean(sp[k:j]))
+    return float(np.median(out)) if out else math.nan
 
 
 def _origin(run_dir: Path) -> tuple[float, float, float] | None:
