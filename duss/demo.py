@@ -29,7 +29,14 @@ from duss.stack import (
     wait_sim_ready,
 )
 from flightlog import new_run_dir
-from swarmconfig import FormationConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
+from swarmconfig import (
+    FormationConfig,
+    LinkConfig,
+    SwarmConfig,
+    dump_swarm,
+    load_cvpf,
+    sitl_swarm,
+)
 
 if TYPE_CHECKING:
     from duss.netlab import Netlab
@@ -37,6 +44,7 @@ if TYPE_CHECKING:
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
+DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
 MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
 MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
 
@@ -51,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
     p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
     p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
+    p.add_argument("--cvpf", type=Path, default=DEFAULT_CVPF,
+                   help="CVPF parameter file (default configs/cvpf-tuned.yaml; configs/cvpf.yaml "
+                        "is the paper's Table 2)")
     p.add_argument("--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)")
     p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
     p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
@@ -155,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         gcs_host=lab.gcs.address if lab is not None else "127.0.0.1",
         vehicle_hosts=None if lab is None else [lab.agent(v).address
                                                 for v in range(1, args.count + 1)],
+        cvpf=load_cvpf(args.cvpf),
     )
     sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
     if lab is not None:

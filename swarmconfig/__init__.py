@@ -4,7 +4,14 @@ Both the GCS and every agent read the same file, so it is its own room: a schema
 dataclasses, validated at load with unknown keys rejected and every error naming its key path.
 """
 
-from swarmconfig.loader import dump_swarm, load_swarm, parse_swarm, read_yaml, sitl_swarm
+from swarmconfig.loader import (
+    dump_swarm,
+    load_cvpf,
+    load_swarm,
+    parse_swarm,
+    read_yaml,
+    sitl_swarm,
+)
 from swarmconfig.schema import (
     DEFAULT_GCS_ID,
     AgentConfig,
@@ -24,6 +31,7 @@ __all__ = [
     "SwarmConfig",
     "VehicleConfig",
     "dump_swarm",
+    "load_cvpf",
     "load_swarm",
     "parse_swarm",
     "read_yaml",

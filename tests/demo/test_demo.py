@@ -170,6 +170,7 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
         (["--wind", "5"], "--wind"),
         (["--count", "120"], "at most 98"),
         (["--port-base", "70000"], "--port-base"),
+        (["--cvpf", "/nonexistent/cvpf.yaml"], "cannot read"),
     ],
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from cvpf import CvpfParams
 from duss.errors import ConfigError
-from swarmconfig import dump_swarm, load_swarm, parse_swarm, sitl_swarm
+from swarmconfig import dump_swarm, load_cvpf, load_swarm, parse_swarm, sitl_swarm
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -69,6 +70,9 @@ def test_per_vehicle_overrides_reach_cvpf() -> None:
         (lambda r: r.update(agent={"gcs_loss_hold_s": 3, "gcs_los_land_s": 1}), "agent: unknown key(s) gcs_los_land_s"),
         (lambda r: r.update(agent={"gcs_loss_hold_s": -1}), "agent.gcs_loss_hold_s: must be > 0"),
         (lambda r: r.update(agent={"gcs_loss_hold_s": 10, "gcs_loss_land_s": 5}), "must be longer"),
+        (lambda r: r.update(agent={"velocity_bias_bw": -2.0}), "agent.velocity_bias_bw: must be"),
+        (lambda r: r.update(agent={"velocity_bias_max": float("inf")}),
+         "agent.velocity_bias_max: must be"),
         (lambda r: r.update(kind="lab"), "kind: must be one of"),
         (lambda r: r["vehicles"].append(dict(r["vehicles"][0])), "duplicate vehicle ids"),
         (lambda r: r["vehicles"][0].update(autopilot="14540"), "is not a MAVSDK URL"),
@@ -108,3 +112,12 @@ def test_relative_cvpf_file_is_resolved_next_to_the_config(tmp_path: Path) -> No
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({"v_limit": 2.0}))
     (tmp_path / "swarm.yaml").write_text(yaml.safe_dump(raw))
     assert load_swarm(tmp_path / "swarm.yaml").cvpf.v_limit == 2.0
+
+
+def test_tuned_cvpf_file_is_table_2_but_the_consensus_gains() -> None:
+    tuned = load_cvpf(CONFIGS / "cvpf-tuned.yaml")
+    table2 = load_cvpf(CONFIGS / "cvpf.yaml")
+    assert table2 == CvpfParams()
+    assert (tuned.k_velocity, tuned.k_formation) == (0.6, 1.5)
+    assert tuned.with_overrides(k_velocity=1.2, k_formation=0.1) == table2
+    assert load_swarm(CONFIGS / "sitl-3.yaml").cvpf == tuned
