@@ -6,16 +6,21 @@ Tasks (named, so a stuck one shows up by name in a dump):
 - `control`    the fixed-rate loop: CVPF -> velocity setpoint, one log row per tick, measures
                its own period and counts missed deadlines.
 - `state-tx`   broadcasts VehicleState to the GCS and every other vehicle.
-- `watchdog`   GCS heartbeat loss (T1 hold, T2 land); the loop-stall watchdog is a thread
+- `watchdog`   GCS heartbeat loss (T1 hold, T2 land) and a note of datagrams refused from
+               nodes with no business sending them; the loop-stall watchdog is a thread
                (`loop-watchdog`) so it also catches a blocked event loop.
 - `flightlog`  flushes the CSV at 2 Hz even when the loop is stalled.
 Link receive is callbacks (LinkEndpoint -> CommandReceiver / neighbour table / heartbeats).
+The endpoint takes commands and GCS heartbeats only from the configured GCS id(s) and states
+only from the other vehicles of the swarm: every node holds the swarm key, so the node id is
+what says who may command (anything else is dropped and counted as `unauthorized`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -42,6 +47,7 @@ from agent.states import (
     Observation,
     Transition,
 )
+from agent.velocity_bias import VelocityBiasObserver
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
 from cvpf import CvpfParamError, CvpfParams
 from duss.errors import AutopilotError
@@ -58,13 +64,17 @@ from swarmlink import (
     LinkEndpoint,
     SwarmKey,
     VehicleState,
+    carrier_for,
     load_key,
 )
 
 log = logging.getLogger("duss.agent")
 
-#: Extra log columns beyond flightlog's standard ones.
-EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version")
+#: Extra log columns beyond flightlog's standard ones. vbias_x/y: the velocity-bias observer's
+#: estimate (agent/velocity_bias.py); vx/vy are the autopilot's reported velocity, the law and
+#: the neighbours use vx + vbias_x, and cmd_vx is the setpoint sent (the law's command - vbias).
+EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version", "vbias_x",
+                 "vbias_y")
 #: LAND_ALL: re-send Land this often while the autopilot is not in Land and still flying.
 LAND_REASSERT_S = 1.0
 #: After offboard start (acked), the autopilot must report OFFBOARD within this long: the mode
@@ -82,6 +92,11 @@ STATS_PERIOD_S = 1.0
 #: all-to-all reporting O(N^2) for a swarm simulated on one machine.
 FAR_FACTOR = 1.2
 FAR_RATE_HZ = 1.0
+#: How often at most the agent notes datagrams refused from unauthorized nodes in its events.
+REFUSED_NOTE_S = 10.0
+#: Before arming, a mode other than Hold must give way to Hold within this long (the mode is
+#: confirmed by the autopilot's 1 Hz heartbeat, so allow for a loaded machine).
+ARM_MODE_CONFIRM_S = 5.0
 #: Environment variable that enables the test hooks (SIGUSR1 freezes/unfreezes the loop).
 TEST_HOOKS_ENV = "DUSS_TEST_HOOKS"
 
@@ -101,7 +116,10 @@ def link_impairment(cfg: SwarmConfig) -> Impairment | None:
 
 @dataclass
 class Own:
-    """The vehicle's own state in the swarm frame, from the newest telemetry."""
+    """The vehicle's own state in the swarm frame, from the newest telemetry.
+
+    vx, vy are the velocity the position moves at: the autopilot's report plus `bias`, the
+    velocity-bias observer's estimate of what that report misses (zero when it is off)."""
 
     x: float
     y: float
@@ -110,6 +128,7 @@ class Own:
     vy: float
     vz: float
     wall_t: float  # wall-clock time of the position sample
+    bias: tuple[float, float] = (0.0, 0.0)
 
 
 def _p50_p99(values: deque[float]) -> tuple[float, float]:
@@ -153,6 +172,9 @@ class Agent:
         self.period = 1.0 / a.control_rate_hz
         self.roster = {v: addr for v, addr in cfg.roster().items() if v != vid}
         self.vehicle_ids = cfg.vehicle_ids
+        self.gcs_ids = cfg.gcs_ids
+        self._refused_noted: dict[int, int] = {}  # sender -> unauthorized count already noted
+        self._refused_t = -math.inf
         # Formation and motion.
         self.plan: FormationPlan | None = None
         self.target: tuple[float, float] | None = None
@@ -185,6 +207,8 @@ class Agent:
         self.missed = 0
         self._tick_errors = 0
         self.nbr_ages: deque[float] = deque(maxlen=400)
+        self.vbias = VelocityBiasObserver(a.velocity_bias_bw, a.velocity_bias_max)
+        self._vbias_t = math.nan
         self._stats_t = -math.inf
         self._stats: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.state_seq = 0
@@ -231,16 +255,19 @@ class Agent:
                 self.receiver.complete(cmd_id, sender)
             elif tr.new not in (FlightState.ARMING, FlightState.TAKING_OFF):
                 self._takeoff_cmd = None
-                self.receiver.complete(cmd_id, sender, f"takeoff ended in {tr.new.value}",
-                                       AckStatus.REJECTED)  # fmt: skip
+                self.receiver.complete(cmd_id, sender, f"takeoff ended in {tr.new.value}: "
+                                       f"{tr.reason}", AckStatus.REJECTED)  # fmt: skip
 
     # ------------------------------------------------------------------------------ start
     async def open_link(self) -> None:
         """Bind the swarm link first: a busy port fails before we wait for the autopilot."""
         self._loop = asyncio.get_running_loop()
+        allow = {Command: self.gcs_ids, GcsHeartbeat: self.gcs_ids,
+                 VehicleState: frozenset(self.roster)}  # fmt: skip
         self.link = await LinkEndpoint.open(
             self.vid, self.vcfg.link_addr, self.key, link_impairment(self.cfg),
-            on_message=self._on_message,
+            on_message=self._on_message, allow=allow,
+            zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
 
@@ -338,22 +365,23 @@ class Agent:
     # ------------------------------------------------------------------------------ link rx
     def _on_message(self, msg: Any, sender: int, addr: tuple[str, int]) -> None:
         if isinstance(msg, VehicleState):
-            if sender == self.vid or sender not in self.roster or NO_POSITION in msg.health:
+            if NO_POSITION in msg.health:  # the link takes states from the other vehicles only
                 return
             self.nbrs.update(NeighbourState(
                 vid=sender, t=msg.timestamp, x=msg.position[0], y=msg.position[1],
                 z=msg.position[2], vx=msg.velocity[0], vy=msg.velocity[1],
                 offset=msg.offset if msg.slot >= 0 else None, state=msg.agent_state,
             ))  # fmt: skip
-        elif isinstance(msg, GcsHeartbeat) and sender not in self.vehicle_ids:
+        elif isinstance(msg, GcsHeartbeat):  # from a GCS id: the link drops every other one
             self.gcs_wd.heartbeat(time.monotonic())
 
     # ------------------------------------------------------------------------------ commands
     def _execute(self, cmd: Command, sender: int) -> tuple[AckStatus, str]:
-        """Run one command (CommandReceiver calls this once per command id)."""
-        if sender in self.vehicle_ids:
-            return AckStatus.REJECTED, "commands are only taken from the GCS"
-        self.gcs_wd.heartbeat(time.monotonic())  # a GCS that commands is alive
+        """Run one command (CommandReceiver calls this once per command id).
+
+        Only a GCS id gets here (the link's sender policy), so a command also proves the GCS alive.
+        """
+        self.gcs_wd.heartbeat(time.monotonic())
         self.last_cmd_id = cmd.cmd_id
         status, reason = self._decide(cmd, sender)
         self.event("command", f"{cmd.kind.value} id={cmd.cmd_id} {status.value}"
@@ -378,6 +406,7 @@ class Agent:
                 self.takeoff_alt = float(cmd.altitude or self.cfg.altitude)
                 self._seen_takeoff_mode = False
                 self._takeoff_cmd = (cmd.cmd_id, sender)
+                self._new_sortie()
             return self._finish(d)
         if kind is CommandKind.SET_FORMATION:
             try:
@@ -416,6 +445,14 @@ class Agent:
                 CommandKind.START_MISSION: "start_mission",
                 CommandKind.STOP_MISSION: "stop_mission"}[kind]  # fmt: skip
         return self._finish(self.sm.command(name))
+
+    def _new_sortie(self) -> None:
+        """A takeoff starts a new sortie: nothing of the last one's motion carries over."""
+        self.plan = None
+        self.target = None
+        self.speed_cap = None
+        self.z_target = self.cfg.altitude
+        self._battery_low = False  # re-armed: a still-low battery triggers its failsafe again
 
     def _finish(self, d: Decision) -> tuple[AckStatus, str]:
         if not d.accepted:
@@ -467,6 +504,10 @@ class Agent:
                     await ap.set_takeoff_altitude(self.takeoff_alt)
                 except AutopilotError as exc:
                     self.event("info", f"takeoff altitude not set ({exc}); autopilot default")
+                left = await ap.select_arming_mode(ARM_MODE_CONFIRM_S)
+                if left:
+                    self.event("info", f"autopilot was in {left} on the ground: Hold selected "
+                                       "before arming")  # fmt: skip
                 await ap.arm()
                 await ap.takeoff()
             elif action == Action.START_OFFBOARD:
@@ -621,6 +662,7 @@ class Agent:
     async def _watchdog_task(self) -> None:
         while True:
             await asyncio.sleep(0.1)
+            self._note_refused()
             lvl = self.gcs_wd.escalation(time.monotonic())
             if lvl is None:
                 continue
@@ -633,6 +675,22 @@ class Agent:
                     self._apply_failsafe("gcs_lost_hold", "hold")
                 else:
                     self._apply_failsafe("gcs_lost_land", "land")
+
+    def _note_refused(self) -> None:
+        """Name the nodes whose datagrams the link refused (e.g. commands from a non-GCS id)."""
+        now = time.monotonic()
+        if self.link is None or now - self._refused_t < REFUSED_NOTE_S:
+            return
+        new = {sid: p.unauthorized for sid, p in self.link.stats.peers.items()
+               if p.unauthorized > self._refused_noted.get(sid, 0)}  # fmt: skip
+        if not new:
+            return
+        self._refused_t = now
+        self._refused_noted.update(new)
+        parts = ", ".join(f"node {sid}: {n}" for sid, n in sorted(new.items()))
+        self.event("info", f"refused datagrams from nodes that may not send them (total so "
+                           f"far {parts}); commands are taken from GCS id(s) "
+                           f"{','.join(map(str, sorted(self.gcs_ids)))} only")  # fmt: skip
 
     async def _control_task(self) -> None:
         loop = asyncio.get_running_loop()
@@ -675,6 +733,12 @@ class Agent:
         snap = self.ap.snapshot()
         now_m = time.monotonic()
         own = self._own_from(snap, now_m)
+        if own is not None and snap.position_t != self._vbias_t:
+            self._vbias_t = snap.position_t
+            self.vbias.update(snap.position_t, own.x, own.y, own.vx, own.vy)
+        if own is not None and self.vbias.enabled:
+            bx, by = self.vbias.bias
+            own = dataclasses.replace(own, vx=own.vx + bx, vy=own.vy + by, bias=(bx, by))
         self.own = own
         wall = time.time()
         nbrs = self.nbrs.select(wall, (own.x, own.y) if own else (0.0, 0.0),
@@ -703,6 +767,8 @@ class Agent:
             else:
                 cmd = (0.0, 0.0, 0.0)  # no own position: stop (the failsafe follows)
                 self.prev_cmd = np.zeros(2)
+            if own is not None:  # the autopilot holds its velocity estimate: ask for what it misses
+                cmd = (cmd[0] - own.bias[0], cmd[1] - own.bias[1], cmd[2])
             try:
                 self.ap.set_velocity_ned(*enu_to_ned(*cmd), self.yaw_deg)
             except AutopilotError as exc:
@@ -726,10 +792,11 @@ class Agent:
             return
         nan = math.nan
         plan = self.plan if self.sm.state == FlightState.FORMATION else None
+        bias = own.bias if own else (nan, nan)
         self.flog.write({
             "t": self.t(), "mode": snap.flight_mode, "armed": snap.armed,
             "x": own.x if own else nan, "y": own.y if own else nan, "z": own.z if own else nan,
-            "vx": own.vx if own else nan, "vy": own.vy if own else nan,
+            "vx": own.vx - bias[0] if own else nan, "vy": own.vy - bias[1] if own else nan,
             "vz": own.vz if own else nan,
             "cmd_vx": self.last_cmd[0], "cmd_vy": self.last_cmd[1], "cmd_vz": self.last_cmd[2],
             "slot_x": self.last_slot[0], "slot_y": self.last_slot[1],
@@ -744,6 +811,7 @@ class Agent:
             "failsafe": self.failsafe,
             "offset_x": self.last_offset[0], "offset_y": self.last_offset[1],
             "members": self.last_members, "cvpf_version": self.params_version,
+            "vbias_x": bias[0], "vbias_y": bias[1],
         })  # fmt: skip
 
     async def _flightlog_task(self) -> None:

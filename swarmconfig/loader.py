@@ -10,7 +10,7 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -19,8 +19,10 @@ import yaml
 from cvpf import CvpfParamError, CvpfParams
 from duss.errors import ConfigError
 from swarmconfig.schema import (
+    DEFAULT_GCS_ID,
     FAILSAFE_ACTIONS,
     KINDS,
+    MAX_NODE_ID,
     AgentConfig,
     FormationConfig,
     LinkConfig,
@@ -97,6 +99,10 @@ def _validate_agent(a: AgentConfig) -> None:
     for name in ("control_rate_hz", "gcs_loss_hold_s", "gcs_loss_land_s", "loop_stall_s",
                  "neighbour_timeout_s", "position_timeout_s", "autopilot_timeout_s"):
         _positive(getattr(a, name), f"agent.{name}")
+    for name in ("velocity_bias_bw", "velocity_bias_max"):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"agent.{name}: must be a finite number >= 0, got {v}")
     if a.gcs_loss_land_s <= a.gcs_loss_hold_s:
         raise ConfigError("agent.gcs_loss_land_s: must be longer than agent.gcs_loss_hold_s")
     if not 0.0 <= a.battery_low < 1.0:
@@ -126,6 +132,11 @@ def _parse_cvpf(raw: Any, base_dir: Path | None) -> CvpfParams:
         return CvpfParams.from_mapping(raw)
     except CvpfParamError as exc:
         raise ConfigError(f"cvpf: {exc}") from None
+
+
+def load_cvpf(path: str | Path) -> CvpfParams:
+    """A CVPF parameter file (e.g. configs/cvpf-tuned.yaml); ConfigError naming the problem."""
+    return _parse_cvpf(str(path), None)
 
 
 def _parse_vehicles(raw: Any) -> tuple[VehicleConfig, ...]:
@@ -187,13 +198,20 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         if not key_path.is_absolute() and base_dir is not None:
             key_path = base_dir / key_path
     gcs = raw.get("gcs") or {}
-    if not isinstance(gcs, Mapping) or set(gcs) - {"host", "port"}:
-        raise ConfigError("gcs: expected {host: ..., port: ...}")
+    if not isinstance(gcs, Mapping) or set(gcs) - {"host", "port", "id"}:
+        raise ConfigError("gcs: expected {host: ..., port: ..., id: ...} (id optional, default "
+                          f"{DEFAULT_GCS_ID})")  # fmt: skip
     agent = _section(AgentConfig, raw.get("agent"), "agent")
     _validate_agent(agent)
     link = _section(LinkConfig, raw.get("link"), "link")
     _positive(link.state_rate_hz, "link.state_rate_hz")
     _positive(link.gcs_heartbeat_hz, "link.gcs_heartbeat_hz")
+    if link.transport not in ("udp", "zenoh"):
+        raise ConfigError(f"link.transport: {link.transport!r} is not udp or zenoh")
+    if link.zenoh_mode not in ("peer", "client", "router"):
+        raise ConfigError(f"link.zenoh_mode: {link.zenoh_mode!r} is not peer, client or router")
+    if link.transport == "zenoh" and link.multicast:
+        raise ConfigError("link.multicast is a UDP option; Zenoh does its own fan-out")
     formation = _section(FormationConfig, raw.get("formation"), "formation")
     _positive(formation.spacing, "formation.spacing")
     altitude = _coerce(raw.get("altitude", 10.0), float, "altitude")
@@ -207,6 +225,7 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         altitude=altitude,
         gcs_host=_coerce(gcs.get("host", "127.0.0.1"), str, "gcs.host"),
         gcs_port=_coerce(gcs.get("port", 15550), int, "gcs.port"),
+        gcs_id=_coerce(gcs.get("id", DEFAULT_GCS_ID), int, "gcs.id"),
         link=link,
         cvpf=_parse_cvpf(raw.get("cvpf"), base_dir),
         formation=formation,
@@ -215,7 +234,16 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
     )
     if cfg.gcs_addr in cfg.roster().values():
         raise ConfigError("gcs: the GCS swarm-link address is also a vehicle's address")
+    _validate_gcs_id(cfg.gcs_id, cfg.vehicle_ids)
     return cfg
+
+
+def _validate_gcs_id(gcs_id: int, vehicle_ids: tuple[int, ...]) -> None:
+    if not 1 <= gcs_id <= MAX_NODE_ID:
+        raise ConfigError(f"gcs.id: must be a node id in 1..{MAX_NODE_ID}, got {gcs_id}")
+    if gcs_id in vehicle_ids:
+        raise ConfigError(f"gcs.id: {gcs_id} is also a vehicle id (commands are taken from the "
+                          "GCS id only)")  # fmt: skip
 
 
 def read_yaml(path: str | Path, what: str) -> Any:
@@ -248,7 +276,7 @@ def to_mapping(cfg: SwarmConfig) -> dict[str, Any]:
         "key_file": str(cfg.key_file) if cfg.key_file is not None else None,
         "origin": dataclasses.asdict(cfg.origin),
         "altitude": cfg.altitude,
-        "gcs": {"host": cfg.gcs_host, "port": cfg.gcs_port},
+        "gcs": {"host": cfg.gcs_host, "port": cfg.gcs_port, "id": cfg.gcs_id},
         "link": dataclasses.asdict(cfg.link),
         "cvpf": dict(cfg.cvpf.to_mapping()),
         "formation": dataclasses.asdict(cfg.formation),
@@ -285,15 +313,25 @@ def sitl_swarm(
     cvpf: CvpfParams | None = None,
     link: LinkConfig | None = None,
     agent: AgentConfig | None = None,
+    gcs_id: int = DEFAULT_GCS_ID,
+    gcs_host: str = "127.0.0.1",
+    vehicle_hosts: Sequence[str] | None = None,
 ) -> SwarmConfig:
-    """The config of an N-vehicle SITL swarm on loopback, in the PX4 SITL port layout."""
+    """The config of an N-vehicle SITL swarm in the PX4 SITL port layout.
+
+    On loopback by default; `vehicle_hosts` (one address per vehicle) puts each agent on a host
+    of its own (its swarm link and its MAVSDK listener on that address) and `gcs_host` the GCS.
+    """
     if count < 1:
         raise ConfigError(f"count: must be >= 1, got {count}")
+    hosts = list(vehicle_hosts) if vehicle_hosts is not None else ["127.0.0.1"] * count
+    if len(hosts) != count:
+        raise ConfigError(f"vehicle_hosts: {len(hosts)} addresses for {count} vehicles")
     vehicles = tuple(
         VehicleConfig(
             id=i + 1,
-            autopilot=f"udpin://127.0.0.1:{api_remote_base + i}",
-            link_host="127.0.0.1",
+            autopilot=f"udpin://{hosts[i]}:{api_remote_base + i}",
+            link_host=hosts[i],
             link_port=link_vehicle_base + i,
         )
         for i in range(count)
@@ -304,11 +342,14 @@ def sitl_swarm(
         vehicles=vehicles,
         origin=origin or Origin(),
         altitude=altitude,
+        gcs_host=gcs_host,
         gcs_port=link_gcs_port,
+        gcs_id=gcs_id,
         link=link or LinkConfig(),
         cvpf=cvpf or CvpfParams(),
         formation=formation or FormationConfig(),
         agent=agent or AgentConfig(),
     )
     _validate_agent(cfg.agent)
+    _validate_gcs_id(cfg.gcs_id, cfg.vehicle_ids)
     return cfg

@@ -7,6 +7,8 @@ real GCS, and the processes it talks to are real `duss sitl` / `duss agent` proc
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import re
 import socket
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -38,7 +40,7 @@ from swarmlink import (
 )
 from tests.conftest import px4_bin
 
-GCS_ID = 255  # any id that is not a vehicle's
+GCS_ID = 255  # the default GCS id (swarm YAML gcs.id); the driver uses its config's
 
 
 class Driver:
@@ -55,7 +57,7 @@ class Driver:
 
     async def __aenter__(self) -> Driver:
         key = load_key(self.cfg.key_file, self.cfg.kind, dev_name=self.cfg.name)
-        self.link = await LinkEndpoint.open(GCS_ID, self.cfg.gcs_addr, key,
+        self.link = await LinkEndpoint.open(self.cfg.gcs_id, self.cfg.gcs_addr, key,
                                             on_message=self._on_message)  # fmt: skip
         self.sender = CommandSender(self.link, self.cfg.roster())
         self._hb_task = asyncio.create_task(self._heartbeat(), name="driver-heartbeat")
@@ -80,7 +82,7 @@ class Driver:
         while True:
             if self.heartbeats and self.link is not None:
                 seq += 1
-                self.link.send_many(GcsHeartbeat(GCS_ID, seq, time.time()),
+                self.link.send_many(GcsHeartbeat(self.cfg.gcs_id, seq, time.time()),
                                     self.cfg.roster().values())  # fmt: skip
             await asyncio.sleep(period)
 
@@ -118,7 +120,7 @@ def write_config(cfg: SwarmConfig, path: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------ MAVLink view
-#: PX4 custom_mode main modes (shared/px4-contract.md section 1).
+#: PX4 custom_mode main modes (docs/px4-contract.md section 1).
 PX4_MAIN_OFFBOARD = 6
 
 
@@ -219,13 +221,14 @@ class MavMonitor:
 
 # ------------------------------------------------------------------------------ a flight
 @dataclass
-class Flight:
+class Rig:
+    """The simulator (or PX4) and the agents of a test, and an independent MAVLink view."""
+
     cfg: SwarmConfig
     cfg_path: Path
     run_dir: Path
     epoch: float
     procs: ProcessGroup
-    driver: Driver
     mav: MavMonitor
     sim: Child
     agents: dict[int, Child] = field(default_factory=dict)
@@ -233,6 +236,20 @@ class Flight:
     @property
     def vids(self) -> tuple[int, ...]:
         return self.cfg.vehicle_ids
+
+    def crashed(self) -> str:
+        """Name and log tail of a process of the rig that exited (the rig is broken), or ""."""
+        for c in (self.sim, *self.agents.values()):
+            if not c.alive():
+                return f"{c.name} exited with {c.popen.returncode}:\n{c.log_text()[-3000:]}"
+        return ""
+
+
+@dataclass
+class Flight(Rig):
+    """A rig plus the test driver standing in for the GCS."""
+
+    driver: Driver = field(kw_only=True)
 
     async def healthy(self, timeout: float = 40.0) -> None:
         d = self.driver
@@ -271,32 +288,67 @@ def tolerant_agent(**changes: Any) -> AgentConfig:
 
 
 @asynccontextmanager
-async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
-                 autopilot: str = "sim", altitude: float = 5.0,
-                 agent: AgentConfig | None = None, cvpf: Any = None,
-                 link: LinkConfig | None = None,
-                 agent_env: dict[int, dict[str, str]] | None = None,
-                 sim_spacing: float = 5.0) -> AsyncIterator[Flight]:
-    """Simulator (or real PX4 SITL), `count` agents and a driver, all on the test's ports."""
+async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
+              autopilot: str = "sim", altitude: float = 5.0,
+              agent: AgentConfig | None = None, cvpf: Any = None,
+              link: LinkConfig | None = None,
+              agent_env: dict[int, dict[str, str]] | None = None,
+              sim_spacing: float = 5.0, gcs_id: int = GCS_ID,
+              serial: bool = False) -> AsyncIterator[Rig]:
+    """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports.
+
+    serial=True: the simulator serves every API link on a pty pair (`--serial-api`) and each
+    agent's autopilot URL is `serial:///dev/pts/N:921600`, read from the simulator's output.
+    """
     cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
                      link_vehicle_base=ports.link_vehicle, altitude=altitude,
-                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link)
+                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link, gcs_id=gcs_id)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     mav = await MavMonitor().open(ports.gcs_remote)
     px4: str | None = None
     if autopilot == "px4":
         px4 = px4_bin()
         assert px4, "DUSS_PX4_BIN is not set"
     sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
-                    work_dir=run_dir / "px4" if px4 else None)
+                    work_dir=run_dir / "px4" if px4 else None,
+                    extra=["--serial-api"] if serial else ())
     await asyncio.to_thread(wait_sim_ready, sim)
+    if serial:
+        urls = await serial_urls(sim, count)
+        cfg = dataclasses.replace(cfg, vehicles=tuple(
+            dataclasses.replace(v, autopilot=urls[v.id]) for v in cfg.vehicles))
+    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
                           connect_timeout=20.0)
     try:
-        async with Driver(cfg) as d:
-            yield Flight(cfg, cfg_path, run_dir, epoch, procs, d, mav, sim, agents)
+        yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
     finally:
         mav.close()
+
+
+_SERIAL_LINE = re.compile(r"^vehicle (\d+) API serial (\S+) (\d+) baud$", re.M)
+
+
+async def serial_urls(sim: Child, count: int, timeout: float = 20.0) -> dict[int, str]:
+    """MAVSDK URLs of the simulator's serial API links (`serial://PATH:BAUD`), by vehicle id."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = {int(m[1]): f"serial://{m[2]}:{m[3]}" for m in _SERIAL_LINE.finditer(sim.log_text())}
+        if len(found) >= count:
+            return found
+        if not sim.alive():
+            break
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"the simulator printed no serial paths for {count} vehicles:\n"
+                         f"{sim.log_text()[-2000:]}")
+
+
+@asynccontextmanager
+async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int,
+                 **kwargs: Any) -> AsyncIterator[Flight]:  # fmt: skip
+    """A rig (same options) and a driver standing in for the GCS."""
+    async with rig(procs, ports, tmp_path, count, **kwargs) as r, Driver(r.cfg) as d:
+        yield Flight(r.cfg, r.cfg_path, r.run_dir, r.epoch, r.procs, r.mav, r.sim, r.agents,
+                     driver=d)  # fmt: skip
