@@ -123,7 +123,7 @@ def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
 
 
 @pytest.mark.px4
-@pytest.mark.xdist_group("demo")
+@pytest.mark.xdist_group("demo-px4")  # not queued behind the built-in demos (the longest chain)
 @pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
 def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports: PortBlock,
                                                      tmp_path: Path) -> None:
