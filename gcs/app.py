@@ -34,7 +34,7 @@ CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
 
 
 class GcsApp(App[None]):
-    CSS_PATH: ClassVar[list[str | PurePath]] = [_HERE / "app.tcss", _HERE / "screens" / "main.tcss"]
+    CSS_PATH: ClassVar[list[str | PurePath]] = [_HERE / "screens" / "main.tcss"]
     TITLE = "DUSS GCS"
     ENABLE_COMMAND_PALETTE = False
     BINDINGS: ClassVar[list[BindingType]] = [
@@ -193,6 +193,8 @@ class GcsApp(App[None]):
 
     # --- actions ----------------------------------------------------------------------------
     def action_emergency_land_all(self) -> None:
+        """The first burst leaves and the panel lights here, in the key handler: in an
+        emergency the operator's feedback must not wait for the next repaint."""
         while len(self.screen_stack) > 1 and isinstance(self.screen, ModalScreen):
             self.pop_screen()
         self.stop_mission()  # no mission step may command anything after this
@@ -201,11 +203,13 @@ class GcsApp(App[None]):
         if client is None:
             self.model.start_land_all()
             self.log_event("failsafe", "swarm link not open: LAND-ALL could not be sent")
-            return
-        self.run_worker(self._command(client.land_all()), group="emergency", exit_on_error=False)
-        main = self.screen_stack[0]
-        if isinstance(main, MainScreen):
-            main.repaint()
+        else:
+            progress = client.begin_land_all()
+            self.run_worker(self._command(client.finish_land_all(progress)), group="emergency",
+                            exit_on_error=False)  # fmt: skip
+        main = self._main()
+        if main is not None and main.is_mounted:
+            main.paint_land_all()
 
     def action_quit_gcs(self) -> None:
         main = self.screen_stack[0]

@@ -77,7 +77,7 @@ class SwarmClient:
         self.params: CvpfParams = config.cvpf
         self.params_version = 0
         self.land_all_progress: LandAllProgress | None = None
-        self._labels: dict[int, str] = {}
+        self._labels: dict[int, tuple[str, str]] = {}  # cmd id -> (label, compact label)
         self._seen_acks: set[tuple[int, int, AckStatus]] = set()
         self._failsafe: dict[int, str] = {}
         self._hb_seq = 0
@@ -146,8 +146,8 @@ class SwarmClient:
         if key in self._seen_acks:
             return
         self._seen_acks.add(key)
-        label = self._labels.get(ack.cmd_id, f"command {ack.cmd_id}")
-        self.model.record_ack(ack, label)
+        label, short = self._labels.get(ack.cmd_id, (f"command {ack.cmd_id}", f"#{ack.cmd_id}"))
+        self.model.record_ack(ack, label, short)
         la = self.land_all_progress
         if la is not None and ack.cmd_id == la.cmd_id:
             self.model.land_all_ack(ack.vehicle_id, ack.status)
@@ -161,12 +161,15 @@ class SwarmClient:
     def _who(self, targets: tuple[int, ...]) -> str:
         return "all" if not targets else ",".join(map(str, targets))
 
-    async def send(self, command: Command, label: str) -> dict[int, Ack]:
-        """Send one command until every target answers or the sender's deadline passes."""
+    async def send(self, command: Command, label: str, short: str | None = None) -> dict[int, Ack]:
+        """Send one command until every target answers or the sender's deadline passes.
+
+        `label` names the command in the event log, `short` in the table's narrow ack column.
+        """
         unknown = [t for t in command.targets if t not in self.roster]
         if unknown:
             raise CommandError(f"{label}: vehicle(s) {unknown} are not in the roster")
-        self._labels[command.cmd_id] = label
+        self._labels[command.cmd_id] = (label, short or label)
         self._event("cmd", f"{label} -> {self._who(command.targets)}")
         acks = await self.sender.send(command)
         missing = sorted(set(command.targets or self.roster) - set(acks))
@@ -180,7 +183,7 @@ class SwarmClient:
     async def takeoff(self, altitude: float, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
         self.model.goto_target = None
         return await self.send(Command.takeoff(self._cid(), altitude, targets, time.time()),
-                               f"takeoff {altitude:g} m")  # fmt: skip
+                               f"takeoff {altitude:g} m", f"takeoff {altitude:g}m")  # fmt: skip
 
     async def _simple(self, kind: CommandKind, targets: tuple[int, ...]) -> dict[int, Ack]:
         self.model.goto_target = None
@@ -199,7 +202,7 @@ class SwarmClient:
                    targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
         sp = "" if speed is None else f" at {speed:g} m/s"
         acks = await self.send(Command.goto(self._cid(), x, y, speed, targets, time.time()),
-                               f"goto {x:g},{y:g}{sp}")  # fmt: skip
+                               f"goto {x:g},{y:g}{sp}", f"goto {x:g},{y:g}")  # fmt: skip
         if any(a.status is not AckStatus.REJECTED for a in acks.values()):
             self.model.goto_target = (x, y)
         return acks
@@ -233,28 +236,38 @@ class SwarmClient:
                             targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
         cmd = self.formation_command(shape, spacing, heading_deg, targets)
         self.formation = (shape, spacing, heading_deg)
-        return await self.send(cmd, f"formation {shape} {spacing:g} m {heading_deg:g} deg")
+        return await self.send(cmd, f"formation {shape} {spacing:g} m {heading_deg:g} deg",
+                               f"{shape} {spacing:g}m {heading_deg:g}°")  # fmt: skip
 
     async def set_params(self, params: CvpfParams, version: int,
                          targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
         mapping: Mapping[str, Any] = params.to_mapping()
         cmd = Command.set_params(self._cid(), version, mapping, targets, time.time())
-        acks = await self.send(cmd, f"CVPF params v{version}")
+        acks = await self.send(cmd, f"CVPF params v{version}", f"params v{version}")
         self.params, self.params_version = params, version
         return acks
 
     async def kill(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
         cmd = Command.kill(self._cid(), KILL_CONFIRM, targets, time.time())
-        return await self.send(cmd, "KILL (disarm in air)")
+        return await self.send(cmd, "KILL (disarm in air)", "KILL")
 
-    async def land_all(self) -> dict[int, Ack]:
-        """EMERGENCY LAND-ALL: first burst goes out before the first await; returns all acks."""
+    def begin_land_all(self) -> LandAllProgress:
+        """EMERGENCY LAND-ALL, synchronous part: the first burst is on the wire and the model
+        shows the LAND-ALL when this returns, so a key handler can call it and repaint at once."""
         progress = self.sender.land_all()
         self.land_all_progress = progress
-        self._labels[progress.cmd_id] = "LAND-ALL"
+        self._labels[progress.cmd_id] = ("LAND-ALL", "LAND-ALL")
         self.model.goto_target = None
         self.model.start_land_all()
         self._event("cmd", "LAND-ALL -> all (burst, repeating until every vehicle acks)")
+        return progress
+
+    async def land_all(self) -> dict[int, Ack]:
+        """EMERGENCY LAND-ALL: first burst goes out before the first await; returns all acks."""
+        return await self.finish_land_all(self.begin_land_all())
+
+    async def finish_land_all(self, progress: LandAllProgress) -> dict[int, Ack]:
+        """Wait for a begun LAND-ALL's acks (or its deadline); log the outcome."""
         await progress
         if progress.complete:
             ms = (max(progress.acked_at.values()) - progress.started_at) * 1000

@@ -36,8 +36,15 @@ AIRBORNE_STATES = frozenset(
 LANDING_STATES = frozenset({"landing", "emergency_land", "landed", "idle"})
 #: Autopilot modes (MAVSDK FlightMode names) that mean the autopilot is landing.
 LAND_MODES = frozenset({"LAND"})
+#: An ack's status in the table's compact `last ack` form.
+ACK_SHORT = {AckStatus.ACCEPTED: "ok", AckStatus.DONE: "done", AckStatus.REJECTED: "REJ"}
 
 Clock = Callable[[], float]
+
+
+def is_down(s: VehicleState | None) -> bool:
+    """A vehicle that reports it is on the ground and disarmed."""
+    return s is not None and not s.in_air and not s.armed
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,7 @@ class VehicleView:
     error_m: float  # this vehicle's formation error contribution (nan if not in formation)
     land_ack: AckStatus | None  # answer to the current LAND_ALL, if one is running
     trail: tuple[tuple[float, float], ...]
+    last_ack_short: str = ""  # the same answer in a compact form for a narrow table column
 
     @property
     def reporting(self) -> bool:
@@ -66,6 +74,21 @@ class VehicleView:
         if s is None:
             return False
         return s.mode in LAND_MODES or s.agent_state in LANDING_STATES or not s.in_air
+
+    @property
+    def down(self) -> bool:
+        """On the ground and disarmed: what ends a LAND-ALL for this vehicle."""
+        return is_down(self.state)
+
+
+@dataclass(frozen=True)
+class LandAllStatus:
+    """Where a LAND-ALL stands: `sending` (some vehicle not yet landing), `landing` (every
+    vehicle in Land mode or down), `landed` (every vehicle on the ground and disarmed)."""
+
+    phase: str
+    elapsed_s: float  # since the key press; frozen when the phase became `landed`
+    views: tuple[VehicleView, ...]
 
 
 @dataclass(frozen=True)
@@ -90,6 +113,7 @@ class _Track:
     state: VehicleState | None = None
     rx_time: float = -math.inf
     last_ack: str = ""
+    last_ack_short: str = ""
     seqs: deque[int] = field(default_factory=lambda: deque(maxlen=LOSS_WINDOW))
     trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=TRAIL_LEN))
     trail_time: float = -math.inf
@@ -116,6 +140,7 @@ class SwarmModel:
         self.unknown_senders: set[int] = set()
         self.land_all: dict[int, AckStatus | None] | None = None  # None: no land-all running
         self.land_all_started: float | None = None
+        self.land_all_done_at: float | None = None  # first time every vehicle was down
         self.goto_target: tuple[float, float] | None = None
         self.formation_cmd: tuple[str, float, float] | None = None  # shape, spacing, heading
 
@@ -136,21 +161,49 @@ class SwarmModel:
         if t - track.trail_time >= TRAIL_PERIOD_S:
             track.trail.append((state.position[0], state.position[1]))
             track.trail_time = t
+        if self.land_all is not None and self.land_all_done_at is None and self._all_down():
+            self.land_all_done_at = t
         return True
 
-    def record_ack(self, ack: Ack, kind: str) -> None:
-        """Remember the last answer of a vehicle (shown in the table's `ack` column)."""
+    def _all_down(self) -> bool:
+        return all(is_down(tr.state) for tr in self._tracks.values())
+
+    def record_ack(self, ack: Ack, kind: str, short: str | None = None) -> None:
+        """Remember the last answer of a vehicle (shown in the table's `ack` column); `short`
+        is the command's compact label for a narrow column."""
         track = self._tracks.get(ack.vehicle_id)
         if track is None:
             return
         text = f"{kind} {ack.status.value}"
+        compact = f"{short or kind} {ACK_SHORT[ack.status]}"
         if ack.reason:
             text += f": {ack.reason}"
+            compact += f": {ack.reason}"
         track.last_ack = text
+        track.last_ack_short = compact
 
     def start_land_all(self, now: float | None = None) -> None:
+        """A LAND-ALL starts now (the key press): every vehicle pending, the timer running."""
         self.land_all = dict.fromkeys(self.vehicle_ids)
         self.land_all_started = self.clock() if now is None else now
+        self.land_all_done_at = self.land_all_started if self._all_down() else None
+
+    def dismiss_land_all(self) -> None:
+        """The operator has seen the outcome: forget the LAND-ALL (its panel goes away)."""
+        self.land_all = None
+        self.land_all_started = None
+        self.land_all_done_at = None
+
+    def land_all_status(self, now: float | None = None) -> LandAllStatus | None:
+        """The LAND-ALL panel's content, or None when no LAND-ALL is shown."""
+        if self.land_all is None or self.land_all_started is None:
+            return None
+        t = self.clock() if now is None else now
+        views = tuple(self.views(t))
+        if self.land_all_done_at is not None:
+            return LandAllStatus("landed", self.land_all_done_at - self.land_all_started, views)
+        phase = "landing" if all(v.landing for v in views) else "sending"
+        return LandAllStatus(phase, t - self.land_all_started, views)
 
     def land_all_ack(self, vehicle_id: int, status: AckStatus) -> None:
         if self.land_all is not None and vehicle_id in self.land_all:
@@ -190,6 +243,7 @@ class SwarmModel:
                     error_m=errors.get(vid, math.nan),
                     land_ack=None if self.land_all is None else self.land_all.get(vid),
                     trail=tuple(tr.trail),
+                    last_ack_short=tr.last_ack_short,
                 )
             )
         return out

@@ -1,8 +1,14 @@
-"""The operator's one screen: swarm table, map, summary, event log, land-all status, key footer.
+"""The operator's one screen: swarm table, map, summary, event log, land-all status, key bar.
 
 Key handlers never do I/O: they open a dialog or hand a coroutine to the app, which runs it in a
-worker. Everything on screen is repainted from the model on one timer (REFRESH_HZ), not per
-packet, so a 100-vehicle swarm at 10 Hz costs the same screen work as a quiet one.
+worker (the one exception is EMERGENCY LAND-ALL, whose first burst the app sends from the key
+handler). Everything on screen is repainted from the model on one timer (REFRESH_HZ), not per
+packet, so a 100-vehicle swarm at 10 Hz costs the same screen work as a quiet one; the land-all
+panel is also painted at once on the key press.
+
+Supported terminal sizes: MIN_SIZE (80x24) and up. Below it the screen says so and leaves out
+the map and event log; the table, the land-all panel and the key bar (emergency key first)
+stay.
 """
 
 from __future__ import annotations
@@ -10,11 +16,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, ClassVar
 
 from rich.text import Text
+from textual import events
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
-from textual.widgets import Footer, Header, Static
+from textual.widgets import Header, Static
 
 from cvpf import FORMATIONS, formation_offsets
 from gcs.dialogs import (
@@ -28,6 +35,7 @@ from gcs.dialogs import (
 )
 from gcs.widgets import (
     EventLog,
+    KeyBar,
     LandAllPanel,
     MapData,
     SwarmMap,
@@ -39,6 +47,8 @@ if TYPE_CHECKING:
     from gcs.app import GcsApp
 
 REFRESH_HZ = 4.0
+#: The smallest terminal (columns, rows) the whole screen is laid out for.
+MIN_SIZE = (80, 24)
 #: Shapes the `f` key steps through (the dialog offers every shape cvpf knows).
 CYCLE = ("line", "triangle", "column", "wedge", "circle", "grid")
 SELECTABLE = tuple(s for s in FORMATIONS if s != "custom")
@@ -58,6 +68,7 @@ class MainScreen(Screen[None]):
         Binding("p", "params", "params"),
         Binding("v", "select_vehicles", "select"),
         Binding("x", "stop_mission", "stop mission", show=False),
+        Binding("d", "dismiss_land_all", "dismiss"),
         Binding("ctrl+k", "kill", "KILL"),
         Binding("q", "quit_gcs", "quit"),
     ]
@@ -77,6 +88,7 @@ class MainScreen(Screen[None]):
     def compose(self) -> ComposeResult:
         app = self.gcs
         yield Header(show_clock=False, icon="✈")
+        yield Static("", id="too-small")
         yield LandAllPanel(id="land-all")
         yield Static("", id="mission")
         yield SwarmTable(app.model.vehicle_ids, id="table")
@@ -85,14 +97,38 @@ class MainScreen(Screen[None]):
             with Vertical(id="side"):
                 yield SwarmSummaryView(id="summary")
                 yield EventLog(app.clock, app.t0, id="events")
-        yield Footer(compact=True)
+        yield KeyBar(id="keys")
 
     def on_mount(self) -> None:
         self.title = f"DUSS GCS  {self.gcs.config.name}"
-        self.sub_title = f"{len(self.gcs.model.vehicle_ids)} vehicles  ctrl+e / F12: EMERGENCY LAND-ALL"
+        self.sub_title = f"{len(self.gcs.model.vehicle_ids)} vehicles"  # emergency key: key bar
         self.call_after_refresh(self.gcs.flush_log)
+        self._fit(self.app.size.width, self.app.size.height)
         self.repaint()
         self.set_interval(1.0 / REFRESH_HZ, self.repaint)
+
+    def on_screen_suspend(self) -> None:
+        self.query_one(KeyBar).display = False  # a dialog shows its own (emergency first)
+
+    def on_screen_resume(self) -> None:
+        self.query_one(KeyBar).display = True
+
+    def on_resize(self, event: events.Resize) -> None:
+        self._fit(event.size.width, event.size.height)
+
+    def _fit(self, width: int, height: int) -> None:
+        """Below MIN_SIZE: say so, and leave out the map and event log (docs/gcs.md)."""
+        small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
+        self.set_class(small, "-small")
+        if small:
+            self.query_one("#too-small", Static).update(Text(
+                f" terminal {width}x{height} < {MIN_SIZE[0]}x{MIN_SIZE[1]}: map and events "
+                "hidden ", style="bold black on yellow"))  # fmt: skip
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action == "dismiss_land_all":
+            return self.gcs.model.land_all is not None  # the key shows only with the panel
+        return True
 
     # --- painting ---------------------------------------------------------------------------
     def repaint(self) -> None:
@@ -113,8 +149,16 @@ class MainScreen(Screen[None]):
                 slots.append((v.vehicle_id, base[0] + s.offset[0], base[1] + s.offset[1]))
         self.query_one(SwarmMap).show(MapData(tuple(views), tuple(slots), summary.target))
         self._paint_mission()
-        if model.land_all is not None and model.land_all_started is not None:
-            self.query_one(LandAllPanel).show(views, now - model.land_all_started)
+        self.paint_land_all()
+
+    def paint_land_all(self) -> None:
+        """The land-all panel from the model, now (the key handler calls this directly)."""
+        panel = self.query_one(LandAllPanel)
+        status = self.gcs.model.land_all_status()
+        shown = panel.phase
+        panel.show(status)
+        if (status is None) != (shown == ""):
+            self.refresh_bindings()  # the dismiss key comes and goes with the panel
 
     def _paint_mission(self) -> None:
         app = self.gcs
@@ -166,8 +210,47 @@ class MainScreen(Screen[None]):
     def action_takeoff(self) -> None:
         alt = self.gcs.config.altitude
         targets = self.targets
-        self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?", "",
-                           lambda c: c.takeoff(alt, targets))  # fmt: skip
+        model = self.gcs.model
+        status = model.land_all_status()
+        if status is None:
+            self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?", "",
+                               lambda c: c.takeoff(alt, targets))  # fmt: skip
+            return
+        # Never take off under a stale emergency banner unseen: the question names it, and
+        # confirming dismisses it, so the panel then shows only a new LAND-ALL.
+        outcome = (f"done, all landed in {status.elapsed_s:.1f} s" if status.phase == "landed"
+                   else f"NOT done: {status.phase}, {status.elapsed_s:.0f} s")  # fmt: skip
+
+        def takeoff(c: object) -> object:
+            model.dismiss_land_all()
+            self.paint_land_all()
+            return c.takeoff(alt, targets)  # type: ignore[attr-defined]
+
+        self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?",
+                           f"The EMERGENCY LAND-ALL is still shown ({outcome}); "
+                           "taking off dismisses it.", takeoff)  # fmt: skip
+
+    def action_dismiss_land_all(self) -> None:
+        """`d`: the operator has seen the LAND-ALL's outcome; before every vehicle is down it
+        asks first (a vehicle may still be coming down)."""
+        model = self.gcs.model
+        status = model.land_all_status()
+        if status is None:
+            return
+
+        def dismiss() -> None:
+            model.dismiss_land_all()
+            self.paint_land_all()
+            self.log_event("info", "land-all status dismissed")
+
+        if status.phase == "landed":
+            dismiss()
+            return
+        not_down = [str(v.vehicle_id) for v in status.views if not v.down]
+        self.app.push_screen(
+            ConfirmDialog("Hide the LAND-ALL status?",
+                          f"vehicles {','.join(not_down)} are not down and disarmed yet"),
+            lambda ok: dismiss() if ok else None)  # fmt: skip
 
     def action_land(self) -> None:
         targets = self.targets

@@ -1,13 +1,16 @@
 """Event log: every command sent, every ack or rejection with its reason, every failsafe.
 
 Lines are stamped with the GCS's clock (injected, so snapshots are deterministic) as seconds
-since the GCS started, and kept in order; the newest line is always visible.
+since the GCS started, and kept in order; the newest line is always visible. A message too long
+for the pane wraps inside its own column: continuation lines start under the message, not under
+the timestamp, so the stamps stay a clean column to scan.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+from rich.table import Table
 from rich.text import Text
 from textual.widgets import RichLog
 
@@ -20,6 +23,20 @@ LEVEL_STYLE = {
     "info": "",
     "emergency": "bold white on red",
 }
+STAMP_W = 9  # "12345.6s "
+LEVEL_W = 10  # "emergency "
+
+
+def event_line(stamp_s: float, level: str, message: str) -> Table:
+    """One log entry: stamp and level in fixed columns, the message wrapping in the third."""
+    style = LEVEL_STYLE.get(level, "")
+    grid = Table.grid()
+    grid.add_column(width=STAMP_W, no_wrap=True)
+    grid.add_column(width=LEVEL_W, no_wrap=True)
+    grid.add_column(overflow="fold")
+    grid.add_row(Text(f"{stamp_s:7.1f}s ", style="dim"), Text(f"{level:<{LEVEL_W}}", style=style),
+                 Text(message, style=style if level in ("reject", "failsafe", "emergency") else ""))
+    return grid
 
 
 class EventLog(RichLog):
@@ -37,8 +54,5 @@ class EventLog(RichLog):
     def event(self, level: str, message: str, at: float | None = None) -> None:
         """Append one line; `at` is the clock time of the event (default: now)."""
         stamp = (self._clock() if at is None else at) - self._t0
-        line = Text(f"{stamp:8.1f}s ", style="dim")
-        line.append(f"{level:<8} ", style=LEVEL_STYLE.get(level, ""))
-        line.append(message, style=LEVEL_STYLE.get(level, "") if level in ("reject", "failsafe", "emergency") else "")
         self.lines_text.append(f"{level} {message}")
-        self.write(line)
+        self.write(event_line(stamp, level, message))

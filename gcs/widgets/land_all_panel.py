@@ -1,7 +1,13 @@
-"""The EMERGENCY LAND-ALL status: one cell per vehicle until every vehicle is landing.
+"""The EMERGENCY LAND-ALL status, from the key press until the operator dismisses it.
 
-Shown the instant the emergency key is pressed and kept until every vehicle reports Land mode
-(or the ground); each cell says whether that vehicle acked and whether it is landing yet.
+Lit in the key handler itself (not on the next repaint), then three phases the operator can tell
+apart at a glance (docs/gcs.md shows each):
+
+- `sending`, red: some vehicle is not landing yet; each cell says whether it acked (`...`,
+  `acked`, `REJ`) or is landing (`LAND`), the timer counts from the key press;
+- `landing`, yellow: every vehicle reports Land mode or the ground, the timer still counts;
+- `landed`, green: every vehicle reports the ground and disarmed; the timer stops at the time
+  that took ("all landed 16.0 s") and `d` dismisses the panel.
 """
 
 from __future__ import annotations
@@ -9,29 +15,43 @@ from __future__ import annotations
 from rich.text import Text
 from textual.widgets import Static
 
-from gcs.model import VehicleView
+from gcs.model import LandAllStatus, VehicleView
 from swarmlink import AckStatus
 
+TITLE = {
+    "sending": (" EMERGENCY LAND-ALL ", "bold white on red"),
+    "landing": (" ALL VEHICLES LANDING ", "bold black on yellow"),
+    "landed": (" LAND-ALL DONE ", "bold black on green"),
+}
 
-def land_all_text(views: list[VehicleView], elapsed_s: float) -> Text:
-    done = all(v.landing for v in views)
+
+def _cell(v: VehicleView) -> tuple[str, str]:
+    if v.down:
+        return "down", "bold black on green"
+    if v.landing:
+        return "LAND", "bold black on green"
+    if v.land_ack is AckStatus.REJECTED:
+        return "REJ", "bold white on red"
+    if v.land_ack is not None:
+        return "acked", "bold black on yellow"
+    if v.lost:
+        return "LOST", "bold white on red"
+    return "...", "bold white on red"
+
+
+def land_all_text(status: LandAllStatus) -> Text:
+    title, style = TITLE[status.phase]
     t = Text()
-    if done:
-        t.append(" ALL VEHICLES LANDING ", style="bold black on green")
+    t.append(title, style=style)
+    if status.phase == "landed":
+        t.append(f"  all landed {status.elapsed_s:.1f} s  ", style="bold")
     else:
-        t.append(" EMERGENCY LAND-ALL ", style="bold white on red")
-    t.append(f"  {elapsed_s:.1f}s  ", style="bold")
-    for v in views:
-        if v.landing:
-            label, style = "LAND", "bold black on green"
-        elif v.land_ack is not None and v.land_ack is not AckStatus.REJECTED:
-            label, style = "acked", "bold black on yellow"
-        elif v.land_ack is AckStatus.REJECTED:
-            label, style = "REJ", "bold white on red"
-        else:
-            label, style = "...", "bold white on red"
-        t.append(f" {v.vehicle_id}:{label} ", style=style)
+        t.append(f"  {status.elapsed_s:.1f}s  ", style="bold")
+    for v in status.views:
+        label, cell_style = _cell(v)
+        t.append(f" {v.vehicle_id}:{label} ", style=cell_style)
         t.append(" ")
+    t.append("  d: dismiss" if status.phase == "landed" else "  d: hide", style="dim")
     return t
 
 
@@ -39,10 +59,24 @@ class LandAllPanel(Static):
     DEFAULT_CSS = """
     LandAllPanel { height: auto; width: 100%; display: none; padding: 0 1; border: heavy red; }
     LandAllPanel.-active { display: block; }
-    LandAllPanel.-done { border: heavy green; }
+    LandAllPanel.-landing { border: heavy yellow; }
+    LandAllPanel.-landed { border: heavy green; }
     """
 
-    def show(self, views: list[VehicleView], elapsed_s: float) -> None:
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("", **kwargs)  # type: ignore[arg-type]
+        self.phase: str = ""  # "" while hidden, else the LandAllStatus phase on screen
+        self.text: str = ""  # plain copy of what is on screen, for tests
+
+    def show(self, status: LandAllStatus | None) -> None:
+        """Paint the status now (None hides the panel)."""
+        if status is None:
+            self.phase, self.text = "", ""
+            self.remove_class("-active", "-landing", "-landed")
+            return
+        text = land_all_text(status)
+        self.phase, self.text = status.phase, text.plain
         self.add_class("-active")
-        self.set_class(all(v.landing for v in views), "-done")
-        self.update(land_all_text(views, elapsed_s))
+        self.set_class(status.phase == "landing", "-landing")
+        self.set_class(status.phase == "landed", "-landed")
+        self.update(text)

@@ -53,6 +53,11 @@ def nice_floor(x: float) -> float:
     return best
 
 
+def _snap(v: float) -> int:
+    """Nearest integer, halves up (Python's round() sends halves to even, a second boundary)."""
+    return math.floor(v + 0.5)
+
+
 @dataclass(frozen=True)
 class MapData:
     """What the map draws, built by the screen from the model."""
@@ -80,10 +85,17 @@ def render_map(data: MapData, width: int, height: int) -> Text:
     ext_x = max(abs(x - cx) for x, _ in (*pts, *extra)) * MARGIN + 1.0
     ext_y = max(abs(y - cy) for _, y in (*pts, *extra)) * MARGIN + 1.0
     m = nice_ceil(max(2 * ext_x / width, ext_y / rows, MIN_M_PER_COL))  # metres per column
+    # Cells are centred on a world-fixed lattice (columns every m, rows every 2m metres, one
+    # through the origin), and the view moves by whole cells. A position is then rounded from
+    # its distance to a lattice point, not to the middle of the view: vehicles at y = 0.0 stay
+    # on one row whatever a few cm of noise, where rounding from the view's half-cell centre
+    # put them on two (issue 13).
+    col0, row0 = width // 2, rows // 2
+    ccol, crow = _snap(cx / m), _snap(cy / (2 * m))  # lattice cell drawn at (row0, col0)
 
     def cell(x: float, y: float) -> tuple[int, int] | None:
-        col = round((x - cx) / m + width / 2)
-        row = round(rows / 2 - (y - cy) / (2 * m))
+        col = col0 + _snap(x / m) - ccol
+        row = row0 - (_snap(y / (2 * m)) - crow)
         if 0 <= col < width and 0 <= row < rows:
             return row, col
         return None

@@ -117,8 +117,12 @@ class LinkSwarm:
             self._stream = asyncio.create_task(run(), name="link-swarm-stream")
 
 
-async def wait_until(cond: Callable[[], object], timeout: float = 5.0, what: str = "") -> None:
-    """Poll `cond` every 10 ms; fail the test with `what` if it is not true within `timeout`."""
+async def wait_until(cond: Callable[[], object], timeout: float = 15.0, what: str = "") -> None:
+    """Poll `cond` every 10 ms; fail the test with `what` if it is not true within `timeout`.
+
+    The deadline is a bound, not an expectation (conditions usually hold within milliseconds):
+    it is generous because a 2-core machine shared with other suites can stall the app for
+    seconds, and a deadline that trips on a stall is a flaky test."""
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:

@@ -22,11 +22,11 @@ async def test_mission_from_the_tui_completes_and_logs(ports: object, tmp_path: 
         swarm.airborne(POS)
         swarm.stream()
         app = GcsApp(cfg, mission=spec, run_dir=tmp_path)
-        async with app.run_test(size=(120, 36)) as pilot:
+        async with app.run_test(size=(120, 36)):
             await wait_until(lambda: app.mission_result is not None, timeout=15, what="mission end")
             assert app.mission_result is not None and app.mission_result.ok
-            await pilot.pause(0.3)
-            assert "COMPLETED" in str(app.screen.query_one("#mission").render())
+            await wait_until(lambda: "COMPLETED" in str(app.screen.query_one("#mission").render()),
+                             what="COMPLETED on screen")  # fmt: skip
     assert all(CommandKind.SET_FORMATION in v.kinds() for v in swarm.all())
     assert swarm[1].commands[-1].shape == "wedge"
     kinds = [e.kind for e in read_events(tmp_path / "events.csv")]

@@ -3,13 +3,15 @@
 flight logs) and from the screen as the operator sees it.
 
 These need the whole stack; when it is broken they fail with the broken process's log (they are
-never skipped).
+never skipped, except the terminal test when tmux itself is not installed).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shlex
+import shutil
 import subprocess
 import time
 from collections.abc import Callable
@@ -45,7 +47,14 @@ class Tmux:
         w, h = self.size
         env = {"TERM": "xterm-256color", "COLORTERM": "truecolor", "PYTHONUNBUFFERED": "1"}
         env_args = [a for k, v in env.items() for a in ("-e", f"{k}={v}")]
-        self._tmux("new-session", "-d", "-s", "gcs", "-x", str(w), "-y", str(h), *env_args,
+        # The app must see exactly w x h: the size is set before the window exists (a detached
+        # session starts at tmux's 80x24 default), no status line takes a row, and COLUMNS /
+        # LINES are dropped from the environment (a tmux server started without a terminal,
+        # as under pytest, puts COLUMNS=80 LINES=24 there, which the app would believe first).
+        self._tmux("set-option", "-g", "default-size", f"{w}x{h}", ";",
+                   "set-option", "-g", "status", "off", ";",
+                   "set-environment", "-gu", "COLUMNS", ";", "set-environment", "-gu", "LINES", ";",
+                   "new-session", "-d", "-s", "gcs", "-x", str(w), "-y", str(h), *env_args,
                    "-c", str(ROOT), cmd)  # fmt: skip
 
     def screen(self) -> str:
@@ -74,11 +83,23 @@ class Tmux:
             time.sleep(0.3)
         raise AssertionError(f"screen never showed {what}; last screen:\n{text}")
 
+    def stays(self, what: str, cond: Callable[[str], bool], seconds: float) -> str:
+        """Every capture for `seconds` satisfies `cond` (something that must not change)."""
+        end = time.monotonic() + seconds
+        text = self.screen()
+        while True:
+            if not cond(text):
+                raise AssertionError(f"screen stopped showing {what}:\n{text}")
+            if time.monotonic() > end:
+                return text
+            time.sleep(0.3)
+            text = self.screen()
+
     def __enter__(self) -> Tmux:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        (self.tmp_path / "screens.txt").write_text("\n\f\n".join(self.captures[-20:]))
+        (self.tmp_path / "screens.txt").write_text("\n\f\n".join(self.captures))
         self._tmux("kill-server", check=False)
 
 
@@ -96,17 +117,28 @@ def _all_rows(screen: str, vids: tuple[int, ...], word: str) -> bool:
     return len(rows) == len(vids) and all(f" {word} " in r + " " for r in rows.values())
 
 
-def test_tui_in_a_real_terminal_takeoff_formation_land_all(
+TMUX = shutil.which("tmux")
+LANDED_IN = re.compile(r"all landed (\d+\.\d) s")
+
+
+@pytest.mark.skipif(TMUX is None, reason="tmux is not installed (apt-get install tmux)")
+def test_tui_in_a_real_terminal_land_all_panel_lifecycle(
     procs: ProcessGroup, ports: object, tmp_path: Path
 ) -> None:
+    """An operator's flight at 100x30 (issue 16): takeoff, a formation, the emergency key from
+    inside the formation dialog, then the land-all panel through its phases: landing, done with
+    the time it took and its timer stopped, named by a takeoff question, dismissed with `d`."""
     stack = start_stack(procs, ports, tmp_path, 3, name="gcs-tmux")
     vids = stack.cfg.vehicle_ids
     sock = f"duss-gcs-{os.getpid()}-{ports.base}"  # type: ignore[attr-defined]
-    with Tmux(sock, tmp_path) as tmux:
+    with Tmux(sock, tmp_path, size=(100, 30)) as tmux:
         tmux.start(duss_command("gcs", "--config", str(stack.cfg_path)))
-        # every vehicle reports, healthy, on the ground
-        tmux.wait_for("three healthy idle vehicles",
-                      lambda s: _all_rows(s, vids, "idle") and "idle !" not in s, stack, 60)  # fmt: skip
+        # every vehicle reports, healthy, on the ground; the emergency key is on screen
+        tmux.wait_for("three healthy idle vehicles and the emergency key",
+                      lambda s: _all_rows(s, vids, "idle") and "idle !" not in s
+                      and "^e/F12 EMERGENCY LAND-ALL" in s and "q quit" in s, stack, 60)  # fmt: skip
+        screen = tmux.screen()
+        assert max(len(ln) for ln in screen.splitlines()) == 100, f"not 100 wide:\n{screen}"
 
         tmux.keys("t")
         tmux.wait_for("the takeoff confirmation", lambda s: "TAKEOFF ALL vehicles" in s, stack, 10)
@@ -121,14 +153,44 @@ def test_tui_in_a_real_terminal_takeoff_formation_land_all(
                         lambda r: r["state"] == "formation" and r["formation"] == "triangle", 30)  # fmt: skip
         tmux.wait_for("triangle in the summary", lambda s: "formation triangle" in s, stack, 10)
 
-        tmux.keys("F12")  # EMERGENCY LAND-ALL, no confirmation
+        tmux.keys("F")  # the formation list is open when the emergency comes
+        tmux.wait_for("the formation list", lambda s: "Select formation" in s, stack, 10)
+        tmux.keys("C-e")  # EMERGENCY LAND-ALL, no confirmation, from inside the dialog
+        tmux.wait_for("the land-all panel, dialog closed",
+                      lambda s: ("EMERGENCY LAND-ALL " in s.replace("^e/F12 EMERGENCY LAND-ALL", "")
+                                 or "ALL VEHICLES LANDING" in s) and "Select formation" not in s,
+                      stack, 10)  # fmt: skip
         rows = stack.wait_rows("every vehicle in Land",
                                lambda r: r["mode"] == "LAND" or r["state"] in
                                ("emergency_land", "landed"), 20)  # fmt: skip
         assert all(r["state"] in ("emergency_land", "landed") for r in rows.values()), rows
-        tmux.wait_for("the land-all status", lambda s: "ALL VEHICLES LANDING" in s, stack, 10)
         stack.wait_rows("every vehicle landed and disarmed",
                         lambda r: r["state"] == "landed" and r["armed"] == "0", 90)  # fmt: skip
+
+        # done: the time it took, the timer stopped, and the autopilot's mode shown as disarmed
+        done = tmux.wait_for("the done panel", lambda s: "LAND-ALL DONE" in s
+                             and LANDED_IN.search(s) is not None
+                             and _all_rows(s, vids, "landed"), stack, 15)  # fmt: skip
+        match = LANDED_IN.search(done)
+        assert match is not None
+        took = float(match.group(1))
+        assert 3.0 < took < 90.0, done
+        tmux.stays(f"'all landed {match.group(1)} s' (a stopped timer)",
+                   lambda s: f"all landed {match.group(1)} s" in s, 2.5)
+        assert all("disarmed (" in r for r in _vehicle_rows(done, vids).values()), done
+        assert "d dismiss" in done
+
+        # a takeoff question names the stale panel; cancelled, the panel stays
+        tmux.keys("t")
+        tmux.wait_for("the takeoff question naming the land-all",
+                      lambda s: "TAKEOFF ALL vehicles" in s and "LAND-ALL is still shown" in s,
+                      stack, 10)  # fmt: skip
+        tmux.keys("n")
+        tmux.wait_for("the question gone, the panel still there",
+                      lambda s: "TAKEOFF ALL" not in s and "LAND-ALL DONE" in s, stack, 10)  # fmt: skip
+        tmux.keys("d")  # dismissed: the panel and its key go
+        tmux.wait_for("the panel dismissed", lambda s: "LAND-ALL DONE" not in s
+                      and "d dismiss" not in s and _all_rows(s, vids, "landed"), stack, 10)  # fmt: skip
 
         tmux.keys("q")
         tmux.wait_for("the quit confirmation", lambda s: "Quit the GCS?" in s, stack, 10)

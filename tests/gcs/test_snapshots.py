@@ -1,4 +1,6 @@
-"""Screen snapshots of the main screen with a fixed clock and fixed states (kept to two).
+"""Screen snapshots of the main screen with a fixed clock and fixed states, at the supported
+sizes (docs/gcs.md): in formation at 80x24, 100x30 and 200x50, and the land-all panel while
+sending (100x30) and done (80x24).
 
 Regenerate after an intended change: pytest tests/gcs/test_snapshots.py --snapshot-update, then
 look at the SVGs under __snapshots__/ before committing them.
@@ -8,15 +10,17 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
 from textual.pilot import Pilot
 
 from cvpf import formation_offsets
 from gcs.app import GcsApp
+from gcs.widgets import SwarmTable
 from swarmconfig import sitl_swarm
-from swarmlink import AckStatus, VehicleState
+from swarmlink import Ack, AckStatus, VehicleState
 
 T = 1000.0
-SIZE = (120, 36)
+SIZES = [(80, 24), (100, 30), (200, 50)]
 
 
 def fixed_app() -> GcsApp:
@@ -39,7 +43,25 @@ def fill(app: GcsApp) -> None:
     app.log_event("cmd", "formation triangle 8 m 0 deg -> all")
     for vid in (1, 2, 3):
         app.log_event("ack", f"vehicle {vid} accepted formation triangle 8 m 0 deg")
+        app.model.record_ack(Ack(4, vid, AckStatus.ACCEPTED), "formation triangle 8 m 0 deg",
+                             "triangle 8m 0°")  # fmt: skip
     app.log_event("reject", "vehicle 3 rejected CVPF params v2: zoom must be >= v_limit / a_max")
+    app.model.record_ack(Ack(5, 3, AckStatus.REJECTED, "zoom must be >= v_limit / a_max"),
+                         "CVPF params v2", "params v2")  # fmt: skip
+
+
+async def settle(pilot: Pilot[Any]) -> None:
+    """Repaint until the table's column plan stops changing (it depends on the laid-out
+    width, known only after a layout pass), so the snapshot is of the settled screen."""
+    app = pilot.app
+    table = app.screen_stack[0].query_one(SwarmTable)
+    for _ in range(20):
+        plan = table.plan
+        app.screen_stack[0].repaint()  # type: ignore[attr-defined]
+        await pilot.pause()
+        if table.plan == plan:
+            return
+    raise AssertionError(f"the table's layout never settled: {table.plan}")
 
 
 async def prepare(pilot: Pilot[Any]) -> None:
@@ -47,8 +69,7 @@ async def prepare(pilot: Pilot[Any]) -> None:
     assert isinstance(app, GcsApp)
     await pilot.pause()  # let the main screen compose
     fill(app)
-    app.screen_stack[0].repaint()  # type: ignore[attr-defined]
-    await pilot.pause()
+    await settle(pilot)
 
 
 async def prepare_land_all(pilot: Pilot[Any]) -> None:
@@ -61,13 +82,31 @@ async def prepare_land_all(pilot: Pilot[Any]) -> None:
     app.model.update(VehicleState(1, T, (26.0, 14.0, 9.0), (0.0, 0.0, -0.7), seq=101,
                                   mode="LAND", armed=True, in_air=True, battery=0.8,
                                   agent_state="emergency_land"), now=T)  # fmt: skip
-    app.screen_stack[0].repaint()  # type: ignore[attr-defined]
-    await pilot.pause()
+    await settle(pilot)
 
 
-def test_main_screen_in_formation(snap_compare: Any) -> None:
-    assert snap_compare(fixed_app(), terminal_size=SIZE, run_before=prepare)
+async def prepare_land_all_done(pilot: Pilot[Any]) -> None:
+    """Every vehicle landed and disarmed 16 s after the key press (PX4 reports OFFBOARD)."""
+    await prepare(pilot)
+    app = pilot.app
+    assert isinstance(app, GcsApp)
+    app.model.start_land_all(now=T - 16.0)
+    for vid in (1, 2, 3):
+        app.model.land_all_ack(vid, AckStatus.ACCEPTED)
+        app.model.update(VehicleState(vid, T, (20.0 + 8 * vid, 12.0, 0.0), (0.0, 0.0, 0.0),
+                                      seq=100 + vid, mode="OFFBOARD", armed=False, in_air=False,
+                                      battery=0.7, agent_state="landed"), now=T)  # fmt: skip
+    await settle(pilot)
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_main_screen_in_formation(snap_compare: Any, size: tuple[int, int]) -> None:
+    assert snap_compare(fixed_app(), terminal_size=size, run_before=prepare)
 
 
 def test_main_screen_during_land_all(snap_compare: Any) -> None:
-    assert snap_compare(fixed_app(), terminal_size=SIZE, run_before=prepare_land_all)
+    assert snap_compare(fixed_app(), terminal_size=(100, 30), run_before=prepare_land_all)
+
+
+def test_main_screen_after_land_all_done(snap_compare: Any) -> None:
+    assert snap_compare(fixed_app(), terminal_size=(80, 24), run_before=prepare_land_all_done)
