@@ -127,10 +127,15 @@ def test_subprocess_survives_a_barrage(start_sim: Any, ports: Any) -> None:
         c.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
         pv = c.recv("PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
         assert pv.param_value == pytest.approx(2.5)
-        time.sleep(2.2)  # one status print
-        assert child.alive()
+        # the next status print (every 2 s) comes after the barrage: wait for it, then read it
+        printed = child.log_text().count("errors=")
+        deadline = time.monotonic() + 15.0
+        while child.log_text().count("errors=") <= printed:
+            assert child.alive(), child.log_text()[-2000:]
+            assert time.monotonic() < deadline, "no status print within 15 s"
+            time.sleep(0.1)
         log = child.log_text()
-        assert "Traceback" not in log and "errors=0" in log
+        assert "Traceback" not in log and int(log.rsplit("errors=", 1)[1].split()[0]) == 0
     finally:
         c.close()
 

@@ -145,8 +145,11 @@ def test_message_intervals_and_requests(client: MavClient) -> None:
     client.drain()
     assert 6 <= client.count("ATTITUDE", 2.0) <= 14 * 2
     assert client.command_ack(1, 511, 30, -1) == ACCEPTED  # off
-    time.sleep(0.1)
-    client.drain()
+    # Telemetry already batched before the command may still follow the ack. Two SYS_STATUS
+    # (5 Hz) later, the second was made after the command, and everything sent before it has
+    # been read past: from there on no ATTITUDE may come (a barrier, not a fixed sleep).
+    for _ in range(2):
+        assert client.recv("SYS_STATUS", timeout=5.0) is not None
     assert client.count("ATTITUDE", 1.0) == 0
     assert client.command_ack(1, 511, 30, 0) == ACCEPTED  # back to default
     client.drain()
