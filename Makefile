@@ -1,11 +1,13 @@
 # The two commands of the README: `make demo` flies the paper's experiment on the built-in
 # simulator, `make test` runs the lint/type gate and the whole test suite. Both make their own venv.
+# Also: `make test-fast` (the gate without the end-to-end flights), `make repeat N=20 ARGS=...`
+# (a test selection N times in a row, stopping at the first failing run), `make bench`.
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast repeat lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -23,8 +25,24 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs $(ARGS)
 
+# The same gate without the multi-minute flights of real processes (pytest marker `flight`).
+test-fast: lint
+	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not flight" $(ARGS)
+
+# Run one test selection N times in a row, e.g. make repeat N=20 ARGS="-m 'not flight'";
+# stops and exits non-zero at the first failing run.
+N ?= 10
+repeat: $(STAMP)
+	@case "$(N)" in ''|*[!0-9]*|0) echo "repeat: N must be a positive integer, got '$(N)'"; exit 2;; esac; \
+	start=$$(date +%s); \
+	for i in $$(seq 1 $(N)); do \
+	  echo "=== run $$i/$(N): pytest -n 2 --dist loadgroup $(ARGS)"; \
+	  $(BIN)/pytest -n 2 --dist loadgroup -q -rfE $(ARGS) || { echo "=== run $$i/$(N) FAILED ($$(( $$(date +%s) - start )) s)"; exit 1; }; \
+	done; \
+	echo "=== $(N)/$(N) runs passed in $$(( $$(date +%s) - start )) s"
+
 bench: $(STAMP)
-	$(BIN)/python bench/run_all.py
+	$(BIN)/python bench/run_all.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -171,12 +171,16 @@ async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: P
 
 
 def main(argv: list[str] | None = None) -> int:
+    global PORT_BASE  # --port-base moves the private block
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 50, 100])
     ap.add_argument("--loss", type=float, nargs="+", default=[0.0, 30.0], help="loss %% per run")
     ap.add_argument("--trials", type=int, default=0, help="trials per config (0: 5 for N<=10, "
                     "2 for N<=50, 1 above)")  # fmt: skip
+    ap.add_argument("--port-base", type=int, default=PORT_BASE,
+                    help=f"first loopback port of the private block (default {PORT_BASE})")
     args = ap.parse_args(argv)
+    PORT_BASE = args.port_base
     results: list[Result] = []
     log_root = Path(tempfile.mkdtemp(prefix="duss-bench-landall-"))
     print(f"land-all latency bench; process logs under {log_root}", flush=True)

@@ -140,6 +140,7 @@ def measure(n: int, clients: int, warmup: float, window: float, procs_per: int,
 
 
 def main() -> int:
+    global BASE  # --port-base moves the private block
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--counts", type=int, nargs="*", default=[1, 10, 50, 100, 200])
     ap.add_argument("--clients-counts", type=int, nargs="*", default=[1, 10, 50])
@@ -148,7 +149,10 @@ def main() -> int:
     ap.add_argument("--client-procs", type=int, default=4)
     ap.add_argument("--sim-args", default="", help="extra `duss sitl` flags, e.g. '--rate-cap 50'")
     ap.add_argument("--worker", type=int, nargs="*", help=argparse.SUPPRESS)
+    ap.add_argument("--port-base", type=int, default=BASE,
+                    help=f"first loopback port; the simulator uses 4 ranges of N from it (default {BASE})")
     a = ap.parse_args()
+    BASE = a.port_base
     if a.worker:
         try:
             asyncio.run(_worker(a.worker))

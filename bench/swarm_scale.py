@@ -159,10 +159,14 @@ async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global PORT_BASE  # --port-base moves the private block
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
+    ap.add_argument("--port-base", type=int, default=PORT_BASE,
+                    help=f"first loopback port of the private block (default {PORT_BASE})")
     args = ap.parse_args(argv)
+    PORT_BASE = args.port_base
     rows: list[Row] = []
     with tempfile.TemporaryDirectory(prefix="swarm-scale-") as tmp:
         for n in args.counts:
