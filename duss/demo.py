@@ -15,16 +15,36 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from duss.errors import ConfigError
-from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import Ports, check_sim, first_exited, start_agents, start_sim
+from duss.errors import ConfigError, DussError
+from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.stack import (
+    Ports,
+    check_sim,
+    first_exited,
+    netns_sim_options,
+    start_agents,
+    start_sim,
+    wait_sim_ready,
+)
 from flightlog import new_run_dir
-from swarmconfig import FormationConfig, LinkConfig, dump_swarm, sitl_swarm
+from swarmconfig import (
+    FormationConfig,
+    LinkConfig,
+    SwarmConfig,
+    dump_swarm,
+    load_cvpf,
+    sitl_swarm,
+)
+
+if TYPE_CHECKING:
+    from duss.netlab import Netlab
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
+DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
 MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
 MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
 
@@ -39,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
     p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
     p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
+    p.add_argument("--cvpf", type=Path, default=DEFAULT_CVPF,
+                   help="CVPF parameter file (default configs/cvpf-tuned.yaml; configs/cvpf.yaml "
+                        "is the paper's Table 2)")
     p.add_argument("--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)")
     p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
     p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
@@ -51,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-base", type=int, default=None,
                    help="shift every port into a private block starting here (default: PX4 ports)")
     p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
+    p.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
+                   help="swarm-link carrier (default udp; zenoh needs pip install 'duss[zenoh]')")
+    p.add_argument("--netns", action="store_true",
+                   help="every node on a network host of its own: the GCS, the simulator and "
+                        "each agent in a Linux network namespace with its own address, joined "
+                        "by a bridge (duss netlab; needs root or CAP_SYS_ADMIN), removed after")
     return p
 
 
@@ -63,6 +92,7 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
         "position_noise_m": args.gps_noise or 0.0,
         "link_delay": args.delay or "none",
         "link_loss": args.loss or "none",
+        "link_transport": args.transport,
         "cvpf": cvpf_mapping,
         "potential_form": cvpf_mapping.get("potential"),
     }
@@ -106,8 +136,24 @@ def run(args: argparse.Namespace) -> int:
     if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
         raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
+    lab = None
+    if args.netns:
+        from duss.netlab import Netlab, NetlabError, unavailable_reason
 
-    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed)
+        if args.px4 is not None:
+            raise ConfigError("--netns is for the built-in simulator (PX4 SITL sends to 127.0.0.1)")
+        why = unavailable_reason()
+        if why is not None:
+            raise NetlabError(f"--netns: {why}")
+        lab = Netlab(args.count)
+
+    link = LinkConfig(delay=args.delay, loss=args.loss, seed=args.seed, transport=args.transport)
+    if args.transport == "zenoh":
+        from swarmlink import zenoh_available
+
+        if not zenoh_available():
+            raise ConfigError("--transport zenoh needs the eclipse-zenoh package: "
+                              "pip install 'duss[zenoh]'")
     _check_impairment(link)
     cfg = sitl_swarm(
         args.count,
@@ -117,29 +163,59 @@ def run(args: argparse.Namespace) -> int:
         link_vehicle_base=ports.link_vehicle,
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
+        gcs_host=lab.gcs.address if lab is not None else "127.0.0.1",
+        vehicle_hosts=None if lab is None else [lab.agent(v).address
+                                                for v in range(1, args.count + 1)],
+        cvpf=load_cvpf(args.cvpf),
     )
-    sim_options = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    if lab is not None:
+        sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)
     check_sim(cfg, ports, **sim_options)
     run_dir = args.run_dir or new_run_dir(args.runs)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if args.px4 is not None:  # PX4's working dirs and ULogs belong to the run
+        sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
-    (run_dir / "conditions.json").write_text(
-        json.dumps(_conditions(args, dict(cfg.cvpf.to_mapping())), indent=2, default=str)
-    )
+    epoch = time.time()  # t = 0 of every log; with the origin it places PX4's ULogs (report/)
+    conditions = {**_conditions(args, dict(cfg.cvpf.to_mapping())), "epoch_unix": epoch,
+                  "origin": asdict(cfg.origin)}
+    (run_dir / "conditions.json").write_text(json.dumps(conditions, indent=2, default=str))
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
+    if lab is None:
+        return _score(run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir,
+                                    epoch))
+    with lab:
+        print(lab.describe())
+        (run_dir / "netlab.json").write_text(json.dumps(
+            {h.role: {"netns": h.netns, "address": h.address} for h in lab.hosts.values()}))
+        code = _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, epoch, lab)
+    return _score(run_dir, code)
 
-    epoch = time.time()
+
+def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Ports,
+         sim_options: dict[str, object], mission: Path, run_dir: Path, epoch: float,
+         lab: Netlab | None = None) -> int:  # fmt: skip
+    """Simulator, agents and the mission (each on its own lab host with --netns); exit code."""
+    gcs_ns = lab.gcs.netns if lab is not None else None
+    agent_ns = {v: lab.agent(v).netns for v in cfg.vehicle_ids} if lab is not None else None
     with ProcessGroup(log_dir=run_dir / "processes") as group:
-        sim = start_sim(group, cfg, ports, **sim_options)
-        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch).values())
+        sim = start_sim(group, cfg, ports, netns=lab.sim.netns if lab else None, **sim_options)
+        try:
+            wait_sim_ready(sim)
+        except DussError as exc:
+            print(f"duss demo: {exc}", file=sys.stderr)
+            return 1
+        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
+                                   netns=agent_ns).values())
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.
-            code = _run_foreground(duss_command("gcs", "--config", str(cfg_path), "--mission",
-                                                str(mission), "--run-dir", str(run_dir),
-                                                "--epoch", repr(epoch)))
+            code = _run_foreground(in_netns(gcs_ns, duss_command(
+                "gcs", "--config", str(cfg_path), "--mission", str(mission), "--run-dir",
+                str(run_dir), "--epoch", repr(epoch))))
         else:
-            runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch)
+            runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch, gcs_ns)
             try:
                 code = _wait_or_die([sim, *agents], runner, args.timeout)
             except KeyboardInterrupt:
@@ -151,8 +227,7 @@ def run(args: argparse.Namespace) -> int:
         for a in agents:
             group.stop(a)
         group.stop(sim)
-
-    return _score(run_dir, code)
+    return code
 
 
 def _check_impairment(link: LinkConfig) -> None:
@@ -164,13 +239,14 @@ def _check_impairment(link: LinkConfig) -> None:
 
 
 def _start_mission_foreground(
-    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float
+    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float,
+    netns: str | None = None,
 ) -> Child:
     """The mission runner's progress goes straight to the user's terminal."""
     import subprocess
 
-    argv = duss_command("mission", "run", str(mission), "--config", str(cfg_path),
-                        "--run-dir", str(run_dir), "--epoch", repr(epoch))
+    argv = in_netns(netns, duss_command("mission", "run", str(mission), "--config", str(cfg_path),
+                                        "--run-dir", str(run_dir), "--epoch", repr(epoch)))
     popen = subprocess.Popen(argv, start_new_session=True, stdin=subprocess.DEVNULL)
     child = Child("mission", popen, None)
     group.children.append(child)

@@ -9,6 +9,11 @@ from cvpf import CvpfParams
 
 KINDS = ("sitl", "field")
 FAILSAFE_ACTIONS = ("hold", "return", "land")
+#: The GCS's swarm-link node id unless the YAML says otherwise (`gcs.id`): MAVLink's GCS system
+#: id by convention. Agents take commands and GCS heartbeats from this id only.
+DEFAULT_GCS_ID = 255
+#: Node ids are the swarm link's 16-bit sender field (docs/swarmlink.md, wire format).
+MAX_NODE_ID = 0xFFFF
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,19 @@ class LinkConfig:
     delay: str | None = None
     loss: str | None = None
     seed: int | None = None
+    # What carries the sealed frames: "udp" (default, what field radios carry) or "zenoh"
+    # (optional extra duss[zenoh]; docs/swarmlink.md). zenoh_mode peer | client | router;
+    # zenoh_listen / zenoh_connect: comma-separated Zenoh endpoints (tcp/HOST:PORT) replacing
+    # the defaults (peer: listen on the node's own link address, connect to every other node).
+    transport: str = "udp"
+    zenoh_mode: str = "peer"
+    zenoh_listen: str | None = None
+    zenoh_connect: str | None = None
+
+    def zenoh_endpoints(self, which: str) -> list[str] | None:
+        """zenoh_listen / zenoh_connect as a list; None = the defaults."""
+        raw = self.zenoh_listen if which == "listen" else self.zenoh_connect
+        return None if raw is None else [e.strip() for e in raw.split(",") if e.strip()]
 
 
 @dataclass(frozen=True)
@@ -65,6 +83,10 @@ class AgentConfig:
     battery_action: str = "return"
     position_loss_action: str = "hold"
     log_dir: str = "runs"
+    # Velocity-bias observer (agent/velocity_bias.py): bandwidth in rad/s (0 turns it off) and
+    # the largest correction it may apply, m/s. Defaults derived in docs/cvpf.md, "Real PX4".
+    velocity_bias_bw: float = 2.0
+    velocity_bias_max: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -77,6 +99,7 @@ class SwarmConfig:
     altitude: float = 10.0
     gcs_host: str = "127.0.0.1"
     gcs_port: int = 15550
+    gcs_id: int = DEFAULT_GCS_ID
     link: LinkConfig = field(default_factory=LinkConfig)
     cvpf: CvpfParams = field(default_factory=CvpfParams)
     formation: FormationConfig = field(default_factory=FormationConfig)
@@ -86,6 +109,11 @@ class SwarmConfig:
     @property
     def gcs_addr(self) -> tuple[str, int]:
         return (self.gcs_host, self.gcs_port)
+
+    @property
+    def gcs_ids(self) -> frozenset[int]:
+        """The node ids commands and GCS heartbeats are accepted from."""
+        return frozenset({self.gcs_id})
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
@@ -102,6 +130,10 @@ class SwarmConfig:
     def roster(self) -> dict[int, tuple[str, int]]:
         """Swarm-link address of every vehicle, keyed by vehicle id."""
         return {v.id: v.link_addr for v in self.vehicles}
+
+    def nodes(self) -> dict[int, tuple[str, int]]:
+        """Swarm-link address of every node: the vehicles and the GCS."""
+        return {**self.roster(), self.gcs_id: self.gcs_addr}
 
     def cvpf_for(self, vid: int) -> CvpfParams:
         """CVPF parameters of one vehicle, with its per-vehicle overrides (heterogeneous swarms)."""

@@ -1,9 +1,14 @@
 """LinkEndpoint: one asyncio UDP socket that seals, sends, verifies and dispatches messages.
 
 Receive path: size/version/tag checks (Signer.verify) -> timestamp window and per-sender
-sequence (ReplayGuard) -> body decode -> sender-id consistency -> newest-state-only -> callbacks. Every rejection is
-counted in `stats.drops[reason]`; nothing raises out of it, and a callback that raises is
-logged and counted (`stats.handler_errors`) instead of killing the socket.
+sequence (ReplayGuard) -> body decode -> sender-id consistency -> sender allowed for this
+message type -> newest-state-only -> callbacks. Every rejection is counted in
+`stats.drops[reason]`; nothing raises out of it, and a callback that raises is logged and
+counted (`stats.handler_errors`) instead of killing the socket.
+
+The per-type sender policy (`allow`) is the node's role check: every key holder can sign, so an
+agent names who may command it (the GCS ids) and whose states it takes (the swarm's vehicles);
+a datagram from anyone else is dropped as `unauthorized` before any callback sees it.
 
 Send path: seal once, then per destination ask the impairment shim (if any) how many copies to
 send and when (loop.call_later for delayed copies).
@@ -18,7 +23,7 @@ import logging
 import socket
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable, Mapping
 from typing import Any, TypeVar
 
 from duss.errors import LinkError
@@ -29,11 +34,14 @@ from swarmlink.replay import ReplayGuard
 from swarmlink.schema import Ack, GcsHeartbeat, Message, VehicleState
 from swarmlink.signing import Signer
 from swarmlink.stats import LinkStats
+from swarmlink.zenoh_link import ZenohCarrier
 
 log = logging.getLogger(__name__)
 
 Addr = tuple[str, int]
 MessageCallback = Callable[[Message, int, Addr], None]
+#: Message type -> the sender ids it is accepted from (a type not named: from every sender).
+SenderPolicy = Mapping[type, Collection[int]]
 M = TypeVar("M", bound=Message)
 
 
@@ -68,7 +76,8 @@ class LinkEndpoint:
     def __init__(self, sender_id: int, key: SwarmKey | bytes,
                  impairment: Impairment | None = None, *,
                  clock: Callable[[], float] = time.time,
-                 on_message: MessageCallback | None = None) -> None:  # fmt: skip
+                 on_message: MessageCallback | None = None,
+                 allow: SenderPolicy | None = None) -> None:  # fmt: skip
         self.sender_id = sender_id
         self.signer = Signer(key, sender_id, clock=clock)
         self.guard = ReplayGuard()
@@ -86,7 +95,11 @@ class LinkEndpoint:
         self._keys = itertools.count()
         self._newest_state: dict[int, tuple[int, int]] = {}  # sender -> (boot, header seq)
         self._group: Addr | None = None
+        self._allowed: dict[type, frozenset[int]] = {}
+        for msg_type, ids in (allow or {}).items():
+            self.allow_senders(msg_type, ids)
         self.address: Addr = ("", 0)
+        self._carrier: ZenohCarrier | None = None
 
     @classmethod
     async def open(cls, sender_id: int, bind: Addr, key: SwarmKey | bytes,
@@ -94,8 +107,17 @@ class LinkEndpoint:
                    on_message: MessageCallback | None = None,
                    clock: Callable[[], float] = time.time,
                    multicast: Addr | None = None,
-                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0) -> LinkEndpoint:  # fmt: skip
+                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0,
+                   allow: SenderPolicy | None = None,
+                   zenoh: ZenohCarrier | None = None) -> LinkEndpoint:  # fmt: skip
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
+
+        zenoh=ZenohCarrier(...): carry the same sealed frames over Zenoh instead of UDP (no UDP
+        socket then; `bind` is only this node's address). Everything above the carrier (replay
+        guard, sender policy, impairment shim, acks and retries) is the same.
+
+        allow={MsgType: sender ids} drops (and counts as `unauthorized`) a message of that type
+        from any other sender; see `allow_senders`.
 
         multicast=(group, port) also joins that group on interface `multicast_if` and lets
         `send_group` reach every member with one datagram; bind's port must equal the group port
@@ -104,8 +126,19 @@ class LinkEndpoint:
         every multicast datagram on this host; a field mesh passes its interface address and
         multicast_ttl=1.
         """
-        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message)
+        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow)
         loop = asyncio.get_running_loop()
+        if zenoh is not None:
+            ep._loop = loop
+
+            def deliver(data: bytes, addr: Addr) -> None:  # on a Zenoh thread
+                with contextlib.suppress(RuntimeError):  # the loop already closed
+                    loop.call_soon_threadsafe(ep._receive, data, addr)
+
+            zenoh.open(deliver)
+            ep._carrier = zenoh
+            ep.address = bind
+            return ep
         try:
             if multicast is None:
                 transport, _ = await loop.create_datagram_endpoint(
@@ -132,7 +165,7 @@ class LinkEndpoint:
 
     @property
     def closed(self) -> bool:
-        return self._transport is None
+        return self._transport is None and self._carrier is None
 
     def subscribe(self, msg_type: type[M], callback: Callable[[M, int, Addr], None]
                   ) -> Callable[[], None]:  # fmt: skip
@@ -149,6 +182,13 @@ class LinkEndpoint:
 
         return unsubscribe
 
+    def allow_senders(self, msg_type: type, ids: Collection[int] | None) -> None:
+        """Accept `msg_type` only from `ids` (None: from every authenticated sender again)."""
+        if ids is None:
+            self._allowed.pop(msg_type, None)
+        else:
+            self._allowed[msg_type] = frozenset(ids)
+
     # --- sending ------------------------------------------------------------------------------
 
     def send(self, msg: Message, addr: Addr) -> None:
@@ -157,9 +197,13 @@ class LinkEndpoint:
 
     def send_many(self, msg: Message, addrs: Iterable[Addr]) -> None:
         """Seal once and send the same datagram to every address (e.g. a state to the roster)."""
-        if self._transport is None:
+        if self.closed:
             raise LinkError("swarm link endpoint is closed")
         data = self.signer.seal(msg)
+        if self._carrier is not None:  # one put per key; the shim plans per key as per address
+            for k in self._carrier.keys_for(msg, addrs):
+                self._send_raw(data, (k, 0))
+            return
         for addr in addrs:
             self._send_raw(data, addr)
 
@@ -195,6 +239,13 @@ class LinkEndpoint:
         self._sendto(data, addr)
 
     def _sendto(self, data: bytes, addr: Addr) -> None:
+        if self._carrier is not None:
+            try:
+                self._carrier.put(addr[0], data)
+                self.stats.sent += 1
+            except Exception:  # a Zenoh error loses this frame, like a failed sendto
+                self.stats.send_errors += 1
+            return
         t = self._transport
         if t is None:
             return
@@ -228,6 +279,11 @@ class LinkEndpoint:
         claimed = _claimed_sender(msg)
         if claimed is not None and claimed != raw.sender_id:
             stats.drop(DropReason.SPOOFED)
+            return
+        allowed = self._allowed.get(type(msg))
+        if allowed is not None and raw.sender_id not in allowed:
+            stats.drop(DropReason.UNAUTHORIZED)
+            stats.peer(raw.sender_id).unauthorized += 1
             return
         if type(msg) is VehicleState:  # newest state only: one sent earlier is superseded
             newest = self._newest_state.get(raw.sender_id)
@@ -266,6 +322,9 @@ class LinkEndpoint:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        if self._carrier is not None:
+            self._carrier.close()
+            self._carrier = None
 
 
 def _multicast_socket(bind: Addr, group: Addr, iface: str, ttl: int) -> socket.socket:

@@ -5,6 +5,11 @@ process bind the same port, so a leftover client could keep another test's vehic
 test gets its own block of PORT_BLOCK ports, chosen from the worker id and a per-worker counter.
 Two suites run at once on one machine (two checkouts, say) keep apart by giving each its own
 DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports from there.
+
+Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test` sets it to
+../shared/px4-v1.16.0-sitl/bin/px4 when that exists and the variable is unset). Without it the
+tests marked `px4` skip; with it, a `px4` test that skips is a failure, so a CI that has PX4
+runs every PX4 test or fails.
 """
 
 from __future__ import annotations
@@ -12,12 +17,14 @@ from __future__ import annotations
 import itertools
 import os
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from duss.launch import ProcessGroup
+from duss.netlab import Netlab
 from duss.stack import Ports
 
 PORT_BLOCK = 400
@@ -45,8 +52,8 @@ def _block_is_free(base: int) -> bool:
     return True
 
 
-@pytest.fixture
-def ports() -> PortBlock:
+def free_block() -> PortBlock:
+    """The next free block of this worker (a test that needs two calls this once more)."""
     worker = _worker_index()
     for _ in range(BLOCKS_PER_WORKER):
         slot = next(_counter) % BLOCKS_PER_WORKER
@@ -58,6 +65,43 @@ def ports() -> PortBlock:
     raise RuntimeError("no free port block for this test")
 
 
+def px4_bin() -> str | None:
+    """The PX4 binary the PX4 tests fly, or None (they skip)."""
+    return os.environ.get("DUSS_PX4_BIN") or None
+
+
+AUTOPILOTS = [
+    pytest.param("sim", id="sim"),
+    pytest.param("px4", id="px4", marks=[
+        pytest.mark.px4,
+        pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)"),
+    ]),
+]  # fmt: skip
+
+
+@pytest.fixture(params=AUTOPILOTS)
+def autopilot(request: pytest.FixtureRequest) -> str:
+    """'sim' (our simulator) or 'px4' (real PX4 SITL via `duss sitl --px4`)."""
+    return str(request.param)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """With DUSS_PX4_BIN set, a skipped PX4 test fails: PX4 was named, so it must have run."""
+    outcome = yield
+    rep = outcome.get_result()  # type: ignore[attr-defined]
+    if rep.skipped and px4_bin() is not None and item.get_closest_marker("px4") is not None:
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.outcome = "failed"
+        rep.longrepr = (f"PX4 test skipped although DUSS_PX4_BIN={px4_bin()} names a PX4 "
+                        f"binary: {reason}")
+
+
+@pytest.fixture
+def ports() -> PortBlock:
+    return free_block()
+
+
 @pytest.fixture
 def procs(tmp_path: Path) -> Iterator[ProcessGroup]:
     """A ProcessGroup whose children are reaped when the test ends, pass or fail."""
@@ -66,3 +110,30 @@ def procs(tmp_path: Path) -> Iterator[ProcessGroup]:
         yield group
     finally:
         group.stop_all()
+
+
+@pytest.fixture
+def netlab(procs: ProcessGroup) -> Iterator[Callable[..., Netlab]]:
+    """Make a `duss.netlab.Netlab` (GCS, simulator and agent hosts in network namespaces).
+
+    Skips, saying why, where namespaces cannot be created. Every process of the test is
+    stopped before the lab's namespaces are removed, pass or fail.
+    """
+    from duss.netlab import unavailable_reason
+
+    why = unavailable_reason()
+    if why is not None:
+        pytest.skip(f"network namespaces unavailable: {why}")
+    labs: list[Netlab] = []
+
+    def make(count: int, **kwargs: Any) -> Netlab:
+        lab = Netlab(count, **kwargs).up()
+        labs.append(lab)
+        return lab
+
+    try:
+        yield make
+    finally:
+        procs.stop_all()
+        for lab in labs:
+            lab.down()
