@@ -30,13 +30,6 @@ ZETA = 1.0
 RESET_JUMP_M = 2.0
 #: Samples further apart than this re-anchor the observer (telemetry gap).
 MAX_GAP_S = 1.0
-#: The estimate is learnt only while the reported speed is below this (m/s) and held above it.
-#: What the observer is for is the slow drift of a vehicle holding its slot; at speed the
-#: disagreement is dominated by things proportional to the speed that are not a drift: the
-#: estimator's lag in a manoeuvre, and a simulator running slower than real time (its position
-#: then moves at the real-time factor times its velocity in wall-clock time), where learning
-#: would wind the correction up and overshoot once the manoeuvre ends.
-LEARN_SPEED_M_S = 1.0
 
 
 class VelocityBiasObserver:
@@ -96,9 +89,8 @@ class VelocityBiasObserver:
         l1, l2 = 2.0 * ZETA * w, w * w
         self._px += dt * (mvx + self._cx) + h * l1 * rx
         self._py += dt * (mvy + self._cy) + h * l1 * ry
-        if math.hypot(vx, vy) <= LEARN_SPEED_M_S:
-            self._cx += h * l2 * rx
-            self._cy += h * l2 * ry
+        self._cx += h * l2 * rx
+        self._cy += h * l2 * ry
         # Keep the integrator inside twice the limit: a long disagreement must not wind up.
         n = math.hypot(self._cx, self._cy)
         if n > 2.0 * self.limit > 0.0:

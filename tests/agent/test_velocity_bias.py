@@ -39,20 +39,6 @@ def test_a_constant_bias_is_found_within_a_few_time_constants() -> None:
     assert max(b[0] for b in hist) <= 0.3 + 1e-3
 
 
-def test_the_estimate_is_held_at_speed() -> None:
-    obs = VelocityBiasObserver(2.0, 1.0)
-    fly(obs, 6.0, (0.3, 0.0))
-    assert obs.bias[0] == pytest.approx(0.3, abs=0.01)
-    # Then a transit at 2.5 m/s on a simulator slipping to 0.7 x real time: in wall-clock time
-    # its position moves at 0.7 v + c. That is not a drift to learn.
-    t, x = 6.0, 0.0
-    for _ in range(60):
-        obs.update(t, x, 0.0, 2.5, 0.0)
-        t += 0.05
-        x += (0.7 * 2.5 + 0.3) * 0.05
-    assert obs.bias[0] == pytest.approx(0.3, abs=0.01)
-
-
 def test_consistent_telemetry_gives_no_bias_even_with_jittered_samples() -> None:
     obs = VelocityBiasObserver(2.0, 1.0)
     hist = fly(obs, 30.0, (0.0, 0.0), v_of_t=lambda t: (2.0 * math.sin(0.7 * t), math.cos(t)),
