@@ -7,11 +7,13 @@ ProcessGroup so that they are reaped however the caller exits.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from duss.launch import Child, ProcessGroup, duss_command
+from duss.errors import DussError
+from duss.launch import Child, ProcessGroup, duss_command, in_netns
 from swarmconfig import SwarmConfig
 
 
@@ -110,8 +112,38 @@ def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
         Px4Build.locate(args.px4)
 
 
-def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, **kwargs: object) -> Child:
-    return group.start("sitl", sim_argv(cfg, ports, **kwargs))  # type: ignore[arg-type]
+def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, *, netns: str | None = None,
+              **kwargs: object) -> Child:
+    """`duss sitl` (in network namespace `netns` if given)."""
+    return group.start("sitl", in_netns(netns, sim_argv(cfg, ports, **kwargs)))  # type: ignore[arg-type]
+
+
+def netns_sim_options(cfg: SwarmConfig, sim_address: str) -> list[str]:
+    """`duss sitl` options for a simulator on a host of its own: bind its address, send each
+    vehicle's API link to its agent's host and the GCS links to the GCS host."""
+    hosts = [v.link_host for v in cfg.vehicles]
+    return ["--bind", sim_address, "--api-remote-host", ",".join(hosts),
+            "--gcs-remote-host", cfg.gcs_host]
+
+
+SIM_BANNER = "duss sitl:"  # printed by either backend once its vehicles can be connected to
+SIM_READY_TIMEOUT_S = 120.0
+
+
+def wait_sim_ready(sim: Child, timeout_s: float = SIM_READY_TIMEOUT_S) -> float:
+    """Block until the simulator printed its banner (built-in: sockets bound; real PX4: links
+    up and a global position); returns the wait. Agents started earlier could spend their
+    connect timeout on PX4's boot. A simulator that exits or stays silent is an error."""
+    t0 = time.monotonic()
+    while SIM_BANNER not in sim.log_text():
+        if not sim.alive():
+            raise DussError(f"the simulator exited (code {sim.popen.returncode}) before it was "
+                            f"ready:\n{sim.log_text()[-2000:]}")
+        if time.monotonic() - t0 > timeout_s:
+            raise DussError(f"the simulator was not ready after {timeout_s:g} s; see "
+                            f"{sim.log_path}")
+        time.sleep(0.05)
+    return time.monotonic() - t0
 
 
 def start_agents(
@@ -123,10 +155,14 @@ def start_agents(
     *,
     env: dict[int, dict[str, str]] | None = None,
     connect_timeout: float | None = None,
+    netns: dict[int, str] | None = None,
 ) -> dict[int, Child]:
-    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks)."""
+    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks),
+    `netns` the network namespace each agent runs in."""
     return {
-        v: group.start(f"agent-{v}", agent_argv(cfg_path, v, run_dir, epoch, connect_timeout),
+        v: group.start(f"agent-{v}",
+                       in_netns((netns or {}).get(v),
+                                agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)),
                        env=(env or {}).get(v))
         for v in vids
     }

@@ -13,6 +13,7 @@ from swarmconfig.loader import (
     sitl_swarm,
 )
 from swarmconfig.schema import (
+    DEFAULT_GCS_ID,
     AgentConfig,
     FormationConfig,
     LinkConfig,
@@ -22,6 +23,7 @@ from swarmconfig.schema import (
 )
 
 __all__ = [
+    "DEFAULT_GCS_ID",
     "AgentConfig",
     "FormationConfig",
     "LinkConfig",
