@@ -44,7 +44,10 @@ from gcs.widgets import (
 )
 
 if TYPE_CHECKING:
+    from collections.abc import Awaitable
+
     from gcs.app import GcsApp
+    from gcs.client import SwarmClient
 
 REFRESH_HZ = 4.0
 #: The smallest terminal (columns, rows) the whole screen is laid out for.
@@ -221,10 +224,10 @@ class MainScreen(Screen[None]):
         outcome = (f"done, all landed in {status.elapsed_s:.1f} s" if status.phase == "landed"
                    else f"NOT done: {status.phase}, {status.elapsed_s:.0f} s")  # fmt: skip
 
-        def takeoff(c: object) -> object:
+        def takeoff(c: SwarmClient) -> Awaitable[object]:
             model.dismiss_land_all()
             self.paint_land_all()
-            return c.takeoff(alt, targets)  # type: ignore[attr-defined]
+            return c.takeoff(alt, targets)
 
         self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?",
                            f"The EMERGENCY LAND-ALL is still shown ({outcome}); "
