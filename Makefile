@@ -7,7 +7,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast repeat lint bench clean
+.PHONY: demo test test-px4 test-multihost test-fast repeat lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,13 +22,21 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-# Real PX4 SITL for the PX4 tests: DUSS_PX4_BIN if set (empty: none), else the shared build
-# beside the checkout when it exists. With a binary named, a PX4 test that skips fails.
+# `make test` runs the PX4 tests only when DUSS_PX4_BIN names a binary (with one named, a PX4
+# test that skips fails). `make test-px4` names the shared PX4 v1.16 build beside the checkout.
+# The `multihost` flights (Zenoh demo, GCS on its own namespace host) are not yet in the gate:
+# `make test-multihost` runs them.
 PX4_SHARED := ../shared/px4-v1.16.0-sitl/bin/px4
 
 test: lint
+	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not multihost" $(ARGS)
+
+test-px4: lint
 	DUSS_PX4_BIN="$${DUSS_PX4_BIN-$(abspath $(wildcard $(PX4_SHARED)))}" \
-		$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs $(ARGS)
+		$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not multihost" $(ARGS)
+
+test-multihost: $(STAMP)
+	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m multihost $(ARGS)
 
 # The same gate without the multi-minute flights of real processes (pytest marker `flight`).
 test-fast: lint

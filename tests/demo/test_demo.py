@@ -82,6 +82,7 @@ def test_demo_meets_the_targets_with_delay_and_loss(
 
 
 @pytest.mark.flight
+@pytest.mark.multihost
 @pytest.mark.xdist_group("demo")
 def test_demo_over_zenoh_meets_the_same_targets(procs: ProcessGroup, ports: PortBlock,
                                                 tmp_path: Path) -> None:  # fmt: skip

@@ -36,6 +36,7 @@ def _sim(ports: Any, origin: Any, first_id: int, count: int, bind: str, agents: 
 
 
 @pytest.mark.flight
+@pytest.mark.multihost
 @pytest.mark.timeout(400)
 def test_mission_across_hosts_gcs_apart_from_agents(
         netlab: Callable[..., Netlab], procs: ProcessGroup, ports: Any, tmp_path: Path) -> None:  # fmt: skip
