@@ -117,6 +117,18 @@ class LinkSwarm:
             self._stream = asyncio.create_task(run(), name="link-swarm-stream")
 
 
+#: Tests that are not about link loss give their GCS model this LOST threshold instead of 5 s: a
+#: 2-core machine shared with other suites can starve the test's one event loop (app and
+#: vehicles alike) for seconds, and a vehicle then "lost" is the machine, not the GCS.
+PATIENT_LOST_S = 60.0
+
+
+def patient(app_or_model: object) -> None:
+    """Give a GcsApp's (or a SwarmModel's) LOST threshold PATIENT_LOST_S."""
+    model = getattr(app_or_model, "model", app_or_model)
+    model.lost_after_s = PATIENT_LOST_S  # type: ignore[attr-defined]
+
+
 async def wait_until(cond: Callable[[], object], timeout: float = 15.0, what: str = "") -> None:
     """Poll `cond` every 10 ms; fail the test with `what` if it is not true within `timeout`.
 

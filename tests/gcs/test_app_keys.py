@@ -24,7 +24,7 @@ from gcs.dialogs import ConfirmDialog, GotoDialog
 from gcs.widgets import LandAllPanel
 from swarmlink import KILL_CONFIRM, Command, CommandKind
 
-from .linkswarm import LinkSwarm, swarm_config, wait_until
+from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
 
 POSITIONS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
 
@@ -37,6 +37,7 @@ async def gcs(ports: object) -> AsyncIterator[Ctx]:
     cfg = swarm_config(ports)
     async with LinkSwarm(cfg) as swarm:
         app = GcsApp(cfg)
+        patient(app)
         async with app.run_test(size=(120, 36)) as pilot:
             await wait_until(lambda: app.client is not None, what="GCS link open")
             swarm.airborne(POSITIONS)

@@ -9,7 +9,7 @@ from gcs import parse_mission
 from gcs.app import GcsApp
 from swarmlink import CommandKind
 
-from .linkswarm import LinkSwarm, swarm_config, wait_until
+from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
 
 POS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
 
@@ -22,6 +22,7 @@ async def test_mission_from_the_tui_completes_and_logs(ports: object, tmp_path: 
         swarm.airborne(POS)
         swarm.stream()
         app = GcsApp(cfg, mission=spec, run_dir=tmp_path)
+        patient(app)
         async with app.run_test(size=(120, 36)):
             await wait_until(lambda: app.mission_result is not None, timeout=15, what="mission end")
             assert app.mission_result is not None and app.mission_result.ok
@@ -41,6 +42,7 @@ async def test_emergency_key_stops_a_running_mission(ports: object) -> None:
         swarm.airborne(POS)
         swarm.stream()
         app = GcsApp(cfg, mission=spec)
+        patient(app)
         async with app.run_test(size=(120, 36)) as pilot:
             await wait_until(lambda: app.mission_progress is not None
                              and app.mission_progress.index == 0, what="hover step")  # fmt: skip

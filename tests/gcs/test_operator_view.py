@@ -27,7 +27,7 @@ from gcs.widgets.swarm_table import ACK_MIN, plan_columns
 from swarmconfig import sitl_swarm
 from swarmlink import Ack, AckStatus, CommandKind, VehicleState
 
-from .linkswarm import LinkSwarm, swarm_config, wait_until
+from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
 from .screen import screen_text
 from .test_model import state
 
@@ -128,6 +128,7 @@ async def linked(request: pytest.FixtureRequest,
     cfg = swarm_config(ports)
     async with LinkSwarm(cfg) as swarm:
         app = GcsApp(cfg)
+        patient(app)
         async with app.run_test(size=request.param) as pilot:
             await wait_until(lambda: app.client is not None, what="GCS link open")
             swarm.airborne({vid: (8.0 * vid, 0.0) for vid in IDS}, agent_state="formation")

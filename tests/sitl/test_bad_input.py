@@ -119,8 +119,9 @@ def test_subprocess_survives_a_barrage(start_sim: Any, ports: Any) -> None:
         c.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", math.nan, 9)
         c.mav.param_set_send(1, 1, b"\xff\xfe\x00", 1.0, 9)
         s.close()
-        # still alive, still on time, still answering
-        assert c.recv("HEARTBEAT", sysid=1, timeout=3.0) is not None
+        # still alive, still beating, still answering (10 s: a machine shared with other suites
+        # can starve the simulator for seconds; a barrage that stopped it never recovers)
+        assert c.recv("HEARTBEAT", sysid=1, timeout=10.0) is not None
         c.drain()
         assert c.command_ack(1, 512, 148) == 0
         assert c.count("ATTITUDE", 1.0) >= 20  # still streaming (100 Hz when the host is idle)
