@@ -16,7 +16,9 @@ Why it looks like this:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -93,11 +95,80 @@ class Snapshot:
     last_heard_t: float  # time.monotonic() of the newest message of any kind we track
 
 
-class Autopilot:
-    """One MAVSDK instance talking to one autopilot (`udpin://...` or `serial://...:baud`)."""
+class MavsdkHub:
+    """One MAVSDK instance serving many autopilots, each on its own connection (agent host).
 
-    def __init__(self, url: str) -> None:
+    A MAVSDK instance costs an I/O thread, a callback thread and timers; one per vehicle is
+    the field deployment (one process, one autopilot), but 100 of them in one host process
+    contend for the GIL with 100 callback threads. Here every vehicle's link is a connection
+    of the same instance and each Autopilot takes the system with its MAVLink system id
+    (MAVSDK routes a targeted message only to the connection that system was heard on).
+    Autopilots sharing a hub must have distinct system ids.
+    """
+
+    def __init__(self) -> None:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self.mavsdk = Mavsdk(cfg)
+        self._lock = threading.Lock()
+        self._waiting: dict[int, Callable[[Any], None]] = {}
+        self._taken: set[int] = set()
+        self._sub = self.mavsdk.subscribe_on_new_system(lambda _ud: self._scan())
+
+    def add_connection(self, url: str) -> Any:
+        """Open one more connection (a handle for `remove_connection`)."""
+        return self.mavsdk.add_any_connection_with_handle(url)
+
+    def remove_connection(self, handle: Any) -> None:
+        with contextlib.suppress(Exception):
+            self.mavsdk.remove_connection(handle)
+
+    def wait_system(self, sysid: int, found: Callable[[Any], None]) -> None:
+        """Call `found(system)` (from MAVSDK's thread, or now) once system `sysid` is known."""
+        with self._lock:
+            self._waiting[sysid] = found
+        self._scan()
+
+    def cancel(self, sysid: int) -> None:
+        with self._lock:
+            self._waiting.pop(sysid, None)
+
+    def release(self, sysid: int) -> None:
+        with self._lock:
+            self._taken.discard(sysid)
+
+    def _scan(self) -> None:
+        with self._lock:
+            if not self._waiting:
+                return
+            ready = []
+            for system in self.mavsdk.get_systems():
+                sid = system.get_system_id()
+                cb = self._waiting.pop(sid, None)
+                if cb is not None and system.has_autopilot() and sid not in self._taken:
+                    self._taken.add(sid)
+                    ready.append((cb, system))
+                elif cb is not None:
+                    self._waiting[sid] = cb
+        for cb, system in ready:
+            cb(system)
+
+    def close(self) -> None:
+        """Release the instance (after every Autopilot on it closed)."""
+        self.mavsdk.unsubscribe_on_new_system(self._sub)
+        self.mavsdk.destroy()
+
+
+class Autopilot:
+    """One autopilot (`udpin://...` or `serial://...:baud`), on a MAVSDK instance of its own,
+    or on a shared MavsdkHub as system `sysid` (an agent host's vehicles)."""
+
+    def __init__(self, url: str, *, hub: MavsdkHub | None = None, sysid: int | None = None) -> None:
+        if hub is not None and sysid is None:
+            raise ValueError("a shared MAVSDK hub needs the autopilot's system id")
         self.url = url
+        self._hub = hub
+        self._sysid = sysid
+        self._conn: Any = None
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._telemetry: Telemetry | None = None
@@ -129,6 +200,20 @@ class Autopilot:
     async def connect(self, timeout_s: float) -> None:
         """Open the link and wait (bounded) for an autopilot; AutopilotError if none answers."""
         self._loop = asyncio.get_running_loop()
+        if self._hub is not None:
+            system = await self._connect_shared(self._hub, timeout_s)
+        else:
+            system = await self._connect_own(timeout_s)
+        self._system = system
+        self._telemetry = Telemetry(system)
+        self._action = Action(system)
+        self._offboard = Offboard(system)
+        self._connected = True
+        self._last_heard = time.monotonic()
+        self._subscribe()
+
+    async def _connect_own(self, timeout_s: float) -> Any:
+        assert self._loop is not None
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(cfg)
         try:
@@ -150,13 +235,29 @@ class Autopilot:
             self._mavsdk.cancel_first_autopilot(handle)
         if system is None:
             raise AutopilotError(f"autopilot {self.url}: no autopilot answered within {timeout_s:g} s")
-        self._system = system
-        self._telemetry = Telemetry(system)
-        self._action = Action(system)
-        self._offboard = Offboard(system)
-        self._connected = True
-        self._last_heard = time.monotonic()
-        self._subscribe()
+        return system
+
+    async def _connect_shared(self, hub: MavsdkHub, timeout_s: float) -> Any:
+        loop = self._loop
+        assert loop is not None and self._sysid is not None
+        try:
+            self._conn = hub.add_connection(self.url)
+        except (MavsdkError, ConnectionError, OSError) as exc:
+            raise AutopilotError(f"autopilot {self.url}: cannot open: {exc}") from None
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def found(system: Any) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+                loop.call_soon_threadsafe(_resolve, fut, system)
+
+        hub.wait_system(self._sysid, found)
+        try:
+            return await asyncio.wait_for(fut, timeout_s)
+        except asyncio.TimeoutError:
+            raise AutopilotError(f"autopilot {self.url}: no autopilot with system id "
+                                 f"{self._sysid} answered within {timeout_s:g} s") from None
+        finally:
+            hub.cancel(self._sysid)
 
     def _subscribe(self) -> None:
         tel = self._telemetry
@@ -421,9 +522,17 @@ class Autopilot:
         """Release MAVSDK (its threads and sockets); safe to call twice."""
         m, self._mavsdk = self._mavsdk, None
         self._telemetry = self._action = self._offboard = None
-        self._system = None
+        system, self._system = self._system, None
         if m is not None:
             m.destroy()
+        elif self._hub is not None:  # shared: release only this vehicle's part
+            if system is not None:
+                system.destroy()
+            conn, self._conn = self._conn, None
+            if conn is not None:
+                self._hub.remove_connection(conn)
+            if self._sysid is not None:
+                self._hub.release(self._sysid)
 
 
 def _resolve(fut: asyncio.Future[Any], value: Any) -> None:

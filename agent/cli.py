@@ -1,5 +1,8 @@
 """`duss agent --config CFG --id N [--run-dir DIR] [--epoch UNIX_T]`: one vehicle's daemon.
 
+`--id 1-100` (or `1,4,7-9`) runs an agent host instead: those vehicles' agents in this one
+process (agent.host), for swarms simulated on one machine; `--run-dir` is then required.
+
 A wrong start (unknown config key, missing key file for a field config, a busy link port, an
 autopilot that does not answer within --connect-timeout) ends at once with one line naming the
 problem and exit code 2. SIGINT/SIGTERM stop it cleanly with the logs flushed.
@@ -19,6 +22,7 @@ from mavsdk.logging import LogLevel, log_subscribe
 
 from agent.autopilot import Autopilot
 from agent.daemon import Agent, swarm_key, test_hooks_enabled
+from agent.host import VehicleLogFilter, install_uvloop, parse_ids, run_host
 from duss.errors import ConfigError, DussError
 from flightlog import FlightLogError, new_run_dir, vehicle_log_path
 from swarmconfig import load_swarm
@@ -30,7 +34,9 @@ CONNECT_TIMEOUT_S = 30.0
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="duss agent", description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True, type=Path, help="swarm config YAML")
-    p.add_argument("--id", required=True, type=int, dest="vid", help="vehicle id in the config")
+    p.add_argument("--id", required=True, dest="ids",
+                   help="vehicle id in the config; a range (1-100) or list (1,4,7-9) runs an "
+                        "agent host: those vehicles' agents in this one process")  # fmt: skip
     p.add_argument("--run-dir", type=Path, default=None,
                    help="write vehicle-<id>.csv and events.csv here (default: a new "
                         "runs/YYYYmmdd-HHMMSS under agent.log_dir)")  # fmt: skip
@@ -38,8 +44,23 @@ def _parser() -> argparse.ArgumentParser:
                    help="the flight's common epoch (unix time) for the log's t column")
     p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
                    help=f"seconds to wait for the autopilot at start (default {CONNECT_TIMEOUT_S:g})")
+    p.add_argument("--own-mavsdk", action="store_true",
+                   help="agent host: a MAVSDK instance per vehicle instead of one shared one "
+                        "(which needs MAVLink system id == vehicle id)")  # fmt: skip
+    p.add_argument("--uvloop", action="store_true",
+                   help="agent host: run on uvloop's event loop if it is installed")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")
     return p
+
+
+async def _run_host(args: argparse.Namespace, vids: list[int]) -> int:
+    cfg = load_swarm(args.config)
+    if args.run_dir is None:
+        raise ConfigError("an agent host (--id with several vehicles) needs --run-dir")
+    epoch = time.time() if args.epoch is None else args.epoch
+    return await run_host(cfg, vids, run_dir=args.run_dir, epoch=epoch,
+                          connect_timeout=args.connect_timeout,
+                          shared_mavsdk=not args.own_mavsdk)  # fmt: skip
 
 
 async def _run(args: argparse.Namespace) -> int:
@@ -100,13 +121,26 @@ def _route_mavsdk_logs() -> None:
 
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    try:
+        vids = parse_ids(args.ids)
+    except ConfigError as exc:
+        print(f"duss agent: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    hosted = len(vids) > 1 or "-" in args.ids or "," in args.ids
+    args.vid = vids[0]
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
-        format=f"%(asctime)s agent {args.vid} %(levelname)s %(message)s",
+        format=("%(asctime)s agent %(vid)s %(levelname)s %(message)s" if hosted else
+                f"%(asctime)s agent {args.vid} %(levelname)s %(message)s"),
     )
+    if hosted:
+        for handler in logging.getLogger().handlers:
+            handler.addFilter(VehicleLogFilter())
+        if args.uvloop and not install_uvloop():
+            print("duss agent: uvloop is not installed; using asyncio's loop", file=sys.stderr)
     _route_mavsdk_logs()
     try:
-        return asyncio.run(_run(args))
+        return asyncio.run(_run_host(args, vids) if hosted else _run(args))
     except DussError as exc:
         print(f"duss agent: error: {exc}", file=sys.stderr, flush=True)
         return 2

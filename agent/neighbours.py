@@ -83,22 +83,33 @@ class NeighbourTable:
         """
         kept: list[NeighbourState] = []
         ages: list[float] = []
-        for vid in sorted(self._latest):
-            r = self._latest[vid]
-            age = max(0.0, now - r.t)
+        r2 = comm_range**2
+        ox, oy = own_xy
+        latest = self._latest
+        stale = []
+        for vid, r in latest.items():
+            age = now - r.t
             if age > self.timeout_s:
-                del self._latest[vid]
+                stale.append(vid)
                 continue
-            if (r.x - own_xy[0]) ** 2 + (r.y - own_xy[1]) ** 2 >= comm_range**2:
+            dx, dy = r.x - ox, r.y - oy
+            if dx * dx + dy * dy >= r2:
                 continue
             kept.append(r)
-            ages.append(age)
+            ages.append(age if age > 0.0 else 0.0)
+        for vid in stale:
+            del latest[vid]
         k = len(kept)
+        if k > 1:  # ids in ascending order (logs and reports); the law does not care
+            order = sorted(range(k), key=lambda i: kept[i].vid)
+            kept = [kept[i] for i in order]
+            ages = [ages[i] for i in order]
+        a = np.array([(r.x, r.y, r.vx, r.vy, r.z) for r in kept], dtype=float).reshape(k, 5)
         return NeighbourSet(
             ids=tuple(r.vid for r in kept),
-            p=np.array([[r.x, r.y] for r in kept], dtype=float).reshape(k, 2),
-            v=np.array([[r.vx, r.vy] for r in kept], dtype=float).reshape(k, 2),
-            z=np.array([r.z for r in kept], dtype=float).reshape(k),
+            p=a[:, 0:2],
+            v=a[:, 2:4],
+            z=a[:, 4],
             age=np.array(ages, dtype=float).reshape(k),
             states=tuple(kept),
         )

@@ -1,6 +1,7 @@
-"""Full-stack scale: simulator + one agent process per vehicle (MAVSDK + swarm link) in formation.
+"""Full-stack scale: simulator + the vehicles' agents (MAVSDK + swarm link) flying a formation.
 
-For each N: start `duss sitl --count N` and N `duss agent` processes on a private port block,
+For each N: start `duss sitl --count N` and the agents on a private port block (one `duss agent`
+process per vehicle with --host-size 1, else agent hosts of up to that many vehicles each),
 take off, form a grid, hold it for a measurement window, land. Reported per N: the simulator's
 real-time factor (from its status lines), total CPU (% of one core, all processes) and memory,
 control-loop period p50/p99 and missed deadlines (from the agents' CSV logs), steady formation
@@ -8,6 +9,10 @@ error and minimum separation (report/ on the same logs), and where the run stopp
 
     .venv/bin/python bench/swarm_scale.py                    # N = 3, 10, 30, 50, 100
     .venv/bin/python bench/swarm_scale.py --counts 3 10 --window 30
+    .venv/bin/python bench/swarm_scale.py --counts 100 --port-base 52000 --profile /tmp/prof
+
+--profile DIR samples every agent process with py-spy during the window (collapsed stacks in
+DIR, summarised by bench/profile_summary.py); py-spy is not a dependency: `pip install py-spy`.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -27,7 +33,14 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from duss.launch import ProcessGroup
-from duss.stack import Ports, first_exited, start_agents, start_sim
+from duss.stack import (
+    DEFAULT_HOST_SIZE,
+    Ports,
+    first_exited,
+    start_agents,
+    start_sim,
+    unique_children,
+)
 from flightlog import read_flight
 from gcs import Mission
 from report import score_run
@@ -99,8 +112,18 @@ def _timing(run_dir: Path, t0: float, t1: float) -> tuple[float, float, int]:
     return 1e3 * float(np.percentile(allp, 50)), 1e3 * float(np.percentile(allp, 99)), missed
 
 
-async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
-    ports = Ports.block(PORT_BASE)
+def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Popen[bytes]]:
+    out.mkdir(parents=True, exist_ok=True)
+    return [subprocess.Popen(["py-spy", "record", "--pid", str(pid), "--duration",
+                              str(int(seconds)), "--rate", "50", "--nonblocking",
+                              "--format", "raw", "-o", str(out / f"pid-{pid}.txt")],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for pid in pids]  # fmt: skip
+
+
+async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
+               profile: Path | None) -> None:  # fmt: skip
+    ports = Ports.block(PORT_BASE, count)
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
     cfg = sitl_swarm(
         count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
@@ -116,8 +139,9 @@ async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, spacing=SPACING, layout="grid", status_interval=2.0)
         agents = start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                              connect_timeout=120.0)
-        children = [sim, *agents.values()]
+                              connect_timeout=120.0, host_size=host_size)  # fmt: skip
+        agent_procs = unique_children(agents.values())
+        children = [sim, *agent_procs]
         async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as m:
             try:
                 row.stage = "connect"
@@ -129,10 +153,14 @@ async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
                 await m.wait_formed(tolerance=1.0, hold_s=3.0, timeout_s=90.0)
                 row.stage = "window"
                 t0 = time.time() - epoch
+                spies = (_profile([c.pid for c in agent_procs], window, profile / f"n{count}")
+                         if profile is not None else [])  # fmt: skip
                 cpu, rss = await asyncio.to_thread(
                     _sample_cpu, [c.pid for c in children], window)
                 t1 = time.time() - epoch
                 row.cpu_pct, row.rss_mb = cpu, rss
+                for spy in spies:
+                    spy.wait(30)
                 row.stage = "land"
                 await m.land(timeout_s=90.0)
                 row.stage = "done"
@@ -143,7 +171,7 @@ async def _fly(count: int, tmp: Path, window: float, row: Row) -> None:
                     row.notes.append(f"{dead.name} exited {dead.popen.returncode}")
                 await m.land_all()
                 t0 = t1 = float("nan")
-        for a in agents.values():
+        for a in agent_procs:
             group.stop(a)
         group.stop(sim)
         rtfs = [float(x) for x in RTF_RE.findall(sim.log_text())]
@@ -163,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
+    ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
+                    help=f"vehicles per agent host process; 1: a process per vehicle "
+                         f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
+    ap.add_argument("--profile", type=Path, default=None,
+                    help="py-spy every agent process during the window, stacks into this dir")
     ap.add_argument("--port-base", type=int, default=PORT_BASE,
                     help=f"first loopback port of the private block (default {PORT_BASE})")
     args = ap.parse_args(argv)
@@ -173,12 +206,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[swarm_scale] N={n}: flying ...", flush=True)
             row = Row(n)
             t = time.monotonic()
-            asyncio.run(_fly(n, Path(tmp), args.window, row))
+            asyncio.run(_fly(n, Path(tmp), args.window, row, args.host_size, args.profile))
             rows.append(row)
             print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
                   f"{'; '.join(row.notes)}", flush=True)
     print(f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
-          f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores")
+          f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
+          f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}")
     print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
           "| missed | steady e_F m | d_min m |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -16,6 +16,9 @@ from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
 from swarmconfig import SwarmConfig
 
+#: Vehicles that fit a 400-port block (the tests' and the demo's default block).
+MAX_BLOCK_VEHICLES = 98
+
 
 @dataclass(frozen=True)
 class Ports:
@@ -37,9 +40,21 @@ class Ports:
     link_vehicle: int = 15560
 
     @classmethod
-    def block(cls, base: int) -> Ports:
-        """A private block: up to 98 vehicles in base .. base+399."""
-        return cls(base, base + 100, base + 200, base + 300, base + 301, base + 302)
+    def block(cls, base: int, count: int = MAX_BLOCK_VEHICLES) -> Ports:
+        """A private block for `count` vehicles: up to 98 in base .. base+399 (the default);
+        more widen every range to the next multiple of 100 (200 vehicles: 1,200 ports)."""
+        s = cls.stride(count)
+        return cls(base, base + s, base + 2 * s, base + 3 * s, base + 3 * s + 1, base + 3 * s + 2)
+
+    @staticmethod
+    def stride(count: int) -> int:
+        """The width of each per-vehicle range of a block for `count` vehicles."""
+        return 100 if count <= MAX_BLOCK_VEHICLES else 100 * -(-(count + 5) // 100)
+
+    @classmethod
+    def block_size(cls, count: int = MAX_BLOCK_VEHICLES) -> int:
+        """How many ports `block(base, count)` spans."""
+        return 4 * cls.stride(count)
 
     @property
     def base(self) -> int:
@@ -90,13 +105,50 @@ def sim_argv(
 
 
 def agent_argv(
-    cfg_path: Path, vid: int, run_dir: Path, epoch: float, connect_timeout: float | None = None
+    cfg_path: Path, vid: int | Sequence[int], run_dir: Path, epoch: float,
+    connect_timeout: float | None = None, extra: Sequence[str] = (),
 ) -> list[str]:
-    argv = ["agent", "--config", str(cfg_path), "--id", str(vid), "--run-dir", str(run_dir),
-            "--epoch", repr(epoch)]  # fmt: skip
+    """`duss agent` for one vehicle, or an agent host for several (a sequence of ids)."""
+    ids = str(vid) if isinstance(vid, int) else id_spec(vid)
+    argv = ["agent", "--config", str(cfg_path), "--id", ids, "--run-dir", str(run_dir),
+            "--epoch", repr(epoch), *extra]  # fmt: skip
     if connect_timeout is not None:
         argv += ["--connect-timeout", str(connect_timeout)]
     return duss_command(*argv)
+
+
+def id_spec(vids: Iterable[int]) -> str:
+    """Vehicle ids as `duss agent --id` takes them: [1, 2, 3, 7] -> '1-3,7'."""
+    out: list[str] = []
+    ids = sorted(set(vids))
+    i = 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
+            j += 1
+        out.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
+        i = j + 1
+    return ",".join(out)
+
+
+#: Vehicles per agent host when a caller asks for hosts (`host_size=0`): two hosts for 100
+#: vehicles keep both cores of a 2-core machine busy with the agents' Python.
+DEFAULT_HOST_SIZE = 50
+
+
+def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
+    """Split vehicle ids into agent hosts of at most `host_size` (evenly: 100 by 40 -> 34/33/33)."""
+    ids = list(vids)
+    if host_size <= 1:
+        return [[v] for v in ids]
+    n = -(-len(ids) // host_size)
+    k, r = divmod(len(ids), n)
+    groups, i = [], 0
+    for g in range(n):
+        size = k + (1 if g < r else 0)
+        groups.append(ids[i:i + size])
+        i += size
+    return groups
 
 
 def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
@@ -156,16 +208,42 @@ def start_agents(
     env: dict[int, dict[str, str]] | None = None,
     connect_timeout: float | None = None,
     netns: dict[int, str] | None = None,
+    host_size: int = 1,
+    host_options: Sequence[str] = (),
 ) -> dict[int, Child]:
     """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks),
-    `netns` the network namespace each agent runs in."""
-    return {
-        v: group.start(f"agent-{v}",
-                       in_netns((netns or {}).get(v),
-                                agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)),
-                       env=(env or {}).get(v))
-        for v in vids
-    }
+    `netns` the network namespace each agent runs in.
+
+    host_size > 1: agent hosts (`duss agent --id A-B`) of up to that many vehicles each
+    instead, `host_options` added to their command line; the map then gives every vehicle of
+    a host the same Child. Hosts take neither per-vehicle `env` nor `netns`.
+    """
+    ids = list(vids)
+    if host_size <= 1:
+        return {
+            v: group.start(f"agent-{v}",
+                           in_netns((netns or {}).get(v),
+                                    agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)),
+                           env=(env or {}).get(v))
+            for v in ids
+        }
+    if env or netns:
+        raise DussError("agent hosts take no per-vehicle environment or network namespace")
+    out: dict[int, Child] = {}
+    for members in host_groups(ids, host_size):
+        child = group.start(f"agents-{id_spec(members)}",
+                            agent_argv(cfg_path, members, run_dir, epoch, connect_timeout,
+                                       host_options))  # fmt: skip
+        out.update(dict.fromkeys(members, child))
+    return out
+
+
+def unique_children(children: Iterable[Child]) -> list[Child]:
+    """Each process once (an agent host appears once per vehicle in start_agents' map)."""
+    seen: dict[int, Child] = {}
+    for c in children:
+        seen.setdefault(id(c), c)
+    return list(seen.values())
 
 
 def first_exited(children: Iterable[Child]) -> Child | None:

@@ -23,6 +23,21 @@ from .schema import EVENT_COLUMNS, STANDARD_COLUMNS, FlightLogError
 
 def format_value(value: Any) -> str:
     """One cell: bools as 1/0, floats compact to 1e-6, None/NaN empty, sequences joined by ';'."""
+    t = type(value)  # the types of a control tick's row first, without isinstance chains
+    if t is float:
+        if value != value:
+            return ""
+        if value - value == 0.0:  # finite
+            s = f"{value:.6f}".rstrip("0").rstrip(".")
+            return "0" if s in ("-0", "") else s
+    elif t is str:
+        return value  # type: ignore[no-any-return]
+    elif t is bool:
+        return "1" if value else "0"
+    elif t is int:
+        return str(value)
+    elif t is tuple and all(type(v) is int for v in value):  # neighbour / member ids
+        return ";".join(map(str, value))
     if value is None:
         return ""
     if isinstance(value, (bool, np.bool_)):
