@@ -32,7 +32,7 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from duss.launch import ProcessGroup
-from duss.stack import Ports, start_agents, start_sim
+from duss.stack import DEFAULT_HOST_SIZE, Ports, start_agents, start_sim
 from gcs import SwarmClient
 from swarmconfig import AgentConfig, LinkConfig, dump_swarm, sitl_swarm
 from swarmlink import VehicleState
@@ -116,10 +116,11 @@ async def one_trial(client: SwarmClient, count: int, timeout: float) -> Trial:
     return Trial(first_land, first_agent, acks, progress.rounds)
 
 
-async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path) -> Result:
+async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path,
+                     host_size: int = 1) -> Result:  # fmt: skip
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
-    ports = Ports.block(PORT_BASE)
+    ports = Ports.block(PORT_BASE, count)
     cfg = sitl_swarm(count, name=f"bench-landall-{count}", api_remote_base=ports.api_remote,
                      link_gcs_port=ports.link_gcs, link_vehicle_base=ports.link_vehicle,
                      link=link, altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)))
@@ -131,7 +132,7 @@ async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: P
                   status_interval=0)
         epoch = time.time()
         start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                     connect_timeout=60 + 2 * count)
+                     connect_timeout=60 + 2 * count, host_size=host_size)
         client = await SwarmClient.open(cfg)
         beat = asyncio.create_task(client.run())
         try:
@@ -177,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss", type=float, nargs="+", default=[0.0, 30.0], help="loss %% per run")
     ap.add_argument("--trials", type=int, default=0, help="trials per config (0: 5 for N<=10, "
                     "2 for N<=50, 1 above)")  # fmt: skip
+    ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
+                    help=f"vehicles per agent host process; 1: a process per vehicle "
+                         f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
     ap.add_argument("--port-base", type=int, default=PORT_BASE,
                     help=f"first loopback port of the private block (default {PORT_BASE})")
     args = ap.parse_args(argv)
@@ -191,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
             trials = args.trials or (5 if count <= 10 else 2 if count <= 50 else 1)
             t = time.monotonic()
             with tempfile.TemporaryDirectory(prefix=f"landall-{count}-") as tmp:
-                res = asyncio.run(run_config(count, loss, trials, Path(tmp), log_root))
+                res = asyncio.run(run_config(count, loss, trials, Path(tmp), log_root,
+                                             args.host_size))  # fmt: skip
             results.append(res)
             print(f"  N={count:3d} loss={loss:2g}%: {res.trials} trial(s) in "
                   f"{time.monotonic() - t:.0f} s {res.note}", flush=True)  # fmt: skip

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,6 +33,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import (
     DEFAULT_HOST_SIZE,
@@ -114,7 +116,8 @@ def _timing(run_dir: Path, t0: float, t1: float) -> tuple[float, float, int]:
 
 def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Popen[bytes]]:
     out.mkdir(parents=True, exist_ok=True)
-    return [subprocess.Popen(["py-spy", "record", "--pid", str(pid), "--duration",
+    spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+    return [subprocess.Popen([spy, "record", "--pid", str(pid), "--duration",
                               str(int(seconds)), "--rate", "50", "--nonblocking",
                               "--format", "raw", "-o", str(out / f"pid-{pid}.txt")],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -122,13 +125,14 @@ def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Pope
 
 
 async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
-               profile: Path | None) -> None:  # fmt: skip
+               profile: Path | None, comm_range: float | None) -> None:  # fmt: skip
     ports = Ports.block(PORT_BASE, count)
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
     cfg = sitl_swarm(
         count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
         link_vehicle_base=ports.link_vehicle, altitude=ALTITUDE,
         formation=FormationConfig(shape="grid", spacing=SPACING),
+        cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None,
         agent=AgentConfig(loop_stall_s=2.0, position_timeout_s=3.0, autopilot_timeout_s=6.0,
                           gcs_loss_hold_s=10.0, gcs_loss_land_s=60.0, neighbour_timeout_s=2.0),
     )
@@ -194,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
                     help=f"vehicles per agent host process; 1: a process per vehicle "
                          f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
+    ap.add_argument("--comm-range", type=float, default=None,
+                    help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
+                         "states go at full rate to the peers within 1.2 R only")  # fmt: skip
     ap.add_argument("--profile", type=Path, default=None,
                     help="py-spy every agent process during the window, stacks into this dir")
     ap.add_argument("--port-base", type=int, default=PORT_BASE,
@@ -206,13 +213,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[swarm_scale] N={n}: flying ...", flush=True)
             row = Row(n)
             t = time.monotonic()
-            asyncio.run(_fly(n, Path(tmp), args.window, row, args.host_size, args.profile))
+            asyncio.run(_fly(n, Path(tmp), args.window, row, args.host_size, args.profile,
+                             args.comm_range))  # fmt: skip
             rows.append(row)
             print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
                   f"{'; '.join(row.notes)}", flush=True)
     print(f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
           f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
-          f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}")
+          f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
+          f", comm range {args.comm_range or CvpfParams().comm_range:g} m")
     print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
           "| missed | steady e_F m | d_min m |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -20,12 +20,14 @@ from typing import TYPE_CHECKING
 from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
 from duss.stack import (
+    DEFAULT_HOST_SIZE,
     Ports,
     check_sim,
     first_exited,
     netns_sim_options,
     start_agents,
     start_sim,
+    unique_children,
     wait_sim_ready,
 )
 from flightlog import new_run_dir
@@ -46,7 +48,10 @@ DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
 DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
 MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
-MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
+MAX_DEMO_VEHICLES = 200  # a port block for 200 vehicles spans 1,200 ports (Ports.block)
+#: Up to this many vehicles the demo starts a process per vehicle (as in the field); more are
+#: flown by agent hosts of DEFAULT_HOST_SIZE vehicles each (`--host-size` chooses).
+PROCESS_PER_VEHICLE_UP_TO = 20
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
     p.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
                    help="swarm-link carrier (default udp; zenoh needs pip install 'duss[zenoh]')")
+    p.add_argument("--host-size", type=int, default=None,
+                   help=f"vehicles per agent process: 1 is a process per vehicle, as in the "
+                        f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
+                        f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)")  # fmt: skip
     p.add_argument("--netns", action="store_true",
                    help="every node on a network host of its own: the GCS, the simulator and "
                         "each agent in a Linux network namespace with its own address, joined "
@@ -86,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> dict[str, object]:
     return {
         "vehicles": args.count,
+        "agents_per_process": args.host_size,
         "formation_spacing_m": args.formation_spacing,
         "simulator": f"PX4 SITL ({args.px4})" if args.px4 else "duss sitl (built-in PX4-compatible)",
         "wind": args.wind or "none",
@@ -128,14 +138,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"mission file {mission} does not exist")
     if args.px4 is not None and not os.access(args.px4, os.X_OK):
         raise ConfigError(f"--px4 {args.px4} is not an executable PX4 binary")
-    if args.count > MAX_BLOCK_VEHICLES:
-        raise ConfigError(f"--count: at most {MAX_BLOCK_VEHICLES} vehicles in one demo")
+    if args.count > MAX_DEMO_VEHICLES:
+        raise ConfigError(f"--count: at most {MAX_DEMO_VEHICLES} vehicles in one demo")
     if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
         raise ConfigError(f"--count {args.count}: PX4's ports (14540+i, 14580+i) overlap beyond "
                           f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
-    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
-        raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
-    ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
+    size = Ports.block_size(args.count)
+    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - size:
+        raise ConfigError(f"--port-base: must be within 1024..{65535 - size} (a block of "
+                          f"{size} ports)")  # fmt: skip
+    if args.host_size is None:
+        args.host_size = 1 if args.count <= PROCESS_PER_VEHICLE_UP_TO else DEFAULT_HOST_SIZE
+    if args.host_size < 1:
+        raise ConfigError("--host-size must be at least 1")
+    if args.netns and args.host_size > 1:
+        raise ConfigError("--netns puts every agent on a host of its own: use --host-size 1")
+    ports = Ports.block(args.port_base, args.count) if args.port_base is not None else Ports()
     lab = None
     if args.netns:
         from duss.netlab import Netlab, NetlabError, unavailable_reason
@@ -207,8 +225,9 @@ def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Port
         except DussError as exc:
             print(f"duss demo: {exc}", file=sys.stderr)
             return 1
-        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                                   netns=agent_ns).values())
+        agents = unique_children(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
+                                              netns=agent_ns, host_size=args.host_size,
+                                              connect_timeout=30.0 + args.count).values())  # fmt: skip
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.
             code = _run_foreground(in_netns(gcs_ns, duss_command(

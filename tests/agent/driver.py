@@ -294,7 +294,8 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
               link: LinkConfig | None = None,
               agent_env: dict[int, dict[str, str]] | None = None,
               sim_spacing: float = 5.0, gcs_id: int = GCS_ID,
-              serial: bool = False) -> AsyncIterator[Rig]:
+              serial: bool = False, host_size: int = 1, sim_layout: str = "line",
+              connect_timeout: float = 20.0) -> AsyncIterator[Rig]:
     """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports.
 
     serial=True: the simulator serves every API link on a pty pair (`--serial-api`) and each
@@ -310,7 +311,8 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     if autopilot == "px4":
         px4 = px4_bin()
         assert px4, "DUSS_PX4_BIN is not set"
-    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, status_interval=0, px4=px4,
+    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, layout=sim_layout, status_interval=0,
+                    px4=px4,
                     work_dir=run_dir / "px4" if px4 else None,
                     extra=["--serial-api"] if serial else ())
     await asyncio.to_thread(wait_sim_ready, sim)
@@ -321,7 +323,7 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
-                          connect_timeout=20.0)
+                          connect_timeout=connect_timeout, host_size=host_size)  # fmt: skip
     try:
         yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
     finally:

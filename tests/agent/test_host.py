@@ -1,0 +1,173 @@
+"""Agent host: several vehicles' agents in one process fail independently.
+
+The host runs in the test's own event loop (agent.host.AgentHost, one shared MAVSDK instance)
+against a real `duss sitl` process; the test driver is the GCS. One vehicle's control code
+raises, another's control loop stalls, a third loses its autopilot link (a UDP relay between
+the simulator and its agent is cut): each of them holds on its own failsafe while the others
+keep flying the formation, and every agent is still running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.host import AgentHost, parse_ids
+from duss.errors import ConfigError
+from duss.launch import ProcessGroup
+from duss.stack import host_groups, id_spec, start_sim, wait_sim_ready
+from swarmconfig import sitl_swarm
+from swarmlink import Command, VehicleState
+from tests.agent.driver import Driver, tolerant_agent
+
+
+def test_parse_ids_and_id_spec_round_trip() -> None:
+    assert parse_ids("3") == [3]
+    assert parse_ids("1-4,7,9-10") == [1, 2, 3, 4, 7, 9, 10]
+    assert id_spec([1, 2, 3, 4, 7, 9, 10]) == "1-4,7,9-10"
+    assert parse_ids(id_spec(range(1, 101))) == list(range(1, 101))
+    for bad in ("", "a", "0-3", "5-2", "1,,2"):
+        with pytest.raises(ConfigError):
+            parse_ids(bad)
+
+
+def test_host_groups_are_even_and_cover_every_vehicle() -> None:
+    assert host_groups([1, 2, 3], 1) == [[1], [2], [3]]
+    groups = host_groups(list(range(1, 101)), 40)
+    assert [len(g) for g in groups] == [34, 33, 33]
+    assert sorted(v for g in groups for v in g) == list(range(1, 101))
+
+
+class _Relay(asyncio.DatagramProtocol):
+    """UDP relay for one vehicle's API link: the simulator sends to `listen`, the agent's
+    MAVSDK listens on `agent_port`; `cut()` drops everything from then on."""
+
+    def __init__(self, agent_port: int) -> None:
+        self.agent_port = agent_port
+        self.sim_addr: Any = None
+        self.up = True
+        self.to_agent: asyncio.DatagramTransport | None = None
+        self.from_sim: asyncio.DatagramTransport | None = None
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:  # from the simulator
+        self.sim_addr = addr
+        if self.up and self.to_agent is not None:
+            self.to_agent.sendto(data, ("127.0.0.1", self.agent_port))
+
+    def back(self, data: bytes) -> None:  # from the agent
+        if self.up and self.from_sim is not None and self.sim_addr is not None:
+            self.from_sim.sendto(data, self.sim_addr)
+
+    def cut(self) -> None:
+        self.up = False
+
+    def close(self) -> None:
+        for t in (self.to_agent, self.from_sim):
+            if t is not None:
+                t.close()
+
+
+class _Back(asyncio.DatagramProtocol):
+    def __init__(self, relay: _Relay) -> None:
+        self.relay = relay
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.relay.back(data)
+
+
+async def _relay(listen: int, agent_port: int) -> _Relay:
+    loop = asyncio.get_running_loop()
+    r = _Relay(agent_port)
+    r.from_sim, _ = await loop.create_datagram_endpoint(lambda: r, local_addr=("127.0.0.1", listen))
+    r.to_agent, _ = await loop.create_datagram_endpoint(lambda: _Back(r),
+                                                        local_addr=("127.0.0.1", 0))  # fmt: skip
+    return r
+
+
+async def _steady(d: Driver, vids: Sequence[int], seconds: float) -> None:
+    """Every listed vehicle stays in formation without a failsafe for `seconds`."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for v in vids:
+            s = d.states[v]
+            assert s.agent_state == "formation" and s.failsafe == "", (v, s.agent_state, s.failsafe)
+            assert time.time() - s.timestamp < 2.0, f"vehicle {v} stopped reporting"
+        await asyncio.sleep(0.1)
+
+
+def _held(vid: int, failsafe: str) -> Any:
+    def pred(st: dict[int, VehicleState]) -> bool:
+        return st[vid].agent_state == "hold" and st[vid].failsafe == failsafe
+
+    return pred
+
+
+@pytest.mark.flight
+@pytest.mark.timeout(240)
+@pytest.mark.xdist_group("agent-host")
+async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_path: Path) -> None:
+    n = 4
+    agent_cfg = tolerant_agent(loop_stall_s=0.6, autopilot_timeout_s=2.0)
+    cfg = sitl_swarm(n, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
+                     link_vehicle_base=ports.link_vehicle, altitude=5.0, agent=agent_cfg)  # fmt: skip
+    # Vehicle 3's API link goes through a relay: the simulator sends to its usual port, the
+    # agent listens on a spare one.
+    v3 = cfg.vehicle(3)
+    relay_port = ports.spare
+    cfg = dataclasses.replace(cfg, vehicles=tuple(
+        dataclasses.replace(v, autopilot=f"udpin://127.0.0.1:{relay_port}") if v.id == 3 else v
+        for v in cfg.vehicles))  # fmt: skip
+    relay = await _relay(int(v3.autopilot.rsplit(":", 1)[1]), relay_port)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
+    await asyncio.to_thread(wait_sim_ready, sim)
+    host = AgentHost(cfg, cfg.vehicle_ids, run_dir=run_dir, epoch=time.time(),
+                     connect_timeout=20.0)  # fmt: skip
+    stop = asyncio.Event()
+    host_task = asyncio.create_task(host.run(stop))
+    try:
+        async with Driver(cfg) as d:
+            vids = cfg.vehicle_ids
+            await d.wait_for(lambda st: all(v in st and st[v].health_ok and st[v].agent_state
+                                            == "idle" for v in vids), 60, "all idle, healthy")  # fmt: skip
+            acks = await d.send(Command.takeoff(d.new_id(), 5.0))
+            assert all(a.status.value == "accepted" for a in acks.values()), acks
+            await d.wait_for(d.all_in(vids, "hovering"), 60, "hovering")
+            await d.send(Command.set_formation(d.new_id(), "line", 8.0, target=(5.0, 0.0)))
+            await d.wait_for(d.all_in(vids, "formation"), 20, "formation")
+            await _steady(d, vids, 2.0)
+            agents = {v: h.agent for v, h in host.agents.items()}
+            assert all(a is not None for a in agents.values())
+
+            # 1: its control code raises on every tick.
+            def boom(dt: float) -> None:
+                raise RuntimeError("injected fault in vehicle 1's control tick")
+
+            agents[1]._tick = boom  # type: ignore[union-attr, method-assign]
+            await d.wait_for(_held(1, "loop_stall"), 10, "vehicle 1 in hold")
+            await _steady(d, (2, 3, 4), 3.0)
+
+            # 2: its control loop stalls (the loop-stall watchdog thread holds it).
+            agents[2]._toggle_freeze()  # type: ignore[union-attr]
+            await d.wait_for(_held(2, "loop_stall"), 10, "vehicle 2 in hold")
+            await _steady(d, (3, 4), 3.0)
+
+            # 3: its autopilot link goes silent.
+            relay.cut()
+            await d.wait_for(_held(3, "autopilot_lost"), 15, "vehicle 3 in hold")
+            await _steady(d, (4,), 3.0)
+            assert sorted(host.running()) == list(vids)  # nobody's agent ended
+            assert host.failed() == {}
+    finally:
+        stop.set()
+        await asyncio.wait_for(host_task, 60)
+        relay.close()
+    for v in cfg.vehicle_ids:
+        assert (run_dir / f"vehicle-{v}.csv").stat().st_size > 0
