@@ -5,7 +5,7 @@ Modules: schema (messages), codec (msgpack bodies), keys (key files, dev keys), 
 LinkEndpoint), delivery (acks, retries, land-all), impairment (test loss/delay shim).
 """
 
-from swarmlink.codec import DecodeError, DropReason, decode, encode
+from swarmlink.codec import DecodeError, DropReason, StateDigest, decode, encode
 from swarmlink.delivery import (
     Backoff,
     CommandReceiver,
@@ -66,6 +66,7 @@ __all__ = [
     "PeerStats",
     "ReplayGuard",
     "Signer",
+    "StateDigest",
     "SwarmKey",
     "VehicleState",
     "ZenohCarrier",

@@ -15,8 +15,9 @@ runs the dataclass's own `__post_init__` value checks; `decode` raises only `Dec
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import MISSING, fields
+from dataclasses import MISSING, dataclass, fields
 from enum import Enum
 from operator import attrgetter
 from typing import Any
@@ -25,6 +26,7 @@ import msgpack
 
 from duss.errors import LinkError
 from swarmlink.schema import (
+    MAX_NODE_ID,
     Ack,
     Command,
     GcsHeartbeat,
@@ -201,3 +203,67 @@ def decode(body: bytes) -> Message:
     except (MessageError, TypeError, ValueError, AttributeError) as exc:
         raise DecodeError(DropReason.UNDECODABLE, f"invalid {cls.__name__}: {exc}") from None
     return msg
+
+
+@dataclass(frozen=True, slots=True)
+class StateDigest:
+    """The fields of a VehicleState that a peer's control law reads, decoded lazily.
+
+    A vehicle hears every neighbour's state at 10 Hz and uses nine of its 31 fields; the rest
+    (link counters, timing percentiles, mission phase, ...) are for the GCS. An endpoint
+    opened with `state_digests=True` hands these instead of VehicleState objects: after the
+    tag verified, only these fields are type- and range-checked (a bad one drops the datagram
+    as `undecodable`), the others are never looked at.
+    """
+
+    vehicle_id: int
+    timestamp: float
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    seq: int
+    health: tuple[str, ...]
+    agent_state: str
+    slot: int
+    offset: tuple[float, float]
+
+
+_VS_NAMES = _SPECS[VehicleState].names
+#: Where each digest field sits in the body array (after the type code at 0).
+_DIGEST_AT = tuple(1 + _VS_NAMES.index(f) for f in StateDigest.__dataclass_fields__)
+_VS_CODE = TYPE_CODES[VehicleState]
+_ARRAY16 = 0xDC
+
+
+def body_type_code(body: bytes) -> int | None:
+    """The message type code of a body without decoding it (None if it does not look like one)."""
+    if len(body) > 3 and body[0] == _ARRAY16:
+        return body[3] if body[3] < 0x80 else None
+    if len(body) > 1 and 0x91 <= body[0] <= 0x9F:
+        return body[1] if body[1] < 0x80 else None
+    return None
+
+
+def decode_state_digest(body: bytes) -> StateDigest:
+    """A VehicleState body's StateDigest; raises DecodeError (only) on any bad input."""
+    try:
+        data = msgpack.unpackb(body, raw=False, use_list=False, strict_map_key=False)
+    except Exception as exc:
+        raise DecodeError(DropReason.UNDECODABLE, f"not msgpack: {exc}") from None
+    if type(data) is not tuple or len(data) <= _DIGEST_AT[-1] or data[0] != _VS_CODE:
+        raise DecodeError(DropReason.UNDECODABLE, "not a VehicleState body")
+    vid, ts, p, v, seq, health, state, slot, off = (data[i] for i in _DIGEST_AT)
+    try:
+        ok = (
+            type(vid) is int and 1 <= vid <= MAX_NODE_ID and type(seq) is int
+            and type(slot) is int and type(state) is str and type(health) is tuple
+            and type(p) is tuple and len(p) == 3 and type(v) is tuple and len(v) == 3
+            and type(off) is tuple and len(off) == 2 and type(ts) in _F
+            and all(type(x) in _F for x in (*p, *v, *off))
+            and math.isfinite(ts + sum(p) + sum(v) + sum(off))
+            and all(type(h) is str for h in health)
+        )  # fmt: skip
+    except (TypeError, OverflowError):
+        ok = False
+    if not ok:
+        raise DecodeError(DropReason.UNDECODABLE, "invalid VehicleState (digest fields)")
+    return StateDigest(vid, float(ts), p, v, seq, health, state, slot, off)

@@ -27,7 +27,15 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 from typing import Any, TypeVar
 
 from duss.errors import LinkError
-from swarmlink.codec import DecodeError, DropReason, decode
+from swarmlink.codec import (
+    TYPE_CODES,
+    DecodeError,
+    DropReason,
+    StateDigest,
+    body_type_code,
+    decode,
+    decode_state_digest,
+)
 from swarmlink.impairment import Impairment, ImpairmentShim
 from swarmlink.keys import SwarmKey
 from swarmlink.replay import ReplayGuard
@@ -39,10 +47,11 @@ from swarmlink.zenoh_link import ZenohCarrier
 log = logging.getLogger(__name__)
 
 Addr = tuple[str, int]
-MessageCallback = Callable[[Message, int, Addr], None]
+MessageCallback = Callable[[Any, int, Addr], None]  # a Message, or a StateDigest
 #: Message type -> the sender ids it is accepted from (a type not named: from every sender).
 SenderPolicy = Mapping[type, Collection[int]]
-M = TypeVar("M", bound=Message)
+M = TypeVar("M", bound=Message | StateDigest)
+_STATE_CODE = TYPE_CODES[VehicleState]
 
 
 def _claimed_sender(msg: Message) -> int | None:
@@ -77,8 +86,10 @@ class LinkEndpoint:
                  impairment: Impairment | None = None, *,
                  clock: Callable[[], float] = time.time,
                  on_message: MessageCallback | None = None,
-                 allow: SenderPolicy | None = None) -> None:  # fmt: skip
+                 allow: SenderPolicy | None = None,
+                 state_digests: bool = False) -> None:  # fmt: skip
         self.sender_id = sender_id
+        self.state_digests = state_digests
         self.signer = Signer(key, sender_id, clock=clock)
         self.guard = ReplayGuard()
         self.stats = LinkStats()
@@ -109,7 +120,8 @@ class LinkEndpoint:
                    multicast: Addr | None = None,
                    multicast_if: str = "127.0.0.1", multicast_ttl: int = 0,
                    allow: SenderPolicy | None = None,
-                   zenoh: ZenohCarrier | None = None) -> LinkEndpoint:  # fmt: skip
+                   zenoh: ZenohCarrier | None = None,
+                   state_digests: bool = False) -> LinkEndpoint:  # fmt: skip
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
 
         zenoh=ZenohCarrier(...): carry the same sealed frames over Zenoh instead of UDP (no UDP
@@ -119,6 +131,12 @@ class LinkEndpoint:
         allow={MsgType: sender ids} drops (and counts as `unauthorized`) a message of that type
         from any other sender; see `allow_senders`.
 
+        state_digests=True: received VehicleStates are delivered as `StateDigest`s (the fields
+        a peer's control law reads, decoded lazily after the tag verified: codec.py), to
+        on_message and to subscribers of StateDigest; the sender policy and newest-state rule
+        still go by VehicleState. For agents, which hear every neighbour at 10 Hz; a GCS
+        wants whole states.
+
         multicast=(group, port) also joins that group on interface `multicast_if` and lets
         `send_group` reach every member with one datagram; bind's port must equal the group port
         (the socket then listens on every interface at that port, SO_REUSEPORT, so several
@@ -126,7 +144,8 @@ class LinkEndpoint:
         every multicast datagram on this host; a field mesh passes its interface address and
         multicast_ttl=1.
         """
-        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow)
+        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow,
+                 state_digests=state_digests)  # fmt: skip
         loop = asyncio.get_running_loop()
         if zenoh is not None:
             ep._loop = loop
@@ -271,21 +290,28 @@ class LinkEndpoint:
         if reason is not None:
             stats.drop(reason)
             return
+        msg: Message | StateDigest
         try:
-            msg = decode(raw.body)
+            if self.state_digests and body_type_code(raw.body) == _STATE_CODE:
+                msg = decode_state_digest(raw.body)
+                kind: type = VehicleState
+                claimed: int | None = msg.vehicle_id
+            else:
+                msg = decode(raw.body)
+                kind = type(msg)
+                claimed = _claimed_sender(msg)
         except DecodeError as exc:
             stats.drop(exc.reason)
             return
-        claimed = _claimed_sender(msg)
         if claimed is not None and claimed != raw.sender_id:
             stats.drop(DropReason.SPOOFED)
             return
-        allowed = self._allowed.get(type(msg))
+        allowed = self._allowed.get(kind)
         if allowed is not None and raw.sender_id not in allowed:
             stats.drop(DropReason.UNAUTHORIZED)
             stats.peer(raw.sender_id).unauthorized += 1
             return
-        if type(msg) is VehicleState:  # newest state only: one sent earlier is superseded
+        if kind is VehicleState:  # newest state only: one sent earlier is superseded
             newest = self._newest_state.get(raw.sender_id)
             if newest is not None and newest[0] == raw.boot_id and raw.seq < newest[1]:
                 stats.drop(DropReason.REORDERED)
@@ -295,17 +321,17 @@ class LinkEndpoint:
         peer = stats.peer(raw.sender_id)
         peer.received += 1
         peer.last_rx_time = self._clock()
-        if type(msg) is VehicleState:
-            stats.note_state(raw.sender_id, msg.seq)
+        if kind is VehicleState:
+            stats.note_state(raw.sender_id, msg.seq)  # type: ignore[union-attr]
         self._dispatch(msg, raw.sender_id, addr)
 
-    def _dispatch(self, msg: Message, sender: int, addr: Addr) -> None:
+    def _dispatch(self, msg: Message | StateDigest, sender: int, addr: Addr) -> None:
         for cb in tuple(self._listeners.get(type(msg), ())):
             self._call(cb, msg, sender, addr)
         if self.on_message is not None:
             self._call(self.on_message, msg, sender, addr)
 
-    def _call(self, cb: Callable[[Any, int, Addr], None], msg: Message, sender: int,
+    def _call(self, cb: Callable[[Any, int, Addr], None], msg: Message | StateDigest, sender: int,
               addr: Addr) -> None:  # fmt: skip
         try:
             cb(msg, sender, addr)

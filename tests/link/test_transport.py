@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import time
 from collections.abc import AsyncIterator
@@ -19,6 +20,7 @@ from swarmlink import (
     GcsHeartbeat,
     LinkEndpoint,
     Signer,
+    StateDigest,
     VehicleState,
     dev_key,
 )
@@ -274,3 +276,41 @@ async def test_states_with_a_frozen_sample_time_still_get_through(gcs, raw) -> N
     raw(s.seal(VehicleState(8, t, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=2, failsafe="gcs_loss")))
     assert await until(lambda: len(inbox.items) == 2)
     assert inbox.msgs[1].failsafe == "gcs_loss" and ep.stats.dropped == 0
+
+
+async def test_state_digests_carry_what_a_peer_uses_and_drop_bad_fields(raw, ports: PortBlock) -> None:  # type: ignore[no-untyped-def]
+    """An agent's endpoint decodes a neighbour's state lazily; every check still applies."""
+    inbox = Inbox()
+    ep = await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY, on_message=inbox,
+                                 state_digests=True)  # fmt: skip
+    try:
+        now = time.time()
+        agent = Signer(KEY, 1)
+        full = VehicleState(1, now, (1.5, -2.0, 6.0), (0.5, 0.25, 0.0), seq=7, slot=3,
+                            offset=(8.0, -4.0), agent_state="formation", health=("gps",),
+                            link_sent=99, mission_phase="transit")  # fmt: skip
+        raw(agent.seal(full))
+        raw(agent.seal(GcsHeartbeat(1, 1, now)))  # other messages decode as before
+        assert await until(lambda: len(inbox.items) == 2)
+        d = inbox.msgs[0]
+        assert isinstance(d, StateDigest)
+        assert (d.vehicle_id, d.timestamp, d.position, d.velocity, d.seq, d.slot, d.offset,
+                d.agent_state, d.health) == (1, now, (1.5, -2.0, 6.0), (0.5, 0.25, 0.0), 7, 3,
+                                             (8.0, -4.0), "formation", ("gps",))  # fmt: skip
+        assert isinstance(inbox.msgs[1], GcsHeartbeat)
+        assert ep.stats.peers[1].states == 1
+        # A bad digest field drops the datagram; a bad field the digest never reads does not.
+        body = to_list(dataclasses.replace(full, timestamp=now + 0.1))
+        body[3] = (float("nan"), 0.0, 6.0)  # position
+        raw(agent.seal_body(pack_list(body)))
+        body = to_list(dataclasses.replace(full, timestamp=now + 0.2))
+        body[22] = 12345  # failsafe: not a digest field
+        raw(agent.seal_body(pack_list(body)))
+        raw(Signer(KEY, 2).seal(state(3, now, 1)))  # spoofed: claims vehicle 3
+        raw(agent.seal(dataclasses.replace(full, timestamp=now + 0.3, seq=8)))
+        assert await until(lambda: ep.stats.dropped == 2)
+        assert await until(lambda: len(inbox.items) == 4)
+        assert ep.stats.drops[DropReason.UNDECODABLE] == 1
+        assert ep.stats.drops[DropReason.SPOOFED] == 1
+    finally:
+        ep.close()
