@@ -8,10 +8,14 @@ the autopilot's own offboard-loss failsafe would never fire while the process li
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
 from enum import IntEnum
+from typing import ClassVar
+
+log = logging.getLogger("duss.agent.watchdog")
 
 
 class GcsLossLevel(IntEnum):
@@ -92,11 +96,16 @@ class LoopStallWatchdog:
 
 
 class WatchdogThread:
-    """Runs `LoopStallWatchdog.check` in its own thread and calls `on_stall(late_by)`.
+    """Runs `LoopStallWatchdog.check` in a thread of its own and calls `on_stall(late_by)`.
 
     A thread, not an asyncio task: a control loop stuck in a blocking call blocks the event
     loop too, and a task-based watchdog would then never run. `armed()` says whether a stall
     matters now (only while the loop is driving the autopilot).
+
+    Every WatchdogThread of a process with the same period shares one checking thread
+    (`loop-watchdog`): an agent host's 100 agents would otherwise wake 100 threads 20 times a
+    second, each taking the GIL from the event loop. `on_stall` runs in a thread started for
+    that stall, so one vehicle's blocking Hold does not delay another vehicle's check.
     """
 
     def __init__(
@@ -112,22 +121,72 @@ class WatchdogThread:
         self._on_stall = on_stall
         self._period = period_s
         self._clock = clock
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="loop-watchdog", daemon=True)
+        self._ticker: _Ticker | None = None
+        self._stall: threading.Thread | None = None
 
     def start(self) -> None:
-        self._thread.start()
+        self._ticker = _Ticker.shared(self._period)
+        self._ticker.add(self)
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        """No check after this returns; a stall callback still running is waited for (2 s)."""
+        if self._ticker is not None:
+            self._ticker.remove(self)
+            self._ticker = None
+        stall = self._stall
+        if stall is not None and stall.is_alive():
+            stall.join(timeout=2.0)
+
+    def check(self) -> None:
+        """One look (the shared thread calls this every period)."""
+        now = self._clock()
+        if not self._armed():
+            self._wd.beat(now)  # nothing to watch: do not carry old silence into formation
+            return
+        if self._wd.check(now):
+            late = self._wd.late_by(now)
+            self._stall = threading.Thread(target=self._on_stall, args=(late,),
+                                           name="loop-stall", daemon=True)  # fmt: skip
+            self._stall.start()
+
+
+class _Ticker:
+    """The one thread that checks every WatchdogThread of a given period."""
+
+    _shared: ClassVar[dict[float, _Ticker]] = {}
+    _shared_lock: ClassVar[threading.Lock] = threading.Lock()
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._lock = threading.Lock()
+        self._members: list[WatchdogThread] = []
+        self._thread = threading.Thread(target=self._run, name="loop-watchdog", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def shared(cls, period_s: float) -> _Ticker:
+        with cls._shared_lock:
+            t = cls._shared.get(period_s)
+            if t is None:
+                t = cls._shared[period_s] = cls(period_s)
+            return t
+
+    def add(self, member: WatchdogThread) -> None:
+        with self._lock:
+            self._members.append(member)
+
+    def remove(self, member: WatchdogThread) -> None:
+        """After this returns the member is not being checked and will not be again."""
+        with self._lock:
+            if member in self._members:
+                self._members.remove(member)
 
     def _run(self) -> None:
-        while not self._stop.wait(self._period):
-            now = self._clock()
-            if not self._armed():
-                self._wd.beat(now)  # nothing to watch: do not carry old silence into formation
-                continue
-            if self._wd.check(now):
-                self._on_stall(self._wd.late_by(now))
+        while True:
+            time.sleep(self.period_s)
+            with self._lock:  # held while checking: remove() waits for a check under way
+                for m in self._members:
+                    try:
+                        m.check()
+                    except Exception:  # one watchdog's bad `armed` must not end the others'
+                        log.exception("loop watchdog check failed")
