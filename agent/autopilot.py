@@ -43,6 +43,8 @@ ACKED_MODE_S = 1.5
 #: OFFBOARD without setpoints, in Land/Return (they prevent arming) and in the stick modes
 #: without RC (docs/sitl.md, land detector and arming).
 ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
+#: How often an autopilot waiting on a shared MavsdkHub looks at the known systems again.
+HUB_RESCAN_S = 1.0
 #: How often a wait for a mode confirmation looks at the newest heartbeat.
 MODE_POLL_S = 0.05
 
@@ -135,6 +137,10 @@ class MavsdkHub:
     def release(self, sysid: int) -> None:
         with self._lock:
             self._taken.discard(sysid)
+
+    def rescan(self) -> None:
+        """Look at the known systems again (one may have shown its autopilot since)."""
+        self._scan()
 
     def _scan(self) -> None:
         with self._lock:
@@ -251,13 +257,19 @@ class Autopilot:
                 loop.call_soon_threadsafe(_resolve, fut, system)
 
         hub.wait_system(self._sysid, found)
+        end = loop.time() + timeout_s
         try:
-            return await asyncio.wait_for(fut, timeout_s)
-        except asyncio.TimeoutError:
-            raise AutopilotError(f"autopilot {self.url}: no autopilot with system id "
-                                 f"{self._sysid} answered within {timeout_s:g} s") from None
+            while True:  # MAVSDK tells of new systems, not of their components: look again
+                try:
+                    return await asyncio.wait_for(asyncio.shield(fut), HUB_RESCAN_S)
+                except asyncio.TimeoutError:
+                    if loop.time() >= end:
+                        break
+                    await asyncio.to_thread(hub.rescan)
         finally:
             hub.cancel(self._sysid)
+        raise AutopilotError(f"autopilot {self.url}: no autopilot with system id "
+                             f"{self._sysid} answered within {timeout_s:g} s")
 
     def _subscribe(self) -> None:
         tel = self._telemetry
