@@ -19,7 +19,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from enum import Enum
-from operator import attrgetter
+from operator import attrgetter, itemgetter
 from typing import Any
 
 import msgpack
@@ -230,6 +230,7 @@ class StateDigest:
 _VS_NAMES = _SPECS[VehicleState].names
 #: Where each digest field sits in the body array (after the type code at 0).
 _DIGEST_AT = tuple(1 + _VS_NAMES.index(f) for f in StateDigest.__dataclass_fields__)
+_digest_fields = itemgetter(*_DIGEST_AT)
 _VS_CODE = TYPE_CODES[VehicleState]
 _ARRAY16 = 0xDC
 
@@ -251,16 +252,15 @@ def decode_state_digest(body: bytes) -> StateDigest:
         raise DecodeError(DropReason.UNDECODABLE, f"not msgpack: {exc}") from None
     if type(data) is not tuple or len(data) <= _DIGEST_AT[-1] or data[0] != _VS_CODE:
         raise DecodeError(DropReason.UNDECODABLE, "not a VehicleState body")
-    vid, ts, p, v, seq, health, state, slot, off = (data[i] for i in _DIGEST_AT)
+    vid, ts, p, v, seq, health, state, slot, off = _digest_fields(data)
     try:
         ok = (
             type(vid) is int and 1 <= vid <= MAX_NODE_ID and type(seq) is int
             and type(slot) is int and type(state) is str and type(health) is tuple
             and type(p) is tuple and len(p) == 3 and type(v) is tuple and len(v) == 3
-            and type(off) is tuple and len(off) == 2 and type(ts) in _F
-            and all(type(x) in _F for x in (*p, *v, *off))
-            and math.isfinite(ts + sum(p) + sum(v) + sum(off))
-            and all(type(h) is str for h in health)
+            and type(off) is tuple and len(off) == 2
+            and math.isfinite(ts + sum(p) + sum(v) + sum(off))  # numbers (TypeError if not)
+            and (not health or all(type(h) is str for h in health))
         )  # fmt: skip
     except (TypeError, OverflowError):
         ok = False
