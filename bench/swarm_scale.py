@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import os
 import re
 import shutil
 import subprocess
@@ -68,6 +70,33 @@ class Row:
     steady_err_m: float = float("nan")
     d_min_m: float = float("nan")
     notes: list[str] = field(default_factory=list)
+    stage_cpu: list[str] = field(default_factory=list)  # per stage: % of a core by process
+
+
+class StageCpu:
+    """CPU of the simulator, the agent processes and this process (the GCS side) per stage."""
+
+    def __init__(self, sim: int, agents: list[int]) -> None:
+        self.groups = {"sim": [sim], "agents": agents, "gcs+bench": [os.getpid()]}
+        self._procs = {k: [psutil.Process(p) for p in v] for k, v in self.groups.items()}
+        self._t, self._cpu = time.monotonic(), self._read()
+
+    def _read(self) -> dict[str, float]:
+        out = {}
+        for k, procs in self._procs.items():
+            total = 0.0
+            for p in procs:
+                with contextlib.suppress(psutil.Error):
+                    total += sum(p.cpu_times()[:2])
+            out[k] = total
+        return out
+
+    def mark(self, stage: str) -> str:
+        now, cpu = time.monotonic(), self._read()
+        dt = max(1e-6, now - self._t)
+        parts = " ".join(f"{k} {100 * (cpu[k] - self._cpu[k]) / dt:.0f}%" for k in cpu)
+        self._t, self._cpu = now, cpu
+        return f"{stage} ({dt:.0f} s): {parts}"
 
 
 def _sample_cpu(pids: list[int], seconds: float) -> tuple[float, float]:
@@ -146,29 +175,43 @@ async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
                               connect_timeout=120.0, host_size=host_size)  # fmt: skip
         agent_procs = unique_children(agents.values())
         children = [sim, *agent_procs]
+        stages = StageCpu(sim.pid, [c.pid for c in agent_procs])
         async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as m:
             try:
                 row.stage = "connect"
                 await m.wait_connected(timeout_s=60.0 + 2.0 * count)
+                row.stage_cpu.append(stages.mark("connect"))
+                idle_spies = (_profile([c.pid for c in agent_procs], 9.0,
+                                       profile / f"n{count}-idle")
+                              if profile is not None else [])  # fmt: skip
+                await asyncio.sleep(10.0)  # idle on the ground: the fan-out's cost alone
+                for spy in idle_spies:
+                    await asyncio.to_thread(spy.wait, 30)
+                row.stage_cpu.append(stages.mark("idle"))
                 row.stage = "takeoff"
                 await m.takeoff(ALTITUDE, timeout_s=60.0 + count)
+                row.stage_cpu.append(stages.mark("takeoff"))
                 row.stage = "form"
                 await m.set_formation("grid", SPACING)
                 await m.wait_formed(tolerance=1.0, hold_s=3.0, timeout_s=90.0)
+                row.stage_cpu.append(stages.mark("form"))
                 row.stage = "window"
                 t0 = time.time() - epoch
-                spies = (_profile([c.pid for c in agent_procs], window, profile / f"n{count}")
+                spies = (_profile([c.pid for c in agent_procs], window, profile / f"n{count}-window")
                          if profile is not None else [])  # fmt: skip
                 cpu, rss = await asyncio.to_thread(
                     _sample_cpu, [c.pid for c in children], window)
                 t1 = time.time() - epoch
                 row.cpu_pct, row.rss_mb = cpu, rss
+                row.stage_cpu.append(stages.mark("window"))
                 for spy in spies:
-                    spy.wait(30)
+                    await asyncio.to_thread(spy.wait, 30)
                 row.stage = "land"
                 await m.land(timeout_s=90.0)
+                row.stage_cpu.append(stages.mark("land"))
                 row.stage = "done"
             except Exception as exc:  # the row says where and why the stack stopped
+                row.stage_cpu.append(stages.mark(f"{row.stage} (failed)"))
                 row.notes.append(f"{row.stage}: {type(exc).__name__}: {str(exc)[:200]}")
                 dead = first_exited(children)
                 if dead is not None:
@@ -201,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--comm-range", type=float, default=None,
                     help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
                          "states go at full rate to the peers within 1.2 R only")  # fmt: skip
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="write the run directories (logs, process output) here and keep them")
     ap.add_argument("--profile", type=Path, default=None,
                     help="py-spy every agent process during the window, stacks into this dir")
     ap.add_argument("--port-base", type=int, default=PORT_BASE,
@@ -208,7 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     PORT_BASE = args.port_base
     rows: list[Row] = []
-    with tempfile.TemporaryDirectory(prefix="swarm-scale-") as tmp:
+    keep = args.keep
+    with tempfile.TemporaryDirectory(prefix="swarm-scale-") as tmp_dir:
+        tmp = keep if keep is not None else tmp_dir
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
         for n in args.counts:
             print(f"[swarm_scale] N={n}: flying ...", flush=True)
             row = Row(n)
@@ -232,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         for note in r.notes:
             print(f"N={r.count}: {note}")
+        for line in r.stage_cpu:
+            print(f"N={r.count} CPU % of a core, {line}")
     return 0
 
 
