@@ -47,8 +47,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--own-mavsdk", action="store_true",
                    help="agent host: a MAVSDK instance per vehicle instead of one shared one "
                         "(which needs MAVLink system id == vehicle id)")  # fmt: skip
-    p.add_argument("--uvloop", action="store_true",
-                   help="agent host: run on uvloop's event loop if it is installed")
+    p.add_argument("--no-uvloop", action="store_true",
+                   help="agent host: asyncio's own event loop even if uvloop is installed "
+                        "(uvloop, the default when installed, halves the receive path's cost)")  # fmt: skip
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")
     return p
 
@@ -136,8 +137,8 @@ def main(argv: list[str]) -> int:
     if hosted:
         for handler in logging.getLogger().handlers:
             handler.addFilter(VehicleLogFilter())
-        if args.uvloop and not install_uvloop():
-            print("duss agent: uvloop is not installed; using asyncio's loop", file=sys.stderr)
+        if not args.no_uvloop:
+            install_uvloop()
     _route_mavsdk_logs()
     try:
         return asyncio.run(_run_host(args, vids) if hosted else _run(args))
