@@ -18,7 +18,8 @@ from pathlib import Path
 from mavsdk.logging import LogLevel, log_subscribe
 
 from agent.autopilot import Autopilot
-from agent.daemon import Agent, swarm_key, test_hooks_enabled
+from agent.daemon import Agent, swarm_key
+from agent.fault_hooks import fault_hooks_requested
 from duss.errors import ConfigError, DussError
 from flightlog import FlightLogError, new_run_dir, vehicle_log_path
 from swarmconfig import load_swarm
@@ -59,7 +60,7 @@ async def _run(args: argparse.Namespace) -> int:
         if args.run_dir is None:
             run_dir = Path(cfg.agent.log_dir)  # the dated directory is made once we are up
         agent = Agent(cfg, args.vid, run_dir=run_dir, epoch=epoch, key=key, autopilot=ap,
-                      test_hooks=test_hooks_enabled())  # fmt: skip
+                      fault_hooks=fault_hooks_requested())  # fmt: skip
         await agent.open_link()
         await ap.connect(args.connect_timeout)
         if args.run_dir is None:

@@ -196,7 +196,7 @@ async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
 async def test_frozen_control_loop_is_held_by_the_watchdog(
         procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
     agent = tolerant_agent(loop_stall_s=0.5)
-    hooks = {1: {"DUSS_TEST_HOOKS": "1"}}
+    hooks = {1: {"DUSS_FAULT_HOOKS": "1"}}
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent,
                       agent_env=hooks) as f:  # fmt: skip
         d = f.driver

@@ -1,0 +1,238 @@
+"""Supervision and failsafe escalation as pure functions: (snapshot, time, config) -> actions.
+
+The daemon's telemetry task, GCS-loss watchdog task and loop-stall watchdog thread each feed
+what they saw here and carry out the actions that come back, in order. Nothing here touches
+the autopilot, the link or the clock, so every failsafe rule is tested without processes
+(tests/agent/test_supervision.py), like the state machine in agent/states.py.
+
+What escalates to what is the state machine's business (`FlightStateMachine.failsafe` never
+weakens a running action: hold < return < land < emergency land < killed); this module decides
+*when* each failsafe fires and with which configured action:
+- autopilot link silent > autopilot_timeout_s while airborne: hold (and, when it comes back,
+  the running hold / land / return is re-asserted);
+- offboard not confirmed within OFFBOARD_CONFIRM_S, or dropped, while in formation: hold;
+- own position older than position_timeout_s while airborne: position_loss_action;
+- battery below battery_low while airborne: battery_action (once per sortie);
+- GCS silent for T1: hold, for T2: land (airborne only; recovery clears the failsafe);
+- control loop stalled (or a tick failed) while in formation: hold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from agent.autopilot import Snapshot
+from agent.states import AIRBORNE_STATES, Action, FlightState, FlightStateMachine, Observation
+from agent.watchdog import GcsLossLevel
+from swarmconfig import AgentConfig
+
+#: LAND_ALL: re-send Land this often while the autopilot is not in Land and still flying.
+LAND_REASSERT_S = 1.0
+#: After offboard start (acked), the autopilot must report OFFBOARD within this long: the mode
+#: comes only with the 1 Hz heartbeat, which can lag by seconds on a loaded machine.
+OFFBOARD_CONFIRM_S = 5.0
+#: At start, wait this long at most for the autopilot's mode and landed state before judging
+#: whether we were started over a flying vehicle.
+ADOPT_WAIT_S = 5.0
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    """Apply failsafe `reason` with configured action hold / return / land."""
+
+    reason: str
+    action: str
+
+
+@dataclass(frozen=True)
+class Observe:
+    """Feed this observation to the state machine (`adopt` first when `adopt` is set)."""
+
+    obs: Observation
+    adopt: bool = False
+
+
+@dataclass(frozen=True)
+class Reassert:
+    """Start this autopilot action again (the autopilot link came back)."""
+
+    action: Action
+
+
+@dataclass(frozen=True)
+class LandNow:
+    """LAND_ALL: send Land now (the autopilot is not in Land and still flying)."""
+
+
+@dataclass(frozen=True)
+class Note:
+    """An info event for the log."""
+
+    detail: str
+
+
+@dataclass(frozen=True)
+class ClearFailsafe:
+    """The condition behind the reported failsafe is over: report none."""
+
+
+SupervisionAction = Failsafe | Observe | Reassert | LandNow | Note | ClearFailsafe
+
+
+@dataclass(frozen=True)
+class Memory:
+    """What supervision remembers between two looks: latched losses and timers (monotonic s)."""
+
+    started_t: float
+    adopted: bool = False
+    autopilot_lost: bool = False
+    position_lost: bool = False
+    battery_low: bool = False
+    seen_takeoff_mode: bool = False
+    offboard_t0: float | None = None  # offboard start acked at, None when not waiting/watching
+    offboard_seen: bool = False
+    last_land_t: float = -math.inf
+
+    def new_sortie(self) -> Memory:
+        """A takeoff: a still-low battery triggers its failsafe again; TAKEOFF mode not seen."""
+        return replace(self, battery_low=False, seen_takeoff_mode=False)
+
+    def offboard_started(self, now: float) -> Memory:
+        return replace(self, offboard_t0=now, offboard_seen=False)
+
+    def land_sent(self, now: float) -> Memory:
+        return replace(self, last_land_t=now)
+
+
+@dataclass(frozen=True)
+class Supervision:
+    """The answer of one look: the memory to keep and the actions to carry out in order."""
+
+    memory: Memory
+    actions: tuple[SupervisionAction, ...]
+
+
+_REASSERT = {
+    FlightState.HOLD: Action.HOLD,
+    FlightState.LANDING: Action.LAND,
+    FlightState.RETURNING: Action.RETURN,
+}
+
+
+def takeoff_reached(snap: Snapshot, takeoff_alt: float, seen_takeoff_mode: bool) -> bool:
+    """The takeoff altitude is reached (within max(0.5 m, 10 %)), or PX4 left TAKEOFF for HOLD."""
+    tol = max(0.5, 0.1 * takeoff_alt)
+    near = math.isfinite(snap.rel_alt) and snap.rel_alt >= takeoff_alt - tol
+    return near or (seen_takeoff_mode and snap.flight_mode == "HOLD")
+
+
+def supervise(
+    snap: Snapshot,
+    now: float,
+    limits: AgentConfig,
+    state: FlightState,
+    memory: Memory,
+    takeoff_alt: float,
+) -> Supervision:
+    """One look at the autopilot snapshot at monotonic time `now`, in flight state `state`.
+
+    The state machine's move on the observation (if any) is predicted on a scratch copy, so the
+    failsafes below judge the state the daemon will be in once it applies the `Observe` action.
+    """
+    out: list[SupervisionAction] = []
+    m = memory
+    airborne = state in AIRBORNE_STATES
+    # Autopilot link: silence of every stream, not MAVSDK's heartbeat-only `connected` flag
+    # (heartbeats at 1 Hz can lag under load while positions still flow).
+    silent = now - snap.last_heard_t if math.isfinite(snap.last_heard_t) else math.inf
+    lost = silent > limits.autopilot_timeout_s
+    if lost and not m.autopilot_lost:
+        m = replace(m, autopilot_lost=True)
+        if airborne:
+            out.append(Failsafe("autopilot_lost", "hold"))
+    elif not lost and m.autopilot_lost:
+        m = replace(m, autopilot_lost=False)
+        out.append(Note("autopilot link back"))
+        again = _REASSERT.get(state)
+        if again is not None:
+            out.append(Reassert(again))
+    if lost:
+        return Supervision(m, tuple(out))
+    if snap.flight_mode == "TAKEOFF":
+        m = replace(m, seen_takeoff_mode=True)
+    obs = Observation(snap.armed, snap.in_air, snap.flight_mode,
+                      takeoff_reached(snap, takeoff_alt, m.seen_takeoff_mode))  # fmt: skip
+    adopt = False
+    if not m.adopted:
+        unknown = snap.flight_mode == "UNKNOWN" or snap.landed_state == "UNKNOWN"
+        if unknown and now - m.started_t < ADOPT_WAIT_S:
+            return Supervision(m, tuple(out))  # no heartbeat / landed state yet
+        m = replace(m, adopted=True)
+        adopt = True
+    out.append(Observe(obs, adopt))
+    scratch = FlightStateMachine(state)
+    if adopt:
+        scratch.adopt(obs)
+    scratch.observe(obs)
+    state = scratch.state
+    airborne = state in AIRBORNE_STATES
+    # Offboard rejected or dropped by the autopilot while we fly the formation.
+    t0 = m.offboard_t0
+    if state == FlightState.FORMATION and t0 is not None:
+        if snap.flight_mode == "OFFBOARD":
+            m = replace(m, offboard_seen=True)
+        elif m.offboard_seen or now - t0 > OFFBOARD_CONFIRM_S:
+            m = replace(m, offboard_t0=None)
+            out.append(Failsafe("offboard_lost", "hold"))
+    # Own position.
+    stale = not math.isfinite(snap.position_t) or now - snap.position_t > limits.position_timeout_s
+    if stale and airborne and not m.position_lost:
+        m = replace(m, position_lost=True)
+        out.append(Failsafe("position_lost", limits.position_loss_action))
+    elif not stale and m.position_lost:
+        m = replace(m, position_lost=False)
+        out.append(Note("own position back"))
+    # Battery (latched until the next takeoff).
+    low = 0.0 <= snap.battery < limits.battery_low
+    if low and airborne and not m.battery_low:
+        m = replace(m, battery_low=True)
+        out.append(Failsafe("battery_low", limits.battery_action))
+    # LAND_ALL: keep Land asserted until the autopilot is in Land or on the ground.
+    if (
+        state == FlightState.EMERGENCY_LAND
+        and snap.flight_mode != "LAND"
+        and (snap.armed or snap.in_air)
+        and now - m.last_land_t >= LAND_REASSERT_S
+    ):
+        out.append(LandNow())
+    return Supervision(m, tuple(out))
+
+
+def gcs_loss(level: GcsLossLevel | None, state: FlightState,
+             failsafe: str) -> tuple[SupervisionAction, ...]:  # fmt: skip
+    """What a new GCS-loss level (from `GcsLossWatchdog.escalation`) asks for: T1 hold, T2 land
+    while airborne; heartbeats back clear a GCS-loss failsafe."""
+    if level is None:
+        return ()
+    if level == GcsLossLevel.OK:
+        clear: tuple[SupervisionAction, ...] = (
+            (ClearFailsafe(),) if failsafe.startswith("gcs_lost") else ()
+        )
+        return (*clear, Note("GCS heartbeats back"))
+    if state not in AIRBORNE_STATES:
+        return ()
+    if level == GcsLossLevel.HOLD:
+        return (Failsafe("gcs_lost_hold", "hold"),)
+    return (Failsafe("gcs_lost_land", "land"),)
+
+
+def stall_watched(state: FlightState) -> bool:
+    """Whether a control-loop stall matters now: only while the loop drives the autopilot."""
+    return state == FlightState.FORMATION
+
+
+def loop_stall() -> tuple[SupervisionAction, ...]:
+    """A stalled control loop (seen by the watchdog thread while `stall_watched`) or a failed
+    tick in formation: hold."""
+    return (Failsafe("loop_stall", "hold"),)
