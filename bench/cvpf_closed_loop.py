@@ -13,13 +13,12 @@ import sys
 
 import numpy as np
 
-from cvpf import CvpfParams, formation_offsets
+from cvpf import CvpfParams, formation_error, formation_offsets
 from cvpf.pointmass import (
     Phase,
     PointMassSwarm,
     RunResult,
     fly_shapes,
-    formation_error,
     min_separation,
     random_start,
     run,

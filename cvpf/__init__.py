@@ -5,6 +5,18 @@ the delay analysis. `cvpf.pointmass` holds a point-mass swarm for closed-loop ch
 """
 
 from cvpf.formations import FORMATIONS, FormationError, assign_slots, formation_offsets
+from cvpf.geometry import (
+    SETTLE_FLOOR_M,
+    SETTLE_FRACTION,
+    SETTLE_HOLD_S,
+    formation_diameter,
+    formation_error,
+    formation_residuals,
+    min_separation,
+    pair_distances,
+    pairs_of,
+    settling_threshold,
+)
 from cvpf.law import (
     CvpfInputError,
     StepResult,
@@ -21,17 +33,27 @@ from cvpf.params import POTENTIAL_FORMS, CvpfParamError, CvpfParams
 __all__ = [
     "FORMATIONS",
     "POTENTIAL_FORMS",
+    "SETTLE_FLOOR_M",
+    "SETTLE_FRACTION",
+    "SETTLE_HOLD_S",
     "CvpfInputError",
     "CvpfParamError",
     "CvpfParams",
     "FormationError",
     "StepResult",
     "assign_slots",
+    "formation_diameter",
+    "formation_error",
     "formation_offsets",
+    "formation_residuals",
     "formation_term",
+    "min_separation",
     "neighbour_pairs",
+    "pair_distances",
     "pair_potential",
+    "pairs_of",
     "potential_force",
+    "settling_threshold",
     "swarm_step",
     "target_velocity",
     "vehicle_step",

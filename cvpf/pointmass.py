@@ -4,7 +4,7 @@ Each vehicle is a double integrator whose velocity follows the commanded velocit
 autopilot's velocity loop: first-order lag `vel_lag` with the acceleration clipped to a_max.
 Vehicles broadcast their state at `msg_rate_hz`; a message reaches everyone `delay` seconds
 later (uniform delay), carrying its send time, so a receiver knows each state's age.
-The small metrics here follow docs/metrics.md, but only what the cvpf tests need.
+The metrics are cvpf.geometry's (docs/metrics.md); here only what the cvpf tests add to them.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvpf.formations import assign_slots, formation_offsets
+from cvpf.geometry import SETTLE_HOLD_S, formation_diameter, settling_threshold
+from cvpf.geometry import min_separation as geometry_min_separation
 from cvpf.law import swarm_step
 from cvpf.params import CvpfParams
 
@@ -146,22 +148,13 @@ def fly_shapes(swarm: PointMassSwarm, shapes: Sequence[str], each: float, params
 
 
 # ----------------------------------------------------------------------------- metrics
-def formation_error(p: FloatArray, offsets: FloatArray) -> FloatArray:
-    """e_F per tick: RMS of (p_i - p_bar) - (o_i - o_bar), translation aligned (docs/metrics.md)."""
-    e = (p - p.mean(axis=-2, keepdims=True)) - (offsets - offsets.mean(axis=-2, keepdims=True))
-    return np.asarray(np.sqrt((e**2).sum(axis=-1).mean(axis=-1)), dtype=float)
-
-
 def min_separation(p: FloatArray) -> float:
     """Smallest pairwise distance over all ticks and pairs."""
-    n = p.shape[-2]
-    a, b = np.triu_indices(n, 1)
-    d = np.sqrt(((p[..., a, :] - p[..., b, :]) ** 2).sum(axis=-1))
-    return float(d.min())
+    return float(np.min(geometry_min_separation(p)[0]))
 
 
 def settling_time(t: FloatArray, e: FloatArray, t_cmd: float, threshold: float,
-                  hold: float = 5.0) -> float:
+                  hold: float = SETTLE_HOLD_S) -> float:
     """First time after t_cmd from which e stays below threshold for `hold` s (nan if never)."""
     sel = t >= t_cmd
     tt, ee = t[sel], e[sel]
@@ -178,6 +171,5 @@ def settling_time(t: FloatArray, e: FloatArray, t_cmd: float, threshold: float,
 
 
 def threshold_for(offsets: FloatArray) -> float:
-    """docs/metrics.md settling band: max(5 % of the formation diameter, 0.5 m)."""
-    d = np.sqrt(((offsets[:, None, :] - offsets[None, :, :]) ** 2).sum(axis=-1))
-    return max(0.05 * float(d.max()), 0.5)
+    """docs/metrics.md settling band of a formation with these offsets (N, 2)."""
+    return settling_threshold(float(formation_diameter(offsets)))

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.geometry import centroid, formation_error, min_separation
+from cvpf import formation_error, formation_residuals, min_separation
+from gcs.geometry import centroid
 from swarmlink import Ack, AckStatus, VehicleState
 
 #: A vehicle whose last state is older than this is shown STALE (10 Hz states: 10 missed).
@@ -266,7 +267,8 @@ class SwarmModel:
             return math.nan, {}
         p = np.array([s.position[:2] for s in states])
         o = np.array([s.offset for s in states])
-        total, per = formation_error(p, o)
+        total = float(formation_error(p, o))
+        per = np.linalg.norm(formation_residuals(p, o)[0], axis=-1)
         return total, {s.vehicle_id: float(e) for s, e in zip(states, per, strict=True)}
 
     def positions(self, now: float | None = None) -> dict[int, tuple[float, float, float]]:
@@ -284,14 +286,14 @@ class SwarmModel:
         spacings = [s.spacing for s in states if s.formation == shape and s.spacing > 0]
         err, _ = self.formation_errors(t)
         airborne = [s for s in states if s.in_air]
-        d, pair = min_separation(np.array([s.position for s in airborne]).reshape(-1, 3))
-        ids = (airborne[pair[0]].vehicle_id, airborne[pair[1]].vehicle_id) if pair else None
+        d, i, j = min_separation(np.array([s.position for s in airborne]).reshape(-1, 3))
+        ids = (airborne[int(i)].vehicle_id, airborne[int(j)].vehicle_id) if i >= 0 else None
         targets = [s.target for s in states if s.target is not None and s.formation]
         return SwarmSummary(
             formation=shape,
             spacing=float(np.median(spacings)) if spacings else 0.0,
             formation_error=err,
-            min_separation=d,
+            min_separation=float(d),
             min_pair=ids,
             centroid=centroid(np.array([s.position for s in states])) if states else None,
             target=targets[0] if targets else self.goto_target,

@@ -1,84 +1,42 @@
-"""Formation geometry on one time grid: e_F (translation- and Kabsch-aligned), e_v, distances.
+"""Formation geometry on the report's grid: arrays (N, T) per coordinate, NaN where absent.
 
-Arrays are (N, T) per coordinate with NaN where a vehicle is not in formation, so every mean is
-over the vehicles present at that instant.
+The figures themselves are cvpf.geometry's (one implementation for the GCS, the report and the
+point-mass checks); this module only turns the report's per-coordinate (N, T) arrays into the
+(T, N, 2) stacks cvpf takes, and adds the spectrum of e_F.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-
-def _centered(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """a (N, T) minus its mean over the vehicles in `mask` at each t; NaN outside mask."""
-    am = np.where(mask, a, np.nan)
-    with np.errstate(invalid="ignore"):
-        mean = np.nanmean(np.where(mask.any(axis=0), am, 0.0), axis=0)
-    return am - mean
+import cvpf as cg
 
 
-def present_count(mask: np.ndarray) -> np.ndarray:
-    return mask.sum(axis=0)
+def stack(x: np.ndarray, y: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+    """(N, T) coordinate arrays -> (T, N, D) positions."""
+    return np.stack([x, y] if z is None else [x, y, z], axis=-1).swapaxes(0, 1)
 
 
 def formation_error(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray,
-                    mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """e_F(t) translation-aligned and rotation-aligned (Kabsch, proper rotation), both (T,).
 
-    NaN where fewer than two vehicles are in formation. The Kabsch angle in the plane is
-    atan2(sum q x c, sum q . c) for q the centred positions and c the centred offsets.
+    NaN where fewer than two vehicles are in formation (cvpf.geometry.formation_error).
     """
-    m = mask & np.isfinite(x) & np.isfinite(y) & np.isfinite(ox) & np.isfinite(oy)
-    n = present_count(m)
-    qx, qy = _centered(x, m), _centered(y, m)
-    cx, cy = _centered(ox, m), _centered(oy, m)
-    with np.errstate(invalid="ignore"):
-        e2 = np.nansum((qx - cx) ** 2 + (qy - cy) ** 2, axis=0) / np.maximum(n, 1)
-        cross = np.nansum(qx * cy - qy * cx, axis=0)
-        dot = np.nansum(qx * cx + qy * cy, axis=0)
-    th = np.arctan2(cross, dot)
-    c, s = np.cos(th), np.sin(th)
-    rx, ry = c * qx - s * qy, s * qx + c * qy
-    with np.errstate(invalid="ignore"):
-        r2 = np.nansum((rx - cx) ** 2 + (ry - cy) ** 2, axis=0) / np.maximum(n, 1)
-    ok = n >= 2
-    return np.where(ok, np.sqrt(e2), np.nan), np.where(ok, np.sqrt(r2), np.nan)
+    p, o, m = stack(x, y), stack(ox, oy), mask.T
+    return cg.formation_error(p, o, m), cg.formation_error(p, o, m, rotation=True)
 
 
 def velocity_consensus_error(vx: np.ndarray, vy: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """e_v(t) = sqrt(mean_i |v_i - v_bar|^2), horizontal, NaN with fewer than two vehicles."""
-    m = mask & np.isfinite(vx) & np.isfinite(vy)
-    n = present_count(m)
-    ux, uy = _centered(vx, m), _centered(vy, m)
-    with np.errstate(invalid="ignore"):
-        e2 = np.nansum(ux**2 + uy**2, axis=0) / np.maximum(n, 1)
-    return np.where(n >= 2, np.sqrt(e2), np.nan)
-
-
-def pair_distances(x: np.ndarray, y: np.ndarray, z: np.ndarray | None
-                   ) -> tuple[list[tuple[int, int]], np.ndarray]:
-    """Index pairs (i<j) and their distances (P, T); 3-D when z is given, else horizontal."""
-    n = x.shape[0]
-    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-    if not pairs:
-        return pairs, np.zeros((0, x.shape[1]))
-    ii = np.array([p[0] for p in pairs])
-    jj = np.array([p[1] for p in pairs])
-    d2 = (x[ii] - x[jj]) ** 2 + (y[ii] - y[jj]) ** 2
-    if z is not None:
-        d2 = d2 + (z[ii] - z[jj]) ** 2
-    return pairs, np.sqrt(d2)
+    """e_v(t) = sqrt(mean_i |v_i - v_bar|^2), horizontal, NaN with fewer than two vehicles:
+    the formation error of the velocities against one common slot."""
+    v = stack(vx, vy)
+    return cg.formation_error(v, np.zeros_like(v), mask.T)
 
 
 def formation_diameter(ox: np.ndarray, oy: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Largest slot-to-slot distance of the formation at each t (T,), NaN if under two slots."""
-    m = mask & np.isfinite(ox) & np.isfinite(oy)
-    _, d = pair_distances(np.where(m, ox, np.nan), np.where(m, oy, np.nan), None)
-    if d.shape[0] == 0:
-        return np.full(ox.shape[1], np.nan)
-    with np.errstate(invalid="ignore"):
-        dd = np.where(np.isfinite(d), d, -np.inf).max(axis=0)
-    return np.where(np.isfinite(dd) & (present_count(m) >= 2), dd, np.nan)
+    return cg.formation_diameter(stack(ox, oy), mask.T)
 
 
 def dominant_frequency(e: np.ndarray, hz: float) -> tuple[float, float] | None:

@@ -14,22 +14,20 @@ from typing import Any
 
 import numpy as np
 
+from cvpf import SETTLE_HOLD_S, min_separation, pair_distances, settling_threshold
 from flightlog import HOLD_COLUMNS, Flight
 
 from .geometry import (
     dominant_frequency,
     formation_diameter,
     formation_error,
-    pair_distances,
+    stack,
     velocity_consensus_error,
 )
 
 R_COLL_M = 3.0
 STEADY_TARGET_M = 0.3  # issue 7: without impairment
 STEADY_TARGET_IMPAIRED_M = 1.0  # issue 7: with --delay 200-600ms --loss 10%
-SETTLE_HOLD_S = 5.0
-SETTLE_FRACTION = 0.05
-SETTLE_FLOOR_M = 0.5
 BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: one boundary
 SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
 GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
@@ -466,7 +464,7 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         in_phase[idx] = True
         members = tuple(vid for n, vid in enumerate(ids) if member_mask[n])
         d_med = _f(np.nanmedian(diam[idx])) if np.isfinite(diam[idx]).any() else None
-        thr = max(SETTLE_FRACTION * d_med, SETTLE_FLOOR_M) if d_med is not None else None
+        thr = settling_threshold(d_med) if d_med is not None else None
         settle_t: float | None = None
         settled = np.zeros(len(t), dtype=bool)
         if thr is not None:
@@ -520,23 +518,22 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     worst = max(osc, key=lambda p: p.osc_amp_m or 0.0) if osc else None
 
     # --- separation and collisions (3-D, pairs with at least one vehicle airborne)
-    pairs, dist = pair_distances(x, y, z)
+    pos = stack(x, y, z)
+    ii, jj, dist_t = pair_distances(pos)
+    dist = dist_t.T  # (P, T)
+    pairs = list(zip(ii.tolist(), jj.tolist(), strict=True))
     d_min = d_p1 = d_t = None
     d_pair: tuple[int, int] | None = None
     collisions: list[CollisionEvent] = []
     min_sep = np.full(len(t), np.nan)
     if pairs:
-        ii = np.array([p[0] for p in pairs])
-        jj = np.array([p[1] for p in pairs])
         considered = np.isfinite(dist) & (airborne[ii] | airborne[jj])
-        dm = np.where(considered, dist, np.inf)
-        per_t = dm.min(axis=0)
+        per_t, bi, bj = min_separation(pos, pair_mask=considered.T)
         min_sep = np.where(np.isfinite(per_t), per_t, np.nan)
         if np.isfinite(per_t).any():
             k = int(np.argmin(per_t))
-            p = int(np.argmin(dm[:, k]))
             d_min, d_t = float(per_t[k]), float(t[k])
-            d_pair = (ids[pairs[p][0]], ids[pairs[p][1]])
+            d_pair = (ids[int(bi[k])], ids[int(bj[k])])
             d_p1 = float(np.percentile(per_t[np.isfinite(per_t)], 1))
         for p, (i, j) in enumerate(pairs):
             close = considered[p] & (dist[p] <= r_coll)

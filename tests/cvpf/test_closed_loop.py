@@ -9,13 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cvpf import CvpfParams, formation_offsets
+from cvpf import CvpfParams, formation_error, formation_offsets
 from cvpf.pointmass import (
     Phase,
     PointMassSwarm,
     RunResult,
     fly_shapes,
-    formation_error,
     min_separation,
     random_start,
     run,

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from cvpf import formation_offsets
-from gcs.geometry import centroid, formation_error, min_separation
+from gcs.geometry import centroid
 from gcs.model import SwarmModel
 from swarmlink import Ack, AckStatus, VehicleState
 
@@ -27,25 +25,8 @@ def state(vid: int, x: float, y: float, z: float = 10.0, seq: int = 1, **kw: obj
     return VehicleState(vid, 0.0, (x, y, z), (0.0, 0.0, 0.0), seq=seq, **fields)  # type: ignore[arg-type]
 
 
-def test_formation_error_is_translation_aligned() -> None:
-    offs = formation_offsets("triangle", 3, 8.0)
-    pos = offs + np.array([100.0, -50.0])  # perfect formation, anywhere
-    err, per = formation_error(pos, offs)
-    assert err == pytest.approx(0.0, abs=1e-12) and np.allclose(per, 0)
-    pos2 = pos.copy()
-    pos2[0] += (3.0, 0.0)  # one vehicle 3 m off: residuals (2, -1, -1) m along x
-    err, per = formation_error(pos2, offs)
-    assert err == pytest.approx(math.sqrt((4 + 1 + 1) / 3))
-    assert per == pytest.approx([2.0, 1.0, 1.0])
-    # absolute slot positions give the same value as offsets
-    assert formation_error(pos2, offs + 7.0)[0] == pytest.approx(err)
-
-
-def test_min_separation_is_3d_and_names_the_pair() -> None:
+def test_centroid_is_horizontal() -> None:
     p = np.array([[0.0, 0.0, 10.0], [10.0, 0.0, 10.0], [10.0, 0.0, 13.0]])
-    d, pair = min_separation(p)
-    assert d == pytest.approx(3.0) and pair == (1, 2)
-    assert min_separation(p[:1]) == (math.inf, None)
     assert centroid(p) == pytest.approx((20 / 3, 0.0))
 
 
