@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.ports import BLOCK_SIZE, MAX_BLOCK_VEHICLES, MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS
 from duss.stack import (
     Ports,
     check_sim,
@@ -45,8 +46,6 @@ REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
 DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
-MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
-MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,10 +130,12 @@ def run(args: argparse.Namespace) -> int:
     if args.count > MAX_BLOCK_VEHICLES:
         raise ConfigError(f"--count: at most {MAX_BLOCK_VEHICLES} vehicles in one demo")
     if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
-        raise ConfigError(f"--count {args.count}: PX4's ports (14540+i, 14580+i) overlap beyond "
+        raise ConfigError(f"--count {args.count}: PX4's ports ({PX4_PORTS.api_remote}+i, "
+                          f"{PX4_PORTS.api_local}+i) overlap beyond "
                           f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
-    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
-        raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
+    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - BLOCK_SIZE:
+        raise ConfigError(f"--port-base: must be within 1024..{65535 - BLOCK_SIZE} (a block of "
+                          f"{BLOCK_SIZE} ports)")  # fmt: skip
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
     lab = None
     if args.netns:

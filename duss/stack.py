@@ -9,46 +9,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.ports import Ports
 from swarmconfig import SwarmConfig
-
-
-@dataclass(frozen=True)
-class Ports:
-    """The PX4 SITL port layout, optionally shifted into a private block of 400 ports.
-
-    api_remote+i  : where vehicle i's onboard/API link sends (MAVSDK listens), PX4 14540+i
-    api_local+i   : the simulator's API socket, PX4 14580+i
-    gcs_local+i   : the simulator's GCS socket, PX4 18570+i
-    gcs_remote    : where every GCS link sends (QGroundControl), PX4 14550
-    link_gcs      : the swarm-link port of the GCS
-    link_vehicle+i: the swarm-link port of agent i (i from 0)
-    """
-
-    api_remote: int = 14540
-    api_local: int = 14580
-    gcs_local: int = 18570
-    gcs_remote: int = 14550
-    link_gcs: int = 15550
-    link_vehicle: int = 15560
-
-    @classmethod
-    def block(cls, base: int) -> Ports:
-        """A private block: up to 98 vehicles in base .. base+399."""
-        return cls(base, base + 100, base + 200, base + 300, base + 301, base + 302)
-
-    @property
-    def base(self) -> int:
-        return self.api_remote
-
-    @property
-    def spare(self) -> int:
-        """First of a few ports (base+395..399 of a block) a test may use for its own sockets."""
-        return self.api_remote + 395
 
 
 def sim_argv(

@@ -13,6 +13,7 @@ import time
 from types import FrameType
 
 from duss.errors import ConfigError
+from duss.ports import PX4_PORTS
 from sitl.world import DEFAULT_HOME, World, WorldConfig
 
 
@@ -41,10 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="SPEED,DIR_DEG[,GUST]: wind m/s blowing FROM DIR (deg), gust std m/s")
     ap.add_argument("--gps-noise", type=float, default=0.0,
                     help="position noise sigma, m (Gauss-Markov, 3 s correlation)")
-    ap.add_argument("--api-remote-base", type=int, default=14540)
-    ap.add_argument("--api-local-base", type=int, default=14580)
-    ap.add_argument("--gcs-local-base", type=int, default=18570)
-    ap.add_argument("--gcs-port", type=int, default=14550)
+    ap.add_argument("--api-remote-base", type=int, default=PX4_PORTS.api_remote)
+    ap.add_argument("--api-local-base", type=int, default=PX4_PORTS.api_local)
+    ap.add_argument("--gcs-local-base", type=int, default=PX4_PORTS.gcs_local)
+    ap.add_argument("--gcs-port", type=int, default=PX4_PORTS.gcs_remote)
     ap.add_argument("--bind", default="127.0.0.1",
                     help="address to bind (default loopback; 0.0.0.0 for a remote QGC)")
     ap.add_argument("--first-id", type=int, default=1,

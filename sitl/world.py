@@ -21,6 +21,7 @@ import numpy as np
 import pymap3d
 
 from duss.errors import ConfigError
+from duss.ports import PX4_PORTS
 from sitl.geo import LocalFrames
 from sitl.link import BAUD_RATES, ONBOARD_RATES, STREAMS, Link, SerialLink
 from sitl.mavwire import encoder
@@ -104,10 +105,10 @@ class WorldConfig:
     layout: str = "line"
     spacing: float = 5.0
     home: tuple[float, float, float] = DEFAULT_HOME
-    api_remote_base: int = 14540
-    api_local_base: int = 14580
-    gcs_local_base: int = 18570
-    gcs_port: int = 14550
+    api_remote_base: int = PX4_PORTS.api_remote
+    api_local_base: int = PX4_PORTS.api_local
+    gcs_local_base: int = PX4_PORTS.gcs_local
+    gcs_port: int = PX4_PORTS.gcs_remote
     bind: str = "127.0.0.1"
     rate_hz: float = 100.0
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # speed m/s, from deg, gust std m/s

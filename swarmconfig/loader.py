@@ -18,6 +18,7 @@ import yaml
 
 from cvpf import CvpfParamError, CvpfParams
 from duss.errors import ConfigError
+from duss.ports import PX4_PORTS
 from swarmconfig.schema import (
     DEFAULT_GCS_ID,
     FAILSAFE_ACTIONS,
@@ -224,7 +225,7 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         origin=_section(Origin, raw.get("origin"), "origin"),
         altitude=altitude,
         gcs_host=_coerce(gcs.get("host", "127.0.0.1"), str, "gcs.host"),
-        gcs_port=_coerce(gcs.get("port", 15550), int, "gcs.port"),
+        gcs_port=_coerce(gcs.get("port", PX4_PORTS.link_gcs), int, "gcs.port"),
         gcs_id=_coerce(gcs.get("id", DEFAULT_GCS_ID), int, "gcs.id"),
         link=link,
         cvpf=_parse_cvpf(raw.get("cvpf"), base_dir),
@@ -304,9 +305,9 @@ def sitl_swarm(
     count: int,
     *,
     name: str | None = None,
-    api_remote_base: int = 14540,
-    link_gcs_port: int = 15550,
-    link_vehicle_base: int = 15560,
+    api_remote_base: int = PX4_PORTS.api_remote,
+    link_gcs_port: int = PX4_PORTS.link_gcs,
+    link_vehicle_base: int = PX4_PORTS.link_vehicle,
     origin: Origin | None = None,
     altitude: float = 10.0,
     formation: FormationConfig | None = None,

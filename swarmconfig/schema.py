@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from cvpf import CvpfParams
+from duss.ports import PX4_PORTS
 
 KINDS = ("sitl", "field")
 FAILSAFE_ACTIONS = ("hold", "return", "land")
@@ -98,7 +99,7 @@ class SwarmConfig:
     origin: Origin = field(default_factory=Origin)
     altitude: float = 10.0
     gcs_host: str = "127.0.0.1"
-    gcs_port: int = 15550
+    gcs_port: int = PX4_PORTS.link_gcs
     gcs_id: int = DEFAULT_GCS_ID
     link: LinkConfig = field(default_factory=LinkConfig)
     cvpf: CvpfParams = field(default_factory=CvpfParams)

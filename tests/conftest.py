@@ -25,15 +25,15 @@ import pytest
 
 from duss.launch import ProcessGroup
 from duss.netlab import Netlab
-from duss.stack import Ports
+from duss.ports import BLOCK_SIZE, Ports
 
-PORT_BLOCK = 400
+PORT_BLOCK = BLOCK_SIZE
 FIRST_PORT = int(os.environ.get("DUSS_TEST_PORT_BASE", "20000"))
 BLOCKS_PER_WORKER = 10
 _counter = itertools.count()
 
 
-# The layout of a test's block is the demo's and the benchmarks' (duss.stack.Ports.block).
+# The layout of a test's block is the demo's and the benchmarks' (duss.ports.Ports.block).
 PortBlock = Ports
 
 
@@ -43,7 +43,7 @@ def _worker_index() -> int:
 
 
 def _block_is_free(base: int) -> bool:
-    for port in (base, base + 100, base + 200, base + 300, base + 301):
+    for port in Ports.block(base).firsts():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
                 s.bind(("127.0.0.1", port))
