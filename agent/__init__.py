@@ -8,7 +8,7 @@ ENU/NED/geodetic conversion), the neighbour table, the watchdogs and the control
 
 from agent.autopilot import Autopilot, Snapshot
 from agent.controller import ControlOutput, FormationPlan, FormationPlanError, control_step
-from agent.daemon import Agent, link_impairment, swarm_key
+from agent.daemon import Agent, swarm_key
 from agent.frames import SwarmFrame, enu_to_ned, ned_to_enu
 from agent.neighbours import NeighbourSet, NeighbourState, NeighbourTable
 from agent.states import Action, Decision, FlightState, FlightStateMachine, Observation, Transition
@@ -37,7 +37,6 @@ __all__ = [
     "WatchdogThread",
     "control_step",
     "enu_to_ned",
-    "link_impairment",
     "ned_to_enu",
     "swarm_key",
 ]

@@ -62,11 +62,11 @@ from swarmlink import (
     Command,
     CommandReceiver,
     GcsHeartbeat,
-    Impairment,
     LinkEndpoint,
     SwarmKey,
     VehicleState,
     carrier_for,
+    configured_impairment,
     load_key,
 )
 
@@ -82,14 +82,6 @@ ARM_MODE_CONFIRM_S = 5.0
 def swarm_key(cfg: SwarmConfig) -> SwarmKey:
     """The config's swarm key (field: key file required; sitl: dev key from the name)."""
     return load_key(cfg.key_file, cfg.kind, dev_name=cfg.name)
-
-
-def link_impairment(cfg: SwarmConfig) -> Impairment | None:
-    """The configured swarm-link impairment (demo/tests), None for a clean link."""
-    if cfg.link.delay is None and cfg.link.loss is None:
-        return None
-    imp = Impairment.parse(loss=cfg.link.loss, delay=cfg.link.delay, seed=cfg.link.seed or 0)
-    return None if imp.is_null else imp
 
 
 class Agent:
@@ -199,7 +191,7 @@ class Agent:
         allow = {Command: self.gcs_ids, GcsHeartbeat: self.gcs_ids,
                  VehicleState: frozenset(self.roster)}  # fmt: skip
         self.link = await LinkEndpoint.open(
-            self.vid, self.vcfg.link_addr, self.key, link_impairment(self.cfg),
+            self.vid, self.vcfg.link_addr, self.key, configured_impairment(self.cfg.link),
             on_message=self._on_message, allow=allow,
             zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
         )

@@ -236,7 +236,7 @@ def _check_impairment(link: LinkConfig) -> None:
     from swarmlink import Impairment
 
     if link.delay is not None or link.loss is not None:
-        Impairment.from_strings(delay=link.delay, loss=link.loss)
+        Impairment.parse(loss=link.loss, delay=link.delay)
 
 
 def _start_mission_foreground(

@@ -27,12 +27,12 @@ from swarmlink import (
     CommandKind,
     CommandSender,
     GcsHeartbeat,
-    Impairment,
     LandAllProgress,
     LinkEndpoint,
     Message,
     VehicleState,
     carrier_for,
+    configured_impairment,
     load_key,
 )
 
@@ -46,13 +46,6 @@ Addr = tuple[str, int]
 
 class CommandError(DussError):
     """A command cannot be built from what the GCS knows (e.g. no positions to assign slots)."""
-
-
-def link_impairment(config: SwarmConfig) -> Impairment | None:
-    """The config's test impairment (link.delay / link.loss), applied to what the GCS sends."""
-    if not config.link.loss and not config.link.delay:
-        return None
-    return Impairment.parse(config.link.loss, config.link.delay, seed=config.link.seed or 0)
 
 
 class SwarmClient:
@@ -98,7 +91,7 @@ class SwarmClient:
     ) -> SwarmClient:
         key = load_key(config.key_file, config.kind, dev_name=config.name)
         endpoint = await LinkEndpoint.open(
-            config.gcs_id, bind or config.gcs_addr, key, link_impairment(config),
+            config.gcs_id, bind or config.gcs_addr, key, configured_impairment(config.link),
             zenoh=carrier_for(config.name, config.gcs_id, config.nodes(), config.link))
         if model is None:
             model = SwarmModel(config.vehicle_ids, clock=clock)

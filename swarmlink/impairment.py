@@ -14,6 +14,7 @@ import argparse
 import random
 import re
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from duss.errors import ConfigError
 
@@ -115,11 +116,12 @@ class Impairment:
         return ", ".join(parts)
 
     @classmethod
-    def parse(cls, loss: str | None = None, delay: str | None = None,
+    def parse(cls, *, loss: str | None = None, delay: str | None = None,
               duplicate: str | None = None, reorder: str | None = None,
               seed: int = 0) -> Impairment:  # fmt: skip
-        """From CLI strings: loss "10%" | "0.1" | "ge" | "ge:P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]",
-        delay "200-600ms" | "300ms" | "0.2-0.6s", duplicate/reorder "1%" | "0.01"."""
+        """From CLI / YAML strings, keyword-only: loss "10%" | "0.1" | "ge" |
+        "ge:P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]", delay "200-600ms" | "300ms" | "0.2-0.6s",
+        duplicate/reorder "1%" | "0.01"; None or "" = none of it. Raises ConfigError."""
         return cls(
             loss=parse_loss(loss) if loss else None,
             delay=parse_delay(delay) if delay else (0.0, 0.0),
@@ -127,13 +129,6 @@ class Impairment:
             reorder=parse_prob(reorder, "reorder") if reorder else 0.0,
             seed=seed,
         )
-
-    @classmethod
-    def from_strings(cls, delay: str | None = None, loss: str | None = None,
-                     duplicate: str | None = None, reorder: str | None = None,
-                     seed: int = 0) -> Impairment:  # fmt: skip
-        """Keyword-only spelling of `parse` (raises ConfigError on a bad string)."""
-        return cls.parse(loss=loss, delay=delay, duplicate=duplicate, reorder=reorder, seed=seed)
 
     @property
     def is_null(self) -> bool:
@@ -241,4 +236,27 @@ def impairment_from_args(ns: argparse.Namespace) -> Impairment | None:
     """The Impairment the flags ask for, or None when no flag is set."""
     if not any(getattr(ns, k, None) for k in ("loss", "delay", "duplicate", "reorder")):
         return None
-    return Impairment.parse(ns.loss, ns.delay, ns.duplicate, ns.reorder, ns.impair_seed)
+    return Impairment.parse(loss=ns.loss, delay=ns.delay, duplicate=ns.duplicate,
+                            reorder=ns.reorder, seed=ns.impair_seed)  # fmt: skip
+
+
+class ImpairmentSettings(Protocol):
+    """The swarm YAML's `link:` block as far as impairment goes (swarmconfig.LinkConfig)."""
+
+    @property
+    def loss(self) -> str | None: ...
+
+    @property
+    def delay(self) -> str | None: ...
+
+    @property
+    def seed(self) -> int | None: ...
+
+
+def configured_impairment(link: ImpairmentSettings) -> Impairment | None:
+    """The impairment a swarm config's link block asks for (link.loss / delay / seed), None for
+    a clean link: neither set, or set to nothing (e.g. "0%"). Agents and the GCS both use it."""
+    if not link.loss and not link.delay:
+        return None
+    imp = Impairment.parse(loss=link.loss, delay=link.delay, seed=link.seed or 0)
+    return None if imp.is_null else imp

@@ -158,11 +158,12 @@ def test_watchdog_thread_ignores_stalls_when_not_armed() -> None:
 
 # -- link impairment from the config ----------------------------------------------------------
 def test_link_impairment_from_config() -> None:
-    from agent.daemon import link_impairment
     from swarmconfig import sitl_swarm
+    from swarmlink import configured_impairment
 
     clean = sitl_swarm(2)
-    assert link_impairment(clean) is None
-    imp = link_impairment(clean.with_link(delay="200-600ms", loss="10%", seed=3))
+    assert configured_impairment(clean.link) is None
+    assert configured_impairment(clean.with_link(delay="0ms", loss="0%").link) is None
+    imp = configured_impairment(clean.with_link(delay="200-600ms", loss="10%", seed=3).link)
     assert imp is not None and imp.delay == pytest.approx((0.2, 0.6)) and imp.seed == 3
     assert imp.loss is not None and imp.loss.mean_loss == pytest.approx(0.1)
