@@ -18,13 +18,14 @@ import numpy as np
 import cvpf
 from agent.neighbours import NeighbourSet
 from cvpf import CvpfParams
+from duss.errors import DussError
 
 #: Altitude hold: vz = clip(KZ * (z_target - z), +-VZ_MAX). Gentle: formation flight is planar.
 KZ = 0.8
 VZ_MAX = 1.0
 
 
-class FormationPlanError(ValueError):
+class FormationPlanError(DussError, ValueError):
     """A SET_FORMATION cannot be turned into slots (the message is the reject reason)."""
 
 

@@ -4,6 +4,7 @@ See docs/cvpf.md for the derivation of the working potential, the erratum of the
 the delay analysis. `cvpf.pointmass` holds a point-mass swarm for closed-loop checks.
 """
 
+from cvpf.errors import CvpfError
 from cvpf.formations import FORMATIONS, FormationError, assign_slots, formation_offsets
 from cvpf.geometry import (
     SETTLE_FLOOR_M,
@@ -36,6 +37,7 @@ __all__ = [
     "SETTLE_FLOOR_M",
     "SETTLE_FRACTION",
     "SETTLE_HOLD_S",
+    "CvpfError",
     "CvpfInputError",
     "CvpfParamError",
     "CvpfParams",

@@ -26,12 +26,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from cvpf.errors import CvpfError
+
 FORMATIONS: tuple[str, ...] = ("line", "column", "triangle", "wedge", "circle", "grid", "custom")
 
 FloatArray = NDArray[np.float64]
 
 
-class FormationError(ValueError):
+class FormationError(CvpfError):
     """A formation request cannot be met (unknown shape, bad count, bad offsets)."""
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from cvpf.errors import CvpfError
 from cvpf.params import CvpfParams
 
 FloatArray = NDArray[np.float64]
@@ -51,7 +52,7 @@ _FADE = 0.1  # fraction of R over which the attractive potentials fade to zero
 _DENSE_MAX = 64  # swarms up to this size use the dense all-pairs search
 
 
-class CvpfInputError(ValueError):
+class CvpfInputError(CvpfError):
     """Arrays passed to the law have the wrong shape or are not finite."""
 
 

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from cvpf.errors import CvpfError
+
 #: Potential forms (see docs/cvpf.md):
 #: "printed"      eq. 7 as printed (alpha*ln((d+delta)^2) + beta/(d+delta)): attractive at every
 #:                d > 0, cannot avoid collisions. Kept as the documented erratum / negative control.
@@ -23,7 +25,7 @@ from typing import Any
 POTENTIAL_FORMS: tuple[str, ...] = ("printed", "s1", "s1_tied", "s1_repulsive")
 
 
-class CvpfParamError(ValueError):
+class CvpfParamError(CvpfError):
     """A CVPF parameter set is invalid; the message names the key and the rule broken."""
 
 

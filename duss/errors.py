@@ -1,7 +1,14 @@
 """One error hierarchy: callers catch the family they care about.
 
-Every room raises a subclass of DussError for conditions an operator must read; the CLI turns
-them into a one-line message and a non-zero exit instead of a traceback.
+Every room that may import duss.errors raises a subclass of DussError for conditions an
+operator must read (swarmlink's MessageError and the agent's FormationPlanError are also
+ValueErrors); the CLI turns them into a one-line message and a non-zero exit instead of a
+traceback. The two rooms that import nothing of ours have their own roots, ValueErrors both:
+cvpf.CvpfError (CvpfParamError, CvpfInputError, FormationError) and flightlog.FlightLogError.
+The root cannot live lower than here: cvpf and flightlog are libraries of their own, and a
+DussError below them would make them import us. Rooms that hand their errors to an operator
+wrap them in a DussError (swarmconfig: ConfigError, the GCS: CommandError, agent: ConfigError).
+Plain ValueError / TypeError remain for programming errors (a constructor called wrongly).
 """
 
 

@@ -27,7 +27,6 @@ from gcs.mission_file import MissionSpec
 from gcs.model import SwarmModel
 from gcs.screens import MainScreen
 from swarmconfig import SwarmConfig
-from swarmlink import MessageError
 
 _HERE = Path(__file__).parent
 CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
@@ -154,7 +153,7 @@ class GcsApp(App[None]):
     async def _command(self, aw: Awaitable[Any]) -> None:
         try:
             await aw
-        except (DussError, MessageError, ValueError) as exc:
+        except DussError as exc:  # MessageError, CommandError, LinkError: one family
             self.log_event("reject", str(exc))
 
     # --- what the screen needs from the client ----------------------------------------------

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from cvpf import CvpfParams, assign_slots, formation_offsets
+from cvpf import CvpfError, CvpfParams, assign_slots, formation_offsets
 from duss.errors import DussError
 from gcs.model import SwarmModel
 from swarmconfig import DEFAULT_GCS_ID, SwarmConfig
@@ -228,7 +228,7 @@ class SwarmClient:
         try:
             offsets = formation_offsets(shape, len(ids), spacing, heading_deg)
             slot_of = assign_slots(pos, offsets)
-        except ValueError as exc:
+        except CvpfError as exc:
             raise CommandError(f"formation {shape}: {exc}") from None
         slots = {vid: int(s) for vid, s in zip(ids, slot_of, strict=True)}
         if self.model.goto_target is not None:

@@ -25,6 +25,7 @@ from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from cvpf import CvpfError
 from duss.errors import DussError
 from flightlog import EventLogWriter
 from gcs.client import SwarmClient
@@ -500,7 +501,7 @@ class Mission:
                     await self.wait_connected(connect_timeout_s)
                 else:
                     await self.run_step(step)
-            except (MissionError, DussError, asyncio.TimeoutError, ValueError) as exc:
+            except (DussError, CvpfError, asyncio.TimeoutError) as exc:
                 reason = str(exc) or type(exc).__name__
                 dur = time.monotonic() - start
                 outcomes.append(StepOutcome(idx, text, False, dur, reason))

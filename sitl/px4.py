@@ -55,7 +55,7 @@ from typing import IO
 import numpy as np
 import pymap3d
 
-from duss.errors import ConfigError
+from duss.errors import ConfigError, DussError
 from sitl.world import WorldConfig, layout_positions
 
 SIH_QUADX_AIRFRAME = "10040"
@@ -380,7 +380,7 @@ def status_line(build: Px4Build, v: Px4Vehicle) -> str:
             f"alt{alt:6.1f} bat{battery} api->{v.api_remote} px4 -i {v.instance}")
 
 
-class Px4Failure(Exception):
+class Px4Failure(DussError):
     """A PX4 instance could not start, refused a link or died: the message says which."""
 
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from types import MappingProxyType
 
+from duss.errors import DussError
+
 #: Every datagram (header + body + tag) fits this many bytes (one unfragmented radio frame).
 MAX_DATAGRAM = 1200
 
@@ -32,8 +34,10 @@ _EMPTY_SLOTS: Mapping[int, int] = MappingProxyType({})
 _EMPTY_PARAMS: Mapping[str, ParamValue] = MappingProxyType({})
 
 
-class MessageError(ValueError):
-    """A message was built with invalid fields (names the field and the rule)."""
+class MessageError(DussError, ValueError):
+    """A message was built with invalid fields (names the field and the rule).
+
+    A DussError like every error of ours; still a ValueError, which is what it is."""
 
 
 class CommandKind(str, Enum):

@@ -23,7 +23,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Header, Static
 
-from cvpf import FORMATIONS, formation_offsets
+from cvpf import FORMATIONS, CvpfError, formation_offsets
 from gcs.dialogs import (
     ConfirmDialog,
     FormationDialog,
@@ -273,7 +273,7 @@ class MainScreen(Screen[None]):
         n = len(targets) if targets else len(self.gcs.model.vehicle_ids)
         try:
             formation_offsets(shape, n, spacing, heading)
-        except ValueError as exc:
+        except CvpfError as exc:
             self.log_event("reject", f"formation {shape}: {exc}")
             return
         self._confirm_then(
