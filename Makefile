@@ -21,6 +21,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 # `make test` runs the PX4 tests only when DUSS_PX4_BIN names a binary (with one named, a PX4
 # test that skips fails). `make test-px4` names the shared PX4 v1.16 build beside the checkout.

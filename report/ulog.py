@@ -26,8 +26,7 @@ import pymap3d
 from pyulog import ULog
 
 from duss.errors import ConfigError
-from flightlog import FlightLogWriter, vehicle_log_path
-from flightlog.schema import STANDARD_COLUMNS
+from flightlog import STANDARD_COLUMNS, FlightLogWriter, vehicle_log_path
 
 NAV_STATE_NAMES = {
     0: "manual", 1: "altctl", 2: "posctl", 3: "mission", 4: "hold", 5: "return_to_launch",
