@@ -22,6 +22,7 @@ from textual.worker import Worker
 from cvpf import CvpfParams
 from duss.errors import DussError
 from gcs.client import SwarmClient
+from gcs.controller import CommandFactory
 from gcs.mission import Mission, MissionResult, Progress
 from gcs.mission_file import MissionSpec
 from gcs.model import SwarmModel
@@ -29,7 +30,6 @@ from gcs.screens import MainScreen
 from swarmconfig import SwarmConfig
 
 _HERE = Path(__file__).parent
-CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
 
 
 class GcsApp(App[None]):
@@ -68,7 +68,7 @@ class GcsApp(App[None]):
         self._pending_log: list[tuple[str, str, float]] = []
 
     def get_default_screen(self) -> Screen[Any]:
-        return MainScreen()
+        return MainScreen(self)
 
     def on_mount(self) -> None:
         if self.connect:

@@ -23,7 +23,8 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Header, Static
 
-from cvpf import FORMATIONS, CvpfError, formation_offsets
+from cvpf import FORMATIONS, CvpfError, CvpfParams, formation_offsets
+from gcs.controller import CommandFactory, GcsController
 from gcs.dialogs import (
     ConfirmDialog,
     FormationDialog,
@@ -46,7 +47,6 @@ from gcs.widgets import (
 if TYPE_CHECKING:
     from collections.abc import Awaitable
 
-    from gcs.app import GcsApp
     from gcs.client import SwarmClient
 
 REFRESH_HZ = 4.0
@@ -76,17 +76,10 @@ class MainScreen(Screen[None]):
         Binding("q", "quit_gcs", "quit"),
     ]
 
-    def __init__(self) -> None:
+    def __init__(self, gcs: GcsController) -> None:
         super().__init__()
+        self.gcs = gcs  # the app, as far as this screen may use it
         self.targets: tuple[int, ...] = ()  # vehicles the next commands go to; () = all
-
-    @property
-    def gcs(self) -> GcsApp:
-        from gcs.app import GcsApp
-
-        app = self.app
-        assert isinstance(app, GcsApp)
-        return app
 
     def compose(self) -> ComposeResult:
         app = self.gcs
@@ -195,12 +188,12 @@ class MainScreen(Screen[None]):
     def _who(self) -> str:
         return "ALL vehicles" if not self.targets else "vehicles " + ",".join(map(str, self.targets))
 
-    def _confirm_then(self, question: str, detail: str, send: object) -> None:
+    def _confirm_then(self, question: str, detail: str, send: CommandFactory) -> None:
         """One-key confirmation, then hand the coroutine factory to the app's command worker."""
 
         def done(ok: bool | None) -> None:
             if ok:
-                self.gcs.submit(send)  # type: ignore[arg-type]
+                self.gcs.submit(send)
             else:
                 self.log_event("info", f"cancelled: {question}")
 
@@ -326,7 +319,7 @@ class MainScreen(Screen[None]):
         version = app.next_params_version()
         targets = self.targets
 
-        def entered(params: object) -> None:
+        def entered(params: CvpfParams | None) -> None:
             if params is None:
                 return
             self._confirm_then(f"BROADCAST CVPF parameters v{version} to {self._who()}?", "",
