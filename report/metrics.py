@@ -423,34 +423,44 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
     return out, rule
 
 
-def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
-            r_coll: float = R_COLL_M) -> Analysis:
-    """Score a flight: every metric of docs/metrics.md, per phase and overall."""
-    # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
-    # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
-    # differ (a goto reaching them at different times), so prefer the offsets when logged.
-    use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
-    formation_logged = any(flight[v].has(c) for v in flight.ids
-                           for c in ("offset_x", "slot_x", "formation"))
-    ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
-    names = [*USED_COLUMNS, *ocols]
-    rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
-    t, ids = rs.t, rs.ids
-    notes: list[str] = list(flight.warnings)
-    notes.append(f"formation offsets o_i from the {ocols[0]}/{ocols[1]} columns")
-    x, y, z = rs["x"], rs["y"], rs["z"]
-    ox, oy = rs[ocols[0]], rs[ocols[1]]
-    airborne = _airborne(flight, rs)
-    inf = _in_formation(flight, rs, airborne, ox, oy)
-    e_f, e_rot = formation_error(x, y, ox, oy, inf)
-    e_v = velocity_consensus_error(rs["vx"], rs["vy"], inf)
-    diam = formation_diameter(ox, oy, inf)
-    bounds = _boundaries(flight, rs, inf, ox, oy)
-    active = inf.sum(axis=0) >= 2
-    if not active.any():
-        notes.append("no samples with two or more vehicles in formation: formation metrics n/a")
+@dataclass(frozen=True)
+class _Grid:
+    """The flight on the common grid compute() scores: (N, T) arrays over t, and e_F / e_v."""
 
-    # --- phases
+    t: np.ndarray
+    ids: tuple[int, ...]
+    hz: float
+    rs: Any  # the Resampled flight (for the columns only one section reads)
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    ox: np.ndarray
+    oy: np.ndarray
+    airborne: np.ndarray
+    inf: np.ndarray  # in formation
+    active: np.ndarray  # (T,) two or more vehicles in formation
+    e_f: np.ndarray
+    e_rot: np.ndarray
+    e_v: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Separation:
+    d_min: float | None
+    d_p1: float | None
+    d_t: float | None
+    d_pair: tuple[int, int] | None
+    collisions: list[CollisionEvent]
+    min_sep: np.ndarray  # (T,) smallest considered pair distance, NaN where none
+
+
+def _phase_metrics(g: _Grid, bounds: list[float], diam: np.ndarray
+                   ) -> tuple[list[PhaseMetrics], np.ndarray, list[np.ndarray]]:  # fmt: skip
+    """One PhaseMetrics per formation phase (settling, steady error, edge oscillation); also
+    the samples settled in any phase and every phase's edge deviations."""
+    t, ids, hz, rs = g.t, g.ids, g.hz, g.rs
+    x, y, ox, oy, inf, active = g.x, g.y, g.ox, g.oy, g.inf, g.active
+    e_f, e_rot, e_v = g.e_f, g.e_rot, g.e_v
     phases: list[PhaseMetrics] = []
     settled_all = np.zeros(len(t), dtype=bool)
     edge_dev_all: list[np.ndarray] = []
@@ -514,11 +524,13 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
             edge_rms_m=edge_rms, osc_freq_hz=freq, osc_amp_m=amp,
             max_error_m=_f(np.nanmax(e_f[idx])) if np.isfinite(e_f[idx]).any() else None,
         ))
-    osc = [p for p in phases if p.osc_amp_m is not None]
-    worst = max(osc, key=lambda p: p.osc_amp_m or 0.0) if osc else None
+    return phases, settled_all, edge_dev_all
 
-    # --- separation and collisions (3-D, pairs with at least one vehicle airborne)
-    pos = stack(x, y, z)
+
+def _separation(g: _Grid, r_coll: float, notes: list[str]) -> _Separation:
+    """Minimum separation and collisions: 3-D, pairs with at least one vehicle airborne."""
+    t, ids, airborne = g.t, g.ids, g.airborne
+    pos = stack(g.x, g.y, g.z)
     ii, jj, dist_t = pair_distances(pos)
     dist = dist_t.T  # (P, T)
     pairs = list(zip(ii.tolist(), jj.tolist(), strict=True))
@@ -544,14 +556,20 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         collisions.sort(key=lambda c: c.t_s)
     else:
         notes.append("a single vehicle: no separation metrics")
+    return _Separation(d_min, d_p1, d_t, d_pair, collisions, min_sep)
 
-    # --- gotos: runs of a constant commanded target while in formation
-    gotos, goto_rule = _gotos(flight, t, x, y, inf, airborne, active, rs["target_x"],
-                              rs["target_y"])
+
+def _goto_results(flight: Flight, g: _Grid, notes: list[str]) -> list[GotoResult]:
+    """Gotos: runs of a constant commanded target while in formation."""
+    gotos, goto_rule = _gotos(flight, g.t, g.x, g.y, g.inf, g.airborne, g.active,
+                              g.rs["target_x"], g.rs["target_y"])
     if gotos:
         notes.append(f"gotos found by {goto_rule}")
+    return gotos
 
-    # --- landed and disarmed, from each vehicle's last row that says
+
+def _landed(flight: Flight, ids: tuple[int, ...], notes: list[str]) -> dict[int, bool]:
+    """Landed and disarmed, from each vehicle's last row that says."""
     landed: dict[int, bool] = {}
     for vid in ids:
         log = flight[vid]
@@ -567,8 +585,12 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
             notes.append(f"vehicle {vid}: no in_air column; landed judged from armed only")
             in_air_last = False
         landed[vid] = (not armed_last) and (not in_air_last)
+    return landed
 
-    # --- per-vehicle control timing and link figures
+
+def _control_and_link(flight: Flight, ids: tuple[int, ...]
+                      ) -> tuple[dict[int, dict[str, float | None]], dict[int, dict[str, float | None]]]:  # fmt: skip
+    """Per-vehicle control timing and link figures, from each vehicle's own log."""
     control: dict[int, dict[str, float | None]] = {}
     link: dict[int, dict[str, float | None]] = {}
     for vid in ids:
@@ -605,7 +627,43 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
             tot = (lk["msgs_received"] or 0.0) + (lk["msgs_lost"] or 0.0)
             lk["loss_pct"] = 100.0 * (lk["msgs_lost"] or 0.0) / tot if tot else None
         link[vid] = lk
+    return control, link
 
+
+def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
+            r_coll: float = R_COLL_M) -> Analysis:
+    """Score a flight: every metric of docs/metrics.md, per phase and overall."""
+    # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
+    # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
+    # differ (a goto reaching them at different times), so prefer the offsets when logged.
+    use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
+    formation_logged = any(flight[v].has(c) for v in flight.ids
+                           for c in ("offset_x", "slot_x", "formation"))
+    ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
+    names = [*USED_COLUMNS, *ocols]
+    rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
+    t, ids = rs.t, rs.ids
+    notes: list[str] = list(flight.warnings)
+    notes.append(f"formation offsets o_i from the {ocols[0]}/{ocols[1]} columns")
+    x, y, z = rs["x"], rs["y"], rs["z"]
+    ox, oy = rs[ocols[0]], rs[ocols[1]]
+    airborne = _airborne(flight, rs)
+    inf = _in_formation(flight, rs, airborne, ox, oy)
+    e_f, e_rot = formation_error(x, y, ox, oy, inf)
+    e_v = velocity_consensus_error(rs["vx"], rs["vy"], inf)
+    diam = formation_diameter(ox, oy, inf)
+    bounds = _boundaries(flight, rs, inf, ox, oy)
+    active = inf.sum(axis=0) >= 2
+    if not active.any():
+        notes.append("no samples with two or more vehicles in formation: formation metrics n/a")
+    g = _Grid(t, ids, hz, rs, x, y, z, ox, oy, airborne, inf, active, e_f, e_rot, e_v)
+    phases, settled_all, edge_dev_all = _phase_metrics(g, bounds, diam)
+    osc = [p for p in phases if p.osc_amp_m is not None]
+    worst = max(osc, key=lambda p: p.osc_amp_m or 0.0) if osc else None
+    sep = _separation(g, r_coll, notes)
+    gotos = _goto_results(flight, g, notes)
+    landed = _landed(flight, ids, notes)
+    control, link = _control_and_link(flight, ids)
     settles = tuple(p.settling_time_s for p in phases)
     known = [s for s in settles if s is not None]
     edge_all = np.concatenate(edge_dev_all) if edge_dev_all else np.array([])
@@ -616,9 +674,9 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         steady_formation_error_rot_m=_rms(e_rot[settled_all]) if settled_all.any() else None,
         settling_times_s=settles,
         max_settling_time_s=max(known) if known and len(known) == len(settles) else None,
-        min_separation_m=d_min, min_separation_p1_m=d_p1, min_separation_t_s=d_t,
-        min_separation_pair=d_pair, collisions=len(collisions),
-        collision_events=tuple(collisions),
+        min_separation_m=sep.d_min, min_separation_p1_m=sep.d_p1, min_separation_t_s=sep.d_t,
+        min_separation_pair=sep.d_pair, collisions=len(sep.collisions),
+        collision_events=tuple(sep.collisions),
         velocity_consensus_error_mps=_rms(e_v[settled_all]) if settled_all.any() else None,
         oscillation_edge_rms_m=_rms(edge_all) if len(edge_all) else None,
         oscillation_freq_hz=worst.osc_freq_hz if worst else None,
@@ -629,6 +687,6 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
         conditions=dict(conditions or {}), notes=tuple(notes), formation_logged=formation_logged,
     )
     series = Series(t=t, ids=ids, x=x, y=y, z=z, vx=rs["vx"], vy=rs["vy"], in_formation=inf,
-                    airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=min_sep,
+                    airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=sep.min_sep,
                     boundaries=tuple(bounds))
     return Analysis(metrics=metrics, series=series, flight=flight)
