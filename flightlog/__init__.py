@@ -3,7 +3,7 @@
 Imports nothing of ours, so agents, the GCS, the report and external tools can all use it.
 """
 
-from .reader import (
+from flightlog.reader import (
     HOLD_COLUMNS,
     Event,
     Flight,
@@ -13,7 +13,7 @@ from .reader import (
     read_flight,
     read_vehicle_csv,
 )
-from .schema import (
+from flightlog.schema import (
     EVENT_COLUMNS,
     EVENT_KINDS,
     EXTRA_STANDARD_COLUMNS,
@@ -21,7 +21,13 @@ from .schema import (
     STANDARD_COLUMNS,
     FlightLogError,
 )
-from .writer import EventLogWriter, FlightLogWriter, format_value, new_run_dir, vehicle_log_path
+from flightlog.writer import (
+    EventLogWriter,
+    FlightLogWriter,
+    format_value,
+    new_run_dir,
+    vehicle_log_path,
+)
 
 __all__ = [
     "EVENT_COLUMNS",

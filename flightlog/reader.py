@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import (
+from flightlog.schema import (
     BOOL_COLUMNS,
     EVENT_COLUMNS,
     FALSE_WORDS,

@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .schema import EVENT_COLUMNS, STANDARD_COLUMNS, FlightLogError
+from flightlog.schema import EVENT_COLUMNS, STANDARD_COLUMNS, FlightLogError
 
 
 def format_value(value: Any) -> str:

@@ -4,10 +4,10 @@ Reads logs through flightlog only, so a DUSS run, a set of external CSVs and PX4
 all scored the same way.
 """
 
-from .api import analyse, default_out_dir, score_run, write_report
-from .conditions import CONDITION_KEYS, complete_conditions, load_conditions
-from .geometry import dominant_frequency, formation_error, velocity_consensus_error
-from .metrics import (
+from report.api import analyse, default_out_dir, score_run, write_report
+from report.conditions import CONDITION_KEYS, complete_conditions, load_conditions
+from report.geometry import dominant_frequency, formation_error, velocity_consensus_error
+from report.metrics import (
     R_COLL_M,
     Analysis,
     CollisionEvent,
@@ -17,8 +17,8 @@ from .metrics import (
     Series,
     compute,
 )
-from .plots import PLOT_FILES, write_plots
-from .ulog import load_ulog, ulog_to_logs
+from report.plots import PLOT_FILES, write_plots
+from report.ulog import load_ulog, ulog_to_logs
 
 __all__ = [
     "CONDITION_KEYS",

@@ -7,8 +7,7 @@ import sys
 
 from duss.errors import DussError
 from flightlog import FlightLogError
-
-from .api import default_out_dir, write_report
+from report.api import default_out_dir, write_report
 
 
 def main(argv: list[str]) -> int:

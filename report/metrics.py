@@ -16,8 +16,7 @@ import numpy as np
 
 from cvpf import SETTLE_HOLD_S, min_separation, pair_distances, settling_threshold
 from flightlog import HOLD_COLUMNS, Flight
-
-from .geometry import (
+from report.geometry import (
     dominant_frequency,
     formation_diameter,
     formation_error,

@@ -23,8 +23,7 @@ from gcs.app import GcsApp
 from gcs.dialogs import ConfirmDialog, GotoDialog
 from gcs.widgets import LandAllPanel
 from swarmlink import KILL_CONFIRM, Command, CommandKind
-
-from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
+from tests.gcs.linkswarm import LinkSwarm, patient, swarm_config, wait_until
 
 POSITIONS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
 

@@ -8,8 +8,7 @@ from flightlog import read_events
 from gcs import parse_mission
 from gcs.app import GcsApp
 from swarmlink import CommandKind
-
-from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
+from tests.gcs.linkswarm import LinkSwarm, patient, swarm_config, wait_until
 
 POS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
 

@@ -9,8 +9,7 @@ from rich.text import Text
 from gcs.app import GcsApp
 from gcs.widgets import SwarmMap, SwarmTable
 from gcs.widgets.swarm_map import MapData, nice_ceil, nice_floor, render_map, vehicle_glyph
-
-from .linkswarm import LinkSwarm, swarm_config, wait_until
+from tests.gcs.linkswarm import LinkSwarm, swarm_config, wait_until
 
 
 class Clock:

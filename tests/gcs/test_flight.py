@@ -22,8 +22,7 @@ import pytest
 from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
 from tests.conftest import px4_bin
-
-from .stack import Stack, start_stack
+from tests.gcs.stack import Stack, start_stack
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(300), pytest.mark.xdist_group("gcs-flight")]
 

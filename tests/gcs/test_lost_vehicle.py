@@ -18,8 +18,7 @@ import yaml
 from duss.launch import Child, ProcessGroup, duss_command
 from flightlog import read_events
 from tests.agent.driver import tolerant_agent
-
-from .stack import Stack, start_stack
+from tests.gcs.stack import Stack, start_stack
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(300), pytest.mark.xdist_group("gcs-lost")]
 

@@ -20,8 +20,7 @@ from flightlog import read_events
 from gcs import Mission, parse_mission
 from swarmconfig import dump_swarm
 from swarmlink import AckStatus, CommandKind
-
-from .linkswarm import LinkSwarm, swarm_config, wait_until
+from tests.gcs.linkswarm import LinkSwarm, swarm_config, wait_until
 
 POS = {1: (0.0, 0.0), 2: (8.0, 0.0), 3: (16.0, 0.0)}
 

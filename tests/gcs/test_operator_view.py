@@ -26,10 +26,9 @@ from gcs.widgets.swarm_map import MapData, render_map
 from gcs.widgets.swarm_table import ACK_MIN, plan_columns
 from swarmconfig import sitl_swarm
 from swarmlink import Ack, AckStatus, CommandKind, VehicleState
-
-from .linkswarm import LinkSwarm, patient, swarm_config, wait_until
-from .screen import screen_text
-from .test_model import state
+from tests.gcs.linkswarm import LinkSwarm, patient, swarm_config, wait_until
+from tests.gcs.screen import screen_text
+from tests.gcs.test_model import state
 
 SIZES = [(80, 24), (100, 30), (200, 50)]
 IDS = (1, 2, 3)

@@ -112,7 +112,7 @@ def test_duss_report_command(run_copy: Path, tmp_path: Path) -> None:
 
 
 def test_failsafes_listed_in_report(tmp_path: Path) -> None:
-    from .synth import LINE3, formation_row, write_flight
+    from tests.report.synth import LINE3, formation_row, write_flight
 
     run = write_flight(tmp_path / "run", (1, 2, 3), 8.0,
                        lambda vid, t: formation_row(*LINE3[vid], LINE3[vid]),

@@ -8,8 +8,7 @@ import pytest
 
 from duss.errors import ConfigError
 from report import CONDITION_KEYS, score_run
-
-from .synth import LINE3, formation_row, write_flight
+from tests.report.synth import LINE3, formation_row, write_flight
 
 
 def _run(tmp_path: Path) -> Path:

@@ -10,8 +10,7 @@ import pytest
 
 from flightlog import read_flight
 from report import compute, dominant_frequency, formation_error, score_run
-
-from .synth import LINE3, formation_row, write_flight
+from tests.report.synth import LINE3, formation_row, write_flight
 
 IDS = (1, 2, 3)
 CENTRE = (100.0, 50.0)

@@ -16,8 +16,7 @@ from flightlog import FlightLogWriter, read_flight
 from report import load_ulog, score_run, write_report
 from report.cli import main
 from report.ulog import find_run_ulogs, read_clock, ulog_with_agent_logs
-
-from .ulog_writer import ULogBuilder
+from tests.report.ulog_writer import ULogBuilder
 
 LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0
 LPOS = [("uint64_t", "timestamp"), ("float", "x"), ("float", "y"), ("float", "z"),
