@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.ports import MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS, block_size
 from duss.stack import (
     DEFAULT_HOST_SIZE,
     Ports,
@@ -47,7 +48,6 @@ REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
 DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
-MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
 MAX_DEMO_VEHICLES = 200  # a port block for 200 vehicles spans 1,200 ports (Ports.block)
 #: Up to this many vehicles the demo starts a process per vehicle (as in the field); more are
 #: flown by agent hosts of DEFAULT_HOST_SIZE vehicles each (`--host-size` chooses).
@@ -141,9 +141,10 @@ def run(args: argparse.Namespace) -> int:
     if args.count > MAX_DEMO_VEHICLES:
         raise ConfigError(f"--count: at most {MAX_DEMO_VEHICLES} vehicles in one demo")
     if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
-        raise ConfigError(f"--count {args.count}: PX4's ports (14540+i, 14580+i) overlap beyond "
+        raise ConfigError(f"--count {args.count}: PX4's ports ({PX4_PORTS.api_remote}+i, "
+                          f"{PX4_PORTS.api_local}+i) overlap beyond "
                           f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
-    size = Ports.block_size(args.count)
+    size = block_size(args.count)
     if args.port_base is not None and not 1024 <= args.port_base <= 65535 - size:
         raise ConfigError(f"--port-base: must be within 1024..{65535 - size} (a block of "
                           f"{size} ports)")  # fmt: skip
@@ -254,7 +255,7 @@ def _check_impairment(link: LinkConfig) -> None:
     from swarmlink import Impairment
 
     if link.delay is not None or link.loss is not None:
-        Impairment.from_strings(delay=link.delay, loss=link.loss)
+        Impairment.parse(loss=link.loss, delay=link.delay)
 
 
 def _start_mission_foreground(

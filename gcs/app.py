@@ -22,15 +22,14 @@ from textual.worker import Worker
 from cvpf import CvpfParams
 from duss.errors import DussError
 from gcs.client import SwarmClient
+from gcs.controller import CommandFactory
 from gcs.mission import Mission, MissionResult, Progress
 from gcs.mission_file import MissionSpec
 from gcs.model import SwarmModel
 from gcs.screens import MainScreen
 from swarmconfig import SwarmConfig
-from swarmlink import MessageError
 
 _HERE = Path(__file__).parent
-CommandFactory = Callable[[SwarmClient], Awaitable[Any]]
 
 
 class GcsApp(App[None]):
@@ -69,7 +68,7 @@ class GcsApp(App[None]):
         self._pending_log: list[tuple[str, str, float]] = []
 
     def get_default_screen(self) -> Screen[Any]:
-        return MainScreen()
+        return MainScreen(self)
 
     def on_mount(self) -> None:
         if self.connect:
@@ -154,7 +153,7 @@ class GcsApp(App[None]):
     async def _command(self, aw: Awaitable[Any]) -> None:
         try:
             await aw
-        except (DussError, MessageError, ValueError) as exc:
+        except DussError as exc:  # MessageError, CommandError, LinkError: one family
             self.log_event("reject", str(exc))
 
     # --- what the screen needs from the client ----------------------------------------------

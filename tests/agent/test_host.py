@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from agent.fault_hooks import LoopFreeze
 from agent.host import AgentHost, parse_ids
 from duss.errors import ConfigError
 from duss.launch import ProcessGroup
@@ -155,7 +156,10 @@ async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_
             await _steady(d, (2, 3, 4), 3.0)
 
             # 2: its control loop stalls (the loop-stall watchdog thread holds it).
-            agents[2]._toggle_freeze()  # type: ignore[union-attr]
+            a2 = agents[2]
+            assert a2 is not None
+            a2.freeze = LoopFreeze(lambda note: a2.event("info", note))
+            a2.freeze.toggle()
             await d.wait_for(_held(2, "loop_stall"), 10, "vehicle 2 in hold")
             await _steady(d, (3, 4), 3.0)
 
