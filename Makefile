@@ -7,7 +7,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-px4 test-multihost test-fast repeat lint bench clean
+.PHONY: demo test test-multihost test-fast repeat lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,21 +22,19 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-# `make test` runs the PX4 tests only when DUSS_PX4_BIN names a binary (with one named, a PX4
-# test that skips fails). `make test-px4` names the shared PX4 v1.16 build beside the checkout.
-# The `multihost` flights (Zenoh demo, GCS on its own namespace host) are not yet in the gate:
-# `make test-multihost` runs them.
+# `make test` flies the PX4 tests against DUSS_PX4_BIN, or, when that is unset, against the shared
+# PX4 v1.16 SITL build beside the checkout (../shared/px4-v1.16.0-sitl) when it exists; with neither
+# they skip. With a binary named, a PX4 test that skips fails. `DUSS_PX4_BIN= make test` (set but
+# empty) leaves PX4 out. The `multihost` flights (Zenoh demo, GCS on its own namespace host) are
+# not yet in the gate: `make test-multihost` runs them.
 PX4_SHARED := ../shared/px4-v1.16.0-sitl/bin/px4
+PX4_ENV = DUSS_PX4_BIN="$${DUSS_PX4_BIN-$(abspath $(wildcard $(PX4_SHARED)))}"
 
 test: lint
-	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not multihost" $(ARGS)
-
-test-px4: lint
-	DUSS_PX4_BIN="$${DUSS_PX4_BIN-$(abspath $(wildcard $(PX4_SHARED)))}" \
-		$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not multihost" $(ARGS)
+	$(PX4_ENV) $(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m "not multihost" $(ARGS)
 
 test-multihost: $(STAMP)
-	$(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m multihost $(ARGS)
+	$(PX4_ENV) $(BIN)/pytest -n 2 --dist loadgroup -q -rfEs -m multihost $(ARGS)
 
 # The same gate without the multi-minute flights of real processes (pytest marker `flight`).
 test-fast: lint
@@ -50,7 +48,7 @@ repeat: $(STAMP)
 	start=$$(date +%s); \
 	for i in $$(seq 1 $(N)); do \
 	  echo "=== run $$i/$(N): pytest -n 2 --dist loadgroup $(ARGS)"; \
-	  $(BIN)/pytest -n 2 --dist loadgroup -q -rfE $(ARGS) || { echo "=== run $$i/$(N) FAILED ($$(( $$(date +%s) - start )) s)"; exit 1; }; \
+	  $(PX4_ENV) $(BIN)/pytest -n 2 --dist loadgroup -q -rfE $(ARGS) || { echo "=== run $$i/$(N) FAILED ($$(( $$(date +%s) - start )) s)"; exit 1; }; \
 	done; \
 	echo "=== $(N)/$(N) runs passed in $$(( $$(date +%s) - start )) s"
 

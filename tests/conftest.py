@@ -6,7 +6,7 @@ test gets its own block of PORT_BLOCK ports, chosen from the worker id and a per
 Two suites run at once on one machine (two checkouts, say) keep apart by giving each its own
 DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports from there.
 
-Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test-px4` sets it to
+Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test` sets it to
 ../shared/px4-v1.16.0-sitl/bin/px4 when that exists and the variable is unset). Without it the
 tests marked `px4` skip; with it, a `px4` test that skips is a failure, so a CI that has PX4
 runs every PX4 test or fails.
