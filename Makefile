@@ -21,6 +21,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 # `make test` flies the PX4 tests against DUSS_PX4_BIN, or, when that is unset, against the shared
 # PX4 v1.16 SITL build beside the checkout (../shared/px4-v1.16.0-sitl) when it exists; with neither
