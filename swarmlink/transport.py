@@ -52,6 +52,9 @@ MessageCallback = Callable[[Any, int, Addr], None]  # a Message, or a StateDiges
 SenderPolicy = Mapping[type, Collection[int]]
 M = TypeVar("M", bound=Message | StateDigest)
 _STATE_CODE = TYPE_CODES[VehicleState]
+#: Receive buffer asked for (the kernel caps it at net.core.rmem_max): ~1 s of a 100-vehicle
+#: swarm's states, so a briefly busy node loses none of the acks among them.
+RCVBUF_BYTES = 1 << 20
 
 
 def _claimed_sender(msg: Message) -> int | None:
@@ -172,6 +175,10 @@ class LinkEndpoint:
                             f"{exc.strerror or exc}") from None  # fmt: skip
         ep._transport = transport
         ep._loop = loop
+        sock = transport.get_extra_info("socket")
+        if sock is not None:  # a GCS of 100 vehicles hears 1,000 states a second: room for bursts
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         sockname = transport.get_extra_info("sockname")
         ep.address = (sockname[0], sockname[1])
         return ep
