@@ -31,6 +31,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import DEFAULT_HOST_SIZE, Ports, start_agents, start_sim
 from gcs import SwarmClient
@@ -117,13 +118,14 @@ async def one_trial(client: SwarmClient, count: int, timeout: float) -> Trial:
 
 
 async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path,
-                     host_size: int = 1) -> Result:  # fmt: skip
+                     host_size: int = 1, comm_range: float | None = None) -> Result:  # fmt: skip
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
     ports = Ports.block(PORT_BASE, count)
     cfg = sitl_swarm(count, name=f"bench-landall-{count}", api_remote_base=ports.api_remote,
                      link_gcs_port=ports.link_gcs, link_vehicle_base=ports.link_vehicle,
-                     link=link, altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)))
+                     link=link, altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)),
+                     cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None)
     cfg_path = dump_swarm(cfg, tmp / f"swarm-{count}-{loss:g}.yaml")
     run_dir = tmp / f"run-{count}-{loss:g}"
     run_dir.mkdir()
@@ -181,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
                     help=f"vehicles per agent host process; 1: a process per vehicle "
                          f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
+    ap.add_argument("--comm-range", type=float, default=None,
+                    help="cvpf comm_range R, m (default 50): states go at full rate to the peers "
+                         "within R only (agent/fanout.py)")  # fmt: skip
     ap.add_argument("--port-base", type=int, default=PORT_BASE,
                     help=f"first loopback port of the private block (default {PORT_BASE})")
     args = ap.parse_args(argv)
@@ -189,14 +194,16 @@ def main(argv: list[str] | None = None) -> int:
     log_root = Path(tempfile.mkdtemp(prefix="duss-bench-landall-"))
     print(f"land-all latency bench; process logs under {log_root}", flush=True)
     print(f"host: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB; "
-          f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m", flush=True)  # fmt: skip
+          f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m, agents per process "
+          f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m",
+          flush=True)  # fmt: skip
     for count in args.counts:
         for loss in args.loss:
             trials = args.trials or (5 if count <= 10 else 2 if count <= 50 else 1)
             t = time.monotonic()
             with tempfile.TemporaryDirectory(prefix=f"landall-{count}-") as tmp:
                 res = asyncio.run(run_config(count, loss, trials, Path(tmp), log_root,
-                                             args.host_size))  # fmt: skip
+                                             args.host_size, args.comm_range))  # fmt: skip
             results.append(res)
             print(f"  N={count:3d} loss={loss:2g}%: {res.trials} trial(s) in "
                   f"{time.monotonic() - t:.0f} s {res.note}", flush=True)  # fmt: skip
