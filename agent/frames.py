@@ -18,6 +18,17 @@ from pymap3d.ellipsoid import Ellipsoid
 WGS84 = Ellipsoid.from_name("wgs84")
 
 
+_A = WGS84.semimajor_axis
+_E2 = 1.0 - (WGS84.semiminor_axis / _A) ** 2
+
+
+def _ecef(lat_deg: float, lon_deg: float, alt: float) -> tuple[float, float, float]:
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    sl, cl = math.sin(lat), math.cos(lat)
+    n = _A / math.sqrt(1.0 - _E2 * sl * sl)
+    return (n + alt) * cl * math.cos(lon), (n + alt) * cl * math.sin(lon), (n * (1.0 - _E2) + alt) * sl
+
+
 @dataclass(frozen=True)
 class SwarmFrame:
     """The swarm's shared local frame: ENU about (lat0, lon0, alt0 AMSL), WGS-84."""
@@ -31,12 +42,22 @@ class SwarmFrame:
             raise ValueError(f"origin out of range: lat {self.lat0}, lon {self.lon0}")
         if not math.isfinite(self.alt0):
             raise ValueError(f"origin altitude must be finite, got {self.alt0}")
+        # The origin's ECEF point and rotation, once: geodetic_to_enu runs 20 times a second
+        # per agent (100 per machine in SITL), and pymap3d's numpy path costs ~6x this.
+        lat, lon = math.radians(self.lat0), math.radians(self.lon0)
+        object.__setattr__(self, "_o", _ecef(self.lat0, self.lon0, self.alt0))
+        object.__setattr__(self, "_r", (math.sin(lat), math.cos(lat), math.sin(lon),
+                                        math.cos(lon)))  # fmt: skip
 
     def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> tuple[float, float, float]:
-        """Geodetic (deg, deg, m AMSL) -> ENU metres about the origin."""
-        e, n, u = pymap3d.geodetic2enu(lat, lon, alt_amsl, self.lat0, self.lon0, self.alt0,
-                                       ell=WGS84)
-        return float(e), float(n), float(u)
+        """Geodetic (deg, deg, m AMSL) -> ENU metres about the origin (pymap3d's geodetic2enu,
+        the same WGS-84 formulae in plain floats)."""
+        x, y, z = _ecef(lat, lon, alt_amsl)
+        ox, oy, oz = self._o  # type: ignore[attr-defined]
+        slat, clat, slon, clon = self._r  # type: ignore[attr-defined]
+        dx, dy, dz = x - ox, y - oy, z - oz
+        t = clon * dx + slon * dy
+        return (-slon * dx + clon * dy, -slat * t + clat * dz, clat * t + slat * dz)
 
     def enu_to_geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """ENU metres about the origin -> geodetic (deg, deg, m AMSL)."""

@@ -32,6 +32,21 @@ def test_geodetic_round_trip() -> None:
         assert np.allclose(ORIGIN.geodetic_to_enu(lat, lon, alt), p, atol=1e-6)
 
 
+def test_geodetic_to_enu_equals_pymap3d() -> None:
+    """The plain-float conversion is pymap3d's geodetic2enu (to nanometres), near and far."""
+    import pymap3d
+
+    from agent.frames import WGS84
+
+    rng = np.random.default_rng(3)
+    for lat0, lon0, alt0 in [(47.397742, 8.545594, 488.0), (-33.9, 151.2, 20.0), (0.0, -179.9, 0.0)]:
+        frame = SwarmFrame(lat0, lon0, alt0)
+        for dlat, dlon, dalt in rng.uniform((-0.05, -0.05, -100.0), (0.05, 0.05, 3000.0), (200, 3)):
+            lat, lon, alt = lat0 + dlat, lon0 + dlon, alt0 + dalt
+            want = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0, ell=WGS84)
+            assert np.allclose(frame.geodetic_to_enu(lat, lon, alt), want, atol=1e-6, rtol=0)
+
+
 def test_enu_ned_vectors() -> None:
     assert enu_to_ned(1.0, 2.0, 3.0) == (2.0, 1.0, -3.0)
     assert ned_to_enu(2.0, 1.0, -3.0) == (1.0, 2.0, 3.0)
