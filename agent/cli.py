@@ -28,6 +28,8 @@ from duss.errors import ConfigError, DussError
 from flightlog import FlightLogError, new_run_dir, vehicle_log_path
 from swarmconfig import load_swarm
 
+#: The GIL switch interval of an agent host (CPython's default is 5 ms).
+HOST_SWITCH_INTERVAL_S = 0.001
 #: Default bounded wait for the autopilot at start.
 CONNECT_TIMEOUT_S = 30.0
 
@@ -136,6 +138,9 @@ def main(argv: list[str]) -> int:
                 f"%(asctime)s agent {args.vid} %(levelname)s %(message)s"),
     )
     if hosted:
+        # MAVSDK calls back on its own thread, which must win the GIL from a busy event loop
+        # 50 times a second per vehicle: hand it over after 1 ms, not CPython's 5 ms.
+        sys.setswitchinterval(HOST_SWITCH_INTERVAL_S)
         for handler in logging.getLogger().handlers:
             handler.addFilter(VehicleLogFilter())
         if not args.no_uvloop:

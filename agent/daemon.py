@@ -61,6 +61,7 @@ from swarmlink import (
     AckStatus,
     Command,
     CommandReceiver,
+    DropReason,
     GcsHeartbeat,
     LinkEndpoint,
     StateDigest,
@@ -128,6 +129,7 @@ class Agent:
         self.gcs_ids = cfg.gcs_ids
         self._refused_noted: dict[int, int] = {}  # sender -> unauthorized count already noted
         self._refused_t = -math.inf
+        self._refused_total = 0
         # Formation and motion (set by commands), and what the control loop did with them.
         self.motion = Motion.initial(cfg)
         self.prev_cmd = np.zeros(2)
@@ -492,6 +494,10 @@ class Agent:
         now = time.monotonic()
         if self.link is None or now - self._refused_t < REFUSED_NOTE_S:
             return
+        total = self.link.stats.drops[DropReason.UNAUTHORIZED]
+        if total == self._refused_total:  # nothing new refused: no need to look at every peer
+            return
+        self._refused_total = total
         new = {sid: p.unauthorized for sid, p in self.link.stats.peers.items()
                if p.unauthorized > self._refused_noted.get(sid, 0)}  # fmt: skip
         if not new:

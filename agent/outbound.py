@@ -12,8 +12,6 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from agent.autopilot import Snapshot
 from agent.commands import Motion
 from agent.controller import FormationPlan
@@ -61,10 +59,20 @@ class LastStep:
 
 
 def _p50_p99(values: deque[float]) -> tuple[float, float]:
-    if not values:
+    """Linear-interpolated percentiles (numpy's default) of a few hundred values; sorting a
+    list is ~10x cheaper than np.percentile at this size, which an agent host pays 100 times."""
+    n = len(values)
+    if not n:
         return 0.0, 0.0
-    p50, p99 = np.percentile(np.fromiter(values, float, len(values)), (50, 99))
-    return float(p50), float(p99)
+    v = sorted(values)
+
+    def at(q: float) -> float:
+        pos = q * (n - 1)
+        i = int(pos)
+        j = min(i + 1, n - 1)
+        return float(v[i] + (v[j] - v[i]) * (pos - i))
+
+    return at(0.50), at(0.99)
 
 
 class Timing:

@@ -82,9 +82,10 @@ def id_spec(vids: Iterable[int]) -> str:
     return ",".join(out)
 
 
-#: Vehicles per agent host when a caller asks for hosts (`host_size=0`): two hosts for 100
-#: vehicles keep both cores of a 2-core machine busy with the agents' Python.
-DEFAULT_HOST_SIZE = 50
+#: Vehicles per agent host the demo and the benchmarks use: four hosts for 100 vehicles keep
+#: each event loop idle often enough for MAVSDK's callback thread to get the GIL (with 50 per
+#: host it fell behind and dropped flight-mode updates).
+DEFAULT_HOST_SIZE = 25
 
 
 def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:

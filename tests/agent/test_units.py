@@ -182,3 +182,15 @@ def test_link_impairment_from_config() -> None:
     imp = configured_impairment(clean.with_link(delay="200-600ms", loss="10%", seed=3).link)
     assert imp is not None and imp.delay == pytest.approx((0.2, 0.6)) and imp.seed == 3
     assert imp.loss is not None and imp.loss.mean_loss == pytest.approx(0.1)
+
+
+def test_reported_percentiles_equal_numpy() -> None:
+    from collections import deque
+
+    from agent.outbound import _p50_p99
+
+    rng = np.random.default_rng(5)
+    assert _p50_p99(deque()) == (0.0, 0.0)
+    for n in (1, 2, 7, 400):
+        values = deque(rng.exponential(0.05, n).tolist())
+        assert np.allclose(_p50_p99(values), np.percentile(list(values), (50, 99)), rtol=1e-12)
