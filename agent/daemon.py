@@ -557,7 +557,7 @@ class Agent:
             self.vbias.update(snap.position_t, own.x, own.y, own.vx, own.vy)
         if own is not None and self.vbias.enabled:
             bx, by = self.vbias.bias
-            own = dataclasses.replace(own, vx=own.vx + bx, vy=own.vy + by, bias=(bx, by))
+            own = Own(own.x, own.y, own.z, own.vx + bx, own.vy + by, own.vz, own.wall_t, (bx, by))
         self.own = own
         wall = time.time()
         nbrs = self.nbrs.select(wall, (own.x, own.y) if own else (0.0, 0.0),

@@ -2,8 +2,9 @@
 
 `duss sitl --count 50` and two agent hosts of 25 vehicles each (`duss agent --id 1-25`, each
 vehicle its own agent, link endpoint and autopilot connection), the test driver as the GCS:
-take off, form a grid, hold it, land. CVPF's comm range is 20 m (2.5 grid spacings), so each
-vehicle's states go at full rate to its ~15 neighbours only (agent/daemon.py FAR_FACTOR).
+take off, form a grid, hold it, land. CVPF's comm range is 12 m (1.5 grid spacings: the eight
+around each vehicle), so each vehicle's states go at full rate to those only and to the others
+by time to contact (agent/fanout.py).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ async def test_fifty_vehicles_form_a_grid_and_land(procs: ProcessGroup, ports,
     agent = tolerant_agent(loop_stall_s=2.0, position_timeout_s=3.0, autopilot_timeout_s=6.0,
                            gcs_loss_hold_s=10.0, gcs_loss_land_s=60.0)  # fmt: skip
     async with flight(procs, ports, tmp_path, N, altitude=5.0, agent=agent,
-                      cvpf=CvpfParams().with_overrides(comm_range=20.0), host_size=25,
+                      cvpf=CvpfParams().with_overrides(comm_range=12.0), host_size=25,
                       sim_spacing=SPACING, sim_layout="grid", connect_timeout=60.0) as f:  # fmt: skip
         d = f.driver
         assert len({c.pid for c in f.agents.values()}) == 2  # two hosts fly the 50
