@@ -27,7 +27,7 @@ from typing import Any
 from mavsdk.asyncio import ComponentType, Configuration
 from mavsdk.exceptions import MavsdkError
 from mavsdk.mavsdk import Mavsdk
-from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.action import Action, ActionError, ActionResult
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry, TelemetryResult
 
@@ -465,10 +465,22 @@ class Autopilot:
         return self._offboard
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        """A parameter write, on a worker thread: MAVSDK's `_async` variant of it runs the
+        parameter protocol in the calling thread (seen blocking the event loop for the whole
+        3 s retry when an autopilot did not answer: every agent of a host stood still)."""
         act = self._act()
-        await self._action_call(
-            "set_takeoff_altitude", lambda cb: act.set_takeoff_altitude_async(altitude_m, cb)
-        )
+        try:
+            result = await asyncio.wait_for(
+                asyncio.to_thread(act.set_takeoff_altitude, altitude_m), ACTION_TIMEOUT_S)
+        except asyncio.TimeoutError:
+            raise AutopilotError(f"set_takeoff_altitude: no answer within "
+                                 f"{ACTION_TIMEOUT_S:g} s") from None  # fmt: skip
+        except ActionError as exc:
+            raise AutopilotError(f"set_takeoff_altitude: {exc.result.name}") from None
+        except (MavsdkError, RuntimeError) as exc:
+            raise AutopilotError(f"set_takeoff_altitude: {exc}") from None
+        if result != ActionResult.SUCCESS:
+            raise AutopilotError(f"set_takeoff_altitude: {getattr(result, 'name', result)}")
 
     async def arm(self) -> None:
         await self._action_call("arm", self._act().arm_async)

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import select
+import socket
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -45,50 +48,45 @@ def test_host_groups_are_even_and_cover_every_vehicle() -> None:
     assert sorted(v for g in groups for v in g) == list(range(1, 101))
 
 
-class _Relay(asyncio.DatagramProtocol):
-    """UDP relay for one vehicle's API link: the simulator sends to `listen`, the agent's
-    MAVSDK listens on `agent_port`; `cut()` drops everything from then on."""
+class _Relay:
+    """UDP relay for one vehicle's API link, on a thread of its own (the network, not part of
+    the host's event loop): the simulator sends to `listen`, the agent's MAVSDK listens on
+    `agent_port`; `cut()` drops everything from then on."""
 
-    def __init__(self, agent_port: int) -> None:
+    def __init__(self, listen: int, agent_port: int) -> None:
         self.agent_port = agent_port
-        self.sim_addr: Any = None
         self.up = True
-        self.to_agent: asyncio.DatagramTransport | None = None
-        self.from_sim: asyncio.DatagramTransport | None = None
+        self._stop = threading.Event()
+        self.from_sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.from_sim.bind(("127.0.0.1", listen))
+        self.to_agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_agent.bind(("127.0.0.1", 0))
+        self._thread = threading.Thread(target=self._run, name="relay", daemon=True)
+        self._thread.start()
 
-    def datagram_received(self, data: bytes, addr: Any) -> None:  # from the simulator
-        self.sim_addr = addr
-        if self.up and self.to_agent is not None:
-            self.to_agent.sendto(data, ("127.0.0.1", self.agent_port))
-
-    def back(self, data: bytes) -> None:  # from the agent
-        if self.up and self.from_sim is not None and self.sim_addr is not None:
-            self.from_sim.sendto(data, self.sim_addr)
+    def _run(self) -> None:
+        sim_addr: Any = None
+        socks = [self.from_sim, self.to_agent]
+        while not self._stop.is_set():
+            ready, _, _ = select.select(socks, [], [], 0.1)
+            for s in ready:
+                data, addr = s.recvfrom(65535)
+                if not self.up:
+                    continue
+                if s is self.from_sim:
+                    sim_addr = addr
+                    self.to_agent.sendto(data, ("127.0.0.1", self.agent_port))
+                elif sim_addr is not None:
+                    self.from_sim.sendto(data, sim_addr)
 
     def cut(self) -> None:
         self.up = False
 
     def close(self) -> None:
-        for t in (self.to_agent, self.from_sim):
-            if t is not None:
-                t.close()
-
-
-class _Back(asyncio.DatagramProtocol):
-    def __init__(self, relay: _Relay) -> None:
-        self.relay = relay
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.relay.back(data)
-
-
-async def _relay(listen: int, agent_port: int) -> _Relay:
-    loop = asyncio.get_running_loop()
-    r = _Relay(agent_port)
-    r.from_sim, _ = await loop.create_datagram_endpoint(lambda: r, local_addr=("127.0.0.1", listen))
-    r.to_agent, _ = await loop.create_datagram_endpoint(lambda: _Back(r),
-                                                        local_addr=("127.0.0.1", 0))  # fmt: skip
-    return r
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.from_sim.close()
+        self.to_agent.close()
 
 
 async def _steady(d: Driver, vids: Sequence[int], seconds: float) -> None:
@@ -124,7 +122,7 @@ async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_
     cfg = dataclasses.replace(cfg, vehicles=tuple(
         dataclasses.replace(v, autopilot=f"udpin://127.0.0.1:{relay_port}") if v.id == 3 else v
         for v in cfg.vehicles))  # fmt: skip
-    relay = await _relay(int(v3.autopilot.rsplit(":", 1)[1]), relay_port)
+    relay = _Relay(int(v3.autopilot.rsplit(":", 1)[1]), relay_port)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
