@@ -47,9 +47,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="the flight's common epoch (unix time) for the log's t column")
     p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
                    help=f"seconds to wait for the autopilot at start (default {CONNECT_TIMEOUT_S:g})")
-    p.add_argument("--own-mavsdk", action="store_true",
-                   help="agent host: a MAVSDK instance per vehicle instead of one shared one "
-                        "(which needs MAVLink system id == vehicle id)")  # fmt: skip
+    p.add_argument("--shared-mavsdk", action="store_true",
+                   help="agent host: one MAVSDK instance for every vehicle instead of one each "
+                        "(needs MAVLink system id == vehicle id; see docs/scale.md)")  # fmt: skip
     p.add_argument("--no-uvloop", action="store_true",
                    help="agent host: asyncio's own event loop even if uvloop is installed "
                         "(uvloop, the default when installed, halves the receive path's cost)")  # fmt: skip
@@ -64,7 +64,7 @@ async def _run_host(args: argparse.Namespace, vids: list[int]) -> int:
     epoch = time.time() if args.epoch is None else args.epoch
     return await run_host(cfg, vids, run_dir=args.run_dir, epoch=epoch,
                           connect_timeout=args.connect_timeout,
-                          shared_mavsdk=not args.own_mavsdk)  # fmt: skip
+                          shared_mavsdk=args.shared_mavsdk)  # fmt: skip
 
 
 async def _run(args: argparse.Namespace) -> int:

@@ -8,8 +8,9 @@ and 100 MAVSDK instances contend for the GIL with 100 callback threads.
 What stays per vehicle, exactly as in its own process: its `Agent` (state machine, control
 loop, failsafes, watchdogs), its swarm-link endpoint (own socket, own signer and replay guard:
 the vehicles still only talk over the link, nothing is shared in memory), its autopilot
-connection and its logs. What is shared: the event loop, the interpreter, and (by default) one
-MAVSDK instance that serves every vehicle's connection (agent.autopilot.MavsdkHub).
+connection (a MAVSDK instance of its own) and its logs. What is shared: the event loop, the
+interpreter and the loop-stall watchdog thread; optionally one MAVSDK instance for every
+vehicle (agent.autopilot.MavsdkHub, `--shared-mavsdk`).
 
 Failure isolation: each vehicle runs in a task of its own. An agent whose start fails (its
 autopilot does not answer, its port is busy) is reported and left out; one whose run raises is
@@ -88,9 +89,11 @@ class HostedAgent:
 class AgentHost:
     """Runs `Agent`s for `vids` of `cfg` in this event loop; `await run(stop)`.
 
-    `shared_mavsdk` (default): one MAVSDK instance for every vehicle, each autopilot found by
-    its MAVLink system id, which must equal its vehicle id (the SITL layout); False gives each
-    vehicle a MAVSDK instance of its own as `duss agent --id N` does.
+    `shared_mavsdk`: one MAVSDK instance for every vehicle, each autopilot found by its MAVLink
+    system id, which must equal its vehicle id (the SITL layout). Off by default: under load
+    its one callback thread fell behind 25-50 vehicles' telemetry (MAVSDK dropped callbacks,
+    and one busy instance held every vehicle of the host); each vehicle then has a MAVSDK
+    instance of its own, as `duss agent --id N` does.
     `on_started(vid, log_path)` is called once per vehicle that came up.
     """
 
@@ -102,7 +105,7 @@ class AgentHost:
         run_dir: Path,
         epoch: float,
         connect_timeout: float,
-        shared_mavsdk: bool = True,
+        shared_mavsdk: bool = False,
         on_started: Callable[[int, Path], None] | None = None,
     ) -> None:
         for v in vids:
@@ -187,7 +190,7 @@ class AgentHost:
 
 
 async def run_host(cfg: SwarmConfig, vids: Sequence[int], *, run_dir: Path, epoch: float,
-                   connect_timeout: float, shared_mavsdk: bool = True) -> int:  # fmt: skip
+                   connect_timeout: float, shared_mavsdk: bool = False) -> int:  # fmt: skip
     """`duss agent --id A-B` until SIGINT/SIGTERM; exit 2 if no agent came up at all."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
