@@ -154,7 +154,8 @@ def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Pope
 
 
 async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
-               profile: Path | None, comm_range: float | None) -> None:  # fmt: skip
+               profile: Path | None, comm_range: float | None,
+               host_options: tuple[str, ...] = ()) -> None:  # fmt: skip
     ports = Ports.block(PORT_BASE, count)
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
     cfg = sitl_swarm(
@@ -172,7 +173,8 @@ async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, spacing=SPACING, layout="grid", status_interval=2.0)
         agents = start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                              connect_timeout=120.0, host_size=host_size)  # fmt: skip
+                              connect_timeout=120.0, host_size=host_size,
+                              host_options=host_options)  # fmt: skip
         agent_procs = unique_children(agents.values())
         children = [sim, *agent_procs]
         stages = StageCpu(sim.pid, [c.pid for c in agent_procs])
@@ -244,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--comm-range", type=float, default=None,
                     help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
                          "states go at full rate to the peers within 1.2 R only")  # fmt: skip
+    ap.add_argument("--shared-mavsdk", action="store_true",
+                    help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)")
     ap.add_argument("--keep", type=Path, default=None,
                     help="write the run directories (logs, process output) here and keep them")
     ap.add_argument("--profile", type=Path, default=None,
@@ -263,13 +267,15 @@ def main(argv: list[str] | None = None) -> int:
             row = Row(n)
             t = time.monotonic()
             asyncio.run(_fly(n, Path(tmp), args.window, row, args.host_size, args.profile,
-                             args.comm_range))  # fmt: skip
+                             args.comm_range,
+                             ("--shared-mavsdk",) if args.shared_mavsdk else ()))  # fmt: skip
             rows.append(row)
             print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
                   f"{'; '.join(row.notes)}", flush=True)
     print(f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
           f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
           f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
+          f"{', one MAVSDK per host' if args.shared_mavsdk else ', a MAVSDK per vehicle'}"
           f", comm range {args.comm_range or CvpfParams().comm_range:g} m")
     print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
           "| missed | steady e_F m | d_min m |")
