@@ -118,7 +118,8 @@ async def one_trial(client: SwarmClient, count: int, timeout: float) -> Trial:
 
 
 async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path,
-                     host_size: int = 1, comm_range: float | None = None) -> Result:  # fmt: skip
+                     host_size: int = 1, comm_range: float | None = None,
+                     host_options: tuple[str, ...] = ()) -> Result:  # fmt: skip
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
     ports = Ports.block(PORT_BASE, count)
@@ -134,7 +135,8 @@ async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: P
                   status_interval=0)
         epoch = time.time()
         start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                     connect_timeout=60 + 2 * count, host_size=host_size)
+                     connect_timeout=60 + 2 * count, host_size=host_size,
+                     host_options=host_options)  # fmt: skip
         client = await SwarmClient.open(cfg)
         beat = asyncio.create_task(client.run())
         try:
@@ -183,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
                     help=f"vehicles per agent host process; 1: a process per vehicle "
                          f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
+    ap.add_argument("--shared-mavsdk", action="store_true",
+                    help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)")
     ap.add_argument("--comm-range", type=float, default=None,
                     help="cvpf comm_range R, m (default 50): states go at full rate to the peers "
                          "within R only (agent/fanout.py)")  # fmt: skip
@@ -203,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
             t = time.monotonic()
             with tempfile.TemporaryDirectory(prefix=f"landall-{count}-") as tmp:
                 res = asyncio.run(run_config(count, loss, trials, Path(tmp), log_root,
-                                             args.host_size, args.comm_range))  # fmt: skip
+                                             args.host_size, args.comm_range,
+                                             ("--shared-mavsdk",) if args.shared_mavsdk
+                                             else ()))  # fmt: skip
             results.append(res)
             print(f"  N={count:3d} loss={loss:2g}%: {res.trials} trial(s) in "
                   f"{time.monotonic() - t:.0f} s {res.note}", flush=True)  # fmt: skip
