@@ -46,6 +46,17 @@ REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
 DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
+MIN_PAD_SPACING_M = 5.0
+
+
+def pad_spacing(formation_spacing: float) -> float:
+    """Take-off pads at the formation's spacing, never closer than 5 m.
+
+    A crew lays the pads out at the spacing it will fly. With 5 m pads and an 8 m formation, the
+    closest approach of a real PX4 flight came in the hover before the first formation (EKF2's
+    global position estimate wanders about 0.5 m there), not from the formation law.
+    """
+    return max(MIN_PAD_SPACING_M, formation_spacing)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -169,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
                                                 for v in range(1, args.count + 1)],
         cvpf=load_cvpf(args.cvpf),
     )
-    sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    sim_options: dict[str, object] = {"spacing": pad_spacing(args.formation_spacing), "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
     if lab is not None:
         sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)
     check_sim(cfg, ports, **sim_options)

@@ -133,7 +133,7 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
     binary = px4_bin()
     assert binary is not None
     run_dir = tmp_path / "run"
-    metrics = _demo(procs, ports, run_dir, "--px4", binary, codes=(0, 3))
+    metrics = _demo(procs, ports, run_dir, "--px4", binary)
     conditions = json.loads((run_dir / "conditions.json").read_text())
     assert conditions["simulator"].startswith("PX4 SITL")
     for v in (1, 2, 3):
@@ -153,12 +153,12 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
     assert mine["min_separation_m"] == pytest.approx(m["min_separation_m"], abs=0.3)
     assert mine["all_landed_disarmed"] is True
     assert "A ULog alone cannot give" in (run_dir / "report.md").read_text()
-    assert m["min_separation_m"] >= 3.0
+    # Pads at the formation's spacing (8 m): PX4's hover wander no longer decides d_min, and the
+    # PX4-tuned gains (configs/cvpf-tuned.yaml) meet the demo's targets (exit 0 above).
+    assert m["min_separation_m"] >= 4.0
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
-    # Last, as the one open item: CVPF is not yet tuned for PX4 (issue 10); measured 0.302 and
-    # 0.322 m on the quick mission.
-    assert m["steady_formation_error_m"] <= 0.3, "steady e_F on PX4 above the demo's target"
+    assert m["steady_formation_error_m"] <= 0.3
 
 
 @pytest.mark.parametrize(
