@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cvpf import CvpfParams
@@ -40,7 +41,11 @@ async def test_fifty_vehicles_form_a_grid_and_land(procs: ProcessGroup, ports,
         await f.healthy(timeout=90.0)
         await f.take_off(timeout=90.0)
         t_air = time.monotonic() - t0
-        await f.formation("grid", SPACING)
+        # One target for all: without it each vehicle would take the centroid of the eight it
+        # can hear, and 50 local centroids are 50 different formations.
+        p = np.array([d.states[v].position[:2] for v in f.vids])
+        target = (float(p[:, 0].mean()), float(p[:, 1].mean()))
+        await f.formation("grid", SPACING, target=target)
         await d.wait_for(formed(f.vids, "grid", tol=0.5), 90, "grid formed")
         t_formed = time.monotonic() - t0
         err = e_f(d.states, f.vids)
