@@ -29,11 +29,12 @@ from cvpf.law import (
     target_velocity,
     vehicle_step,
 )
-from cvpf.params import POTENTIAL_FORMS, CvpfParamError, CvpfParams
+from cvpf.params import POTENTIAL_FORMS, R_COLL_M, CvpfParamError, CvpfParams
 
 __all__ = [
     "FORMATIONS",
     "POTENTIAL_FORMS",
+    "R_COLL_M",
     "SETTLE_FLOOR_M",
     "SETTLE_FRACTION",
     "SETTLE_HOLD_S",

@@ -25,6 +25,10 @@ from cvpf.errors import CvpfError
 POTENTIAL_FORMS: tuple[str, ...] = ("printed", "s1", "s1_tied", "s1_repulsive")
 
 
+#: The collision distance (docs/metrics.md), m: scoring, the GCS's warning and the tests use it.
+R_COLL_M = 3.0
+
+
 class CvpfParamError(CvpfError):
     """A CVPF parameter set is invalid; the message names the key and the rule broken."""
 
@@ -47,7 +51,7 @@ class CvpfParams:
     comm_range: float = 50.0  # m, R of eq. 1: neighbours strictly closer than R
     potential: str = "s1_repulsive"
     d_rep: float = 6.0  # m, repulsion radius of "s1_repulsive" (<= 0.8 x smallest edge)
-    r_coll: float = 3.0  # m, collision distance used by scoring and tests
+    r_coll: float = R_COLL_M  # m, collision distance used by scoring and tests
     t_look: float = 1.0  # s, S1 forms see the pair at min(d, d in t_look s): brake in time
     normalise: bool = True  # divide consensus sums by |N_i| (False: the paper's summed form)
     delay_aware: bool = True  # extrapolate neighbours to now (False: use messages as they are)

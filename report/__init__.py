@@ -7,7 +7,9 @@ all scored the same way.
 from report.api import analyse, default_out_dir, score_run, write_report
 from report.conditions import CONDITION_KEYS, complete_conditions, load_conditions
 from report.geometry import dominant_frequency, formation_error, velocity_consensus_error
-from report.metrics import (
+from report.metrics import compute
+from report.plots import PLOT_FILES, write_plots
+from report.results import (
     R_COLL_M,
     Analysis,
     CollisionEvent,
@@ -15,9 +17,7 @@ from report.metrics import (
     PhaseMetrics,
     RunMetrics,
     Series,
-    compute,
 )
-from report.plots import PLOT_FILES, write_plots
 from report.ulog import load_ulog, ulog_to_logs
 
 __all__ = [

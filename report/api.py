@@ -12,9 +12,10 @@ from typing import Any
 from duss.errors import ConfigError
 from flightlog import FlightLogError, read_flight
 from report.conditions import complete_conditions, load_conditions
-from report.metrics import Analysis, RunMetrics, compute
+from report.metrics import compute
 from report.plots import write_plots
 from report.render import render_markdown, write_metrics_json
+from report.results import Analysis, RunMetrics
 from report.ulog import find_run_ulogs, ulog_to_logs, ulog_with_agent_logs
 
 Source = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from report.metrics import R_COLL_M, Analysis
+from report.results import R_COLL_M, Analysis
 
 PLOT_FILES = {
     "trajectories": "trajectories.png",

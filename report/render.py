@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from report.metrics import NO_SLOTS, Analysis, RunMetrics
+from report.results import NO_SLOTS, Analysis, RunMetrics
 
 METRICS_SCHEMA = "duss-metrics/1"
 

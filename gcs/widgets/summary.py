@@ -11,9 +11,8 @@ import math
 from rich.text import Text
 from textual.widgets import Static
 
+from cvpf import R_COLL_M as R_COLL
 from gcs.model import SwarmSummary
-
-R_COLL = 3.0
 
 
 def summary_text(s: SwarmSummary, targets: tuple[int, ...] = ()) -> Text:
