@@ -47,6 +47,7 @@ def test_the_tree_keeps_the_contract(tmp_path: Path) -> None:
     ("gcs/model.py", "import agent.states", "gcs and agent never import each other BROKEN"),
     ("agent/frames.py", "import duss.stack", "only duss/ composes: rooms import only its leaves BROKEN"),
     ("flightlog/reader.py", "import duss.errors", "flightlog imports nothing of ours BROKEN"),
+    ("agent/frames.py", "from cvpf.law import vehicle_step", "cvpf is used through its exports only BROKEN"),
 ])  # fmt: skip
 def test_a_forbidden_import_breaks_the_contract(tmp_path: Path, module: str, line: str,
                                                 contract: str) -> None:  # fmt: skip
