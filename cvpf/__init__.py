@@ -16,6 +16,7 @@ from cvpf.geometry import (
     min_separation,
     pair_distances,
     pairs_of,
+    settled_from,
     settling_threshold,
 )
 from cvpf.law import (
@@ -56,6 +57,7 @@ __all__ = [
     "pair_potential",
     "pairs_of",
     "potential_force",
+    "settled_from",
     "settling_threshold",
     "swarm_step",
     "target_velocity",

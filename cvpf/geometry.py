@@ -30,6 +30,21 @@ def settling_threshold(diameter: float) -> float:
     return max(SETTLE_FRACTION * float(diameter), SETTLE_FLOOR_M)
 
 
+def settled_from(t: npt.ArrayLike, below: npt.ArrayLike, hold: float = SETTLE_HOLD_S,
+                 slack: float = 0.0) -> int | None:
+    """Index of the first sample from which `below` (e_F inside the band) stays true for at
+    least `hold` - `slack` s (a run of true samples spanning that long); None if never.
+
+    `slack`: the report allows half a grid step, as its samples are that far apart."""
+    tt = np.asarray(t, dtype=float)
+    m = np.concatenate([[False], np.asarray(below, dtype=bool), [False]])
+    d = np.diff(m.astype(int))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        if tt[b - 1] - tt[a] >= hold - slack:
+            return int(a)
+    return None
+
+
 def _present(p: FloatArray, mask: npt.ArrayLike | None) -> BoolArray:
     ok = np.all(np.isfinite(p), axis=-1)
     return ok if mask is None else ok & np.asarray(mask, dtype=bool)

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvpf.formations import assign_slots, formation_offsets
-from cvpf.geometry import SETTLE_HOLD_S, formation_diameter, settling_threshold
+from cvpf.geometry import SETTLE_HOLD_S, formation_diameter, settled_from, settling_threshold
 from cvpf.geometry import min_separation as geometry_min_separation
 from cvpf.law import swarm_step
 from cvpf.params import CvpfParams
@@ -157,17 +157,8 @@ def settling_time(t: FloatArray, e: FloatArray, t_cmd: float, threshold: float,
                   hold: float = SETTLE_HOLD_S) -> float:
     """First time after t_cmd from which e stays below threshold for `hold` s (nan if never)."""
     sel = t >= t_cmd
-    tt, ee = t[sel], e[sel]
-    below = ee < threshold
-    for k in range(len(tt)):
-        if not below[k]:
-            continue
-        end = np.searchsorted(tt, tt[k] + hold)
-        if end >= len(tt):
-            return float("nan")
-        if below[k:end + 1].all():
-            return float(tt[k] - t_cmd)
-    return float("nan")
+    k = settled_from(t[sel], e[sel] < threshold, hold)
+    return float("nan") if k is None else float(t[sel][k] - t_cmd)
 
 
 def threshold_for(offsets: FloatArray) -> float:

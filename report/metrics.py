@@ -14,7 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from cvpf import SETTLE_HOLD_S, min_separation, pair_distances, settling_threshold
+from cvpf import (
+    SETTLE_HOLD_S,
+    min_separation,
+    pair_distances,
+    settled_from,
+    settling_threshold,
+)
 from flightlog import HOLD_COLUMNS, Flight
 from report.geometry import (
     dominant_frequency,
@@ -297,11 +303,9 @@ def _phase_metrics(g: _Grid, bounds: list[float], diam: np.ndarray
         settle_t: float | None = None
         settled = np.zeros(len(t), dtype=bool)
         if thr is not None:
-            below = in_phase & np.isfinite(e_f) & (e_f < thr)
-            for a, b in _runs(below):
-                if (t[b - 1] - t[a]) >= SETTLE_HOLD_S - 0.5 / hz:
-                    settle_t = float(t[a])
-                    break
+            k = settled_from(t, in_phase & np.isfinite(e_f) & (e_f < thr), SETTLE_HOLD_S,
+                             slack=0.5 / hz)  # fmt: skip
+            settle_t = None if k is None else float(t[k])
         if settle_t is not None:
             settled = in_phase & (t >= settle_t) & np.isfinite(e_f)
             settled_all |= settled

@@ -16,8 +16,10 @@ from cvpf import (
     formation_residuals,
     min_separation,
     pair_distances,
+    settled_from,
     settling_threshold,
 )
+from cvpf.pointmass import settling_time
 
 
 def test_formation_error_is_translation_aligned() -> None:
@@ -89,3 +91,22 @@ def test_settling_band_is_five_percent_of_the_diameter_with_a_floor() -> None:
     assert settling_threshold(float(formation_diameter(line))) == pytest.approx(0.8)
     assert settling_threshold(4.0) == pytest.approx(0.5)
     assert math.isnan(formation_diameter(line[:1]))
+
+
+def test_settled_from_is_the_first_run_that_lasts_the_hold() -> None:
+    t = np.arange(0.0, 20.0, 0.5)
+    below = np.zeros(len(t), dtype=bool)
+    below[2:10] = True  # 1.0 .. 4.5 s: 3.5 s, too short for 5 s
+    below[12:23] = True  # 6.0 .. 11.0 s: 5 s exactly
+    assert settled_from(t, below, 5.0) == 12
+    below[22] = False  # 6.0 .. 10.5 s: 4.5 s
+    assert settled_from(t, below, 5.0) is None
+    assert settled_from(t, below, 5.0, slack=0.5) == 12  # the report's half grid step
+    assert settled_from(t[:0], below[:0], 5.0) is None
+
+
+def test_point_mass_settling_time_uses_the_same_rule() -> None:
+    t = np.arange(0.0, 20.0, 0.5)
+    e = np.where((t >= 6.0) & (t <= 11.0), 0.1, 2.0)
+    assert settling_time(t, e, 1.0, 0.5, hold=5.0) == pytest.approx(5.0)
+    assert math.isnan(settling_time(t, e, 1.0, 0.5, hold=5.5))
