@@ -123,7 +123,7 @@ def start_agents(
     connect_timeout: float | None = None,
     netns: dict[int, str] | None = None,
 ) -> dict[int, Child]:
-    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks),
+    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (e.g. DUSS_FAULT_HOOKS),
     `netns` the network namespace each agent runs in."""
     return {
         v: group.start(f"agent-{v}",
