@@ -186,8 +186,10 @@ def test_tui_in_a_real_terminal_land_all_panel_lifecycle(
                       lambda s: "TAKEOFF ALL vehicles" in s and "LAND-ALL is still shown" in s,
                       stack, 10)  # fmt: skip
         tmux.keys("n")
+        # (the event log keeps "cancelled: TAKEOFF ALL ...": the dialog's own lines must go)
         tmux.wait_for("the question gone, the panel still there",
-                      lambda s: "TAKEOFF ALL" not in s and "LAND-ALL DONE" in s, stack, 10)  # fmt: skip
+                      lambda s: "still shown" not in s and "esc: cancel" not in s
+                      and "LAND-ALL DONE" in s, stack, 10)  # fmt: skip
         tmux.keys("d")  # dismissed: the panel and its key go
         tmux.wait_for("the panel dismissed", lambda s: "LAND-ALL DONE" not in s
                       and "d dismiss" not in s and _all_rows(s, vids, "landed"), stack, 10)  # fmt: skip
