@@ -16,6 +16,7 @@ from cvpf.geometry import (
     min_separation,
     pair_distances,
     pairs_of,
+    settled_from,
     settling_threshold,
 )
 from cvpf.law import (
@@ -29,11 +30,12 @@ from cvpf.law import (
     target_velocity,
     vehicle_step,
 )
-from cvpf.params import POTENTIAL_FORMS, CvpfParamError, CvpfParams
+from cvpf.params import POTENTIAL_FORMS, R_COLL_M, CvpfParamError, CvpfParams
 
 __all__ = [
     "FORMATIONS",
     "POTENTIAL_FORMS",
+    "R_COLL_M",
     "SETTLE_FLOOR_M",
     "SETTLE_FRACTION",
     "SETTLE_HOLD_S",
@@ -55,6 +57,7 @@ __all__ = [
     "pair_potential",
     "pairs_of",
     "potential_force",
+    "settled_from",
     "settling_threshold",
     "swarm_step",
     "target_velocity",

@@ -163,7 +163,7 @@ def start_agents(
     host_size: int = 1,
     host_options: Sequence[str] = (),
 ) -> dict[int, Child]:
-    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (test hooks),
+    """One `duss agent` per vehicle id; `env` adds per-vehicle environment (e.g. DUSS_FAULT_HOOKS),
     `netns` the network namespace each agent runs in.
 
     host_size > 1: agent hosts (`duss agent --id A-B`) of up to that many vehicles each
