@@ -40,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--wind", default=None,
                     help="SPEED,DIR_DEG[,GUST]: wind m/s blowing FROM DIR (deg), gust std m/s")
     ap.add_argument("--gps-noise", type=float, default=0.0,
-                    help="position noise sigma, m (Gauss-Markov, 3 s correlation)")
+                    help="extra position noise sigma on top of the estimate, m (Gauss-Markov, "
+                         "3 s correlation)")
+    ap.add_argument("--ideal", action="store_true",
+                    help="no estimator error: report the true position and velocity (PX4 SITL "
+                         "reports EKF2's estimate, which wanders about the truth)")
     ap.add_argument("--api-remote-base", type=int, default=14540)
     ap.add_argument("--api-local-base", type=int, default=14580)
     ap.add_argument("--gcs-local-base", type=int, default=18570)
@@ -66,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="cap every telemetry stream at this rate, Hz (default: PX4 rates)")
     ap.add_argument("--no-gps", default="",
                     help="comma-separated vehicle indices (0-based) that never get a GPS fix")
-    ap.add_argument("--boot-s", type=float, default=1.0,
+    ap.add_argument("--boot-s", type=float, default=4.4,
                     help="seconds from start until the position estimate is valid")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="PX4 parameter default for every vehicle (repeatable)")
@@ -113,7 +117,8 @@ def config_from_args(a: argparse.Namespace) -> WorldConfig:
         count=a.count, layout=a.layout, spacing=a.spacing, home=(home[0], home[1], home[2]),
         api_remote_base=a.api_remote_base, api_local_base=a.api_local_base,
         gcs_local_base=a.gcs_local_base, gcs_port=a.gcs_port, bind=a.bind, rate_hz=a.rate,
-        wind=wind, gps_noise=a.gps_noise, no_gps=no_gps, boot_s=a.boot_s, params=params,
+        wind=wind, gps_noise=a.gps_noise, ideal=a.ideal, no_gps=no_gps, boot_s=a.boot_s,
+        params=params,
         rate_cap_hz=a.rate_cap, gcs_link=not a.no_gcs_link, seed=a.seed, first_id=a.first_id,
         api_remote_hosts=tuple(h.strip() for h in a.api_remote_host.split(",")),
         gcs_remote_host=a.gcs_remote_host, serial_api=a.serial_api is not None,
@@ -122,8 +127,8 @@ def config_from_args(a: argparse.Namespace) -> WorldConfig:
 
 
 # Options of the built-in simulator that real PX4 has no counterpart for, with their defaults.
-_BUILTIN_ONLY = {"wind": None, "gps_noise": 0.0, "rate": 100.0, "rate_cap": None, "no_gps": "",
-                 "boot_s": 1.0, "bind": "127.0.0.1", "first_id": 1,
+_BUILTIN_ONLY = {"wind": None, "gps_noise": 0.0, "ideal": False, "rate": 100.0, "rate_cap": None, "no_gps": "",
+                 "boot_s": 4.4, "bind": "127.0.0.1", "first_id": 1,
                  "api_remote_host": "127.0.0.1", "gcs_remote_host": "127.0.0.1",
                  "serial_api": None, "serial_baud": 921600}
 

@@ -36,6 +36,7 @@ ONBOARD_RATES: dict[str, float] = {
     "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 100.0,
     "ATTITUDE_QUATERNION": 50.0, "GPS_RAW_INT": 8.0, "HOME_POSITION": 0.5,
     "BATTERY_STATUS": 0.5, "VFR_HUD": 10.0, "ALTITUDE": 10.0, "SYSTEM_TIME": 1.0,
+    "HIL_STATE_QUATERNION": 0.0,  # off unless requested; PX4 streams SIH's ground truth in it
 }
 NORMAL_RATES: dict[str, float] = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,

@@ -68,9 +68,6 @@ _NEEDS_RC = frozenset({NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavSta
 _PREVENTS_ARMING = frozenset({NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND,
                               NavState.TERMINATION})
 
-LAND_GROUND_CONTACT_S = 0.35
-LAND_MAYBE_LANDED_S = 0.25
-LAND_LANDED_S = 0.3
 OF_LOSS_LATENCY_S = 0.05  # commander/failsafe update latency seen on PX4
 
 
@@ -104,7 +101,7 @@ class Vehicle:
         params: ParamStore,
         clock: Callable[[], float],
         has_gps: bool = True,
-        boot_s: float = 1.0,
+        boot_s: float = 4.4,
     ) -> None:
         self.index = index
         self.sysid = index + 1
@@ -139,7 +136,6 @@ class Vehicle:
         self.landed = True
         self.maybe_landed = True
         self.ground_contact = True
-        self.contact_since = now
         self.landed_since = now
         self.landed_state = LandedState.ON_GROUND
         self.last_offboard_sp: OffboardSetpoint | None = None
@@ -156,6 +152,7 @@ class Vehicle:
         self.down_override: float | None = None
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_alt_z = 0.0
+        self.rtl_start_xy = (0.0, 0.0)
         self.rtl_loiter_since = 0.0
         self.land_xy = (0.0, 0.0)
         self.gcs_last_heartbeat = -math.inf
@@ -173,10 +170,10 @@ class Vehicle:
         if not hasattr(self, "_booted"):
             ph.pos[i] = 0.0  # first boot at the spawn point; a reboot stays where it is
             self._booted = True
-        ph.vel[i] = 0.0
-        ph.integ[i] = 0.0
-        ph.acc_cmd[i] = 0.0
-        ph.thrust_on[i] = False
+        ph.reset_vehicle(i)
+        ph.armed[i] = False
+        ph.landed[i] = ph.maybe_landed[i] = ph.ground_contact[i] = True
+        self._task_active = False
         self._apply_setpoint()
 
     def text(self, severity: Severity, text: str) -> None:
@@ -226,6 +223,7 @@ class Vehicle:
             return Result.TEMPORARILY_REJECTED
         now = self.clock()
         self.armed = True
+        self.phys.armed[self.index] = True
         self.arm_time = now
         self.takeoff_seen = False
         if self.params["COM_HOME_EN"] and self.gps_ok:
@@ -244,6 +242,7 @@ class Vehicle:
 
     def _do_disarm(self, reason: str) -> None:
         self.armed = False
+        self.phys.armed[self.index] = False
         self.phys.thrust_on[self.index] = False
         self.text(Severity.INFO, reason)
         self.user_mode = self.mode_after_disarm  # UserModeIntention::onDisarm
@@ -288,7 +287,7 @@ class Vehicle:
             self.text(Severity.CRITICAL, "Switching to Takeoff is currently not available")
             return Result.TEMPORARILY_REJECTED
         i = self.index
-        z = float(self.phys.pos[i, 2])
+        z = float(self.phys.est_pos[i, 2])
         ground_alt = self._ground_alt_amsl()
         if math.isfinite(alt_amsl):
             target_z = -(alt_amsl - self.origin[2])
@@ -300,7 +299,7 @@ class Vehicle:
             self.text(Severity.INFO, "Already higher than takeoff altitude")
             self._enter_user_mode(NavState.AUTO_LOITER)
             return Result.ACCEPTED
-        xy = (float(self.phys.pos[i, 0]), float(self.phys.pos[i, 1]))
+        xy = (float(self.phys.est_pos[i, 0]), float(self.phys.est_pos[i, 1]))
         if math.isfinite(lat) and math.isfinite(lon):
             n, e, _ = pymap3d.geodetic2ned(lat, lon, self.origin[2], *self.origin)
             xy = (float(n), float(e))
@@ -328,7 +327,7 @@ class Vehicle:
             self.text(Severity.CRITICAL, "Switching to Hold is currently not available")
             return Result.TEMPORARILY_REJECTED
         i = self.index
-        cur = self.phys.pos[i]
+        cur = self.phys.est_pos[i]
         n, e = float(cur[0]), float(cur[1])
         if math.isfinite(lat) and math.isfinite(lon):
             nn, ee, _ = pymap3d.geodetic2ned(lat, lon, self.origin[2], *self.origin)
@@ -339,7 +338,7 @@ class Vehicle:
         r = self.set_mode(NavState.AUTO_LOITER)
         if r == Result.ACCEPTED and self.in_air:
             self.reposition = (n, e, min(z, 0.0))
-            self.reposition_yaw = yaw if math.isfinite(yaw) else math.nan
+            self.reposition_yaw = math.radians(yaw) if math.isfinite(yaw) else math.nan
         return r
 
     def change_speed(self, speed_type: int, speed: float) -> Result:
@@ -404,19 +403,21 @@ class Vehicle:
 
     def _set_home_here(self) -> None:
         i = self.index
-        n, e, d = (float(v) for v in self.phys.pos[i])
+        n, e, d = (float(v) for v in self.phys.est_pos[i])
         lat, lon, alt = pymap3d.ned2geodetic(n, e, d, *self.origin)
         self.home = Home(float(lat), float(lon), float(alt), (n, e, d))
 
     def _stopping_point(self) -> tuple[float, float, float]:
+        """Navigator::calculate_breaking_stop: ahead along the course by the braking distance."""
         i = self.index
-        p = self.phys.pos[i]
-        v = self.phys.vel[i]
+        p = self.phys.est_pos[i]
+        v = self.phys.est_vel[i]
         a = max(self.params["MPC_ACC_HOR"], 0.5)
+        j = max(self.params["MPC_JERK_AUTO"], 0.5)
         sp = float(np.hypot(v[0], v[1]))
-        k = sp / (2 * a)
-        z = float(p[2]) + float(v[2]) * abs(float(v[2])) / (2 * 3.0)
-        return (float(p[0] + v[0] * k), float(p[1] + v[1] * k), min(z, 0.0))
+        dist = sp * (sp / (2.0 * a) + 0.6 * j / j)  # computeBrakingDistanceFromVelocity
+        k = dist / sp if sp > 1e-3 else 0.0
+        return (float(p[0] + v[0] * k), float(p[1] + v[1] * k), min(float(p[2]), 0.0))
 
     def _update_nav_state(self, force_entry: bool = False) -> None:
         """nav_state = user intention, unless a failsafe overrides it."""
@@ -434,10 +435,10 @@ class Vehicle:
         now = self.clock()
         self.mode_entry_time = now
         st = self.nav_state
+        self.hold_yaw = float(self.phys.yaw[self.index])
         if st == NavState.AUTO_LOITER:
             if self.reposition is None:
                 self.hold_pos = self._stopping_point()
-                self.hold_yaw = float(self.phys.yaw[self.index])
         elif st == NavState.AUTO_LAND:
             sp = self._stopping_point()
             self.land_xy = (sp[0], sp[1])
@@ -449,7 +450,7 @@ class Vehicle:
 
     def _rtl_start(self) -> None:
         i = self.index
-        p = self.phys.pos[i]
+        p = self.phys.est_pos[i]
         home = self.home.ned if self.home is not None else (0.0, 0.0, 0.0)
         self.land_xy = (home[0], home[1])
         if self.landed:
@@ -474,7 +475,10 @@ class Vehicle:
         else:
             ret = max(cur_alt, max_ret)
         self.rtl_alt_z = home[2] - ret
+        self.rtl_start_xy = (float(p[0]), float(p[1]))
         self.rtl_phase = RtlPhase.CLIMB
+        self.text(Severity.INFO, f"RTL: start return at {round(self.origin[2] - self.rtl_alt_z)} m "
+                                 f"({round(ret)} m above destination)")
 
     # ---------------------------------------------------------------- tick
     def update(self, dt: float) -> None:
@@ -506,28 +510,12 @@ class Vehicle:
         self._navigate(now, spooled)
 
     def _land_detector(self, now: float) -> None:
-        i = self.index
-        ph = self.phys
-        v = ph.vel[i]
-        p = self.params
-        contact = bool(ph.on_ground[i]) and abs(float(v[2])) < p["LNDMC_Z_VEL_MAX"] and \
-            math.hypot(float(v[0]), float(v[1])) < p["LNDMC_XY_VEL_MAX"]
-        if not self.armed:
-            contact = bool(ph.on_ground[i])
-        if contact and not self.ground_contact:
-            self.contact_since = now
-        self.ground_contact = contact
+        """The physics' land detector verdict (Physics._land_detector) and its events."""
+        i, ph = self.index, self.phys
         was_landed = self.landed
-        if not contact:
-            self.maybe_landed = False
-            self.landed = False
-        else:
-            held = now - self.contact_since
-            if not self.armed:
-                self.maybe_landed = self.landed = True
-            else:
-                self.maybe_landed = held >= LAND_GROUND_CONTACT_S + LAND_MAYBE_LANDED_S
-                self.landed = held >= LAND_GROUND_CONTACT_S + LAND_MAYBE_LANDED_S + LAND_LANDED_S
+        self.ground_contact = bool(ph.ground_contact[i])
+        self.maybe_landed = bool(ph.maybe_landed[i])
+        self.landed = bool(ph.landed[i]) or not self.armed
         if self.landed and not was_landed:
             self.landed_since = now
             if self.armed:
@@ -595,7 +583,7 @@ class Vehicle:
         # geofence
         gh, gv = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
         if (gh > 0 or gv > 0) and self.home is not None:
-            pos = self.phys.pos[self.index]
+            pos = self.phys.est_pos[self.index]
             h = self.home.ned
             breach = (gh > 0 and math.hypot(pos[0] - h[0], pos[1] - h[1]) > gh) or (
                 gv > 0 and h[2] - pos[2] > gv)
@@ -648,67 +636,121 @@ class Vehicle:
 
     # ----------------------------------------------------------- navigator
     def _limits(self, auto: bool) -> None:
+        """Controller gains and limits from the parameters (mc_pos_control, FlightTaskAuto)."""
         i, p, ph = self.index, self.params, self.phys
         key = (auto, p.version, self.cruise_override, self.up_override, self.down_override)
         if key == self._limits_key:
             return  # unchanged since the last tick
         self._limits_key = key
-        if auto:
-            ph.vmax_xy[i] = self.cruise_override or p["MPC_XY_CRUISE"]
-            ph.vmax_up[i] = self.up_override or p["MPC_Z_V_AUTO_UP"]
-            ph.vmax_dn[i] = self.down_override or p["MPC_Z_V_AUTO_DN"]
-            ph.acc_xy[i] = p["MPC_ACC_HOR"]
-            ph.jerk[i] = p["MPC_JERK_AUTO"]
+        ph.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
+        ph.z_vel_max_up[i] = p["MPC_Z_VEL_MAX_UP"]
+        if auto:  # FlightTaskAuto stretches the controller's limits beyond the trajectory's
+            ph.vmax_up[i] = max(p["MPC_Z_VEL_MAX_UP"], 1.2 * p["MPC_Z_V_AUTO_UP"])
+            ph.vmax_dn[i] = max(p["MPC_Z_VEL_MAX_DN"], 1.2 * p["MPC_Z_V_AUTO_DN"])
         else:
-            ph.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
             ph.vmax_up[i] = p["MPC_Z_VEL_MAX_UP"]
             ph.vmax_dn[i] = p["MPC_Z_VEL_MAX_DN"]
-            ph.acc_xy[i] = p["MPC_ACC_HOR_MAX"]
-            ph.jerk[i] = p["MPC_JERK_MAX"]
-        ph.acc_up[i] = p["MPC_ACC_UP_MAX"]
-        ph.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
+        task = ph.task
+        task.cruise[i] = min(self.cruise_override or p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
+        task.acc_xy[i] = p["MPC_ACC_HOR"]
+        task.jerk[i] = p["MPC_JERK_AUTO"]
+        task.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
+        task.vz_up[i] = min(self.up_override or p["MPC_Z_V_AUTO_UP"], p["MPC_Z_VEL_MAX_UP"])
+        task.vz_dn[i] = min(self.down_override or p["MPC_Z_V_AUTO_DN"], p["MPC_Z_VEL_MAX_DN"])
+        task.acc_up[i] = p["MPC_ACC_UP_MAX"]
+        task.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
+        task.tko_speed[i] = min(p["MPC_TKO_SPEED"], p["MPC_Z_VEL_MAX_UP"])
+        ramp = p["MPC_TKO_RAMP_T"]
+        task.tko_acc[i] = min(p["MPC_ACC_UP_MAX"], task.tko_speed[i] / ramp if ramp > 0
+                              else math.inf)
+        task.land_alt1[i] = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"])
+        task.err_max[i] = p["MPC_XY_ERR_MAX"]
+        ph.tko_ramp_t[i] = ramp
         ph.tilt_max[i] = math.radians(p["MPC_TILTMAX_AIR"])
-        ph.kp_xy[i] = p["MPC_XY_P"]
-        ph.kp_z[i] = p["MPC_Z_P"]
-        ph.kv_xy[i] = p["MPC_XY_VEL_P_ACC"]
-        ph.kv_z[i] = p["MPC_Z_VEL_P_ACC"]
-        ph.yawrate_max[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
+        ph.tilt_lnd[i] = math.radians(min(p["MPC_TILTMAX_LND"], p["MPC_TILTMAX_AIR"]))
+        ph.kp[i] = (p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"])
+        ph.kv[i] = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"])
+        ph.ki[i] = (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"])
+        ph.kd[i] = (p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"])
+        ph.yawrate_auto[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
+        ph.yaw_p[i] = p["MC_YAW_P"]
+        ph.lnd_z_vel_max[i] = p["LNDMC_Z_VEL_MAX"]
+        ph.lnd_xy_vel_max[i] = p["LNDMC_XY_VEL_MAX"]
+        ph.lnd_rot_max[i] = math.radians(p["LNDMC_ROT_MAX"])
+        ph.lnd_hold[i] = p["LNDMC_TRIG_TIME"] / 3.0
+        ph.yawrate_max[i] = math.radians(p["MC_YAWRATE_MAX"])
 
     def _set(self, pos: tuple[float, float, float] = (math.nan,) * 3,
              vel: tuple[float, float, float] = (math.nan,) * 3,
              acc: tuple[float, float, float] = (math.nan,) * 3,
-             yaw: float = math.nan, yawrate: float = math.nan) -> None:
-        key = (pos, vel, acc, yaw, yawrate)
+             yaw: float = math.nan, yawrate: float = math.nan, idle: bool = False) -> None:
+        """A trajectory setpoint straight to the position controller (offboard, descend)."""
+        key = (pos, vel, acc, yaw, yawrate, idle)
+        i, ph = self.index, self.phys
+        ph.auto[i] = False
+        self._task_active = False
         if key == self._set_key:  # identical objects compare equal, NaN included
             return
         self._set_key = key
-        i, ph = self.index, self.phys
         ph.sp_pos[i] = pos
         ph.sp_vel[i] = vel
         ph.sp_acc[i] = acc
         ph.sp_yaw[i] = yaw
         ph.sp_yawrate[i] = yawrate
+        ph.idle[i] = idle
+
+    def _goto(self, target: tuple[float, float, float], yaw: float = math.nan,
+              ff_vz: float = 0.0, takeoff: bool = False) -> None:
+        """FlightTaskAuto toward `target` (NaN z: descend at ff_vz), smoothed in physics."""
+        i, ph = self.index, self.phys
+        if not self._task_active:
+            ph.start_task(i, on_ground=self.landed)
+            self._task_active = True
+            self._set_key = ()
+        ph.auto[i] = True
+        ph.idle[i] = False
+        ph.target[i] = target
+        ph.ff_vz[i] = ff_vz
+        ph.takeoff_task[i] = takeoff
+        ph.sp_yaw[i] = yaw
+        ph.sp_yawrate[i] = math.nan
 
     def _apply_setpoint(self) -> None:
-        self._set(vel=(0.0, 0.0, 0.5))  # idle on the ground
+        self._set(idle=True)  # on the ground or motors off: no thrust
+
+    def _height(self) -> float:
+        """Height above the ground under the vehicle (SIH's range sensor: the truth)."""
+        return -float(self.phys.pos[self.index, 2])
 
     def _land_speed(self) -> float:
+        """FlightTaskAuto::_prepareLandSetpoints: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, down to
+        MPC_LAND_SPEED at MPC_LAND_ALT2, MPC_LAND_CRWL below MPC_LAND_ALT3 (range sensor)."""
         p = self.params
-        h = -float(self.phys.pos[self.index, 2])
-        if self.home is not None:
-            h = self.home.ned[2] - float(self.phys.pos[self.index, 2])
-        a1, a2 = p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]
-        v_slow, v_fast = p["MPC_LAND_SPEED"], self.down_override or p["MPC_Z_V_AUTO_DN"]
+        h = self._height()
+        a1, a2 = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]), p["MPC_LAND_ALT2"]
+        v_slow = min(p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"])
+        v_fast = self.down_override or p["MPC_Z_VEL_MAX_DN"]
+        if h <= p["MPC_LAND_ALT3"]:
+            return p["MPC_LAND_CRWL"]
         if h >= a1:
             return v_fast
         if h <= a2 or a1 <= a2:
             return v_slow
         return v_slow + (v_fast - v_slow) * (h - a2) / (a1 - a2)
 
+    def _heading_to(self, target: tuple[float, float] | tuple[float, float, float]) -> float:
+        """MPC_YAW_MODE 0: face the target while farther than NAV_ACC_RAD, else keep yaw."""
+        i, ph = self.index, self.phys
+        dn = target[0] - float(ph.est_pos[i, 0])
+        de = target[1] - float(ph.est_pos[i, 1])
+        if math.hypot(dn, de) > max(self.params["NAV_ACC_RAD"], 2.0):
+            self.hold_yaw = math.atan2(de, dn)
+        return self.hold_yaw
+
     def _navigate(self, now: float, spooled: bool) -> None:
         st = self.nav_state
         i, ph = self.index, self.phys
-        if not spooled or st == NavState.TERMINATION:
+        if not self.armed or st == NavState.TERMINATION:
             self._apply_setpoint()
             return
         if st == NavState.OFFBOARD:
@@ -719,21 +761,24 @@ class Vehicle:
             else:
                 self._set(sp.pos, sp.vel, sp.acc, sp.yaw, sp.yawrate)
             return
+        if st == NavState.DESCEND or st in _NEEDS_RC:
+            # FlightTaskDescend (no RC in SITL): descend at MPC_LAND_SPEED, no position hold
+            self._limits(auto=False)
+            if self.landed:
+                self._apply_setpoint()
+            else:
+                self._set(vel=(0.0, 0.0, self.params["MPC_LAND_SPEED"]), yaw=self.hold_yaw)
+            return
         self._limits(auto=True)
         if st == NavState.AUTO_TAKEOFF:
-            if self.takeoff_start == math.inf:
-                self.takeoff_start = now
-            ramp = self.params["MPC_TKO_RAMP_T"]
-            frac = 1.0 if ramp <= 0 else min(1.0, max(0.05, (now - self.takeoff_start) / ramp))
-            ph.vmax_up[i] = self.params["MPC_TKO_SPEED"] * frac
-            self._limits_key = ()  # the ramp overrides a limit: rewrite them next tick
-            self._set(pos=(self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z))
-            if float(ph.pos[i, 2]) <= self.takeoff_target_z + self.params["NAV_MC_ALT_RAD"]:
-                self.hold_pos = (self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z)
+            target = (self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z)
+            self._goto(target, yaw=self.hold_yaw,
+                       takeoff=self._height() < self.params["MPC_LAND_ALT1"])
+            if float(ph.est_pos[i, 2]) <= self.takeoff_target_z + self.params["NAV_MC_ALT_RAD"]:
+                self.hold_pos = target
                 self.user_mode = NavState.AUTO_LOITER
                 self.nav_state = NavState.AUTO_LOITER
                 self.mode_entry_time = now
-                self.hold_yaw = float(ph.yaw[i])
             return
         if st == NavState.AUTO_LOITER:
             if self.landed:
@@ -741,57 +786,55 @@ class Vehicle:
             elif self.reposition is not None:
                 yaw = self.reposition_yaw
                 if math.isnan(yaw):
-                    d = np.array(self.reposition[:2]) - ph.pos[i, :2]
-                    yaw = (math.atan2(d[1], d[0]) if np.hypot(*d) > 2.0
-                           else float(ph.sp_yaw[i]) if not math.isnan(ph.sp_yaw[i])
-                           else float(ph.yaw[i]))
-                self._set(pos=self.reposition, yaw=yaw)
+                    yaw = self._heading_to(self.reposition)
+                self._goto(self.reposition, yaw=yaw)
             else:
-                self._set(pos=self.hold_pos, yaw=self.hold_yaw)
+                self._goto(self.hold_pos, yaw=self.hold_yaw)
             return
-        if st == NavState.AUTO_LAND or st == NavState.DESCEND or st in _NEEDS_RC:
+        if st == NavState.AUTO_LAND:
             if self.landed:
                 self._apply_setpoint()
                 return
-            self._set(pos=(self.land_xy[0], self.land_xy[1], math.nan),
-                      vel=(0.0, 0.0, self._land_speed()))
+            self._goto((self.land_xy[0], self.land_xy[1], math.nan), yaw=self.hold_yaw,
+                       ff_vz=self._land_speed())
             return
         if st == NavState.AUTO_RTL:
             self._rtl(now)
             return
-        self._set(pos=self._stopping_point())
+        self._goto(self._stopping_point(), yaw=self.hold_yaw)
 
     def _rtl(self, now: float) -> None:
+        """RTL (rotary wing): climb, return at cruise speed facing home, descend, land."""
         i, ph, p = self.index, self.phys, self.params
         home = self.home.ned if self.home is not None else (0.0, 0.0, 0.0)
-        pos = ph.pos[i]
+        pos = ph.est_pos[i]
         if self.rtl_phase == RtlPhase.CLIMB:
-            self._set(pos=(float(pos[0]), float(pos[1]), self.rtl_alt_z))
-            if float(pos[2]) <= self.rtl_alt_z + 0.5:
+            self._goto((self.rtl_start_xy[0], self.rtl_start_xy[1], self.rtl_alt_z),
+                       yaw=self.hold_yaw)
+            if float(pos[2]) <= self.rtl_alt_z + p["NAV_MC_ALT_RAD"]:
                 self.rtl_phase = RtlPhase.RETURN
         if self.rtl_phase == RtlPhase.RETURN:
-            d = math.hypot(home[0] - float(pos[0]), home[1] - float(pos[1]))
-            yaw = math.atan2(home[1] - float(pos[1]), home[0] - float(pos[0])) if d > 2.0 \
-                else math.nan
-            self._set(pos=(home[0], home[1], self.rtl_alt_z), yaw=yaw)
-            if d < 1.0:
-                self.rtl_phase = RtlPhase.DESCEND
-                self.text(Severity.INFO, "RTL: descending")
+            target = (home[0], home[1], self.rtl_alt_z)
+            self._goto(target, yaw=self._heading_to(target))
+            if math.hypot(home[0] - float(pos[0]), home[1] - float(pos[1])) < p["NAV_ACC_RAD"]:
+                delay = p["RTL_LAND_DELAY"]
+                self.rtl_phase = RtlPhase.LAND if delay == 0 else RtlPhase.DESCEND
+                self.text(Severity.INFO, "RTL: land at destination")
         if self.rtl_phase == RtlPhase.DESCEND:
-            dz = home[2] - p["RTL_DESCEND_ALT"]
-            z = max(self.rtl_alt_z, dz)
-            self._set(pos=(home[0], home[1], z))
-            if float(pos[2]) >= z - 0.5:
+            z = max(self.rtl_alt_z, home[2] - p["RTL_DESCEND_ALT"])
+            self._goto((home[0], home[1], z), yaw=self.hold_yaw)
+            if float(pos[2]) >= z - p["NAV_MC_ALT_RAD"]:
                 self.rtl_phase = RtlPhase.LOITER
                 self.rtl_loiter_since = now
         if self.rtl_phase == RtlPhase.LOITER:
-            self._set(pos=(home[0], home[1], float(ph.sp_pos[i, 2])))
+            z = max(self.rtl_alt_z, home[2] - p["RTL_DESCEND_ALT"])
+            self._goto((home[0], home[1], z), yaw=self.hold_yaw)
             delay = p["RTL_LAND_DELAY"]
             if delay >= 0 and now - self.rtl_loiter_since >= delay:
                 self.rtl_phase = RtlPhase.LAND
-                self.text(Severity.INFO, "RTL: landing")
         if self.rtl_phase == RtlPhase.LAND:
             if self.landed:
                 self._apply_setpoint()
             else:
-                self._set(pos=(home[0], home[1], math.nan), vel=(0.0, 0.0, self._land_speed()))
+                self._goto((home[0], home[1], math.nan), yaw=self.hold_yaw,
+                           ff_vz=self._land_speed())

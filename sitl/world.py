@@ -26,7 +26,7 @@ from sitl.link import BAUD_RATES, ONBOARD_RATES, STREAMS, Link, SerialLink
 from sitl.mavwire import encoder
 from sitl.modes import LandedState, NavState, base_mode, custom_mode, nav_state_from_set_mode
 from sitl.params import PARAM_DEFS, ParamStore, encode_value
-from sitl.physics import Physics, quaternion
+from sitl.physics import PX4_SIH_ESTIMATOR, Physics, quaternion
 from sitl.vehicle import OffboardSetpoint, Result, Severity, Vehicle
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
@@ -112,8 +112,9 @@ class WorldConfig:
     rate_hz: float = 100.0
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # speed m/s, from deg, gust std m/s
     gps_noise: float = 0.0
+    ideal: bool = False  # no estimator error: reported position and velocity are the truth
     no_gps: tuple[int, ...] = ()  # vehicle indices that never get a position fix
-    boot_s: float = 1.0
+    boot_s: float = 4.4  # PX4 SITL: EKF2 has a global position about 4.4 s after start
     params: dict[str, float] = field(default_factory=dict)
     rate_cap_hz: float | None = None  # optional cap on every stream (default: PX4 rates)
     gcs_link: bool = True
@@ -203,7 +204,7 @@ class World:
         n = cfg.count
         self.dt = 1.0 / cfg.rate_hz
         self.rng = np.random.default_rng(cfg.seed)
-        self.phys = Physics(n, self.rng)
+        self.phys = Physics(n, self.rng, estimator=None if cfg.ideal else PX4_SIH_ESTIMATOR)
         if any(cfg.wind):
             self.phys.set_wind(*cfg.wind)
         self.phys.noise_sigma = cfg.gps_noise
@@ -766,7 +767,7 @@ class World:
             arr["rs"], arr["ps"], arr["ys"] = ph.rollspeed, ph.pitchspeed, ph.yawspeed
         elif name == "LOCAL_POSITION_NED":
             arr["p"] = ph.reported_pos()
-            arr["v"] = ph.vel
+            arr["v"] = ph.est_vel
         elif name == "GLOBAL_POSITION_INT":
             g = self._geodetic()
             home_alt = np.array([v.home.alt if v.home is not None else v.origin[2]
@@ -775,7 +776,7 @@ class World:
             arr["lon"] = np.round(g[:, 1] * 1e7)
             arr["alt"] = np.round(g[:, 2] * 1000)
             arr["rel"] = np.round((g[:, 2] - home_alt) * 1000)
-            arr["v"] = np.clip(np.round(ph.vel * 100), -32768, 32767)
+            arr["v"] = np.clip(np.round(ph.est_vel * 100), -32768, 32767)
             arr["hdg"] = np.round(np.degrees(ph.yaw) * 100) % 36000
         buf = arr.tobytes()
         size = arr.itemsize
@@ -809,7 +810,7 @@ class World:
         if name == "GPS_RAW_INT":
             if v.gps_ok:
                 g = self._geodetic()[i]
-                vel = ph.vel[i]
+                vel = ph.est_vel[i]
                 gs = math.hypot(vel[0], vel[1])
                 cog = round(math.degrees(math.atan2(vel[1], vel[0])) * 100) % 36000 \
                     if gs > 0.1 else 65535
@@ -834,19 +835,31 @@ class World:
             return enc.pack(round(v.consumed_mah), -1, 32767, *voltages, round(cur * 100), 0, 1,
                             1, round(rem * 100), 0, charge, 0, 0, 0, 0, 0, 0)
         if name == "VFR_HUD":
-            vel = ph.vel[i]
-            g = self._geodetic()[i] if v.gps_ok else (0.0, 0.0, v.origin[2] - ph.pos[i, 2])
+            vel = ph.est_vel[i]
+            g = self._geodetic()[i] if v.gps_ok else (0.0, 0.0, v.origin[2] - ph.est_pos[i, 2])
             hdg = round(math.degrees(ph.yaw[i])) % 360
-            thr = 0 if not ph.thrust_on[i] else min(100, max(0, round(50 - 5 * ph.acc_cmd[i, 2])))
+            thr = 0 if not ph.thrust_on[i] else min(100, round(float(np.linalg.norm(
+                ph.thr_sp[i])) * 100))
             gs = math.hypot(vel[0], vel[1])
             return enc.pack(gs, gs, g[2], -vel[2], hdg, thr)
         if name == "SYSTEM_TIME":
             return enc.pack(round(time.time() * 1e6), int(self.sim_time * 1000) & 0xFFFFFFFF)
         if name == "ALTITUDE":
-            amsl = v.origin[2] - ph.pos[i, 2]
-            local = -ph.pos[i, 2]
+            amsl = v.origin[2] - ph.est_pos[i, 2]
+            local = -ph.est_pos[i, 2]
             rel = amsl - (v.home.alt if v.home is not None else v.origin[2])
             return enc.pack(round(self.sim_time * 1e6), amsl, amsl, local, rel, math.nan, -1.0)
+        if name == "HIL_STATE_QUATERNION":  # the simulator's ground truth, as PX4 SIH sends it
+            g = self.frames.ned_to_geodetic(ph.pos[i:i + 1])[0]
+            q = quaternion(ph.roll[i:i + 1], ph.pitch[i:i + 1], ph.yaw[i:i + 1])[0]
+            vel = np.clip(np.round(ph.vel[i] * 100), -32768, 32767).astype(int)
+            acc = ph.acc[i] - np.array([0.0, 0.0, 9.80665])
+            mg = np.clip(np.round(acc / 9.80665 * 1000), -32768, 32767).astype(int)
+            speed = min(65535, round(float(np.linalg.norm(ph.vel[i])) * 100))
+            return enc.pack(round(self.sim_time * 1e6), *q.tolist(), float(ph.rollspeed[i]),
+                            float(ph.pitchspeed[i]), float(ph.yawspeed[i]),
+                            round(g[0] * 1e7), round(g[1] * 1e7), round(g[2] * 1000),
+                            *vel.tolist(), speed, speed, *mg.tolist())
         return None
 
     def _battery_electrics(self, v: Vehicle) -> tuple[float, float, float]:

@@ -84,18 +84,13 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         dn, de = end.north_m - start.north_m, end.east_m - start.east_m
         print(f"\n{autopilot} v{sysid}: offboard step moved dn {dn:.2f} de {de:.2f} m in "
               f"{commanded:.2f} s")
-        if autopilot == "sim":
-            # (1.5, -1.0) m/s for `commanded` s: the acceleration-limited start and stop cancel out
-            assert dn == pytest.approx(1.5 * commanded, abs=1.2), (dn, de, commanded)
-            assert de == pytest.approx(-1.0 * commanded, abs=0.8), (dn, de, commanded)
-            assert abs(end.down_m - start.down_m) < 0.5
-        else:
-            # PX4 v1.16 SIH, measured here in 6 runs of 3.0 s: dn 3.0-3.5 m (of 4.5: about 0.8 s
-            # of the step is lost to its response), de -1.6 to -3.3 m (of -3.0: a spread the lag
-            # does not explain), up to 0.8 m of climb (velocity-only setpoints hold no altitude).
-            assert 2.6 <= dn <= 3.9, (dn, de, commanded)
-            assert -3.8 <= de <= -1.2, (dn, de, commanded)
-            assert abs(end.down_m - start.down_m) < 1.0, (end.down_m, start.down_m)
+        # PX4 v1.16 SIH, measured here in 6 runs of 3.0 s: dn 3.0-3.5 m (of 4.5: about 0.8 s
+        # of the step is lost to its response), de -1.6 to -3.3 m (of -3.0: a spread the lag
+        # does not explain: EKF2's velocity error), up to 0.8 m of climb (velocity-only
+        # setpoints hold no altitude). The built-in simulator models both and must land there.
+        assert 2.6 <= dn <= 3.9, (dn, de, commanded)
+        assert -3.8 <= de <= -1.2, (dn, de, commanded)
+        assert abs(end.down_m - start.down_m) < 1.0, (end.down_m, start.down_m)
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:
         await c.wait_for("flight_mode", lambda m: m == FlightMode.POSCTL, 6.0)

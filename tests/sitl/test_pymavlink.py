@@ -38,8 +38,9 @@ def test_heartbeat_fields_and_custom_mode(client: MavClient, ports: Any) -> None
     hb = client.recv("HEARTBEAT", sysid=1, timeout=3.0)
     assert (hb.type, hb.autopilot, hb.mavlink_version) == (2, 12, 3)
     assert hb.get_srcComponent() == 1
-    # give the estimator its boot second, then: Hold, disarmed, standby
-    hb = client.recv("HEARTBEAT", sysid=1, timeout=3.0, cond=lambda h: h.system_status == 3)
+    # disarmed in Hold, armable (standby) once the estimate is valid: 4.4 s as on PX4 SITL
+    hb = client.recv("HEARTBEAT", sysid=1, timeout=8.0, cond=lambda h: h.system_status == 3)
+    assert client.recv("SYSTEM_TIME", sysid=1, timeout=2.0).time_boot_ms >= 4400
     assert hb.base_mode == 29 and hb.custom_mode == HOLD_MODE
     assert _decode_custom(hb.custom_mode) == (4, 3)
     # Position mode while disarmed is accepted (two acks, PX4's receiver then commander)
@@ -166,14 +167,17 @@ def test_message_intervals_and_requests(client: MavClient) -> None:
     assert client.recv("AUTOPILOT_VERSION", sysid=1) is not None
     client.command(1, 512, 242)
     home = client.recv("HOME_POSITION", sysid=1)
-    assert home.latitude == pytest.approx(473977420, abs=5)
+    # the estimated position at boot, as PX4's: within EKF2's error (~0.2 m) of the spawn point
+    assert home.latitude == pytest.approx(473977420, abs=90)
     client.command(1, 410)
     assert client.recv("HOME_POSITION", sysid=1) is not None
     assert client.command_ack(1, 512, 12345) == FAILED
 
 
 def test_rejections_are_answered(client: MavClient) -> None:
-    client.recv("HEARTBEAT", sysid=1, cond=lambda h: h.system_status == 3, timeout=3.0)
+    # standby (armable) once the estimate is valid: 4.4 s after start, as on PX4 SITL
+    assert client.recv("HEARTBEAT", sysid=1, cond=lambda h: h.system_status == 3,
+                       timeout=8.0) is not None
     # unknown command, commands for another system, DO_REPOSITION without CHANGE_MODE
     assert client.command_ack(1, 31000) == UNSUPPORTED
     client.command(7, 400, 1)

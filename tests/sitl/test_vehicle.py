@@ -1,8 +1,10 @@
-"""Commander, navigator, land detector and physics, driven in simulated time (no wall clock).
+"""Commander, navigator, land detector, position control and physics, in simulated time.
 
 World.tick() advances simulated time by one step, so these flights run much faster than real
-time and are deterministic; the time ranges checked are those observed on PX4 v1.16 SITL
-(docs/px4-contract.md section 9).
+time and are deterministic (seeded). The ranges checked are those measured on real PX4 v1.16
+SITL (SIH quadrotor, default parameters) with bench/fidelity.py and listed in docs/sitl.md.
+Tests about the controller's shape or geometry fly with `ideal=True` (estimate = truth); the
+estimator itself has its own tests.
 """
 
 from __future__ import annotations
@@ -50,58 +52,130 @@ def run(w: World, seconds: float, each: Callable[[], Any] | None = None,
     return w.sim_time - t0
 
 
-def vel_sp(n: float, e: float, d: float) -> OffboardSetpoint:
-    return OffboardSetpoint(NAN3, (n, e, d), NAN3, math.nan, math.nan)
+def vel_sp(n: float, e: float, d: float, yaw: float = math.nan) -> OffboardSetpoint:
+    return OffboardSetpoint(NAN3, (n, e, d), NAN3, yaw, math.nan)
+
+
+def boot(w: World) -> float:
+    """Until every vehicle's estimate is valid: PX4 SITL needs about 4.4 s."""
+    return run(w, 10.0, until=lambda: all(v.gps_ok for v in w.vehicles if v.has_gps))
 
 
 def airborne(w: World, alt: float = 2.5) -> Any:
     v = w.vehicles[0]
-    run(w, 1.2)
+    boot(w)
     v.params["MIS_TAKEOFF_ALT"] = alt
     assert v.arm(False) == Result.ACCEPTED
     assert v.takeoff(math.nan, math.nan, math.nan) == Result.ACCEPTED
-    run(w, 20, until=lambda: v.nav_state == NavState.AUTO_LOITER)
+    run(w, 30, until=lambda: v.nav_state == NavState.AUTO_LOITER)
     run(w, 3)
     return v
 
 
-def test_takeoff_spoolup_climb_and_landed_states(make_world: Callable[..., World]) -> None:
+def offboard(w: World, v: Any, sp: OffboardSetpoint, seconds: float,
+             each: Callable[[], Any] | None = None) -> None:
+    """Stream `sp` at MAVSDK's 20 Hz for `seconds` (entering OFFBOARD first if needed)."""
+    k = 0
+
+    def feed() -> None:
+        nonlocal k
+        if k % 5 == 0:
+            v.offboard_setpoint(sp)
+        k += 1
+        if each is not None:
+            each()
+
+    if v.nav_state != NavState.OFFBOARD:
+        run(w, 0.3, each=feed)
+        assert v.set_mode(NavState.OFFBOARD) == Result.ACCEPTED
+    run(w, seconds, each=feed)
+
+
+def test_boot_takes_the_estimators_time(make_world: Callable[..., World]) -> None:
     w = make_world()
     v = w.vehicles[0]
-    run(w, 1.2)
-    assert v.gps_ok and v.home is not None and v.can_arm() is None
-    v.params["MIS_TAKEOFF_ALT"] = 4.5
-    v.arm(False)
+    run(w, 4.3)
+    assert not v.gps_ok and v.can_arm() is not None
+    t = 4.3 + boot(w)
+    assert 4.3 <= t <= 4.5  # PX4 v1.16 SITL: a global position about 4.4 s after start
+    assert v.home is not None and v.can_arm() is None
+
+
+def test_takeoff_spoolup_ramp_climb_and_landed_states(make_world: Callable[..., World]) -> None:
+    """PX4: no motion for COM_SPOOLUP_TIME, the MPC_TKO_RAMP_T ramp lifts off ~4.5 s after
+    arming, a climb at <= MPC_TKO_SPEED with 0.5 m/s^2 (MPC_TKO_SPEED / MPC_TKO_RAMP_T), 95 % of
+    a 5 m takeoff 8.7-11.2 s after arming (measured), then Hold."""
+    w = make_world(ideal=True)
+    v = w.vehicles[0]
+    boot(w)
+    v.params["MIS_TAKEOFF_ALT"] = 5.0
+    assert v.arm(False) == Result.ACCEPTED
     v.takeoff(math.nan, math.nan, math.nan)
     states: list[LandedState] = []
     max_climb = 0.0
+    liftoff = math.inf
 
     def watch() -> None:
+        nonlocal max_climb, liftoff
         if not states or states[-1] != v.landed_state:
             states.append(v.landed_state)
-        nonlocal max_climb
         max_climb = max(max_climb, -float(w.phys.vel[0, 2]))
+        if -w.phys.pos[0, 2] > 0.05:
+            liftoff = min(liftoff, w.sim_time)
 
+    t0 = w.sim_time
     run(w, 0.95, each=watch)
-    assert w.phys.pos[0, 2] == 0.0  # spool-up: nothing moves for COM_SPOOLUP_TIME
-    t = 0.95 + run(w, 20, each=watch, until=lambda: -w.phys.pos[0, 2] >= 4.5 - 0.05)
-    assert 5.5 <= t <= 10.0, t  # PX4: 4.5 m in 8.5-10 s from the command (incl. MAVSDK lag)
-    assert max_climb <= 1.5 + 0.05  # MPC_TKO_SPEED
-    run(w, 3, each=watch)
+    assert w.phys.pos[0, 2] == 0.0 and not w.phys.thrust_on[0]  # spool-up
+    t = 0.95 + run(w, 20, each=watch, until=lambda: -w.phys.pos[0, 2] >= 0.95 * 5.0)
+    assert 8.0 <= t <= 11.5, t
+    assert 3.5 <= liftoff - t0 <= 5.5, liftoff - t0
+    assert max_climb <= v.params["MPC_TKO_SPEED"] + 0.05
+    run(w, 8, each=watch)
     assert v.nav_state == NavState.AUTO_LOITER
     assert states == [LandedState.ON_GROUND, LandedState.TAKEOFF, LandedState.IN_AIR]
-    assert abs(-w.phys.pos[0, 2] - 4.5) < 0.2
-    assert w.phys.vmax_up[0] == v.params["MPC_Z_V_AUTO_UP"]  # the takeoff ramp is over
+    assert abs(-w.phys.pos[0, 2] - 5.0) < 0.15
 
 
-def test_land_then_auto_disarm_after_com_disarm_land(make_world: Callable[..., World]) -> None:
-    w = make_world()
-    v = airborne(w, 5.0)
+def test_takeoff_parameters_take_effect(make_world: Callable[..., World]) -> None:
+    w = make_world(ideal=True, params={"MPC_TKO_SPEED": 0.8, "MPC_TKO_RAMP_T": 1.0})
+    v = w.vehicles[0]
+    boot(w)
+    v.params["MIS_TAKEOFF_ALT"] = 5.0
+    v.arm(False)
+    v.takeoff(math.nan, math.nan, math.nan)
+    climb = 0.0
+
+    def watch() -> None:
+        nonlocal climb
+        climb = max(climb, -float(w.phys.vel[0, 2]))
+
+    run(w, 25, each=watch, until=lambda: v.nav_state == NavState.AUTO_LOITER)
+    assert 0.7 <= climb <= 0.8 + 0.05, climb
+
+
+def test_land_speeds_then_auto_disarm_after_com_disarm_land(
+        make_world: Callable[..., World]) -> None:  # fmt: skip
+    """AUTO_LAND: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, MPC_LAND_SPEED below MPC_LAND_ALT2,
+    MPC_LAND_CRWL below MPC_LAND_ALT3 (SIH's range sensor); PX4 lands from 12 m in ~20 s."""
+    w = make_world(ideal=True)
+    v = airborne(w, 16.0)
     assert v.land() == Result.ACCEPTED
     run(w, 0.1)
     assert v.landed_state == LandedState.LANDING
-    t_land = run(w, 30, until=lambda: v.landed)
-    assert 6.0 <= t_land <= 18.0  # PX4: 11-18 s from 5 m including MAVSDK latency
+    speeds: dict[str, float] = {"high": 0.0, "low": 0.0, "crawl": 0.0}
+
+    def watch() -> None:
+        h, vz = -float(w.phys.pos[0, 2]), float(w.phys.vel[0, 2])
+        band = "high" if h > 10.2 else "low" if 1.3 < h < 4.5 else "crawl" if 0.05 < h < 0.4 \
+            else None
+        if band:
+            speeds[band] = max(speeds[band], vz)
+
+    t_land = run(w, 60, each=watch, until=lambda: v.landed)
+    assert 20.0 <= t_land <= 34.0, t_land
+    assert speeds["high"] == pytest.approx(1.5, abs=0.15)
+    assert speeds["low"] == pytest.approx(0.7, abs=0.1)
+    assert speeds["crawl"] == pytest.approx(0.33, abs=0.08)  # still slowing from 0.7 to 0.3
     touchdown = w.sim_time
     run(w, 5, until=lambda: not v.armed)
     assert not v.armed
@@ -116,12 +190,9 @@ def test_disarm_after_an_offboard_flight_returns_to_offboard_where_arming_is_ref
     arming needs setpoints. Hold is then selectable on the ground and arms."""
     w = make_world()
     v = airborne(w, 3.0)
-    feed = lambda: v.offboard_setpoint(vel_sp(0.0, 0.0, 0.0))  # noqa: E731
-    run(w, 0.3, each=feed)
-    assert v.set_mode(NavState.OFFBOARD) == Result.ACCEPTED
-    run(w, 1.0, each=feed)
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0), 1.0)
     assert v.land() == Result.ACCEPTED  # straight from Offboard, as an agent does
-    run(w, 30, until=lambda: not v.armed)  # the client stopped streaming when Land began
+    run(w, 60, until=lambda: not v.armed)  # the client stopped streaming when Land began
     assert not v.armed and v.nav_state == NavState.OFFBOARD
     assert v.arm(False) == Result.TEMPORARILY_REJECTED and v.system_status == 0
     assert v.set_mode(NavState.AUTO_LAND) == Result.ACCEPTED  # any mode while disarmed
@@ -129,9 +200,9 @@ def test_disarm_after_an_offboard_flight_returns_to_offboard_where_arming_is_ref
     assert v.set_mode(NavState.AUTO_LOITER) == Result.ACCEPTED
     assert v.arm(False) == Result.ACCEPTED
     assert v.takeoff(math.nan, math.nan, math.nan) == Result.ACCEPTED
-    run(w, 20, until=lambda: v.nav_state == NavState.AUTO_LOITER)
+    run(w, 30, until=lambda: v.nav_state == NavState.AUTO_LOITER)
     assert v.land() == Result.ACCEPTED
-    run(w, 30, until=lambda: not v.armed)
+    run(w, 60, until=lambda: not v.armed)
     assert v.nav_state == NavState.AUTO_LOITER  # Hold, then Takeoff (not stored), then Land
 
 
@@ -148,7 +219,7 @@ def test_disarm_in_air_refused_kill_accepted(make_world: Callable[..., World]) -
 def test_preflight_auto_disarm(make_world: Callable[..., World]) -> None:
     w = make_world()
     v = w.vehicles[0]
-    run(w, 1.2)
+    boot(w)
     v.arm(False)
     t = run(w, 15, until=lambda: not v.armed)
     assert 9.9 <= t <= 10.1
@@ -159,68 +230,132 @@ def test_preflight_auto_disarm(make_world: Callable[..., World]) -> None:
 def test_offboard_loss_fallback(make_world: Callable[..., World], act: int,
                                 fallback: NavState) -> None:
     w = make_world()
-    v = airborne(w)
+    v = airborne(w, 5.0)
     v.params["COM_OBL_RC_ACT"] = act
     assert v.set_mode(NavState.OFFBOARD) == Result.TEMPORARILY_REJECTED  # no setpoints yet
-    feed = lambda: v.offboard_setpoint(vel_sp(1.0, 0.0, 0.0))  # noqa: E731
-    run(w, 0.5, each=feed)
-    assert v.set_mode(NavState.OFFBOARD) == Result.ACCEPTED
-    run(w, 2.0, each=feed)
-    assert v.nav_state == NavState.OFFBOARD and w.phys.vel[0, 0] > 0.8
+    offboard(w, v, vel_sp(1.0, 0.0, 0.0), 3.0)
+    assert v.nav_state == NavState.OFFBOARD and w.phys.vel[0, 0] > 0.5
     last = w.sim_time
-    t = run(w, 3.0, until=lambda: v.nav_state != NavState.OFFBOARD)
+    run(w, 3.0, until=lambda: v.nav_state != NavState.OFFBOARD)
     assert v.nav_state == fallback
-    assert 1.0 <= (w.sim_time - last) <= 1.25  # PX4: failsafe 1.03-1.23 s after the last one
-    assert v.system_status == 5 if act == 0 else True
+    assert 1.0 <= (w.sim_time - last) <= 1.25  # PX4: failsafe 1.03-1.36 s after the last one
+    if act == 0:
+        assert v.system_status == 5
     if act == 5:  # Hold: setpoints resume and PX4 re-enters OFFBOARD by itself
-        run(w, 0.5, each=feed)
+        run(w, 0.5, each=lambda: v.offboard_setpoint(vel_sp(0.0, 0.0, 0.0)))
         assert v.nav_state == NavState.OFFBOARD
-    if act == 0:  # v1.16 Position without RC: descends, lands, disarms
-        run(w, 20, until=lambda: not v.armed)
+    if act == 0:  # v1.16 Position without RC: descends at MPC_LAND_SPEED, lands, disarms
+        t = run(w, 40, until=lambda: not v.armed)
         assert not v.armed and v.landed
-    del t
+        assert 9.0 <= t + 1.0 <= 22.0, t  # PX4: landed 11-19 s, disarmed 14-21 s after loss
 
 
 def test_offboard_velocity_step_response(make_world: Callable[..., World]) -> None:
-    """Contract: 2 m/s north for 5 s then 0 for 2 s moved PX4 about 7.4 m (see docs)."""
-    w = make_world()
+    """PX4 v1.16 applies no smoothing to offboard velocity setpoints: its PI (MPC_XY_VEL_P_ACC
+    1.8, MPC_XY_VEL_I_ACC 0.4) against SIH's drag (1/s) reaches ~1.5 m/s of a 2 m/s step in
+    1.5 s, then creeps up on the slow integrator (1.7 after 5 s), and coasts when stopped.
+    2 m/s for 5 s then 0 for 2 s moved PX4 7.4-8.5 m (4 s: 8.2-9.5 m)."""
+    w = make_world(ideal=True)
     v = airborne(w, 5.0)
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0), 1.0)
     n0 = float(w.phys.pos[0, 0])
-    run(w, 0.3, each=lambda: v.offboard_setpoint(vel_sp(0, 0, 0)))
-    v.set_mode(NavState.OFFBOARD)
-    run(w, 5.0, each=lambda: v.offboard_setpoint(vel_sp(2.0, 0, 0)))
-    run(w, 2.0, each=lambda: v.offboard_setpoint(vel_sp(0, 0, 0)))
+    t0 = w.sim_time
+    samples: dict[float, float] = {}
+
+    def watch() -> None:
+        samples[round(w.sim_time - t0, 2)] = float(w.phys.vel[0, 0])
+
+    offboard(w, v, vel_sp(2.0, 0.0, 0.0), 5.0, each=watch)
+    assert 1.35 <= samples[1.5] <= 1.6, samples[1.5]
+    assert 1.6 <= samples[4.99] <= 1.85, samples[4.99]
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0), 2.0)
     moved = float(w.phys.pos[0, 0]) - n0
-    assert 7.0 <= moved <= 10.5, moved
-    assert abs(float(w.phys.vel[0, 0])) < 0.2
+    assert 7.4 <= moved <= 8.6, moved
+    assert 0.1 <= float(w.phys.vel[0, 0]) <= 0.45  # still coasting on the integrator
     assert abs(float(w.phys.pos[0, 1])) < 0.05
+
+
+def test_vertical_step_and_yaw_step(make_world: Callable[..., World]) -> None:
+    """Vertical: MPC_Z_VEL_P_ACC 4 reaches 90 % of a 2 m/s climb in ~0.6 s (PX4 0.4-0.6 s).
+    Yaw in offboard: MC_YAW_P 2.8 through the rate loop, 10-90 % in ~0.6 s with ~15 deg
+    overshoot on a 90 deg step (PX4 0.59-1.06 s, 13-16 deg)."""
+    w = make_world(ideal=True)
+    v = airborne(w, 5.0)
+    t0 = w.sim_time
+    climb: list[tuple[float, float]] = []
+    offboard(w, v, vel_sp(0.0, 0.0, -2.0, 0.0), 3.0,
+             each=lambda: climb.append((w.sim_time - t0, -float(w.phys.vel[0, 2]))))
+    t90 = next(t for t, vz in climb if vz >= 1.8)
+    assert 0.6 <= t90 <= 1.2, t90  # from the setpoint change, incl. the 0.3 s before OFFBOARD
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0, 0.0), 3.0)
+    t0 = w.sim_time
+    yaw: list[tuple[float, float]] = []
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0, math.radians(90.0)), 4.0,
+             each=lambda: yaw.append((w.sim_time - t0, math.degrees(float(w.phys.yaw[0])))))
+    t10 = next(t for t, y in yaw if y >= 9.0)
+    t90 = next(t for t, y in yaw if y >= 81.0)
+    assert 0.45 <= t90 - t10 <= 0.8, t90 - t10
+    assert 8.0 <= max(y for _, y in yaw) - 90.0 <= 20.0
+    assert abs(yaw[-1][1] - 90.0) < 2.0
 
 
 def test_speed_and_tilt_limits(make_world: Callable[..., World]) -> None:
     w = make_world()
     v = airborne(w, 5.0)
     v.params["MPC_XY_VEL_MAX"] = 4.0
-    run(w, 0.3, each=lambda: v.offboard_setpoint(vel_sp(0, 0, 0)))
-    v.set_mode(NavState.OFFBOARD)
     tilt = 0.0
 
-    def feed() -> None:
+    def watch() -> None:
         nonlocal tilt
-        v.offboard_setpoint(vel_sp(30.0, 0, -10.0))
         tilt = max(tilt, abs(float(w.phys.pitch[0])), abs(float(w.phys.roll[0])))
 
-    run(w, 6.0, each=feed)
-    assert float(np.hypot(*w.phys.vel[0, :2])) <= 4.0 + 0.05
-    assert -float(w.phys.vel[0, 2]) <= v.params["MPC_Z_VEL_MAX_UP"] + 0.05
+    offboard(w, v, vel_sp(30.0, 0.0, -10.0), 8.0, each=watch)
+    assert float(np.hypot(*w.phys.est_vel[0, :2])) <= 4.0 + 0.1
+    assert -float(w.phys.est_vel[0, 2]) <= v.params["MPC_Z_VEL_MAX_UP"] + 0.1
     assert tilt <= math.radians(v.params["MPC_TILTMAX_AIR"]) + 1e-6
 
 
+def test_goto_is_jerk_limited_at_cruise_speed(make_world: Callable[..., World]) -> None:
+    """Hold/reposition flies PX4's jerk-limited trajectory: at most MPC_XY_CRUISE, MPC_ACC_HOR and
+    MPC_JERK_AUTO on the trajectory, arriving without overshoot; the limits follow PARAM_SET."""
+    w = make_world(ideal=True)
+    v = airborne(w, 5.0)
+    v.params["MPC_XY_CRUISE"] = 4.0
+    v.params["MPC_ACC_HOR"] = 2.0
+    lat, lon, _ = pymap3d.ned2geodetic(30.0, 0.0, 0, *v.origin)
+    assert v.do_reposition(lat, lon, v.origin[2] + 5.0, math.nan, math.nan) == Result.ACCEPTED
+    tr = w.phys.task.traj
+    prev_a = float(tr.a[0, 0])
+    peak_v = peak_a = peak_j = 0.0
+
+    def watch() -> None:
+        nonlocal prev_a, peak_v, peak_a, peak_j
+        a = float(tr.a[0, 0])
+        peak_v, peak_a = max(peak_v, float(tr.v[0, 0])), max(peak_a, abs(a))
+        peak_j = max(peak_j, abs(a - prev_a) / w.dt)
+        prev_a = a
+
+    t = run(w, 30, each=watch, until=lambda: abs(w.phys.pos[0, 0] - 30.0) < 1.0)
+    assert peak_v <= 4.0 + 1e-6 and peak_v > 3.8
+    assert peak_a <= 2.0 + 1e-6 and peak_j <= 4.0 + 0.5
+    assert 9.0 <= t <= 14.0, t
+    far = 0.0
+
+    def overshoot() -> None:
+        nonlocal far
+        far = max(far, float(w.phys.pos[0, 0]) - 30.0)
+
+    run(w, 6, each=overshoot)
+    assert far < 1.0  # the integrator that held the drag off at cruise: PX4 0.3-0.5 m
+
+
 def test_rtl_climbs_returns_lands_disarms(make_world: Callable[..., World]) -> None:
-    w = make_world()
+    w = make_world(ideal=True)
     v = airborne(w, 3.0)
     lat, lon, _ = pymap3d.ned2geodetic(15.0, 5.0, 0, *v.origin)
     assert v.do_reposition(lat, lon, v.origin[2] + 4.0, math.nan, math.nan) == Result.ACCEPTED
-    run(w, 20, until=lambda: math.hypot(w.phys.pos[0, 0] - 15, w.phys.pos[0, 1] - 5) < 0.3)
+    run(w, 25, until=lambda: math.hypot(w.phys.pos[0, 0] - 15, w.phys.pos[0, 1] - 5) < 0.3)
+    run(w, 3)
     assert abs(-w.phys.pos[0, 2] - 4.0) < 0.3
     v.params["RTL_RETURN_ALT"] = 8.0
     assert v.rtl() == Result.ACCEPTED
@@ -230,20 +365,20 @@ def test_rtl_climbs_returns_lands_disarms(make_world: Callable[..., World]) -> N
         nonlocal max_alt
         max_alt = max(max_alt, -float(w.phys.pos[0, 2]))
 
-    run(w, 60, each=watch, until=lambda: not v.armed)
+    run(w, 90, each=watch, until=lambda: not v.armed)
     assert not v.armed
     assert 7.5 <= max_alt <= 8.5  # beyond RTL_MIN_DIST: climbs to RTL_RETURN_ALT
     assert math.hypot(*w.phys.pos[0, :2]) < 0.5
 
 
 def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) -> None:
-    w = make_world(params={"SIM_BAT_DRAIN": 20.0, "SIM_BAT_MIN_PCT": 5.0,
+    w = make_world(params={"SIM_BAT_DRAIN": 25.0, "SIM_BAT_MIN_PCT": 5.0,
                            "COM_LOW_BAT_ACT": 2})
     v = airborne(w, 3.0)
     run(w, 25, until=lambda: v.nav_state == NavState.AUTO_LAND)
     assert v.nav_state == NavState.AUTO_LAND
     assert v.battery < v.params["BAT_CRIT_THR"]
-    run(w, 20, until=lambda: not v.armed)
+    run(w, 40, until=lambda: not v.armed)
     assert not v.armed
     assert v.battery >= 0.05 - 1e-9
 
@@ -251,7 +386,7 @@ def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) 
 def test_data_link_loss_action(make_world: Callable[..., World]) -> None:
     w = make_world(params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": 300})
     v = w.vehicles[0]
-    run(w, 1.2)
+    boot(w)
     assert v.arm(False) == Result.TEMPORARILY_REJECTED  # no GCS heartbeat yet
     v.gcs_heartbeat()
     airborne(w, 2.0)
@@ -263,18 +398,59 @@ def test_data_link_loss_action(make_world: Callable[..., World]) -> None:
 
 
 def test_wind_is_rejected_by_position_hold(make_world: Callable[..., World]) -> None:
-    w = make_world(wind=(6.0, 90.0, 0.0))
+    w = make_world(wind=(6.0, 90.0, 0.0), ideal=True)
     v = airborne(w, 3.0)
     hold = v.hold_pos
-    run(w, 10)
+    run(w, 15)
     err = math.hypot(w.phys.pos[0, 0] - hold[0], w.phys.pos[0, 1] - hold[1])
     assert err < 0.5
     assert abs(float(w.phys.roll[0])) > 0.01  # leaning into the wind from the east
 
 
+def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> None:
+    """Hovering 120 s: the reported position and velocity differ from the truth as EKF2's do on
+    PX4 SIH (measured: horizontal error RMS 0.18-0.28 m, velocity 0.25-0.36 m/s, c = dp/dt - v
+    0.26-0.38 m/s, altitude 0.18-0.37 m); `ideal` reports the truth."""
+    w = make_world(count=4, seed=3)
+    boot(w)
+    for v in w.vehicles:
+        v.params["MIS_TAKEOFF_ALT"] = 5.0
+        v.arm(False)
+        v.takeoff(math.nan, math.nan, math.nan)
+    run(w, 20)
+    ph = w.phys
+    ep, ev, epz = [], [], []
+    for _ in range(round(120 / w.dt)):
+        w.tick()
+        if w.ticks % 5 == 0:
+            ep.append(ph.est_pos[:, :2] - ph.pos[:, :2])
+            ev.append(ph.est_vel[:, :2] - ph.vel[:, :2])
+            epz.append(ph.est_pos[:, 2] - ph.pos[:, 2])
+    e = np.array(ep)
+    pos_rms = np.sqrt(((e - e.mean(0)) ** 2).sum(2).mean())
+    vel = np.array(ev)
+    vel_rms = np.sqrt(((vel - vel.mean(0)) ** 2).sum(2).mean())
+    z = np.array(epz)
+    alt_rms = np.sqrt(((z - z.mean(0)) ** 2).mean())
+    c = np.diff(e, axis=0) / (5 * w.dt) - 0.5 * (vel[1:] + vel[:-1])
+    c_rms = np.sqrt(((c - c.mean(0)) ** 2).sum(2).mean())
+    assert 0.15 <= pos_rms <= 0.35, pos_rms
+    assert 0.2 <= vel_rms <= 0.45, vel_rms
+    assert 0.2 <= c_rms <= 0.45, c_rms
+    assert 0.15 <= alt_rms <= 0.45, alt_rms
+
+
+def test_ideal_reports_the_truth(make_world: Callable[..., World]) -> None:
+    w = make_world(ideal=True)
+    airborne(w)
+    assert np.array_equal(w.phys.est_pos, w.phys.pos)
+    assert np.array_equal(w.phys.est_vel, w.phys.vel)
+    assert np.array_equal(w.phys.reported_pos(), w.phys.pos)
+
+
 def test_layout_and_homes_share_the_swarm_frame(make_world: Callable[..., World]) -> None:
-    w = make_world(count=6, layout="grid", spacing=7.0)
-    run(w, 1.2)
+    w = make_world(count=6, layout="grid", spacing=7.0, ideal=True)
+    boot(w)
     expect = layout_positions(6, "grid", 7.0)
     home = w.config.home
     for v in w.vehicles:
