@@ -82,6 +82,7 @@ def test_demo_meets_the_targets_with_delay_and_loss(
 
 
 @pytest.mark.flight
+@pytest.mark.multihost
 @pytest.mark.xdist_group("demo")
 def test_demo_over_zenoh_meets_the_same_targets(procs: ProcessGroup, ports: PortBlock,
                                                 tmp_path: Path) -> None:  # fmt: skip
@@ -123,7 +124,7 @@ def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
 
 
 @pytest.mark.px4
-@pytest.mark.xdist_group("demo")
+@pytest.mark.xdist_group("demo-px4")  # not queued behind the built-in demos (the longest chain)
 @pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
 def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports: PortBlock,
                                                      tmp_path: Path) -> None:
