@@ -223,11 +223,27 @@ POSCTL = 3 << 16
 OFFBOARD = 6 << 16
 
 
+_T0 = time.monotonic()
+
+
+def progress(msg: str) -> None:
+    """One line on stderr per phase: a run takes minutes and the user should see where it is."""
+    print(f"  [{time.monotonic() - _T0:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+
+class _Events(dict[str, float]):
+    """Event times that announce themselves (progress) as the flight reaches them."""
+
+    def __setitem__(self, key: str, value: float) -> None:
+        super().__setitem__(key, value)
+        progress(key)
+
+
 @dataclass
 class Flight:
     """Event times (time.monotonic()) of one scripted single-vehicle flight."""
 
-    ev: dict[str, float] = field(default_factory=dict)
+    ev: dict[str, float] = field(default_factory=_Events)
     steps: list[tuple[str, str, float, float, float, float]] = field(default_factory=list)
     # (name, axis, value, t_cmd, t_zero, t_end)
     yaw_steps: list[tuple[float, float, float, float]] = field(default_factory=list)
@@ -309,6 +325,7 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
             await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, b))
             await asyncio.sleep(5.0)
             fl.yaw_steps.append((a, b, t, time.monotonic()))
+            progress(f"yaw step {a:.0f} -> {b:.0f} done")
         # velocity steps: (name, axis, NED vector, seconds on, seconds after)
         plan = [("N2", "n", (2.0, 0.0, 0.0), 5.0, 4.0), ("N5", "n", (5.0, 0.0, 0.0), 6.0, 6.0),
                 ("U2", "u", (0.0, 0.0, -2.0), 3.0, 4.0), ("U5", "u", (0.0, 0.0, -5.0), 3.0, 4.0)]
@@ -320,6 +337,7 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
             await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
             await asyncio.sleep(after_s)
             fl.steps.append((name, axis, abs(sum(vec)), t_cmd, t_zero, time.monotonic()))
+            progress(f"velocity step {name} done")
         await off.stop()
         await asyncio.sleep(2.0)
         # goto 20 m east of where it is, same altitude
@@ -520,8 +538,13 @@ def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
         runner = group.start("mission", duss_command(
             "mission", "run", str(mission), "--config", str(cfg_path), "--run-dir",
             str(run_dir), "--epoch", repr(epoch)))
+        progress(f"formation ({kind}): 3 vehicles, agents and mission runner started")
         deadline = time.monotonic() + 420
+        last = time.monotonic()
         while runner.alive():
+            if time.monotonic() - last >= 30.0:
+                last = time.monotonic()
+                progress(f"formation ({kind}): mission running")
             bad = first_exited(agents)
             if bad is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"formation flight failed ({bad.name if bad else 'timeout'}); "
@@ -689,6 +712,8 @@ def main() -> int:
     ap.add_argument("--only", choices=("sitl", "px4"), default=None)
     ap.add_argument("--sim-args", default="", help="extra `duss sitl` flags, e.g. '--ideal'")
     ap.add_argument("--save", type=Path, default=None, help="write raw traces and metrics here")
+    ap.add_argument("--load", type=Path, action="append", default=[],
+                    help="add the runs of an earlier --save directory to the table (repeatable)")
     ap.add_argument("--doc", type=Path, default=None,
                     help="replace the table between the fidelity markers of this Markdown file")
     a = ap.parse_args()
@@ -703,6 +728,7 @@ def main() -> int:
     extra = a.sim_args.split()
     try:
         for kind, k in runs:
+            progress(f"{kind} run {k + 1} starts")
             ports = Ports.block(a.port_base + (400 if kind == "px4" else 0))
             res: dict[str, float] = {}
             if not a.skip_single:
@@ -730,6 +756,10 @@ def main() -> int:
             shutil.rmtree(work, ignore_errors=True)
         else:
             print(f"work directory kept: {work}")
+    for d in a.load:
+        old = json.loads((d / "metrics.json").read_text())
+        for kind in ("sitl", "px4"):
+            results[kind].extend(old.get(kind, []))
     out = table(results["sitl"], results["px4"])
     print(f"\nsitl/ runs: {len(results['sitl'])}, PX4 runs: {len(results['px4'])}\n")
     print(out)

@@ -11,6 +11,7 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Protocol
 
 from duss.errors import ConfigError
 
@@ -153,6 +154,12 @@ def decode_value(wire: float, ptype: ParamType) -> float:
     if ptype == ParamType.INT32:
         return float(struct.unpack("<i", struct.pack("<f", wire))[0])
     return float(wire)
+
+
+class ParamLookup(Protocol):
+    """What the controllers read parameters through (a ParamStore, or a plain dict in tests)."""
+
+    def __getitem__(self, name: str, /) -> float: ...
 
 
 class ParamStore:

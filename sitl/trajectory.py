@@ -14,7 +14,11 @@ as feed-forward. This module is that pipeline on (N, 3) numpy arrays.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from sitl.params import ParamLookup
 
 _EPS = 1.1920929e-07  # FLT_EPSILON, as PX4 compares in float
 
@@ -174,6 +178,25 @@ class PositionSmoothing:
         self.land_alt1 = np.full(n, 10.0)
         self.err_max = np.full(n, 2.0)
         self.unsmoothed = np.zeros((n, 3))
+
+    def configure(self, i: int, p: ParamLookup, cruise: float | None = None,
+                  up: float | None = None, down: float | None = None) -> None:
+        """Limits of vehicle i from its parameters (FlightTaskAuto::_updateTrajConstraints);
+        cruise/up/down: a DO_CHANGE_SPEED override of MPC_XY_CRUISE / MPC_Z_V_AUTO_UP / _DN."""
+        self.cruise[i] = min(cruise or p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
+        self.acc_xy[i] = p["MPC_ACC_HOR"]
+        self.jerk[i] = p["MPC_JERK_AUTO"]
+        self.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
+        self.vz_up[i] = min(up or p["MPC_Z_V_AUTO_UP"], p["MPC_Z_VEL_MAX_UP"])
+        self.vz_dn[i] = min(down or p["MPC_Z_V_AUTO_DN"], p["MPC_Z_VEL_MAX_DN"])
+        self.acc_up[i] = p["MPC_ACC_UP_MAX"]
+        self.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
+        self.tko_speed[i] = min(p["MPC_TKO_SPEED"], p["MPC_Z_VEL_MAX_UP"])
+        ramp = p["MPC_TKO_RAMP_T"]
+        self.tko_acc[i] = min(p["MPC_ACC_UP_MAX"], self.tko_speed[i] / ramp if ramp > 0
+                              else math.inf)
+        self.land_alt1[i] = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"])
+        self.err_max[i] = p["MPC_XY_ERR_MAX"]
 
     def step(self, target: np.ndarray, ff_vel_z: np.ndarray, pos: np.ndarray, dt: float,
              takeoff: np.ndarray) -> None:

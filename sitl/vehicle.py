@@ -172,7 +172,7 @@ class Vehicle:
             self._booted = True
         ph.reset_vehicle(i)
         ph.armed[i] = False
-        ph.landed[i] = ph.maybe_landed[i] = ph.ground_contact[i] = True
+        ph.land_detector.set_landed(i)
         self._task_active = False
         self._apply_setpoint()
 
@@ -642,42 +642,12 @@ class Vehicle:
         if key == self._limits_key:
             return  # unchanged since the last tick
         self._limits_key = key
-        ph.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
-        ph.z_vel_max_up[i] = p["MPC_Z_VEL_MAX_UP"]
-        if auto:  # FlightTaskAuto stretches the controller's limits beyond the trajectory's
-            ph.vmax_up[i] = max(p["MPC_Z_VEL_MAX_UP"], 1.2 * p["MPC_Z_V_AUTO_UP"])
-            ph.vmax_dn[i] = max(p["MPC_Z_VEL_MAX_DN"], 1.2 * p["MPC_Z_V_AUTO_DN"])
-        else:
-            ph.vmax_up[i] = p["MPC_Z_VEL_MAX_UP"]
-            ph.vmax_dn[i] = p["MPC_Z_VEL_MAX_DN"]
-        task = ph.task
-        task.cruise[i] = min(self.cruise_override or p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
-        task.acc_xy[i] = p["MPC_ACC_HOR"]
-        task.jerk[i] = p["MPC_JERK_AUTO"]
-        task.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
-        task.vz_up[i] = min(self.up_override or p["MPC_Z_V_AUTO_UP"], p["MPC_Z_VEL_MAX_UP"])
-        task.vz_dn[i] = min(self.down_override or p["MPC_Z_V_AUTO_DN"], p["MPC_Z_VEL_MAX_DN"])
-        task.acc_up[i] = p["MPC_ACC_UP_MAX"]
-        task.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
-        task.tko_speed[i] = min(p["MPC_TKO_SPEED"], p["MPC_Z_VEL_MAX_UP"])
-        ramp = p["MPC_TKO_RAMP_T"]
-        task.tko_acc[i] = min(p["MPC_ACC_UP_MAX"], task.tko_speed[i] / ramp if ramp > 0
-                              else math.inf)
-        task.land_alt1[i] = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"])
-        task.err_max[i] = p["MPC_XY_ERR_MAX"]
-        ph.tko_ramp_t[i] = ramp
-        ph.tilt_max[i] = math.radians(p["MPC_TILTMAX_AIR"])
-        ph.tilt_lnd[i] = math.radians(min(p["MPC_TILTMAX_LND"], p["MPC_TILTMAX_AIR"]))
-        ph.kp[i] = (p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"])
-        ph.kv[i] = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"])
-        ph.ki[i] = (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"])
-        ph.kd[i] = (p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"])
+        ph.control.configure(i, p, auto)
+        ph.task.configure(i, p, self.cruise_override, self.up_override, self.down_override)
+        ph.takeoff.ramp_t[i] = p["MPC_TKO_RAMP_T"]
+        ph.land_detector.configure(i, p)
         ph.yawrate_auto[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
         ph.yaw_p[i] = p["MC_YAW_P"]
-        ph.lnd_z_vel_max[i] = p["LNDMC_Z_VEL_MAX"]
-        ph.lnd_xy_vel_max[i] = p["LNDMC_XY_VEL_MAX"]
-        ph.lnd_rot_max[i] = math.radians(p["LNDMC_ROT_MAX"])
-        ph.lnd_hold[i] = p["LNDMC_TRIG_TIME"] / 3.0
         ph.yawrate_max[i] = math.radians(p["MC_YAWRATE_MAX"])
 
     def _set(self, pos: tuple[float, float, float] = (math.nan,) * 3,

@@ -1,0 +1,82 @@
+"""EKF2's position and velocity estimate as PX4 SIH reports it: the truth plus a coloured error.
+
+PX4 SITL never reports the simulator's truth: EKF2 fuses SIH's simulated IMU, GPS and baro, and
+what reaches MAVLink (LOCAL_POSITION_NED, GLOBAL_POSITION_INT) wanders about the true state by
+a few decimetres, slowly, and its velocity disagrees with the derivative of its position. The
+position controller flies on this estimate too, so the true vehicle wanders as well. This module
+is that error, for N vehicles at once (docs/sitl.md, "Estimator"); `--ideal` turns it off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class EstimatorModel:
+    """Per-axis error of EKF2's position/velocity estimate on SIH (fitted to v1.16, docs/sitl.md).
+
+    Per axis (north, east, down): ev' = w - k1 (ep - n) + d,  ep' = ev - k2 (ep - n), where
+    ep = est - true position, ev = est - true velocity, w the coloured error the filter integrates
+    (Gauss-Markov, drive_sigma m/s^2, drive_tau s: SIH's IMU noise EKF2 under-models), n the slow
+    drift of the GNSS/baro measurement (drift_sigma m, drift_tau s), d what the accelerometer
+    misses (the stop at touchdown, a fraction touchdown_unseen of it). c = dp_est/dt - v_est =
+    -k2 (ep - n) is what the velocity estimate misses of the motion.
+    """
+
+    def __init__(self, k1: tuple[float, float, float], k2: tuple[float, float, float],
+                 drive_sigma: tuple[float, float, float], drive_tau: tuple[float, float, float],
+                 drift_sigma: tuple[float, float, float], drift_tau: tuple[float, float, float],
+                 touchdown_unseen: float = 1.0) -> None:
+        self.k1, self.k2 = np.array(k1), np.array(k2)
+        self.drive_sigma, self.drive_tau = np.array(drive_sigma), np.array(drive_tau)
+        self.drift_sigma, self.drift_tau = np.array(drift_sigma), np.array(drift_tau)
+        self.touchdown_unseen = touchdown_unseen
+
+
+PX4_SIH_ESTIMATOR = EstimatorModel(
+    k1=(0.67, 0.67, 0.13), k2=(1.22, 1.22, 0.33), drive_sigma=(0.11, 0.17, 0.095),
+    drive_tau=(2.24, 2.24, 0.45), drift_sigma=(0.06, 0.06, 0.12), drift_tau=(60.0, 60.0, 60.0))
+
+
+class Estimator:
+    """The estimate of N vehicles: est_pos/est_vel (N, 3) NED, truth plus EstimatorModel's error.
+
+    model None: the ideal estimator (the truth, `--ideal`)."""
+
+    def __init__(self, n: int, rng: np.random.Generator, model: EstimatorModel | None) -> None:
+        self.n, self.rng, self.model = n, rng, model
+        z3 = lambda: np.zeros((n, 3))  # noqa: E731
+        self.ep, self.ev, self.drive, self.drift = z3(), z3(), z3(), z3()
+        if model is not None:  # the measurement drift has been going on since before boot
+            self.drift = model.drift_sigma * rng.standard_normal((n, 3))
+        self.est_pos, self.est_vel = z3(), z3()
+
+    def touchdown(self, v_impact: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray:
+        """The impulse of a touchdown the estimate does not see, as an acceleration (N, 3).
+
+        SIH stops the vehicle within one step; EKF2 misses most of that impulse, so its velocity
+        keeps the speed of impact and decays only through the baro/GPS fusion."""
+        unseen = np.zeros((self.n, 3))
+        if self.model is not None and mask.any():
+            unseen[mask] = v_impact[mask] / dt * self.model.touchdown_unseen
+        return unseen
+
+    def update(self, pos: np.ndarray, vel: np.ndarray, dt: float,
+               unseen: np.ndarray | None = None) -> None:
+        """Advance the error by dt; est = truth + error."""
+        em = self.model
+        if em is None:
+            self.est_pos = pos.copy()
+            self.est_vel = vel.copy()
+            return
+        xi = self.rng.standard_normal((2, self.n, 3))
+        a = np.exp(-dt / em.drive_tau)
+        self.drive = a * self.drive + em.drive_sigma * np.sqrt(1.0 - a * a) * xi[0]
+        a = np.exp(-dt / em.drift_tau)
+        self.drift = a * self.drift + em.drift_sigma * np.sqrt(1.0 - a * a) * xi[1]
+        r = self.ep - self.drift
+        push = self.drive if unseen is None else self.drive + unseen
+        self.ev += (push - em.k1 * r) * dt
+        self.ep += (self.ev - em.k2 * r) * dt
+        self.est_pos = pos + self.ep
+        self.est_vel = vel + self.ev

@@ -1,0 +1,232 @@
+"""PX4's multicopter position controller (mc_pos_control) for N vehicles at once.
+
+Two pieces, after PX4's own (src/modules/mc_pos_control, docs/sitl.md "Position control"):
+- `Takeoff` (TakeoffHandling): disarmed -> spool-up -> ready -> ramp-up -> flight. During the
+  ramp (MPC_TKO_RAMP_T) the upward velocity limit rises from -g / MPC_Z_VEL_P_ACC (pushing down)
+  to its normal value, so a vehicle leaves the ground smoothly whatever its setpoint.
+- `PositionControl`: the position P loop (MPC_XY_P, MPC_Z_P) whose output plus the velocity
+  feed-forward is limited to MPC_XY_VEL_MAX / the vertical limits (position part first); the
+  velocity PID (MPC_*_VEL_P/I/D_ACC) in acceleration units with PX4's anti-windup; the
+  acceleration -> thrust mapping with the hover thrust, MPC_TILTMAX_AIR/LND, MPC_THR_MIN and the
+  horizontal thrust margin. It works on the *estimated* state, as PX4 does.
+NaN in a setpoint component means "not controlled" (PX4's trajectory_setpoint convention).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl.params import ParamLookup
+
+G = 9.80665
+VELD_LP_HZ = 5.0  # MPC_VELD_LP
+HOVER_THRUST = 0.5  # MPC_THR_HOVER, where the hover thrust estimator starts
+TAU_HTE = 10.0  # s, hover thrust estimator (MPC_USE_HTE): slow, it learns the hover thrust
+THR_MIN = 0.12  # MPC_THR_MIN
+# takeoff states (mc_pos_control Takeoff.hpp)
+TKO_DISARMED, TKO_SPOOLUP, TKO_READY, TKO_RAMPUP, TKO_FLIGHT = range(5)
+
+
+class Takeoff:
+    """TakeoffHandling of every vehicle: `state` (TKO_*), progress through the ramp."""
+
+    def __init__(self, n: int) -> None:
+        self.state = np.zeros(n, dtype=np.int8)
+        self.progress = np.zeros(n)
+        self.ramp_t = np.full(n, 3.0)  # MPC_TKO_RAMP_T
+
+    def update(self, dt: float, armed: np.ndarray, spooled: np.ndarray, want: np.ndarray,
+               idle: np.ndarray, landed: np.ndarray) -> None:
+        """One cycle: `want` is the setpoint asking to leave the ground (takeoff requested)."""
+        st = self.state
+        st = np.where(~armed, TKO_DISARMED, st)
+        st = np.where((st == TKO_DISARMED) & armed, TKO_SPOOLUP, st)
+        st = np.where((st == TKO_SPOOLUP) & spooled, TKO_READY, st)
+        start = (st == TKO_READY) & want & ~idle
+        self.progress = np.where(start, 0.0, self.progress)
+        st = np.where(start, TKO_RAMPUP, st)
+        ramp = st == TKO_RAMPUP
+        self.progress = np.where(ramp, self.progress + dt / np.maximum(self.ramp_t, dt),
+                                 self.progress)
+        st = np.where(ramp & (self.progress >= 1.0), TKO_FLIGHT, st)
+        st = np.where((st == TKO_FLIGHT) & landed, TKO_READY, st)
+        self.state = st.astype(np.int8)
+
+    def up_limit(self, up: np.ndarray, kv_z: np.ndarray) -> np.ndarray:
+        """updateRamp: the upward velocity limit while ramping (m/s, positive up)."""
+        ramp_init = -G / np.maximum(kv_z, 0.01)
+        st = self.state
+        return np.where(st < TKO_RAMPUP, ramp_init,
+                        np.where(st == TKO_RAMPUP, ramp_init + self.progress * (up - ramp_init),
+                                 up))
+
+    def reset(self, i: int) -> None:
+        self.state[i] = TKO_DISARMED
+
+
+class PositionControl:
+    """PositionControl of every vehicle: gains, limits and the loop state, arrays over vehicles."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        z3 = lambda: np.zeros((n, 3))  # noqa: E731
+        self.thr_sp = z3()  # thrust setpoint, normalised NED (hover = self.hover)
+        self.acc_sp = z3()  # acceleration setpoint of the velocity controller (telemetry)
+        self.integ = z3()  # velocity integrator (acceleration units, as PX4's _vel_int)
+        self._veld = z3()  # low-passed derivative of the estimated velocity (the D term)
+        self._vel_prev = z3()
+        self.hover = np.full(n, HOVER_THRUST)  # hover thrust estimate
+        # limits (constraints) and gains, set from parameters by `configure`
+        self.vmax_xy = np.full(n, 12.0)
+        self.vmax_up = np.full(n, 3.0)
+        self.vmax_dn = np.full(n, 1.5)
+        self.z_vel_max_up = np.full(n, 3.0)  # MPC_Z_VEL_MAX_UP (caps the takeoff ramp's target)
+        self.tilt_max = np.full(n, math.radians(45.0))
+        self.tilt_lnd = np.full(n, math.radians(12.0))
+        self.kp = np.tile([0.95, 0.95, 1.0], (n, 1))
+        self.kv = np.tile([1.8, 1.8, 4.0], (n, 1))
+        self.ki = np.tile([0.4, 0.4, 2.0], (n, 1))
+        self.kd = np.tile([0.2, 0.2, 0.0], (n, 1))
+
+    def configure(self, i: int, p: ParamLookup, auto: bool) -> None:
+        """Gains and limits of vehicle i from its parameters; `auto`: FlightTaskAuto's wider
+        vertical constraints (1.2 x MPC_Z_V_AUTO_*) instead of MPC_Z_VEL_MAX_*."""
+        self.vmax_xy[i] = p["MPC_XY_VEL_MAX"]
+        self.z_vel_max_up[i] = p["MPC_Z_VEL_MAX_UP"]
+        if auto:
+            self.vmax_up[i] = max(p["MPC_Z_VEL_MAX_UP"], 1.2 * p["MPC_Z_V_AUTO_UP"])
+            self.vmax_dn[i] = max(p["MPC_Z_VEL_MAX_DN"], 1.2 * p["MPC_Z_V_AUTO_DN"])
+        else:
+            self.vmax_up[i] = p["MPC_Z_VEL_MAX_UP"]
+            self.vmax_dn[i] = p["MPC_Z_VEL_MAX_DN"]
+        self.tilt_max[i] = math.radians(p["MPC_TILTMAX_AIR"])
+        self.tilt_lnd[i] = math.radians(min(p["MPC_TILTMAX_LND"], p["MPC_TILTMAX_AIR"]))
+        self.kp[i] = (p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"])
+        self.kv[i] = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"])
+        self.ki[i] = (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"])
+        self.kd[i] = (p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"])
+
+    def reset(self, i: int) -> None:
+        for a in (self.integ, self.thr_sp, self.acc_sp, self._veld):
+            a[i] = 0.0
+        self.hover[i] = HOVER_THRUST
+
+    def update(self, dt: float, sp_pos: np.ndarray, sp_vel: np.ndarray, sp_acc: np.ndarray,
+               est_pos: np.ndarray, est_vel: np.ndarray, takeoff: Takeoff, flying: np.ndarray,
+               no_thrust: np.ndarray, motors: np.ndarray) -> np.ndarray:
+        """One control cycle; returns the thrust setpoint (N, 3), normalised, NED.
+
+        flying: takeoff done (the MPC_THR_MIN floor and the air tilt limit apply); no_thrust:
+        vehicles asked for zero thrust (on the ground, idle); motors: spooled up."""
+        n = self.n
+        # vertical limits: the takeoff ramp raises the upward limit from -g/MPC_Z_VEL_P_ACC
+        up = takeoff.up_limit(np.minimum(self.vmax_up, self.z_vel_max_up), self.kv[:, 2])
+        up = np.minimum(up, self.z_vel_max_up)
+        down = np.maximum(self.vmax_dn, 0.0)
+        # position control (P)
+        vsp_pos = self.kp * (sp_pos - est_pos)  # NaN where position is not controlled
+        vsp = np.where(np.isnan(sp_vel), vsp_pos, sp_vel + np.nan_to_num(vsp_pos))
+        # constrain xy, prioritising the position component over the feed-forward
+        vpx = np.nan_to_num(vsp_pos[:, :2])
+        vff = np.nan_to_num(vsp[:, :2]) - vpx
+        vsp_xy = constrain_xy(vpx, vff, self.vmax_xy)
+        vsp[:, :2] = np.where(np.isnan(vsp[:, :2]), np.nan, vsp_xy)
+        vsp[:, 2] = np.clip(vsp[:, 2], -up, down)
+        # velocity control (PID)
+        veld = (est_vel - self._vel_prev) / dt
+        self._vel_prev = est_vel.copy()
+        alpha = dt / (dt + 1.0 / (2.0 * math.pi * VELD_LP_HZ))
+        self._veld += alpha * (veld - self._veld)
+        ev = vsp - est_vel
+        acc_v = self.kv * ev + self.integ - self.kd * self._veld  # NaN where vsp is NaN
+        acc = np.where(np.isnan(sp_acc), acc_v, np.where(np.isnan(acc_v), sp_acc, sp_acc + acc_v))
+        acc = np.where(no_thrust[:, None], np.array([0.0, 0.0, 100.0]), acc)
+        acc = np.nan_to_num(acc)  # uncontrolled axes: no demand (the failsafe of PX4 aside)
+        self.acc_sp = acc
+        # acceleration -> thrust (MPC_ACC_DECOUPLE 1: attitude from horizontal demand and g)
+        bz = np.empty((n, 3))
+        bz[:, 0], bz[:, 1], bz[:, 2] = -acc[:, 0], -acc[:, 1], G
+        bz /= np.linalg.norm(bz, axis=1)[:, None]
+        bz = limit_tilt(bz, np.where(flying, self.tilt_max, self.tilt_lnd))
+        hover = self.hover
+        thr_z = acc[:, 2] * (hover / G) - hover
+        collective = np.minimum(thr_z / bz[:, 2], -np.where(flying, THR_MIN, 0.0))
+        thr = bz * collective[:, None]  # collective < 0: the thrust points up, along -body_z
+        lim_min = np.where(flying, THR_MIN, 0.0)
+        sat_low = thr[:, 2] >= -lim_min
+        sat_high = thr[:, 2] <= -1.0
+        thr[:, 2] = np.clip(thr[:, 2], -1.0, -lim_min)
+        thr_xy_max = np.sqrt(np.maximum(1.0 - thr[:, 2] ** 2, 0.0))
+        nxy = np.hypot(thr[:, 0], thr[:, 1])
+        s = np.where(nxy > thr_xy_max, thr_xy_max / np.maximum(nxy, 1e-9), 1.0)
+        thr[:, 0] *= s
+        thr[:, 1] *= s
+        self.thr_sp = thr
+        # integrator: vertical anti-windup at the thrust limits, horizontal tracking ARW
+        ev = np.nan_to_num(ev)
+        ev[:, 2] = np.where((sat_low & (ev[:, 2] >= 0)) | (sat_high & (ev[:, 2] <= 0)), 0.0,
+                            ev[:, 2])
+        produced = thr[:, :2] * (G / hover)[:, None]
+        want = acc[:, :2]
+        lim_xy = np.where((want**2).sum(1, keepdims=True) > (produced**2).sum(1, keepdims=True),
+                          produced, want)
+        ev[:, :2] -= (2.0 / np.maximum(self.kv[:, :1], 1e-3)) * (want - lim_xy)
+        self.integ += ev * self.ki * dt
+        self.integ[:, 2] = np.clip(self.integ[:, 2], -G, G)
+        reset = no_thrust[:, None] | ~motors[:, None]
+        self.integ = np.where(reset, 0.0, self.integ)
+        # xy uncontrolled (no velocity or position setpoint): PX4 resets the xy integrator
+        xy_free = np.isnan(vsp[:, 0]) | np.isnan(vsp[:, 1])
+        self.integ[xy_free, :2] = 0.0
+        return thr
+
+    def learn_hover(self, dt: float, airborne: np.ndarray, acc_z: np.ndarray) -> None:
+        """Hover thrust estimator: the vertical thrust that would hold altitude, while flying."""
+        if airborne.any():
+            h_meas = -self.thr_sp[:, 2] / np.maximum(1.0 - acc_z / G, 0.1)
+            self.hover = np.where(airborne, self.hover + (dt / TAU_HTE) * (
+                np.clip(h_meas, 0.1, 0.8) - self.hover), self.hover)
+
+
+def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """ControlMath::constrainXY: v0 + v1 limited to vmax, v0 (the position part) first."""
+    s = v0 + v1
+    ns = np.hypot(s[:, 0], s[:, 1])
+    n0 = np.hypot(v0[:, 0], v0[:, 1])
+    out = s.copy()
+    over = ns > vmax
+    if not over.any():
+        return out
+    # v0 alone too long: scale it; else add as much of v1 as fits (solve |v0 + k v1| = vmax)
+    big = over & (n0 >= vmax)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[big] = (v0[big] / n0[big, None]) * vmax[big, None]
+        rest = over & ~big
+        if rest.any():
+            a = (v1[rest] ** 2).sum(1)
+            b = 2.0 * (v0[rest] * v1[rest]).sum(1)
+            c = (v0[rest] ** 2).sum(1) - vmax[rest] ** 2
+            k = np.where(a > 1e-12, (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) /
+                         (2 * np.maximum(a, 1e-12)), 0.0)
+            out[rest] = v0[rest] + k[:, None] * v1[rest]
+    return out
+
+
+def limit_tilt(bz: np.ndarray, max_angle: np.ndarray) -> np.ndarray:
+    """ControlMath::limitTilt: rotate body z towards vertical until within max_angle."""
+    cos_t = np.clip(bz[:, 2], -1.0, 1.0)
+    over = cos_t < np.cos(max_angle)
+    if not over.any():
+        return bz
+    out = bz.copy()
+    h = np.hypot(bz[over, 0], bz[over, 1])
+    ang = max_angle[over]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = np.where(h > 1e-9, bz[over, 0] / h, 0.0)
+        uy = np.where(h > 1e-9, bz[over, 1] / h, 0.0)
+    out[over, 0] = ux * np.sin(ang)
+    out[over, 1] = uy * np.sin(ang)
+    out[over, 2] = np.cos(ang)
+    return out
