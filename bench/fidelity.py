@@ -164,6 +164,17 @@ class Monitor:
             elif typ == "EXTENDED_SYS_STATE":
                 self._add(sid, typ, (t, float(m.landed_state)))
 
+    @classmethod
+    def replay(cls, raw: dict[str, Any], sysid: int) -> Monitor:
+        """A monitor holding the recording of an earlier run (raw.json), for --reanalyse."""
+        mon = cls.__new__(cls)
+        mon.sysids = [sysid]
+        mon.lock = threading.Lock()
+        mon.data = {(sysid, typ): [tuple(r) for r in rows] for typ, rows in raw["series"].items()}
+        mon.texts = [tuple(x) for x in raw["texts"]]  # type: ignore[misc]
+        mon.modes = [tuple(x) for x in raw["modes"]]  # type: ignore[misc]
+        return mon
+
     def _has_truth(self, sid: int) -> bool:
         rows = self.data.get((sid, "HIL_STATE_QUATERNION"))
         return bool(rows) and rows is not None and time.monotonic() - rows[-1][0] < 1.0
@@ -221,6 +232,8 @@ async def wait_until(pred: Callable[[], Any], timeout: float, what: str, step: f
 
 POSCTL = 3 << 16
 OFFBOARD = 6 << 16
+TAKEOFF = 2 << 24 | 4 << 16
+HOLD = 3 << 24 | 4 << 16
 
 
 _T0 = time.monotonic()
@@ -291,10 +304,13 @@ async def _takeoff(system: Any, mon: Monitor, sid: int, fl: Flight, tag: str) ->
         except Exception:
             await asyncio.sleep(0.5)
     await action.takeoff()
-    # takeoff is done when PX4 switches to Hold (within NAV_MC_ALT_RAD of the target)
+    # takeoff is done when PX4 switches from Takeoff to Hold (within NAV_MC_ALT_RAD of the
+    # target); heartbeats come at 1 Hz, so the Hold of before the takeoff may still be reported
+    t_tko = await wait_until(
+        lambda: mon.first_mode(sid, fl.ev[f"{tag}arm"], lambda m, a: m == TAKEOFF), 10,
+        "Takeoff mode")
     fl.ev[f"{tag}takeoff_hold"] = await wait_until(
-        lambda: mon.first_mode(sid, fl.ev[f"{tag}arm"] + 1.0,
-                               lambda m, a: m == (3 << 24 | 4 << 16)), 40, "Hold after takeoff")
+        lambda: mon.first_mode(sid, t_tko, lambda m, a: m == HOLD), 40, "Hold after takeoff")
 
 
 async def _hold_for(system: Any, seconds: float) -> None:
@@ -430,8 +446,10 @@ def single_metrics(ap: Autopilot, mon: Monitor, fl: Flight) -> dict[str, float]:
         if name == "N5":
             after = t >= t_zero - t_cmd
             pz = float(np.interp(t_zero - t_cmd, t, p))
-            moving = np.nonzero(after & (np.abs(v) > 0.1))[0]
-            t_stop = t[moving[-1]] if len(moving) else t_zero - t_cmd
+            # braked: below 20 % of the step (the rest, ~0.5 m/s, is the integrator unwinding
+            # over many seconds: the stopping distance includes it, to the end of the window)
+            still = np.nonzero(after & (np.abs(v) < 0.2 * plateau))[0]
+            t_stop = t[still[0]] if len(still) else math.nan
             m["stop_from_5_distance_m"] = float(np.max(p[after])) - pz
             m["stop_from_5_time_s"] = float(t_stop - (t_zero - t_cmd))
     for k, (a_deg, b_deg, t_cmd, t_end) in enumerate(fl.yaw_steps):
@@ -515,7 +533,6 @@ def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
                    hold_s: float) -> dict[str, float]:
     """3 vehicles, 3 agents (CVPF), the headless mission runner; e_F from the agents' logs."""
     from duss.stack import first_exited, start_agents
-    from report import score_run
     from swarmconfig import FormationConfig, dump_swarm, sitl_swarm
 
     run_dir = work / f"formation-{kind}"
@@ -553,45 +570,51 @@ def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
         for a in agents:
             group.stop(a)
         ap.stop()
+    return _formation_metrics(run_dir)
+
+
+def _formation_metrics(run_dir: Path) -> dict[str, float]:
+    from report import score_run
+
     metrics = score_run(run_dir)
     steady = metrics.steady_formation_error_m
     out = {"formation_steady_eF_m": float(steady) if steady is not None else math.nan}
-    out.update(_eF_spectrum(run_dir))
+    out.update(_eF_spectrum(run_dir, metrics))
     return out
 
 
-def _eF_spectrum(run_dir: Path) -> dict[str, float]:
-    """Spectrum of e_F(t) over the hold: the dominant period and the power by band."""
+def _eF_spectrum(run_dir: Path, metrics: Any) -> dict[str, float]:
+    """Spectrum of e_F(t) (report's translation-aligned e_F) over the settled hold: report's
+    dominant component, and the share of the power below 0.2 Hz and from 0.2 to 1 Hz."""
     from flightlog import read_flight
+    from report import formation_error
 
-    fl = read_flight(run_dir)
+    out: dict[str, float] = {}
+    if metrics.oscillation_freq_hz is not None:
+        out["formation_eF_peak_hz"] = float(metrics.oscillation_freq_hz)
+        out["formation_eF_peak_amp_m"] = float(metrics.oscillation_amp_m)
     hz = 10.0
-    r = fl.resample(hz=hz)
-    state = r["state"]
-    form = np.all(state == "formation", axis=0)
-    x, y = r["x"], r["y"]
-    ox, oy = r["offset_x"], r["offset_y"]
-    ex = (x - ox) - np.nanmean(x - ox, axis=0)
-    ey = (y - oy) - np.nanmean(y - oy, axis=0)
-    e = np.sqrt(np.nanmean(ex**2 + ey**2, axis=0))
-    idx = np.nonzero(form)[0]
-    if len(idx) < 100:
-        return {}
-    seg = e[idx[0] + int(10 * hz): idx[-1]]  # skip the settling
+    r = read_flight(run_dir).resample(hz=hz, columns=("x", "y", "offset_x", "offset_y",
+                                                      "state"))
+    mask = r["state"] == "formation"
+    e, _ = formation_error(r["x"], r["y"], r["offset_x"], r["offset_y"], mask)
+    phases = [p for p in metrics.phases if p.settling_time_s is not None]
+    if not phases:
+        return out
+    ph = max(phases, key=lambda p: p.end_s - p.start_s - (p.settling_time_s or 0.0))
+    t = r.t
+    seg = e[(t >= ph.start_s + (ph.settling_time_s or 0.0)) & (t <= ph.end_s)]
     seg = seg[np.isfinite(seg)]
     if len(seg) < 64:
-        return {}
+        return out
     d = seg - seg.mean()
     spec = np.abs(np.fft.rfft(d * np.hanning(len(d)))) ** 2
     f = np.fft.rfftfreq(len(d), 1 / hz)
     tot = float(spec[1:].sum()) or 1.0
-    k = int(np.argmax(spec[1:]) + 1)
-    return {
-        "formation_eF_std_m": float(np.std(seg)),
-        "formation_eF_peak_hz": float(f[k]),
-        "formation_eF_power_below_0.2Hz_pct": float(spec[(f > 0) & (f < 0.2)].sum() / tot * 100),
-        "formation_eF_power_0.2_1Hz_pct": float(spec[(f >= 0.2) & (f < 1.0)].sum() / tot * 100),
-    }
+    out["formation_eF_std_m"] = float(np.std(seg))
+    out["formation_eF_power_below_0.2Hz_pct"] = float(spec[(f > 0) & (f < 0.2)].sum() / tot * 100)
+    out["formation_eF_power_0.2_1Hz_pct"] = float(spec[(f >= 0.2) & (f < 1.0)].sum() / tot * 100)
+    return out
 
 
 # --------------------------------------------------------------------------------- driver
@@ -606,8 +629,8 @@ ROWS: list[tuple[str, str]] = [
     ("N5_rise_s", "5 m/s north: rise 10-90 %, s"),
     ("N5_overshoot_pct", "5 m/s north: overshoot, %"),
     ("N5_displacement_m", "5 m/s north 6 s, then 0 for 6 s: displacement, m"),
-    ("stop_from_5_distance_m", "stop from 5 m/s: stopping distance, m"),
-    ("stop_from_5_time_s", "stop from 5 m/s: time to < 0.1 m/s, s"),
+    ("stop_from_5_distance_m", "stop from 5 m/s: distance in the 6 s after, m"),
+    ("stop_from_5_time_s", "stop from 5 m/s: time to < 1 m/s, s"),
     ("U2_rise_s", "2 m/s up: rise 10-90 %, s"),
     ("U2_overshoot_pct", "2 m/s up: overshoot, %"),
     ("U2_displacement_m", "2 m/s up 3 s, then 0 for 4 s: climb, m"),
@@ -632,6 +655,7 @@ ROWS: list[tuple[str, str]] = [
     ("formation_steady_eF_m", "3-vehicle CVPF line hold: steady e_F, m"),
     ("formation_eF_std_m", "formation hold: e_F standard deviation, m"),
     ("formation_eF_peak_hz", "formation hold: e_F spectrum peak, Hz"),
+    ("formation_eF_peak_amp_m", "formation hold: e_F spectrum peak amplitude, m"),
     ("formation_eF_power_below_0.2Hz_pct", "formation hold: e_F power below 0.2 Hz, %"),
     ("formation_eF_power_0.2_1Hz_pct", "formation hold: e_F power 0.2-1 Hz, %"),
 ]
@@ -697,6 +721,33 @@ def run_single(kind: str, px4_bin: Path | None, ports: Ports, work: Path, hover_
     return metrics, raw
 
 
+def reanalyse(work: Path) -> dict[str, list[dict[str, float]]]:
+    """The table's metrics again from a kept work directory (its raw.json and formation logs)."""
+
+    results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
+    for kind in ("sitl", "px4"):
+        k = 0
+        while (work / f"{kind}-{k}").exists() or (work / f"{kind}-{k}-formation").exists():
+            res: dict[str, float] = {}
+            raw_path = work / f"{kind}-{k}" / "raw.json"
+            if raw_path.exists():
+                raw = json.loads(raw_path.read_text())
+                fl = Flight()
+                fl.ev.update(raw["events"])
+                fl.steps = [tuple(x) for x in raw["steps"]]  # type: ignore[misc]
+                fl.yaw_steps = [tuple(x) for x in raw["yaw_steps"]]  # type: ignore[misc]
+                ap = Autopilot(kind, Ports(), 1, raw["t_launch"], lambda: None)
+                with contextlib.suppress(KeyError, IndexError, ValueError):
+                    res.update(single_metrics(ap, Monitor.replay(raw, 1), fl))
+            fdir = work / f"{kind}-{k}-formation" / f"formation-{kind}"
+            if fdir.exists():
+                with contextlib.suppress(Exception):
+                    res.update(_formation_metrics(fdir))
+            results[kind].append(res)
+            k += 1
+    return results
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--px4", type=Path, default=None, help="real PX4 SITL binary (bin/px4)")
@@ -716,15 +767,28 @@ def main() -> int:
                     help="add the runs of an earlier --save directory to the table (repeatable)")
     ap.add_argument("--doc", type=Path, default=None,
                     help="replace the table between the fidelity markers of this Markdown file")
+    ap.add_argument("--reanalyse", type=Path, action="append", default=[],
+                    help="recompute the runs of a kept work directory (printed at the end of a "
+                         "--save run) instead of flying (repeatable)")
     a = ap.parse_args()
-    work = Path(tempfile.mkdtemp(prefix="duss-fidelity-"))
     results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
-    raws: dict[str, list[dict[str, Any]]] = {"sitl": [], "px4": []}
     runs = [("sitl", k) for k in range(a.sitl_runs)]
     if a.px4 is not None:
         runs += [("px4", k) for k in range(a.px4_runs)]
     if a.only:
         runs = [r for r in runs if r[0] == a.only]
+    if a.reanalyse:
+        runs = []  # nothing is flown: the table comes from the recordings
+    for d in a.reanalyse:
+        got = reanalyse(d)
+        for kind in ("sitl", "px4"):
+            results[kind].extend(got[kind])
+    if a.save:
+        a.save.mkdir(parents=True, exist_ok=True)
+        work = a.save / "work"
+        work.mkdir(exist_ok=True)
+    else:
+        work = Path(tempfile.mkdtemp(prefix="duss-fidelity-"))
     extra = a.sim_args.split()
     try:
         for kind, k in runs:
@@ -733,11 +797,13 @@ def main() -> int:
             res: dict[str, float] = {}
             if not a.skip_single:
                 wd = work / f"{kind}-{k}"
+                while wd.exists():  # a --save directory used again: add, never overwrite
+                    k += 100
+                    wd = work / f"{kind}-{k}"
                 wd.mkdir()
                 t = time.monotonic()
-                m, raw = run_single(kind, a.px4, ports, wd, a.hover_s, extra)
+                m, _ = run_single(kind, a.px4, ports, wd, a.hover_s, extra)
                 res.update(m)
-                raws[kind].append(raw)
                 print(f"{kind} run {k + 1}: single-vehicle flight in {time.monotonic() - t:.0f} s",
                       flush=True)
             if not a.skip_formation:
@@ -748,14 +814,12 @@ def main() -> int:
                       flush=True)
             results[kind].append(res)
             if a.save:
-                a.save.mkdir(parents=True, exist_ok=True)
                 (a.save / "metrics.json").write_text(json.dumps(results, indent=1))
-                (a.save / "raw.json").write_text(json.dumps(raws))
     finally:
         if a.save is None:
             shutil.rmtree(work, ignore_errors=True)
         else:
-            print(f"work directory kept: {work}")
+            print(f"recordings kept in {work} (--reanalyse {work})", file=sys.stderr)
     for d in a.load:
         old = json.loads((d / "metrics.json").read_text())
         for kind in ("sitl", "px4"):
