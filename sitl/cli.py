@@ -13,6 +13,7 @@ import time
 from types import FrameType
 
 from duss.errors import ConfigError
+from sitl.estimator import FIX_AFTER_S
 from sitl.world import DEFAULT_HOME, World, WorldConfig
 
 
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="cap every telemetry stream at this rate, Hz (default: PX4 rates)")
     ap.add_argument("--no-gps", default="",
                     help="comma-separated vehicle indices (0-based) that never get a GPS fix")
-    ap.add_argument("--boot-s", type=float, default=4.4,
+    ap.add_argument("--boot-s", type=float, default=FIX_AFTER_S,
                     help="seconds from start until the position estimate is valid")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="PX4 parameter default for every vehicle (repeatable)")
@@ -128,7 +129,7 @@ def config_from_args(a: argparse.Namespace) -> WorldConfig:
 
 # Options of the built-in simulator that real PX4 has no counterpart for, with their defaults.
 _BUILTIN_ONLY = {"wind": None, "gps_noise": 0.0, "ideal": False, "rate": 100.0, "rate_cap": None, "no_gps": "",
-                 "boot_s": 4.4, "bind": "127.0.0.1", "first_id": 1,
+                 "boot_s": FIX_AFTER_S, "bind": "127.0.0.1", "first_id": 1,
                  "api_remote_host": "127.0.0.1", "gcs_remote_host": "127.0.0.1",
                  "serial_api": None, "serial_baud": 921600}
 

@@ -11,6 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# EKF2's first global position, counted from the simulator's start. Measured on the wire with
+# bench/fidelity.py: PX4 v1.16 SIH sends GLOBAL_POSITION_INT 3.8 s after `duss sitl --px4` is
+# launched, and `duss sitl` is up (first HEARTBEAT) 1.1-1.2 s after it is launched.
+FIX_AFTER_S = 2.7
+
 
 class EstimatorModel:
     """Per-axis error of EKF2's position/velocity estimate on SIH (fitted to v1.16, docs/sitl.md).
@@ -52,7 +57,8 @@ class Estimator:
         self.est_pos, self.est_vel = z3(), z3()
 
     def touchdown(self, v_impact: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray:
-        """The impulse of a touchdown the estimate does not see, as an acceleration (N, 3).
+        """The impulse of a touchdown the estimate does not see, as an acceleration (N, 3):
+        v_impact is the velocity the ground took away this step, mask the vehicles hitting it.
 
         SIH stops the vehicle within one step; EKF2 misses most of that impulse, so its velocity
         keeps the speed of impact and decays only through the baro/GPS fusion."""

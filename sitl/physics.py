@@ -178,17 +178,21 @@ class Physics:
             self.gust[:, 2] *= 0.3
         wind = self.wind_mean + self.gust
         vel, pos = self.vel, self.pos
+        v_start = vel.copy()
         a = self.thrust - DRAG * (vel - wind)  # specific force the accelerometer measures
         a[:, 2] += G
         vel += a * dt
         pos += vel * dt
-        v_impact = vel.copy()
         below = pos[:, 2] >= 0.0  # ground at z = 0 of the local frame
         pos[below, 2] = 0.0
         vel[below & (vel[:, 2] > 0.0), 2] = 0.0
         grounded = below & (a[:, 2] >= -1e-3)  # no net lift: the ground and friction hold it
-        unseen = self.estimator.touchdown(v_impact, grounded & ~self.on_ground, dt)
         vel[grounded] = 0.0
+        # what the ground took away of the motion the vehicle had (the impact; not the gravity
+        # of this very step, which a vehicle at rest never turns into speed)
+        stopped = np.where(below[:, None], v_start - vel, 0.0)
+        stopped[:, 2] = np.maximum(stopped[:, 2], 0.0)
+        unseen = self.estimator.touchdown(stopped, below & (v_start[:, 2] > 0.05), dt)
         self.on_ground = grounded
         self.acc = np.where(grounded[:, None], 0.0, a)
         self.control.learn_hover(dt, flying & ~grounded, self.acc[:, 2])

@@ -17,6 +17,7 @@ from enum import IntEnum
 import numpy as np
 import pymap3d
 
+from sitl.estimator import FIX_AFTER_S
 from sitl.modes import MODE_NAMES, LandedState, NavState
 from sitl.params import ParamStore
 from sitl.physics import Physics
@@ -101,7 +102,7 @@ class Vehicle:
         params: ParamStore,
         clock: Callable[[], float],
         has_gps: bool = True,
-        boot_s: float = 4.4,
+        boot_s: float = FIX_AFTER_S,
     ) -> None:
         self.index = index
         self.sysid = index + 1

@@ -21,6 +21,7 @@ import numpy as np
 import pymap3d
 
 from duss.errors import ConfigError
+from sitl.estimator import FIX_AFTER_S
 from sitl.geo import LocalFrames
 from sitl.link import BAUD_RATES, ONBOARD_RATES, STREAMS, Link, SerialLink
 from sitl.mavwire import encoder
@@ -114,7 +115,7 @@ class WorldConfig:
     gps_noise: float = 0.0
     ideal: bool = False  # no estimator error: reported position and velocity are the truth
     no_gps: tuple[int, ...] = ()  # vehicle indices that never get a position fix
-    boot_s: float = 4.4  # PX4 SITL: EKF2 has a global position about 4.4 s after start
+    boot_s: float = FIX_AFTER_S  # until the estimate is valid (EKF2's first global position)
     params: dict[str, float] = field(default_factory=dict)
     rate_cap_hz: float | None = None  # optional cap on every stream (default: PX4 rates)
     gcs_link: bool = True

@@ -57,7 +57,7 @@ def vel_sp(n: float, e: float, d: float, yaw: float = math.nan) -> OffboardSetpo
 
 
 def boot(w: World) -> float:
-    """Until every vehicle's estimate is valid: PX4 SITL needs about 4.4 s."""
+    """Until every vehicle's estimate is valid: 2.7 s from start, as PX4 SITL (measured)."""
     return run(w, 10.0, until=lambda: all(v.gps_ok for v in w.vehicles if v.has_gps))
 
 
@@ -94,10 +94,12 @@ def offboard(w: World, v: Any, sp: OffboardSetpoint, seconds: float,
 def test_boot_takes_the_estimators_time(make_world: Callable[..., World]) -> None:
     w = make_world()
     v = w.vehicles[0]
-    run(w, 4.3)
+    run(w, 2.6)
     assert not v.gps_ok and v.can_arm() is not None
-    t = 4.3 + boot(w)
-    assert 4.3 <= t <= 4.5  # PX4 v1.16 SITL: a global position about 4.4 s after start
+    t = 2.6 + boot(w)
+    # PX4 v1.16 SITL: GLOBAL_POSITION_INT 3.8 s after its launcher starts (bench/fidelity.py),
+    # our simulator is up 1.1 s after its own: the estimate is valid 2.7 s after start
+    assert 2.6 <= t <= 2.8
     assert v.home is not None and v.can_arm() is None
 
 
