@@ -462,3 +462,47 @@ def test_layout_and_homes_share_the_swarm_frame(make_world: Callable[..., World]
     assert layout_positions(3, "line", 5.0).tolist() == [[0, 0], [5, 0], [10, 0]]
     assert layout_positions(5, "grid", 2.0).tolist() == [[0, 0], [2, 0], [4, 0], [0, 2],
                                                          [2, 2]]
+
+
+@pytest.mark.parametrize(("name", "value", "where"), [
+    ("MPC_ACC_HOR", 1.5, lambda ph: ph.task.acc_xy[0]),
+    ("MPC_ACC_UP_MAX", 2.5, lambda ph: ph.task.acc_up[0]),
+    ("MPC_ACC_DOWN_MAX", 1.7, lambda ph: ph.task.acc_dn[0]),
+    ("MPC_JERK_AUTO", 2.5, lambda ph: ph.task.jerk[0]),
+    ("MPC_XY_VEL_MAX", 7.0, lambda ph: ph.control.vmax_xy[0]),
+    ("MPC_Z_VEL_MAX_UP", 2.2, lambda ph: ph.control.z_vel_max_up[0]),
+    ("MPC_XY_CRUISE", 3.5, lambda ph: ph.task.cruise[0]),
+    ("MPC_TKO_SPEED", 1.1, lambda ph: ph.task.tko_speed[0]),
+    ("MPC_TKO_RAMP_T", 2.0, lambda ph: ph.takeoff.ramp_t[0]),
+])
+def test_position_control_parameters_take_effect_in_flight(
+        make_world: Callable[..., World], name: str, value: float,
+        where: Callable[[Any], float]) -> None:
+    """A PARAM_SET (the parameter store) reaches the controller at the next tick, in the air."""
+    w = make_world(ideal=True)
+    v = airborne(w)
+    assert where(w.phys) != pytest.approx(value)
+    v.params[name] = value
+    run(w, 0.05)
+    assert where(w.phys) == pytest.approx(value)
+
+
+def test_land_speed_parameters_take_effect(make_world: Callable[..., World]) -> None:
+    """MPC_LAND_SPEED below MPC_LAND_ALT2, MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, blended between:
+    the land descent follows each of them as soon as it is set."""
+    w = make_world(ideal=True)
+    v = airborne(w, alt=10.0)
+    v.params["MPC_LAND_ALT1"] = 8.0
+    v.params["MPC_LAND_ALT2"] = 4.0
+    v.params["MPC_LAND_SPEED"] = 0.5
+    v.params["MPC_Z_VEL_MAX_DN"] = 1.2
+    assert v.land() == Result.ACCEPTED
+    speeds: list[tuple[float, float]] = []
+    run(w, 40, each=lambda: speeds.append((-float(w.phys.pos[0, 2]),
+                                           float(w.phys.vel[0, 2]))),
+        until=lambda: v.landed)
+    mid = [s for h, s in speeds if 5.0 < h < 5.5]  # 5.25 m: 0.31 of the way from ALT2 to ALT1
+    low = [s for h, s in speeds if 1.5 < h < 3.5]
+    assert mid and low
+    assert np.mean(mid) == pytest.approx(0.5 + 0.7 * (5.25 - 4.0) / 4.0, abs=0.08)
+    assert np.mean(low) == pytest.approx(0.5, abs=0.05)
