@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 # EKF2's first global position, counted from the simulator's start. Measured on the wire with
-# bench/fidelity.py: PX4 v1.16 SIH sends GLOBAL_POSITION_INT 3.8 s after `duss sitl --px4` is
-# launched, and `duss sitl` is up (first HEARTBEAT) 1.1-1.2 s after it is launched.
-FIX_AFTER_S = 2.7
+# bench/fidelity.py: PX4 v1.16 SIH sends GLOBAL_POSITION_INT 3.4-3.9 s after `duss sitl --px4`
+# is launched (3 runs), and `duss sitl` is up (first HEARTBEAT) 0.8-1.2 s after it is launched.
+FIX_AFTER_S = 3.0
 
 
 class EstimatorModel:

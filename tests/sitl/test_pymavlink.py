@@ -38,10 +38,10 @@ def test_heartbeat_fields_and_custom_mode(client: MavClient, ports: Any) -> None
     hb = client.recv("HEARTBEAT", sysid=1, timeout=3.0)
     assert (hb.type, hb.autopilot, hb.mavlink_version) == (2, 12, 3)
     assert hb.get_srcComponent() == 1
-    # disarmed in Hold, armable (standby) once the estimate is valid, 2.7 s after start (PX4
-    # SITL: 3.8 s after its launcher starts, of which our simulator needs 1.1 s to come up)
+    # disarmed in Hold, armable (standby) once the estimate is valid, 3.0 s after start (PX4
+    # SITL: 3.4-3.9 s after its launcher starts, of which our simulator needs ~1 s to come up)
     hb = client.recv("HEARTBEAT", sysid=1, timeout=8.0, cond=lambda h: h.system_status == 3)
-    assert client.recv("SYSTEM_TIME", sysid=1, timeout=2.0).time_boot_ms >= 2700
+    assert client.recv("SYSTEM_TIME", sysid=1, timeout=2.0).time_boot_ms >= 3000
     assert hb.base_mode == 29 and hb.custom_mode == HOLD_MODE
     assert _decode_custom(hb.custom_mode) == (4, 3)
     # Position mode while disarmed is accepted (two acks, PX4's receiver then commander)
@@ -179,7 +179,7 @@ def test_message_intervals_and_requests(client: MavClient) -> None:
 
 
 def test_rejections_are_answered(client: MavClient) -> None:
-    # standby (armable) once the estimate is valid: 2.7 s after start, as PX4 SITL (measured)
+    # standby (armable) once the estimate is valid: 3.0 s after start, as PX4 SITL (measured)
     assert client.recv("HEARTBEAT", sysid=1, cond=lambda h: h.system_status == 3,
                        timeout=8.0) is not None
     # unknown command, commands for another system, DO_REPOSITION without CHANGE_MODE

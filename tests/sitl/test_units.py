@@ -116,7 +116,7 @@ def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
     w = World(WorldConfig(count=3, api_remote_base=ports.api_remote,
                           api_local_base=ports.api_local, gcs_link=False, ideal=True))
     try:
-        for _ in range(300):  # the estimate is valid after 2.7 s, as on PX4 SITL (measured)
+        for _ in range(350):  # the estimate is valid after 3.0 s, as on PX4 SITL (measured)
             w.tick()
         w.phys.vel[1] = w.phys.est_vel[1] = (1.25, -2.5, 0.5)
         w.phys.roll[2], w.phys.yaw[2] = 0.1, -1.0

@@ -57,7 +57,7 @@ def vel_sp(n: float, e: float, d: float, yaw: float = math.nan) -> OffboardSetpo
 
 
 def boot(w: World) -> float:
-    """Until every vehicle's estimate is valid: 2.7 s from start, as PX4 SITL (measured)."""
+    """Until every vehicle's estimate is valid: 3.0 s from start, as PX4 SITL (measured)."""
     return run(w, 10.0, until=lambda: all(v.gps_ok for v in w.vehicles if v.has_gps))
 
 
@@ -94,12 +94,12 @@ def offboard(w: World, v: Any, sp: OffboardSetpoint, seconds: float,
 def test_boot_takes_the_estimators_time(make_world: Callable[..., World]) -> None:
     w = make_world()
     v = w.vehicles[0]
-    run(w, 2.6)
+    run(w, 2.9)
     assert not v.gps_ok and v.can_arm() is not None
-    t = 2.6 + boot(w)
-    # PX4 v1.16 SITL: GLOBAL_POSITION_INT 3.8 s after its launcher starts (bench/fidelity.py),
-    # our simulator is up 1.1 s after its own: the estimate is valid 2.7 s after start
-    assert 2.6 <= t <= 2.8
+    t = 2.9 + boot(w)
+    # PX4 v1.16 SITL: GLOBAL_POSITION_INT 3.4-3.9 s after its launcher starts (bench/fidelity.py),
+    # our simulator is up ~1 s after its own: the estimate is valid 3.0 s after start
+    assert 2.9 <= t <= 3.1
     assert v.home is not None and v.can_arm() is None
 
 
