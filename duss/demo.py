@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError, DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.ports import BLOCK_SIZE, MAX_BLOCK_VEHICLES, MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS
 from duss.stack import (
     Ports,
     check_sim,
@@ -45,8 +46,17 @@ REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_MISSION = REPO_CONFIGS / "missions" / "paper.yaml"
 QUICK_MISSION = REPO_CONFIGS / "missions" / "quick.yaml"
 DEFAULT_CVPF = REPO_CONFIGS / "cvpf-tuned.yaml"  # the gains tuned on real PX4 (docs/cvpf.md)
-MAX_PX4_LAYOUT_VEHICLES = 40  # 14540+i reaches 14580 beyond this
-MAX_BLOCK_VEHICLES = 98  # a 400-port block: swarm-link ports base+302..base+399
+MIN_PAD_SPACING_M = 5.0
+
+
+def pad_spacing(formation_spacing: float) -> float:
+    """Take-off pads at the formation's spacing, never closer than 5 m.
+
+    A crew lays the pads out at the spacing it will fly. With 5 m pads and an 8 m formation, the
+    closest approach of a real PX4 flight came in the hover before the first formation (EKF2's
+    global position estimate wanders about 0.5 m there), not from the formation law.
+    """
+    return max(MIN_PAD_SPACING_M, formation_spacing)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,10 +141,12 @@ def run(args: argparse.Namespace) -> int:
     if args.count > MAX_BLOCK_VEHICLES:
         raise ConfigError(f"--count: at most {MAX_BLOCK_VEHICLES} vehicles in one demo")
     if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
-        raise ConfigError(f"--count {args.count}: PX4's ports (14540+i, 14580+i) overlap beyond "
+        raise ConfigError(f"--count {args.count}: PX4's ports ({PX4_PORTS.api_remote}+i, "
+                          f"{PX4_PORTS.api_local}+i) overlap beyond "
                           f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
-    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - 400:
-        raise ConfigError("--port-base: must be within 1024..65135 (a block of 400 ports)")
+    if args.port_base is not None and not 1024 <= args.port_base <= 65535 - BLOCK_SIZE:
+        raise ConfigError(f"--port-base: must be within 1024..{65535 - BLOCK_SIZE} (a block of "
+                          f"{BLOCK_SIZE} ports)")  # fmt: skip
     ports = Ports.block(args.port_base) if args.port_base is not None else Ports()
     lab = None
     if args.netns:
@@ -168,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
                                                 for v in range(1, args.count + 1)],
         cvpf=load_cvpf(args.cvpf),
     )
-    sim_options: dict[str, object] = {"spacing": 5.0, "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    sim_options: dict[str, object] = {"spacing": pad_spacing(args.formation_spacing), "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
     if lab is not None:
         sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)
     check_sim(cfg, ports, **sim_options)
@@ -235,7 +247,7 @@ def _check_impairment(link: LinkConfig) -> None:
     from swarmlink import Impairment
 
     if link.delay is not None or link.loss is not None:
-        Impairment.from_strings(delay=link.delay, loss=link.loss)
+        Impairment.parse(loss=link.loss, delay=link.delay)
 
 
 def _start_mission_foreground(

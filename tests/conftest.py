@@ -6,7 +6,7 @@ test gets its own block of PORT_BLOCK ports, chosen from the worker id and a per
 Two suites run at once on one machine (two checkouts, say) keep apart by giving each its own
 DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports from there.
 
-Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test-px4` sets it to
+Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test` sets it to
 ../shared/px4-v1.16.0-sitl/bin/px4 when that exists and the variable is unset). Without it the
 tests marked `px4` skip; with it, a `px4` test that skips is a failure, so a CI that has PX4
 runs every PX4 test or fails.
@@ -25,15 +25,15 @@ import pytest
 
 from duss.launch import ProcessGroup
 from duss.netlab import Netlab
-from duss.stack import Ports
+from duss.ports import BLOCK_SIZE, Ports
 
-PORT_BLOCK = 400
+PORT_BLOCK = BLOCK_SIZE
 FIRST_PORT = int(os.environ.get("DUSS_TEST_PORT_BASE", "20000"))
 BLOCKS_PER_WORKER = 10
 _counter = itertools.count()
 
 
-# The layout of a test's block is the demo's and the benchmarks' (duss.stack.Ports.block).
+# The layout of a test's block is the demo's and the benchmarks' (duss.ports.Ports.block).
 PortBlock = Ports
 
 
@@ -43,7 +43,7 @@ def _worker_index() -> int:
 
 
 def _block_is_free(base: int) -> bool:
-    for port in (base, base + 100, base + 200, base + 300, base + 301):
+    for port in Ports.block(base).firsts():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
                 s.bind(("127.0.0.1", port))
