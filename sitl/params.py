@@ -11,6 +11,7 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Protocol
 
 from duss.errors import ConfigError
 
@@ -56,7 +57,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _i("COM_DLL_EXCEPT", 0, 0, 7),
     _f("COM_FAIL_ACT_T", 5.0, 0, 25),
     _i("COM_HOME_EN", 1, 0, 1),
-    _i("COM_LOW_BAT_ACT", 0, 0, 3),
+    _i("COM_LOW_BAT_ACT", 3, 0, 3),
     _i("COM_OBL_RC_ACT", 0, 0, 7),
     _f("COM_OF_LOSS_T", 1.0, 0, 60),
     _f("COM_RC_LOSS_T", 0.5, 0, 35),
@@ -70,6 +71,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("GF_MAX_VER_DIST", 0.0, 0, 10000),
     # land detector
     _f("LNDMC_ROT_MAX", 20.0, 0, 180),
+    _f("LNDMC_TRIG_TIME", 1.0, 0.1, 10),
     _f("LNDMC_XY_VEL_MAX", 1.5, 0, 10),
     _f("LNDMC_Z_VEL_MAX", 0.25, 0, 10),
     # mavlink / system
@@ -79,7 +81,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _i("MAV_FWDEXTSP", 1, 0, 1),
     # mission / navigator
     _f("MIS_TAKEOFF_ALT", 2.5, 0, 80),
-    _f("NAV_ACC_RAD", 10.0, 0.05, 200),
+    _f("NAV_ACC_RAD", 2.0, 0.05, 200),
     _i("NAV_DLL_ACT", 0, 0, 6),
     _f("NAV_MC_ALT_RAD", 0.8, 0.05, 200),
     _i("NAV_RCL_ACT", 2, 0, 6),
@@ -92,12 +94,18 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("MPC_JERK_MAX", 8.0, 0.5, 500),
     _f("MPC_LAND_ALT1", 10.0, 0, 122),
     _f("MPC_LAND_ALT2", 5.0, 0, 122),
+    _f("MPC_LAND_ALT3", 1.0, 0, 122),
+    _f("MPC_LAND_CRWL", 0.3, 0.1, 10),
     _f("MPC_LAND_SPEED", 0.7, 0.6, 10),
     _f("MPC_TILTMAX_AIR", 45.0, 20, 89),
+    _f("MPC_TILTMAX_LND", 12.0, 0, 89),
     _f("MPC_TKO_RAMP_T", 3.0, 0, 5),
     _f("MPC_TKO_SPEED", 1.5, 1, 5),
     _f("MPC_XY_CRUISE", 5.0, 3, 20),
+    _f("MPC_XY_ERR_MAX", 2.0, 0.1, 10),
     _f("MPC_XY_P", 0.95, 0, 2),
+    _f("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2),
+    _f("MPC_XY_VEL_I_ACC", 0.4, 0, 60),
     _f("MPC_XY_VEL_MAX", 12.0, 0, 20),
     _f("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5),
     _f("MPC_YAWRAUTO_MAX", 45.0, 5, 360),
@@ -106,13 +114,18 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("MPC_Z_V_AUTO_UP", 3.0, 0.5, 8),
     _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4),
     _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8),
+    _f("MPC_Z_VEL_D_ACC", 0.0, 0, 2),
+    _f("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3),
     _f("MPC_Z_VEL_P_ACC", 4.0, 2, 15),
+    # multicopter attitude control
+    _f("MC_YAW_P", 2.8, 0, 5),
+    _f("MC_YAWRATE_MAX", 200.0, 0, 1800),
     # return mode
     _f("RTL_CONE_ANG", 45.0, 0, 90),  # PX4 stores it as INT32 degrees; see docs/sitl.md
-    _f("RTL_DESCEND_ALT", 30.0, 2, 100),
+    _f("RTL_DESCEND_ALT", 10.0, 2, 100),
     _f("RTL_LAND_DELAY", 0.0, -1, 300),
     _f("RTL_MIN_DIST", 10.0, 0.5, 100),
-    _f("RTL_RETURN_ALT", 60.0, 0, 150),
+    _f("RTL_RETURN_ALT", 30.0, 0, 150),
     # simulator battery (battery_simulator)
     _f("SIM_BAT_DRAIN", 60.0, 1, 86400),
     _f("SIM_BAT_MIN_PCT", 50.0, 0, 100),
@@ -141,6 +154,12 @@ def decode_value(wire: float, ptype: ParamType) -> float:
     if ptype == ParamType.INT32:
         return float(struct.unpack("<i", struct.pack("<f", wire))[0])
     return float(wire)
+
+
+class ParamLookup(Protocol):
+    """What the controllers read parameters through (a ParamStore, or a plain dict in tests)."""
+
+    def __getitem__(self, name: str, /) -> float: ...
 
 
 class ParamStore:

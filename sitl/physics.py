@@ -1,12 +1,20 @@
-"""Vectorised multirotor point-mass physics for every vehicle at once (numpy, NED metres).
+"""Vectorised multirotor simulation of every vehicle at once: what one PX4 SIH instance runs.
 
-Each vehicle is a 3-D point mass under a PX4-like cascade: position error -> velocity setpoint
-(P gain, speed limits, braking profile) -> acceleration setpoint (PI on velocity, which absorbs
-drag and steady wind like PX4's velocity integrator) -> tilt, acceleration and jerk limits ->
-thrust. Attitude is derived from the thrust direction; yaw tracks its setpoint at a limited rate.
-Positions are local NED about each vehicle's own home (PX4's local origin). The commander sets
-per-vehicle setpoints and limits in the arrays; NaN in a setpoint component means "not
-controlled" (the PX4 convention for trajectory_setpoint).
+Each step runs, for all N vehicles in a handful of numpy operations (docs/sitl.md, "Physics"),
+the same chain as PX4 SITL, each stage in the module named after PX4's:
+- sitl.estimator: EKF2's estimate, truth plus a coloured error (off with `--ideal`);
+- sitl.trajectory: flight_mode_manager's FlightTaskAuto (jerk-limited PositionSmoothing) in the
+  automatic modes;
+- sitl.position_control: mc_pos_control (takeoff ramp, position P, velocity PID, thrust), flown
+  on the estimate as in PX4;
+- here: the attitude and rate loops as lags of the thrust vector and a second-order yaw response,
+  and SIH's rigid-body translation (thrust, gravity, linear drag SIH_KDV / SIH_MASS on the
+  air-relative velocity, ground contact);
+- sitl.land_detector: MulticopterLandDetector on the estimate.
+
+Positions are local NED about each vehicle's own home. The commander writes per-vehicle setpoints
+and limits into the arrays; NaN in a setpoint component means "not controlled" (the PX4 convention
+for trajectory_setpoint).
 """
 
 from __future__ import annotations
@@ -15,59 +23,98 @@ import math
 
 import numpy as np
 
-G = 9.80665
-DRAG = 0.15  # 1/s, linear drag on air-relative velocity
-KI_VEL = np.array([0.4, 0.4, 1.0])  # velocity integrator gains (1/s^2)
-JERK_Z = 30.0  # m/s^3
+from sitl.estimator import PX4_SIH_ESTIMATOR, Estimator, EstimatorModel
+from sitl.land_detector import LandDetector
+from sitl.position_control import TKO_FLIGHT, TKO_RAMPUP, G, PositionControl, Takeoff
+from sitl.trajectory import PositionSmoothing
+
+__all__ = ["PX4_SIH_ESTIMATOR", "EstimatorModel", "G", "Physics", "quaternion"]
+
+DRAG = 1.0  # SIH_KDV / SIH_MASS (1 N/(m/s) on 1 kg), 1/s
+TAU_TILT = 0.1  # s, each of the two lags from thrust-vector setpoint to thrust (attitude + rates)
+TAU_MOTOR = 0.05  # s, SIH_T_TAU
+TAU_YAWRATE = 0.37  # s, yaw rate response (MC_YAWRATE_P on SIH's yaw inertia)
+SIH_HOVER = G / 20.0  # SIH: 1 kg on 4 x SIH_T_MAX 5 N hovers at 0.49
 
 
 class Physics:
     """State and control of N vehicles; `step(dt)` advances all of them together."""
 
-    def __init__(self, n: int, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, n: int, rng: np.random.Generator | None = None,
+                 estimator: EstimatorModel | None = PX4_SIH_ESTIMATOR) -> None:
         self.n = n
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.pos = np.zeros((n, 3))
-        self.vel = np.zeros((n, 3))
-        self.acc = np.zeros((n, 3))  # applied thrust acceleration minus gravity (NED)
-        self.acc_cmd = np.zeros((n, 3))
-        self.integ = np.zeros((n, 3))
+        z3 = lambda: np.zeros((n, 3))  # noqa: E731
+        self.pos, self.vel = z3(), z3()  # truth
+        self.acc = z3()  # true acceleration of the last step
+        self.thrust = z3()  # specific force of the propellers, NED, m/s^2 (what SIH applies)
+        self._thrust_mid = z3()  # first of the two attitude lags
+        self.estimator = Estimator(n, self.rng, estimator)
+        self.control = PositionControl(n)
+        self.takeoff = Takeoff(n)
+        self.land_detector = LandDetector(n)
         self.yaw = np.zeros(n)
         self.yawspeed = np.zeros(n)
         self.roll = np.zeros(n)
         self.pitch = np.zeros(n)
         self.rollspeed = np.zeros(n)
         self.pitchspeed = np.zeros(n)
-        self.thrust_on = np.zeros(n, dtype=bool)  # motors producing lift
-        self.on_ground = np.ones(n, dtype=bool)
-        # setpoints (NaN = not controlled)
+        self.thrust_on = np.zeros(n, dtype=bool)  # armed and spooled up (motors running)
+        self.armed = np.zeros(n, dtype=bool)
+        self.on_ground = np.ones(n, dtype=bool)  # physically resting on the ground
+        # trajectory setpoint (NaN = not controlled); in auto mode the flight task writes it
         self.sp_pos = np.full((n, 3), np.nan)
         self.sp_vel = np.full((n, 3), np.nan)
         self.sp_acc = np.full((n, 3), np.nan)
         self.sp_yaw = np.full(n, np.nan)
         self.sp_yawrate = np.full(n, np.nan)
-        # limits, set by the commander from parameters and mode
-        self.vmax_xy = np.full(n, 12.0)
-        self.vmax_up = np.full(n, 3.0)
-        self.vmax_dn = np.full(n, 1.5)
-        self.acc_xy = np.full(n, 5.0)
-        self.acc_up = np.full(n, 4.0)
-        self.acc_dn = np.full(n, 3.0)
-        self.jerk = np.full(n, 8.0)
-        self.tilt_max = np.full(n, math.radians(45.0))
-        self.kp_xy = np.full(n, 0.95)
-        self.kp_z = np.full(n, 1.0)
-        self.kv_xy = np.full(n, 1.8)
-        self.kv_z = np.full(n, 4.0)
-        self.yawrate_max = np.full(n, math.radians(45.0))
+        self.idle = np.ones(n, dtype=bool)  # WaypointType::idle: zero thrust requested
+        # automatic modes: flight task toward target (NaN z: vertical velocity ff_vz)
+        self.auto = np.zeros(n, dtype=bool)
+        self.task = PositionSmoothing(n)
+        self.target = np.full((n, 3), np.nan)
+        self.ff_vz = np.zeros(n)
+        self.takeoff_task = np.zeros(n, dtype=bool)  # WaypointType::takeoff
+        self.yawrate_auto = np.full(n, math.radians(45.0))
+        self._yaw_sp_auto = np.zeros(n)
+        self._yaw_rate_ff = np.zeros(n)
+        # attitude control (mc_att_control's yaw)
+        self.yaw_p = np.full(n, 2.8)
+        self.yawrate_max = np.full(n, math.radians(200.0))
         # environment
         self.wind_mean = np.zeros(3)
         self.gust_sigma = 0.0
         self.gust = np.zeros((n, 3))
-        self.noise_sigma = 0.0
+        self.noise_sigma = 0.0  # --gps-noise: extra Gauss-Markov error on reported positions
         self.noise = np.zeros((n, 3))
         self.time = 0.0
 
+    # ------------------------------------------------------------------ views
+    @property
+    def est_pos(self) -> np.ndarray:
+        return self.estimator.est_pos
+
+    @property
+    def est_vel(self) -> np.ndarray:
+        return self.estimator.est_vel
+
+    @property
+    def landed(self) -> np.ndarray:
+        return self.land_detector.landed
+
+    @property
+    def maybe_landed(self) -> np.ndarray:
+        return self.land_detector.maybe_landed
+
+    @property
+    def ground_contact(self) -> np.ndarray:
+        return self.land_detector.ground_contact
+
+    @property
+    def thr_sp(self) -> np.ndarray:
+        return self.control.thr_sp
+
+    # ------------------------------------------------------------------ helpers
     def set_wind(self, speed: float, from_deg: float, gust: float = 0.0) -> None:
         """Steady wind blowing FROM from_deg (meteorological), plus gusts of std `gust` m/s."""
         d = math.radians(from_deg)
@@ -75,113 +122,158 @@ class Physics:
         self.gust_sigma = float(gust)
 
     def reported_pos(self) -> np.ndarray:
-        """Position as the estimator reports it (truth plus GPS-like coloured noise)."""
-        return self.pos + self.noise if self.noise_sigma > 0 else self.pos
+        """Position as the estimator reports it (plus the optional --gps-noise error)."""
+        return self.est_pos + self.noise if self.noise_sigma > 0 else self.est_pos
 
+    def reset_vehicle(self, i: int) -> None:
+        """Motors off, controller state cleared (boot, reboot)."""
+        for a in (self.vel, self.thrust, self._thrust_mid):
+            a[i] = 0.0
+        self.control.reset(i)
+        self.takeoff.reset(i)
+        self.thrust_on[i] = False
+
+    def start_task(self, i: int, on_ground: bool) -> None:
+        """FlightTaskAuto::activate (from the last setpoint) or, on the ground, reActivate."""
+        tr = self.task.traj
+        if on_ground:
+            tr.reset(i, np.zeros(3), np.array([0.0, 0.0, 0.7]), self.est_pos[i])
+            return
+        pos = np.where(np.isnan(self.sp_pos[i]), self.est_pos[i], self.sp_pos[i])
+        vel = np.where(np.isnan(self.sp_vel[i]), self.est_vel[i], self.sp_vel[i])
+        acc = np.where(np.isnan(self.sp_acc[i]), 0.0, self.sp_acc[i])
+        tr.reset(i, acc, vel, pos)
+        self._yaw_sp_auto[i] = self.sp_yaw[i] if not math.isnan(self.sp_yaw[i]) else self.yaw[i]
+
+    # --------------------------------------------------------------------- step
     def step(self, dt: float) -> None:
         n = self.n
-        if not self.thrust_on.any() and self.on_ground.all() and not self.vel.any():
-            self._step_noise(dt)  # every vehicle is parked: nothing else can change
-            self.time += dt
+        if not self.armed.any() and self.on_ground.all() and not self.vel.any():
+            self.estimator.update(self.pos, self.vel, dt)  # every vehicle is parked
+            self._finish(dt)
             return
-        pos, vel = self.pos, self.vel
-        # --- position -> velocity setpoint
-        e = self.sp_pos - pos
-        has_p = ~np.isnan(e)
-        e0 = np.where(has_p, e, 0.0)
-        ff = np.where(np.isnan(self.sp_vel), 0.0, self.sp_vel)
-        # horizontal: P with a braking profile sqrt(2 a d) so that arrival is smooth
-        dxy = np.hypot(e0[:, 0], e0[:, 1])
-        brake = np.sqrt(2.0 * 0.5 * self.acc_xy * dxy)
-        vmag = np.minimum(np.minimum(self.kp_xy * dxy, brake), self.vmax_xy)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            scale = np.where(dxy > 1e-9, vmag / dxy, 0.0)
-        vc = np.empty((n, 3))
-        vc[:, 0] = e0[:, 0] * scale + ff[:, 0]
-        vc[:, 1] = e0[:, 1] * scale + ff[:, 1]
-        dz = e0[:, 2]
-        vz_p = np.sign(dz) * np.minimum(self.kp_z * np.abs(dz),
-                                         np.sqrt(2.0 * 0.5 * self.acc_dn * np.abs(dz)))
-        vc[:, 2] = vz_p + ff[:, 2]
-        # speed limits
-        hxy = np.hypot(vc[:, 0], vc[:, 1])
-        lim = np.where(hxy > self.vmax_xy, self.vmax_xy / np.maximum(hxy, 1e-9), 1.0)
-        vc[:, 0] *= lim
-        vc[:, 1] *= lim
-        vc[:, 2] = np.clip(vc[:, 2], -self.vmax_up, self.vmax_dn)
-        # --- velocity -> acceleration (PI)
-        ev = vc - vel
-        active = self.thrust_on & ~self.on_ground
-        # conditional integration (anti-windup): only near the setpoint, as PX4 limits it
-        self.integ += np.where(active[:, None] & (np.abs(ev) < 1.0), ev * KI_VEL * dt, 0.0)
-        np.clip(self.integ, -3.0, 3.0, out=self.integ)
-        ac = np.empty((n, 3))
-        ac[:, 0] = self.kv_xy * ev[:, 0]
-        ac[:, 1] = self.kv_xy * ev[:, 1]
-        ac[:, 2] = self.kv_z * ev[:, 2]
-        ac += self.integ
-        ac = np.where(np.isnan(self.sp_acc), ac, self.sp_acc)  # offboard acceleration setpoints
-        # tilt and acceleration limits
-        axy_lim = np.minimum(self.acc_xy, G * np.tan(self.tilt_max))
-        hac = np.hypot(ac[:, 0], ac[:, 1])
-        s = np.where(hac > axy_lim, axy_lim / np.maximum(hac, 1e-9), 1.0)
-        ac[:, 0] *= s
-        ac[:, 1] *= s
-        ac[:, 2] = np.clip(ac[:, 2], -self.acc_up, self.acc_dn)
-        # jerk limit on the commanded acceleration
-        jl = np.empty((n, 3))
-        jl[:, 0] = jl[:, 1] = self.jerk * dt
-        jl[:, 2] = JERK_Z * dt  # PX4 plans vertical braking itself; keep the vertical brisk
-        ac = self.acc_cmd + np.clip(ac - self.acc_cmd, -jl, jl)
-        ac = np.where(self.thrust_on[:, None], ac, 0.0)
-        self.acc_cmd = ac
-        # --- environment and integration
+        if self.auto.any():
+            self._flight_task(dt)
+        self.takeoff.update(dt, self.armed, self.thrust_on, self._wants_takeoff(), self.idle,
+                            self.landed)
+        tko = self.takeoff.state
+        flying = tko == TKO_FLIGHT
+        no_thrust = (tko < TKO_RAMPUP) | (flying & self.ground_contact) | self.idle
+        thr = self.control.update(dt, self.sp_pos, self.sp_vel, self.sp_acc, self.est_pos,
+                                  self.est_vel, self.takeoff, flying, no_thrust, self.thrust_on)
+        # ------------------------------------------------------------ attitude & motors
+        cmd = np.where(self.thrust_on[:, None], thr * (G / SIH_HOVER), 0.0)
+        k_tilt = dt / TAU_TILT
+        k_mot = dt / TAU_MOTOR
+        self._thrust_mid[:, :2] += k_tilt * (cmd[:, :2] - self._thrust_mid[:, :2])
+        self.thrust[:, :2] += k_tilt * (self._thrust_mid[:, :2] - self.thrust[:, :2])
+        self._thrust_mid[:, 2] = cmd[:, 2]
+        self.thrust[:, 2] += k_mot * (cmd[:, 2] - self.thrust[:, 2])
+        self._yaw(dt)
+        # ------------------------------------------------------------------- dynamics
         if self.gust_sigma > 0:
             tau = 2.0
             self.gust += (-self.gust / tau) * dt + self.gust_sigma * math.sqrt(
                 2.0 * dt / tau) * self.rng.standard_normal((n, 3))
             self.gust[:, 2] *= 0.3
         wind = self.wind_mean + self.gust
-        drag = -DRAG * (vel - wind)
-        acc = np.where(self.thrust_on[:, None], ac + drag, drag)
-        acc[:, 2] += np.where(self.thrust_on, 0.0, G)
-        vel += acc * dt
+        vel, pos = self.vel, self.pos
+        v_start = vel.copy()
+        a = self.thrust - DRAG * (vel - wind)  # specific force the accelerometer measures
+        a[:, 2] += G
+        vel += a * dt
         pos += vel * dt
-        # ground contact (z down; ground at z = 0 of the local frame)
-        below = pos[:, 2] >= 0.0
+        below = pos[:, 2] >= 0.0  # ground at z = 0 of the local frame
         pos[below, 2] = 0.0
         vel[below & (vel[:, 2] > 0.0), 2] = 0.0
-        grounded = below & (acc[:, 2] >= -1e-3)  # no net lift: friction holds it
+        grounded = below & (a[:, 2] >= -1e-3)  # no net lift: the ground and friction hold it
         vel[grounded] = 0.0
+        # what the ground took away of the motion the vehicle had (the impact; not the gravity
+        # of this very step, which a vehicle at rest never turns into speed)
+        stopped = np.where(below[:, None], v_start - vel, 0.0)
+        stopped[:, 2] = np.maximum(stopped[:, 2], 0.0)
+        unseen = self.estimator.touchdown(stopped, below & (v_start[:, 2] > 0.05), dt)
         self.on_ground = grounded
-        self.integ[grounded] = 0.0
-        self.acc = acc
-        # --- attitude from thrust direction, yaw tracking
+        self.acc = np.where(grounded[:, None], 0.0, a)
+        self.control.learn_hover(dt, flying & ~grounded, self.acc[:, 2])
+        self.estimator.update(pos, vel, dt, unseen)
+        # --------------------------------------------- attitude from the thrust direction
+        th = self.thrust
         cy, sy = np.cos(self.yaw), np.sin(self.yaw)
-        a_fwd = cy * ac[:, 0] + sy * ac[:, 1]
-        a_right = -sy * ac[:, 0] + cy * ac[:, 1]
-        lift = G - ac[:, 2]
-        new_pitch = np.where(self.on_ground, 0.0, -np.arctan2(a_fwd, lift))
-        new_roll = np.where(self.on_ground, 0.0, np.arctan2(a_right, lift))
+        a_fwd = cy * th[:, 0] + sy * th[:, 1]
+        a_right = -sy * th[:, 0] + cy * th[:, 1]
+        lift = np.maximum(-th[:, 2], 1e-3)
+        on = self.thrust_on & ~grounded
+        new_pitch = np.where(on, -np.arctan2(a_fwd, lift), 0.0)
+        new_roll = np.where(on, np.arctan2(a_right, lift), 0.0)
         self.pitchspeed = (new_pitch - self.pitch) / dt
         self.rollspeed = (new_roll - self.roll) / dt
         self.pitch, self.roll = new_pitch, new_roll
-        yerr = np.where(np.isnan(self.sp_yaw), 0.0,
-                        (self.sp_yaw - self.yaw + math.pi) % (2 * math.pi) - math.pi)
-        rate = np.where(np.isnan(self.sp_yawrate), 2.0 * yerr, self.sp_yawrate)
-        rate = np.clip(rate, -self.yawrate_max, self.yawrate_max)
-        rate = np.where(self.thrust_on & ~self.on_ground, rate, 0.0)
-        self.yawspeed = rate
-        self.yaw = (self.yaw + rate * dt + math.pi) % (2 * math.pi) - math.pi
+        self._finish(dt)
+
+    # ---------------------------------------------------------------- stages
+    def _finish(self, dt: float) -> None:
+        """End of a step: the --gps-noise error, the clock, the land detector."""
         self._step_noise(dt)
         self.time += dt
+        thrust = np.where(self.thrust_on, np.sqrt((self.thr_sp**2).sum(axis=1)), 0.0)
+        self.land_detector.update(self.time, self.armed, thrust, self.control.hover,
+                                  self.sp_vel[:, 2], -self.pos[:, 2], self.est_vel,
+                                  np.hypot(self.rollspeed, self.pitchspeed))
+
+    def _wants_takeoff(self) -> np.ndarray:
+        """FlightTask::_checkTakeoff on the smoothed setpoint (auto), or an offboard setpoint
+        above the vehicle / climbing (mc_pos_control)."""
+        auto = self.auto
+        margin = np.where(auto, 0.2, 0.0)
+        vlim = np.where(auto, -0.3, 0.0)
+        with np.errstate(invalid="ignore"):
+            want = self.sp_pos[:, 2] < self.est_pos[:, 2] - margin
+            want |= self.sp_vel[:, 2] < vlim
+            want |= (self.sp_acc[:, 2] < 0.0) & ~auto
+        return want
+
+    def _flight_task(self, dt: float) -> None:
+        """FlightTaskAuto: smooth toward the target, write the trajectory setpoint."""
+        task, auto = self.task, self.auto
+        tr = task.traj
+        task.step(self.target, self.ff_vz, self.est_pos, dt, auto & self.takeoff_task)
+        sp_p = tr.x.copy()
+        sp_p[:, 2] = np.where(np.isnan(self.target[:, 2]), np.nan, sp_p[:, 2])
+        self.sp_pos = np.where(auto[:, None], sp_p, self.sp_pos)
+        self.sp_vel = np.where(auto[:, None], tr.v, self.sp_vel)
+        self.sp_acc = np.where(auto[:, None], tr.a, self.sp_acc)
+        # yaw: PX4 limits the rate of the yaw setpoint to MPC_YAWRAUTO_MAX in auto modes
+        want = np.where(np.isnan(self.sp_yaw), self._yaw_sp_auto, self.sp_yaw)
+        dyaw = _wrap(want - self._yaw_sp_auto)
+        step = np.clip(dyaw, -self.yawrate_auto * dt, self.yawrate_auto * dt)
+        self._yaw_sp_auto = np.where(auto, _wrap(self._yaw_sp_auto + step), self._yaw_sp_auto)
+        self._yaw_rate_ff = np.where(auto, step / dt, 0.0)
+
+    def _yaw(self, dt: float) -> None:
+        auto = self.auto
+        yaw_sp = np.where(auto, self._yaw_sp_auto, self.sp_yaw)
+        ff = np.where(auto, self._yaw_rate_ff,
+                      np.where(np.isnan(self.sp_yawrate), 0.0, self.sp_yawrate))
+        err = np.where(np.isnan(yaw_sp), 0.0, _wrap(yaw_sp - self.yaw))
+        rate_sp = np.where(np.isnan(self.sp_yaw) & ~auto & ~np.isnan(self.sp_yawrate),
+                           self.sp_yawrate, self.yaw_p * err + ff)
+        rate_sp = np.clip(rate_sp, -self.yawrate_max, self.yawrate_max)
+        live = self.thrust_on & ~self.on_ground
+        rate = self.yawspeed + (dt / TAU_YAWRATE) * (rate_sp - self.yawspeed)
+        self.yawspeed = np.where(live, rate, 0.0)
+        self.yaw = _wrap(self.yaw + self.yawspeed * dt)
 
     def _step_noise(self, dt: float) -> None:
-        """Position noise (Gauss-Markov, tau 3 s), applied only to what is reported."""
+        """--gps-noise: Gauss-Markov (tau 3 s), applied only to what is reported."""
         if self.noise_sigma > 0:
             tau = 3.0
             self.noise += (-self.noise / tau) * dt + self.noise_sigma * math.sqrt(
                 2.0 * dt / tau) * self.rng.standard_normal((self.n, 3))
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def quaternion(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
