@@ -145,9 +145,10 @@ async def _kill(port: int) -> None:
         assert err.value.result.name == "COMMAND_DENIED"
         await c.action.kill()
         await c.wait_for("armed", lambda a: not a, 3.0)
+        # PX4's land detector reports the ground as soon as the motors are off (disarmed), so
+        # ON_GROUND comes while it still falls: the fall itself shows in the estimate.
         await c.wait_for("landed_state", lambda s: s == LandedState.ON_GROUND, 6.0)
-        pv = await c.telemetry.position_velocity_ned()
-        assert pv.position.down_m > -0.2  # it fell
+        await c.wait_for("position_velocity_ned", lambda pv: pv.position.down_m > -0.2, 5.0)
 
 
 async def _preflight_disarm(port: int) -> None:
