@@ -65,10 +65,13 @@ STREAM_RATES: dict[str, float] = {
 }
 
 _HEALTH_FIELDS = (
-    "is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok",
-    "is_magnetometer_calibration_ok", "is_local_position_ok", "is_global_position_ok",
+    "is_gyrometer_calibration_ok",
+    "is_accelerometer_calibration_ok",
+    "is_magnetometer_calibration_ok",
+    "is_local_position_ok",
+    "is_global_position_ok",
     "is_home_position_ok",
-)  # fmt: skip
+)
 
 
 @dataclass(frozen=True)
@@ -240,7 +243,9 @@ class Autopilot:
         finally:
             self._mavsdk.cancel_first_autopilot(handle)
         if system is None:
-            raise AutopilotError(f"autopilot {self.url}: no autopilot answered within {timeout_s:g} s")
+            raise AutopilotError(
+                f"autopilot {self.url}: no autopilot answered within {timeout_s:g} s"
+            )
         return system
 
     async def _connect_shared(self, hub: MavsdkHub, timeout_s: float) -> Any:
@@ -268,8 +273,10 @@ class Autopilot:
                     await asyncio.to_thread(hub.rescan)
         finally:
             hub.cancel(self._sysid)
-        raise AutopilotError(f"autopilot {self.url}: no autopilot with system id "
-                             f"{self._sysid} answered within {timeout_s:g} s")
+        raise AutopilotError(
+            f"autopilot {self.url}: no autopilot with system id "
+            f"{self._sysid} answered within {timeout_s:g} s"
+        )
 
     def _subscribe(self) -> None:
         tel = self._telemetry
@@ -379,7 +386,9 @@ class Autopilot:
         health_ok = armable = False
         if h is not None:
             failing = tuple(
-                f.removeprefix("is_").removesuffix("_ok") for f in _HEALTH_FIELDS if not getattr(h, f)
+                f.removeprefix("is_").removesuffix("_ok")
+                for f in _HEALTH_FIELDS
+                if not getattr(h, f)
             )
             health_ok = not failing
             armable = bool(h.is_armable)
@@ -421,8 +430,13 @@ class Autopilot:
             return math.nan
 
     # -- commanding ------------------------------------------------------------------------
-    def begin(self, what: str, start: Callable[[Callable[..., None]], None],
-              ok: Any = ActionResult.SUCCESS, mode: str | None = None) -> asyncio.Future[None]:  # fmt: skip
+    def begin(
+        self,
+        what: str,
+        start: Callable[[Callable[..., None]], None],
+        ok: Any = ActionResult.SUCCESS,
+        mode: str | None = None,
+    ) -> asyncio.Future[None]:
         """Issue an action now (the MAVLink command leaves before this returns); the future
         resolves when the autopilot answers and fails with AutopilotError on refusal.
 
@@ -438,8 +452,9 @@ class Autopilot:
             raise AutopilotError(f"{what}: {exc}") from None
         return asyncio.ensure_future(self._outcome(what, raw, ok, mode))
 
-    async def _outcome(self, what: str, raw: asyncio.Future[Any], ok: Any,
-                       mode: str | None = None) -> None:  # fmt: skip
+    async def _outcome(
+        self, what: str, raw: asyncio.Future[Any], ok: Any, mode: str | None = None
+    ) -> None:
         try:
             result = await asyncio.wait_for(raw, ACTION_TIMEOUT_S)
         except asyncio.TimeoutError:
@@ -450,8 +465,13 @@ class Autopilot:
             self._acked_mode, self._acked_t = mode, time.monotonic()
             self._changed()
 
-    async def _action_call(self, what: str, start: Callable[[Callable[..., None]], None],
-                           ok: Any = ActionResult.SUCCESS, mode: str | None = None) -> None:  # fmt: skip
+    async def _action_call(
+        self,
+        what: str,
+        start: Callable[[Callable[..., None]], None],
+        ok: Any = ActionResult.SUCCESS,
+        mode: str | None = None,
+    ) -> None:
         await self.begin(what, start, ok, mode)
 
     def _act(self) -> Action:
@@ -471,10 +491,12 @@ class Autopilot:
         act = self._act()
         try:
             result = await asyncio.wait_for(
-                asyncio.to_thread(act.set_takeoff_altitude, altitude_m), ACTION_TIMEOUT_S)
+                asyncio.to_thread(act.set_takeoff_altitude, altitude_m), ACTION_TIMEOUT_S
+            )
         except asyncio.TimeoutError:
-            raise AutopilotError(f"set_takeoff_altitude: no answer within "
-                                 f"{ACTION_TIMEOUT_S:g} s") from None  # fmt: skip
+            raise AutopilotError(
+                f"set_takeoff_altitude: no answer within {ACTION_TIMEOUT_S:g} s"
+            ) from None
         except ActionError as exc:
             raise AutopilotError(f"set_takeoff_altitude: {exc.result.name}") from None
         except (MavsdkError, RuntimeError) as exc:
@@ -500,8 +522,10 @@ class Autopilot:
         end = time.monotonic() + timeout_s
         while self._flight_mode != "HOLD":
             if time.monotonic() > end:
-                raise AutopilotError(f"autopilot in {self._flight_mode}, which cannot arm: "
-                                     f"Hold not confirmed within {timeout_s:g} s")  # fmt: skip
+                raise AutopilotError(
+                    f"autopilot in {self._flight_mode}, which cannot arm: "
+                    f"Hold not confirmed within {timeout_s:g} s"
+                )
             await asyncio.sleep(MODE_POLL_S)
         return mode
 
@@ -519,8 +543,9 @@ class Autopilot:
         await self._action_call("hold", self._act().hold_async, mode="HOLD")
 
     async def return_to_launch(self) -> None:
-        await self._action_call("return_to_launch", self._act().return_to_launch_async,
-                                mode="RETURN_TO_LAUNCH")
+        await self._action_call(
+            "return_to_launch", self._act().return_to_launch_async, mode="RETURN_TO_LAUNCH"
+        )
 
     async def kill(self) -> None:
         await self._action_call("kill", self._act().kill_async)

@@ -37,22 +37,44 @@ CONNECT_TIMEOUT_S = 30.0
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="duss agent", description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True, type=Path, help="swarm config YAML")
-    p.add_argument("--id", required=True, dest="ids",
-                   help="vehicle id in the config; a range (1-100) or list (1,4,7-9) runs an "
-                        "agent host: those vehicles' agents in this one process")  # fmt: skip
-    p.add_argument("--run-dir", type=Path, default=None,
-                   help="write vehicle-<id>.csv and events.csv here (default: a new "
-                        "runs/YYYYmmdd-HHMMSS under agent.log_dir)")  # fmt: skip
-    p.add_argument("--epoch", type=float, default=None,
-                   help="the flight's common epoch (unix time) for the log's t column")
-    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
-                   help=f"seconds to wait for the autopilot at start (default {CONNECT_TIMEOUT_S:g})")
-    p.add_argument("--shared-mavsdk", action="store_true",
-                   help="agent host: one MAVSDK instance for every vehicle instead of one each "
-                        "(needs MAVLink system id == vehicle id; see docs/scale.md)")  # fmt: skip
-    p.add_argument("--no-uvloop", action="store_true",
-                   help="agent host: asyncio's own event loop even if uvloop is installed "
-                        "(uvloop, the default when installed, halves the receive path's cost)")  # fmt: skip
+    p.add_argument(
+        "--id",
+        required=True,
+        dest="ids",
+        help="vehicle id in the config; a range (1-100) or list (1,4,7-9) runs an "
+        "agent host: those vehicles' agents in this one process",
+    )
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="write vehicle-<id>.csv and events.csv here (default: a new "
+        "runs/YYYYmmdd-HHMMSS under agent.log_dir)",
+    )
+    p.add_argument(
+        "--epoch",
+        type=float,
+        default=None,
+        help="the flight's common epoch (unix time) for the log's t column",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        help=f"seconds to wait for the autopilot at start (default {CONNECT_TIMEOUT_S:g})",
+    )
+    p.add_argument(
+        "--shared-mavsdk",
+        action="store_true",
+        help="agent host: one MAVSDK instance for every vehicle instead of one each "
+        "(needs MAVLink system id == vehicle id; see docs/scale.md)",
+    )
+    p.add_argument(
+        "--no-uvloop",
+        action="store_true",
+        help="agent host: asyncio's own event loop even if uvloop is installed "
+        "(uvloop, the default when installed, halves the receive path's cost)",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")
     return p
 
@@ -62,9 +84,14 @@ async def _run_host(args: argparse.Namespace, vids: list[int]) -> int:
     if args.run_dir is None:
         raise ConfigError("an agent host (--id with several vehicles) needs --run-dir")
     epoch = time.time() if args.epoch is None else args.epoch
-    return await run_host(cfg, vids, run_dir=args.run_dir, epoch=epoch,
-                          connect_timeout=args.connect_timeout,
-                          shared_mavsdk=args.shared_mavsdk)  # fmt: skip
+    return await run_host(
+        cfg,
+        vids,
+        run_dir=args.run_dir,
+        epoch=epoch,
+        connect_timeout=args.connect_timeout,
+        shared_mavsdk=args.shared_mavsdk,
+    )
 
 
 async def _run(args: argparse.Namespace) -> int:
@@ -83,8 +110,15 @@ async def _run(args: argparse.Namespace) -> int:
     try:
         if args.run_dir is None:
             run_dir = Path(cfg.agent.log_dir)  # the dated directory is made once we are up
-        agent = Agent(cfg, args.vid, run_dir=run_dir, epoch=epoch, key=key, autopilot=ap,
-                      fault_hooks=fault_hooks_requested())  # fmt: skip
+        agent = Agent(
+            cfg,
+            args.vid,
+            run_dir=run_dir,
+            epoch=epoch,
+            key=key,
+            autopilot=ap,
+            fault_hooks=fault_hooks_requested(),
+        )
         await agent.open_link()
         await ap.connect(args.connect_timeout)
         if args.run_dir is None:
@@ -133,9 +167,13 @@ def main(argv: list[str]) -> int:
     hosted = len(vids) > 1 or "-" in args.ids or "," in args.ids
     args.vid = vids[0]
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
-        format=("%(asctime)s agent %(vid)s %(levelname)s %(message)s" if hosted else
-                f"%(asctime)s agent {args.vid} %(levelname)s %(message)s"),
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        stream=sys.stderr,
+        format=(
+            "%(asctime)s agent %(vid)s %(levelname)s %(message)s"
+            if hosted
+            else f"%(asctime)s agent {args.vid} %(levelname)s %(message)s"
+        ),
     )
     if hosted:
         # MAVSDK calls back on its own thread, which must win the GIL from a busy event loop

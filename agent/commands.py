@@ -56,8 +56,14 @@ _SIMPLE = {
 }
 
 
-def _finish(d: Decision, *, motion: Motion | None = None, land_now: bool = False,
-            takeoff: bool = False, events: tuple[tuple[str, str], ...] = ()) -> CommandOutcome:
+def _finish(
+    d: Decision,
+    *,
+    motion: Motion | None = None,
+    land_now: bool = False,
+    takeoff: bool = False,
+    events: tuple[tuple[str, str], ...] = (),
+) -> CommandOutcome:
     if not d.accepted:
         return CommandOutcome(AckStatus.REJECTED, d.reason, d)
     return CommandOutcome(AckStatus.ACCEPTED, "", d, motion, land_now, takeoff, events=events)
@@ -78,8 +84,9 @@ def set_params(cmd: Command, cfg: SwarmConfig, vid: int) -> CommandOutcome:
     return CommandOutcome(AckStatus.ACCEPTED, params=params, events=(note,))
 
 
-def decide(cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfig, vid: int,
-           healthy: bool) -> CommandOutcome:  # fmt: skip
+def decide(
+    cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfig, vid: int, healthy: bool
+) -> CommandOutcome:
     """Decide `cmd` for vehicle `vid` in the machine's current state (which it advances).
 
     `healthy`: the autopilot is connected and its health checks pass (TAKEOFF only).
@@ -102,9 +109,13 @@ def decide(cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfi
     if kind is CommandKind.SET_FORMATION:
         try:
             slots = dict(cmd.slots or {}) or {v: i for i, v in enumerate(sorted(cfg.vehicle_ids))}
-            plan = FormationPlan.build(cmd.shape or "", float(cmd.spacing or 0.0),
-                                       float(cmd.heading_deg or 0.0), slots,
-                                       cmd.version or 0)  # fmt: skip
+            plan = FormationPlan.build(
+                cmd.shape or "",
+                float(cmd.spacing or 0.0),
+                float(cmd.heading_deg or 0.0),
+                slots,
+                cmd.version or 0,
+            )
         except FormationPlanError as exc:
             return CommandOutcome(AckStatus.REJECTED, f"set_formation: {exc}")
         if vid not in plan.slots:
@@ -112,11 +123,15 @@ def decide(cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfi
         d = sm.command("set_formation")
         if not d.accepted:
             return _finish(d)
-        target = motion.target if cmd.target is None else (float(cmd.target[0]),
-                                                           float(cmd.target[1]))  # fmt: skip
-        note = ("formation", f"{plan.shape} spacing={plan.spacing:g} "
-                f"heading={plan.heading_deg:g} slot={plan.slots[vid]} "
-                f"of {len(plan.slots)} version={plan.version}")  # fmt: skip
+        target = (
+            motion.target if cmd.target is None else (float(cmd.target[0]), float(cmd.target[1]))
+        )
+        note = (
+            "formation",
+            f"{plan.shape} spacing={plan.spacing:g} "
+            f"heading={plan.heading_deg:g} slot={plan.slots[vid]} "
+            f"of {len(plan.slots)} version={plan.version}",
+        )
         return _finish(d, motion=replace(motion, plan=plan, target=target), events=(note,))
     if kind is CommandKind.GOTO:
         d = sm.command("goto")
@@ -128,8 +143,9 @@ def decide(cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfi
             new = replace(new, z_target=float(cmd.altitude))
         if new.plan is None or vid not in new.plan.slots:
             f = cfg.formation
-            new = replace(new, plan=FormationPlan.by_id(f.shape, f.spacing, f.heading_deg,
-                                                        cfg.vehicle_ids))  # fmt: skip
+            new = replace(
+                new, plan=FormationPlan.by_id(f.shape, f.spacing, f.heading_deg, cfg.vehicle_ids)
+            )
         note = ("goto", f"x={cmd.x:g} y={cmd.y:g} speed={cmd.speed}")
         return _finish(d, motion=new, events=(note,))
     return _finish(sm.command(_SIMPLE[kind]))

@@ -41,8 +41,14 @@ class FormationPlan:
     version: int = 0
 
     @classmethod
-    def build(cls, shape: str, spacing: float, heading_deg: float, slots: Mapping[int, int],
-              version: int = 0) -> FormationPlan:  # fmt: skip
+    def build(
+        cls,
+        shape: str,
+        spacing: float,
+        heading_deg: float,
+        slots: Mapping[int, int],
+        version: int = 0,
+    ) -> FormationPlan:
         """Offsets = formation_offsets(shape, n, spacing, heading)[slot], n = len(slots)."""
         if not slots:
             raise FormationPlanError("formation has no slots")
@@ -56,15 +62,28 @@ class FormationPlan:
             offsets = cvpf.formation_offsets(shape, n, spacing, heading_deg)
         except cvpf.FormationError as exc:
             raise FormationPlanError(str(exc)) from None
-        return cls(shape, float(spacing), float(heading_deg),
-                   MappingProxyType(dict(slots)), offsets, version)  # fmt: skip
+        return cls(
+            shape,
+            float(spacing),
+            float(heading_deg),
+            MappingProxyType(dict(slots)),
+            offsets,
+            version,
+        )
 
     @classmethod
-    def by_id(cls, shape: str, spacing: float, heading_deg: float, vehicle_ids: tuple[int, ...],
-              version: int = 0) -> FormationPlan:  # fmt: skip
+    def by_id(
+        cls,
+        shape: str,
+        spacing: float,
+        heading_deg: float,
+        vehicle_ids: tuple[int, ...],
+        version: int = 0,
+    ) -> FormationPlan:
         """Slots in ascending vehicle-id order: the default when a command names none."""
-        return cls.build(shape, spacing, heading_deg,
-                         {v: i for i, v in enumerate(sorted(vehicle_ids))}, version)  # fmt: skip
+        return cls.build(
+            shape, spacing, heading_deg, {v: i for i, v in enumerate(sorted(vehicle_ids))}, version
+        )
 
     def offset_of(self, vid: int) -> np.ndarray | None:
         s = self.slots.get(vid)
@@ -131,8 +150,17 @@ def control_step(
     nbr_off = np.array([plan.offsets[plan.slots[nbrs.ids[i]]] for i in member_idx]).reshape(-1, 2)
     tgt = np.array(target, dtype=float)
     step = cvpf.vehicle_step(
-        own_p, own_v, own_off, nbrs.p[m].reshape(-1, 2), nbrs.v[m].reshape(-1, 2), nbr_off,
-        nbrs.age[m], tgt, prev_cmd, dt, params,
+        own_p,
+        own_v,
+        own_off,
+        nbrs.p[m].reshape(-1, 2),
+        nbrs.v[m].reshape(-1, 2),
+        nbr_off,
+        nbrs.age[m],
+        tgt,
+        prev_cmd,
+        dt,
+        params,
     )
     cmd = step.cmd
     if other_idx:
@@ -156,4 +184,3 @@ def control_step(
         bystanders=tuple(nbrs.ids[i] for i in other_idx),
         step=step,
     )
-

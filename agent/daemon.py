@@ -122,10 +122,12 @@ class Agent:
         self.roster = {v: addr for v, addr in cfg.roster().items() if v != vid}
         # Peers get our state at the full rate within their comm range, the others by time to
         # contact at the swarm's top closing speed (agent/fanout.py).
-        self.fanout = FanoutPlanner(self.roster, self.params.comm_range,
-                                    closing_speed=2.0 * max(cfg.cvpf_for(v).v_limit
-                                                            for v in cfg.vehicle_ids),
-                                    state_period_s=1.0 / cfg.link.state_rate_hz)  # fmt: skip
+        self.fanout = FanoutPlanner(
+            self.roster,
+            self.params.comm_range,
+            closing_speed=2.0 * max(cfg.cvpf_for(v).v_limit for v in cfg.vehicle_ids),
+            state_period_s=1.0 / cfg.link.state_rate_hz,
+        )
         self.gcs_ids = cfg.gcs_ids
         self._refused_noted: dict[int, int] = {}  # sender -> unauthorized count already noted
         self._refused_t = -math.inf
@@ -190,18 +192,30 @@ class Agent:
                 self.receiver.complete(cmd_id, sender)
             elif tr.new not in (FlightState.ARMING, FlightState.TAKING_OFF):
                 self._takeoff_cmd = None
-                self.receiver.complete(cmd_id, sender, f"takeoff ended in {tr.new.value}: "
-                                       f"{tr.reason}", AckStatus.REJECTED)  # fmt: skip
+                self.receiver.complete(
+                    cmd_id,
+                    sender,
+                    f"takeoff ended in {tr.new.value}: {tr.reason}",
+                    AckStatus.REJECTED,
+                )
 
     # ------------------------------------------------------------------------------ start
     async def open_link(self) -> None:
         """Bind the swarm link first: a busy port fails before we wait for the autopilot."""
         self._loop = asyncio.get_running_loop()
-        allow = {Command: self.gcs_ids, GcsHeartbeat: self.gcs_ids,
-                 VehicleState: frozenset(self.roster)}  # fmt: skip
+        allow = {
+            Command: self.gcs_ids,
+            GcsHeartbeat: self.gcs_ids,
+            VehicleState: frozenset(self.roster),
+        }
         self.link = await LinkEndpoint.open(
-            self.vid, self.vcfg.link_addr, self.key, configured_impairment(self.cfg.link),
-            on_message=self._on_message, allow=allow, state_digests=True,
+            self.vid,
+            self.vcfg.link_addr,
+            self.key,
+            configured_impairment(self.cfg.link),
+            on_message=self._on_message,
+            allow=allow,
+            state_digests=True,
             zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
@@ -210,31 +224,40 @@ class Agent:
         """Create the flight log and join the run's events.csv; returns the log path."""
         path = vehicle_log_path(self.run_dir, self.vid)
         self.flog = FlightLogWriter(
-            path, EXTRA_COLUMNS, vehicle=self.vid, flush_interval=0.5,
+            path,
+            EXTRA_COLUMNS,
+            vehicle=self.vid,
+            flush_interval=0.5,
         )
         self.events = EventLogWriter(self.run_dir / "events.csv")
         self.ap.on_change = self._autopilot_changed
         imp = self.link.impairment if self.link is not None else None
-        self.event("info", f"agent {self.vid} up: autopilot {self.ap.url}, link "
-                           f"{self.vcfg.link_host}:{self.vcfg.link_port}, "
-                           f"impairment {imp.describe() if imp else 'none'}")  # fmt: skip
+        self.event(
+            "info",
+            f"agent {self.vid} up: autopilot {self.ap.url}, link "
+            f"{self.vcfg.link_host}:{self.vcfg.link_port}, "
+            f"impairment {imp.describe() if imp else 'none'}",
+        )
         return path
 
     async def run(self, stop: asyncio.Event) -> None:
         """Run the tasks until `stop` is set (open_link and open_logs first)."""
         assert self._loop is not None and self.flog is not None
         self._watchdog_thread = WatchdogThread(
-            self.loop_wd, armed=lambda: sv.stall_watched(self.sm.state),
+            self.loop_wd,
+            armed=lambda: sv.stall_watched(self.sm.state),
             on_stall=self._on_loop_stall,
         )
         self._watchdog_thread.start()
         if self.freeze is not None:
             self.freeze.install(self._loop)
         specs: list[tuple[str, Callable[[], Coroutine[Any, Any, None]]]] = [
-            ("telemetry", self._telemetry_task), ("control", self._control_task),
-            ("state-tx", self._state_tx_task), ("watchdog", self._watchdog_task),
+            ("telemetry", self._telemetry_task),
+            ("control", self._control_task),
+            ("state-tx", self._state_tx_task),
+            ("watchdog", self._watchdog_task),
             ("flightlog", self._flightlog_task),
-        ]  # fmt: skip
+        ]
         self._tasks = [asyncio.create_task(fn(), name=name) for name, fn in specs]
         for task in self._tasks:
             task.add_done_callback(self._task_done)
@@ -273,8 +296,9 @@ class Agent:
             # then also the log's last word, e.g. landed and disarmed just before a stop.
             try:
                 snap = self.ap.snapshot()
-                self._log_row(snap, self._own_from(snap, time.monotonic()), self.last_nbrs,
-                              math.nan)
+                self._log_row(
+                    snap, self._own_from(snap, time.monotonic()), self.last_nbrs, math.nan
+                )
             except Exception as exc:  # a failing last row must not lose the rows before it
                 log.error("final log row not written: %r", exc)
             self.flog.close()
@@ -293,8 +317,9 @@ class Agent:
         hz = min(self.cfg.agent.control_rate_hz, 20.0)
         results = await self.ap.configure_rates(hz)
         bad = {k: v for k, v in results.items() if v != "SUCCESS"}
-        self.event("info", f"stream rates set (position {hz:g} Hz)"
-                           + (f"; refused: {bad}" if bad else ""))  # fmt: skip
+        self.event(
+            "info", f"stream rates set (position {hz:g} Hz)" + (f"; refused: {bad}" if bad else "")
+        )
 
     # ------------------------------------------------------------------------------ link rx
     def _on_message(self, msg: Any, sender: int, addr: tuple[str, int]) -> None:
@@ -302,11 +327,19 @@ class Agent:
             if NO_POSITION in msg.health:  # the link takes states from the other vehicles only
                 return
             self.fanout.heard(sender, msg.position[0], msg.position[1])
-            self.nbrs.update(NeighbourState(
-                vid=sender, t=msg.timestamp, x=msg.position[0], y=msg.position[1],
-                z=msg.position[2], vx=msg.velocity[0], vy=msg.velocity[1],
-                offset=msg.offset if msg.slot >= 0 else None, state=msg.agent_state,
-            ))  # fmt: skip
+            self.nbrs.update(
+                NeighbourState(
+                    vid=sender,
+                    t=msg.timestamp,
+                    x=msg.position[0],
+                    y=msg.position[1],
+                    z=msg.position[2],
+                    vx=msg.velocity[0],
+                    vy=msg.velocity[1],
+                    offset=msg.offset if msg.slot >= 0 else None,
+                    state=msg.agent_state,
+                )
+            )
         elif isinstance(msg, GcsHeartbeat):  # from a GCS id: the link drops every other one
             self.gcs_wd.heartbeat(time.monotonic())
 
@@ -319,11 +352,14 @@ class Agent:
         self.gcs_wd.heartbeat(time.monotonic())
         self.last_cmd_id = cmd.cmd_id
         snap = self.ap.snapshot()
-        out = decide(cmd, self.sm, self.motion, self.cfg, self.vid,
-                     healthy=snap.connected and snap.health_ok)  # fmt: skip
+        out = decide(
+            cmd, self.sm, self.motion, self.cfg, self.vid, healthy=snap.connected and snap.health_ok
+        )
         status, reason = self._carry_out(out, cmd, sender)
-        self.event("command", f"{cmd.kind.value} id={cmd.cmd_id} {status.value}"
-                              + (f": {reason}" if reason else ""))  # fmt: skip
+        self.event(
+            "command",
+            f"{cmd.kind.value} id={cmd.cmd_id} {status.value}" + (f": {reason}" if reason else ""),
+        )
         return status, reason
 
     def _carry_out(self, out: CommandOutcome, cmd: Command, sender: int) -> tuple[AckStatus, str]:
@@ -380,8 +416,10 @@ class Agent:
                     self.event("info", f"takeoff altitude not set ({exc}); autopilot default")
                 left = await ap.select_arming_mode(ARM_MODE_CONFIRM_S)
                 if left:
-                    self.event("info", f"autopilot was in {left} on the ground: Hold selected "
-                                       "before arming")  # fmt: skip
+                    self.event(
+                        "info",
+                        f"autopilot was in {left} on the ground: Hold selected before arming",
+                    )
                 await ap.arm()
                 await ap.takeoff()
             elif action == Action.START_OFFBOARD:
@@ -429,8 +467,10 @@ class Agent:
     def _apply_failsafe(self, reason: str, action: str) -> None:
         d = self.sm.failsafe(reason, action)
         self._set_failsafe(reason)
-        self.event("failsafe", f"{reason} -> {action}"
-                               + ("" if d.accepted else f" (no change: {d.reason})"))  # fmt: skip
+        self.event(
+            "failsafe",
+            f"{reason} -> {action}" + ("" if d.accepted else f" (no change: {d.reason})"),
+        )
         if d.accepted and d.action is not None:
             self._start_action(d.action)
 
@@ -477,8 +517,9 @@ class Agent:
             self._supervise(self.ap.snapshot(), time.monotonic())
 
     def _supervise(self, snap: Snapshot, now: float) -> None:
-        out = sv.supervise(snap, now, self.cfg.agent, self.sm.state, self.sup,
-                           self.motion.takeoff_alt)  # fmt: skip
+        out = sv.supervise(
+            snap, now, self.cfg.agent, self.sm.state, self.sup, self.motion.takeoff_alt
+        )
         self.sup = out.memory  # first: carrying out the actions may update it (transitions)
         self._carry_out_supervision(out.actions)
 
@@ -498,16 +539,22 @@ class Agent:
         if total == self._refused_total:  # nothing new refused: no need to look at every peer
             return
         self._refused_total = total
-        new = {sid: p.unauthorized for sid, p in self.link.stats.peers.items()
-               if p.unauthorized > self._refused_noted.get(sid, 0)}  # fmt: skip
+        new = {
+            sid: p.unauthorized
+            for sid, p in self.link.stats.peers.items()
+            if p.unauthorized > self._refused_noted.get(sid, 0)
+        }
         if not new:
             return
         self._refused_t = now
         self._refused_noted.update(new)
         parts = ", ".join(f"node {sid}: {n}" for sid, n in sorted(new.items()))
-        self.event("info", f"refused datagrams from nodes that may not send them (total so "
-                           f"far {parts}); commands are taken from GCS id(s) "
-                           f"{','.join(map(str, sorted(self.gcs_ids)))} only")  # fmt: skip
+        self.event(
+            "info",
+            f"refused datagrams from nodes that may not send them (total so "
+            f"far {parts}); commands are taken from GCS id(s) "
+            f"{','.join(map(str, sorted(self.gcs_ids)))} only",
+        )
 
     async def _control_task(self) -> None:
         loop = asyncio.get_running_loop()
@@ -560,8 +607,11 @@ class Agent:
             own = Own(own.x, own.y, own.z, own.vx + bx, own.vy + by, own.vz, own.wall_t, (bx, by))
         self.own = own
         wall = time.time()
-        nbrs = self.nbrs.select(wall, (own.x, own.y) if own else (0.0, 0.0),
-                                self.params.comm_range) if own else None  # fmt: skip
+        nbrs = (
+            self.nbrs.select(wall, (own.x, own.y) if own else (0.0, 0.0), self.params.comm_range)
+            if own
+            else None
+        )
         self.last_nbrs = nbrs
         if nbrs is not None and nbrs.ids:
             self.timing.nbr_ages.extend(nbrs.age.tolist())
@@ -575,9 +625,17 @@ class Agent:
             target = self.motion.target
             if own is not None and nbrs is not None and target is not None:
                 out = control_step(
-                    self.vid, np.array([own.x, own.y]), np.array([own.vx, own.vy]), own.z,
-                    self.motion.z_target, plan, nbrs, target, self.prev_cmd,
-                    max(dt, 1e-3), capped(self.params, self.motion.speed_cap),
+                    self.vid,
+                    np.array([own.x, own.y]),
+                    np.array([own.vx, own.vy]),
+                    own.z,
+                    self.motion.z_target,
+                    plan,
+                    nbrs,
+                    target,
+                    self.prev_cmd,
+                    max(dt, 1e-3),
+                    capped(self.params, self.motion.speed_cap),
                 )
                 step = LastStep(out.cmd, out.slot, out.offset, out.members)
                 self.prev_cmd = np.array(out.cmd[:2])
@@ -596,21 +654,39 @@ class Agent:
         self._log_row(snap, own, nbrs, dt)
 
     def _own_from(self, snap: Snapshot, now_m: float) -> Own | None:
-        if not math.isfinite(snap.position_t) or now_m - snap.position_t > self.cfg.agent.position_timeout_s:
+        if (
+            not math.isfinite(snap.position_t)
+            or now_m - snap.position_t > self.cfg.agent.position_timeout_s
+        ):
             return None
-        if not (math.isfinite(snap.lat) and math.isfinite(snap.lon) and math.isfinite(snap.alt_amsl)):
+        if not (
+            math.isfinite(snap.lat) and math.isfinite(snap.lon) and math.isfinite(snap.alt_amsl)
+        ):
             return None
         x, y, z = self.frame.geodetic_to_enu(snap.lat, snap.lon, snap.alt_amsl)
         vx, vy, vz = ned_to_enu(*snap.vel_ned)
         return Own(x, y, z, vx, vy, vz, time.time() - (now_m - snap.position_t))
 
-    def _log_row(self, snap: Snapshot, own: Own | None, nbrs: NeighbourSet | None,
-                 dt: float) -> None:  # fmt: skip
+    def _log_row(
+        self, snap: Snapshot, own: Own | None, nbrs: NeighbourSet | None, dt: float
+    ) -> None:
         if self.flog is None:
             return
-        self.flog.write(log_row(self.t(), snap, own, nbrs, dt, self.sm.state, self.motion,
-                                self.last, self.timing.missed, self.failsafe,
-                                self.params_version))  # fmt: skip
+        self.flog.write(
+            log_row(
+                self.t(),
+                snap,
+                own,
+                nbrs,
+                dt,
+                self.sm.state,
+                self.motion,
+                self.last,
+                self.timing.missed,
+                self.failsafe,
+                self.params_version,
+            )
+        )
 
     async def _flightlog_task(self) -> None:
         while True:
@@ -635,8 +711,18 @@ class Agent:
         """The VehicleState this agent reports now."""
         self.state_seq += 1
         return vehicle_state(
-            self.vid, time.time(), self.ap.snapshot(), self.own, self.sm.state, self.motion,
-            self.last_nbrs, self.link.stats if self.link is not None else None,
-            self.timing.percentiles(time.monotonic()), self.state_seq, self.params_version,
-            self.last_cmd_id, self.failsafe, self.timing.missed,
+            self.vid,
+            time.time(),
+            self.ap.snapshot(),
+            self.own,
+            self.sm.state,
+            self.motion,
+            self.last_nbrs,
+            self.link.stats if self.link is not None else None,
+            self.timing.percentiles(time.monotonic()),
+            self.state_seq,
+            self.params_version,
+            self.last_cmd_id,
+            self.failsafe,
+            self.timing.missed,
         )

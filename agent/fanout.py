@@ -32,9 +32,16 @@ UNKNOWN_PERIOD_S = 1.0
 class FanoutPlanner:
     """Per-peer send schedule for one vehicle's state reports (pure: the caller passes time)."""
 
-    def __init__(self, roster: Mapping[int, Addr], comm_range: float, closing_speed: float,
-                 state_period_s: float, *, max_period_s: float = MAX_PERIOD_S,
-                 unknown_period_s: float = UNKNOWN_PERIOD_S) -> None:  # fmt: skip
+    def __init__(
+        self,
+        roster: Mapping[int, Addr],
+        comm_range: float,
+        closing_speed: float,
+        state_period_s: float,
+        *,
+        max_period_s: float = MAX_PERIOD_S,
+        unknown_period_s: float = UNKNOWN_PERIOD_S,
+    ) -> None:
         if not (comm_range > 0 and closing_speed > 0 and state_period_s > 0):
             raise ValueError("comm_range, closing_speed and state_period_s must be > 0")
         self.roster = dict(roster)

@@ -26,7 +26,11 @@ def _ecef(lat_deg: float, lon_deg: float, alt: float) -> tuple[float, float, flo
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     sl, cl = math.sin(lat), math.cos(lat)
     n = _A / math.sqrt(1.0 - _E2 * sl * sl)
-    return (n + alt) * cl * math.cos(lon), (n + alt) * cl * math.sin(lon), (n * (1.0 - _E2) + alt) * sl
+    return (
+        (n + alt) * cl * math.cos(lon),
+        (n + alt) * cl * math.sin(lon),
+        (n * (1.0 - _E2) + alt) * sl,
+    )
 
 
 @dataclass(frozen=True)
@@ -46,10 +50,11 @@ class SwarmFrame:
         # per agent (100 per machine in SITL), and pymap3d's numpy path costs ~6x this.
         lat, lon = math.radians(self.lat0), math.radians(self.lon0)
         object.__setattr__(self, "_o", _ecef(self.lat0, self.lon0, self.alt0))
-        object.__setattr__(self, "_r", (math.sin(lat), math.cos(lat), math.sin(lon),
-                                        math.cos(lon)))  # fmt: skip
+        object.__setattr__(self, "_r", (math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)))
 
-    def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> tuple[float, float, float]:
+    def geodetic_to_enu(
+        self, lat: float, lon: float, alt_amsl: float
+    ) -> tuple[float, float, float]:
         """Geodetic (deg, deg, m AMSL) -> ENU metres about the origin (pymap3d's geodetic2enu,
         the same WGS-84 formulae in plain floats)."""
         x, y, z = _ecef(lat, lon, alt_amsl)
@@ -73,4 +78,3 @@ def ned_to_enu(north: float, east: float, down: float) -> tuple[float, float, fl
 def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
     """An ENU vector as NED: north = y, east = x, down = -z (for set_velocity_ned)."""
     return y, x, -z
-

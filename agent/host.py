@@ -125,8 +125,11 @@ class AgentHost:
 
     def running(self) -> list[int]:
         """Vehicle ids whose agent is up and has not ended."""
-        return [h.vid for h in self.agents.values()
-                if h.started and h.task is not None and not h.task.done()]  # fmt: skip
+        return [
+            h.vid
+            for h in self.agents.values()
+            if h.started and h.task is not None and not h.task.done()
+        ]
 
     def failed(self) -> dict[int, str]:
         """Vehicle ids whose agent did not start or ended with an error, and why."""
@@ -144,15 +147,15 @@ class AgentHost:
             waiter = asyncio.create_task(stop.wait(), name="host-stop")
             tasks = {h.task for h in self.agents.values() if h.task is not None}
             while tasks and not stop.is_set():  # the host lives while any agent does
-                done, _ = await asyncio.wait({*tasks, waiter},
-                                             return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+                done, _ = await asyncio.wait({*tasks, waiter}, return_when=asyncio.FIRST_COMPLETED)
                 tasks -= done
             waiter.cancel()
         finally:
             for h in self.agents.values():
                 h.stop.set()
-            await asyncio.gather(*(h.task for h in self.agents.values() if h.task),
-                                 return_exceptions=True)  # fmt: skip
+            await asyncio.gather(
+                *(h.task for h in self.agents.values() if h.task), return_exceptions=True
+            )
             if self.hub is not None:
                 self.hub.close()
                 self.hub = None
@@ -161,8 +164,9 @@ class AgentHost:
         vcfg = self.cfg.vehicle(h.vid)
         ap = Autopilot(vcfg.autopilot, hub=self.hub, sysid=h.vid if self.hub else None)
         h.autopilot = ap
-        agent = Agent(self.cfg, h.vid, run_dir=self.run_dir, epoch=self.epoch, key=self.key,
-                      autopilot=ap)  # fmt: skip
+        agent = Agent(
+            self.cfg, h.vid, run_dir=self.run_dir, epoch=self.epoch, key=self.key, autopilot=ap
+        )
         h.agent = agent
         try:
             await agent.open_link()
@@ -189,8 +193,15 @@ class AgentHost:
             ap.close()
 
 
-async def run_host(cfg: SwarmConfig, vids: Sequence[int], *, run_dir: Path, epoch: float,
-                   connect_timeout: float, shared_mavsdk: bool = False) -> int:  # fmt: skip
+async def run_host(
+    cfg: SwarmConfig,
+    vids: Sequence[int],
+    *,
+    run_dir: Path,
+    epoch: float,
+    connect_timeout: float,
+    shared_mavsdk: bool = False,
+) -> int:
     """`duss agent --id A-B` until SIGINT/SIGTERM; exit 2 if no agent came up at all."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -200,8 +211,15 @@ async def run_host(cfg: SwarmConfig, vids: Sequence[int], *, run_dir: Path, epoc
     def started(vid: int, path: Path) -> None:
         print(f"duss agent {vid}: log {path}", flush=True)
 
-    host = AgentHost(cfg, vids, run_dir=run_dir, epoch=epoch, connect_timeout=connect_timeout,
-                     shared_mavsdk=shared_mavsdk, on_started=started)  # fmt: skip
+    host = AgentHost(
+        cfg,
+        vids,
+        run_dir=run_dir,
+        epoch=epoch,
+        connect_timeout=connect_timeout,
+        shared_mavsdk=shared_mavsdk,
+        on_started=started,
+    )
     t0 = time.monotonic()
     await host.run(stop)
     for vid, why in sorted(host.failed().items()):

@@ -22,8 +22,15 @@ from swarmlink import LinkStats, VehicleState
 #: Extra log columns beyond flightlog's standard ones. vbias_x/y: the velocity-bias observer's
 #: estimate (agent/velocity_bias.py); vx/vy are the autopilot's reported velocity, the law and
 #: the neighbours use vx + vbias_x, and cmd_vx is the setpoint sent (the law's command - vbias).
-EXTRA_COLUMNS = ("failsafe", "offset_x", "offset_y", "members", "cvpf_version", "vbias_x",
-                 "vbias_y")  # fmt: skip
+EXTRA_COLUMNS = (
+    "failsafe",
+    "offset_x",
+    "offset_y",
+    "members",
+    "cvpf_version",
+    "vbias_x",
+    "vbias_y",
+)
 #: Health marker in VehicleState.health when the agent has no own position: peers skip it.
 NO_POSITION = "no_position"
 #: How often the reported timing percentiles are recomputed.
@@ -100,40 +107,76 @@ def flying_plan(state: FlightState, motion: Motion) -> FormationPlan | None:
     return motion.plan if state == FlightState.FORMATION else None
 
 
-def log_row(t: float, snap: Snapshot, own: Own | None, nbrs: NeighbourSet | None, dt: float,
-            state: FlightState, motion: Motion, last: LastStep, missed: int, failsafe: str,
-            params_version: int) -> dict[str, Any]:  # fmt: skip
+def log_row(
+    t: float,
+    snap: Snapshot,
+    own: Own | None,
+    nbrs: NeighbourSet | None,
+    dt: float,
+    state: FlightState,
+    motion: Motion,
+    last: LastStep,
+    missed: int,
+    failsafe: str,
+    params_version: int,
+) -> dict[str, Any]:
     """One flight-log row (flightlog's standard columns plus EXTRA_COLUMNS)."""
     nan = math.nan
     plan = flying_plan(state, motion)
     target = motion.target
     bias = own.bias if own else (nan, nan)
     return {
-        "t": t, "mode": snap.flight_mode, "armed": snap.armed,
-        "x": own.x if own else nan, "y": own.y if own else nan, "z": own.z if own else nan,
-        "vx": own.vx - bias[0] if own else nan, "vy": own.vy - bias[1] if own else nan,
+        "t": t,
+        "mode": snap.flight_mode,
+        "armed": snap.armed,
+        "x": own.x if own else nan,
+        "y": own.y if own else nan,
+        "z": own.z if own else nan,
+        "vx": own.vx - bias[0] if own else nan,
+        "vy": own.vy - bias[1] if own else nan,
         "vz": own.vz if own else nan,
-        "cmd_vx": last.cmd[0], "cmd_vy": last.cmd[1], "cmd_vz": last.cmd[2],
-        "slot_x": last.slot[0], "slot_y": last.slot[1],
+        "cmd_vx": last.cmd[0],
+        "cmd_vy": last.cmd[1],
+        "cmd_vz": last.cmd[2],
+        "slot_x": last.slot[0],
+        "slot_y": last.slot[1],
         "formation": plan.shape if plan else "",
         "neighbours": nbrs.ids if nbrs is not None else (),
-        "state": state.value, "in_air": snap.in_air, "battery": snap.battery,
+        "state": state.value,
+        "in_air": snap.in_air,
+        "battery": snap.battery,
         "target_x": target[0] if target and plan else nan,
         "target_y": target[1] if target and plan else nan,
-        "loop_period": dt, "missed_deadlines": missed,
+        "loop_period": dt,
+        "missed_deadlines": missed,
         "nbr_age_max": nbrs.max_age if nbrs is not None else nan,
         "spacing": plan.spacing if plan else nan,
         "failsafe": failsafe,
-        "offset_x": last.offset[0], "offset_y": last.offset[1],
-        "members": last.members, "cvpf_version": params_version,
-        "vbias_x": bias[0], "vbias_y": bias[1],
-    }  # fmt: skip
+        "offset_x": last.offset[0],
+        "offset_y": last.offset[1],
+        "members": last.members,
+        "cvpf_version": params_version,
+        "vbias_x": bias[0],
+        "vbias_y": bias[1],
+    }
 
 
-def vehicle_state(vid: int, wall: float, snap: Snapshot, own: Own | None, state: FlightState,
-                  motion: Motion, nbrs: NeighbourSet | None, stats: LinkStats | None,
-                  timing: tuple[float, float, float, float], seq: int, params_version: int,
-                  last_cmd_id: int, failsafe: str, missed: int) -> VehicleState:  # fmt: skip
+def vehicle_state(
+    vid: int,
+    wall: float,
+    snap: Snapshot,
+    own: Own | None,
+    state: FlightState,
+    motion: Motion,
+    nbrs: NeighbourSet | None,
+    stats: LinkStats | None,
+    timing: tuple[float, float, float, float],
+    seq: int,
+    params_version: int,
+    last_cmd_id: int,
+    failsafe: str,
+    missed: int,
+) -> VehicleState:
     """The VehicleState the agent reports (`wall`: time.time() now, `timing` from Timing)."""
     health = list(snap.health_failing)
     if own is None:

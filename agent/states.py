@@ -42,22 +42,41 @@ class Action(str, Enum):
 
 #: Commands the state machine knows, by their lower-case CommandKind name.
 COMMANDS: tuple[str, ...] = (
-    "takeoff", "land", "hold", "return", "goto", "set_formation", "set_params",
-    "start_mission", "stop_mission", "land_all", "kill",
+    "takeoff",
+    "land",
+    "hold",
+    "return",
+    "goto",
+    "set_formation",
+    "set_params",
+    "start_mission",
+    "stop_mission",
+    "land_all",
+    "kill",
 )
 
 GROUND_STATES = frozenset({FlightState.IDLE, FlightState.LANDED, FlightState.KILLED})
 #: States from which HOLD / LAND / RETURN are accepted ("any airborne state").
-AIRBORNE_STATES = frozenset({
-    FlightState.ARMING, FlightState.TAKING_OFF, FlightState.HOVERING, FlightState.FORMATION,
-    FlightState.HOLD, FlightState.RETURNING, FlightState.LANDING,
-})
+AIRBORNE_STATES = frozenset(
+    {
+        FlightState.ARMING,
+        FlightState.TAKING_OFF,
+        FlightState.HOVERING,
+        FlightState.FORMATION,
+        FlightState.HOLD,
+        FlightState.RETURNING,
+        FlightState.LANDING,
+    }
+)
 FORMATION_ENTRY_STATES = frozenset({FlightState.HOVERING, FlightState.FORMATION, FlightState.HOLD})
 
 # Failsafe actions by strength: a failsafe never replaces a stronger action already running.
 _STRENGTH: dict[FlightState, int] = {
-    FlightState.HOLD: 1, FlightState.RETURNING: 2, FlightState.LANDING: 3,
-    FlightState.EMERGENCY_LAND: 4, FlightState.KILLED: 5,
+    FlightState.HOLD: 1,
+    FlightState.RETURNING: 2,
+    FlightState.LANDING: 3,
+    FlightState.EMERGENCY_LAND: 4,
+    FlightState.KILLED: 5,
 }
 _FAILSAFE_TARGET: dict[str, tuple[FlightState, Action]] = {
     "hold": (FlightState.HOLD, Action.HOLD),
@@ -178,7 +197,9 @@ class FlightStateMachine:
             return self._accept(FlightState.FORMATION, entry, name)
         if name == "goto":
             if s not in FORMATION_ENTRY_STATES:
-                return self._reject(f"goto: only from formation, hovering or hold (state {s.value})")
+                return self._reject(
+                    f"goto: only from formation, hovering or hold (state {s.value})"
+                )
             entry = None if s == FlightState.FORMATION else Action.START_OFFBOARD
             return self._accept(FlightState.FORMATION, entry, name)
         raise AssertionError(f"unhandled command {name}")  # pragma: no cover
@@ -217,8 +238,9 @@ class FlightStateMachine:
         bringing the vehicle home)."""
         if self.state != FlightState.IDLE or not (obs.armed and obs.in_air):
             return None
-        new = {"LAND": FlightState.LANDING,
-               "RETURN_TO_LAUNCH": FlightState.RETURNING}.get(obs.flight_mode, FlightState.HOLD)  # fmt: skip
+        new = {"LAND": FlightState.LANDING, "RETURN_TO_LAUNCH": FlightState.RETURNING}.get(
+            obs.flight_mode, FlightState.HOLD
+        )
         self._go(new, f"started over a flying vehicle (mode {obs.flight_mode or 'unknown'})")
         return self.history[-1]
 

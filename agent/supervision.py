@@ -161,8 +161,12 @@ def supervise(
         return Supervision(m, tuple(out))
     if snap.flight_mode == "TAKEOFF":
         m = replace(m, seen_takeoff_mode=True)
-    obs = Observation(snap.armed, snap.in_air, snap.flight_mode,
-                      takeoff_reached(snap, takeoff_alt, m.seen_takeoff_mode))  # fmt: skip
+    obs = Observation(
+        snap.armed,
+        snap.in_air,
+        snap.flight_mode,
+        takeoff_reached(snap, takeoff_alt, m.seen_takeoff_mode),
+    )
     adopt = False
     if not m.adopted:
         unknown = snap.flight_mode == "UNKNOWN" or snap.landed_state == "UNKNOWN"
@@ -209,8 +213,9 @@ def supervise(
     return Supervision(m, tuple(out))
 
 
-def gcs_loss(level: GcsLossLevel | None, state: FlightState,
-             failsafe: str) -> tuple[SupervisionAction, ...]:  # fmt: skip
+def gcs_loss(
+    level: GcsLossLevel | None, state: FlightState, failsafe: str
+) -> tuple[SupervisionAction, ...]:
     """What a new GCS-loss level (from `GcsLossWatchdog.escalation`) asks for: T1 hold, T2 land
     while airborne; heartbeats back clear a GCS-loss failsafe."""
     if level is None:

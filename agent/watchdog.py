@@ -145,8 +145,9 @@ class WatchdogThread:
             return
         if self._wd.check(now):
             late = self._wd.late_by(now)
-            self._stall = threading.Thread(target=self._on_stall, args=(late,),
-                                           name="loop-stall", daemon=True)  # fmt: skip
+            self._stall = threading.Thread(
+                target=self._on_stall, args=(late,), name="loop-stall", daemon=True
+            )
             self._stall.start()
 
 

@@ -45,8 +45,15 @@ def _cpu(procs: list[psutil.Process]) -> list[float]:
     return [p.cpu_times().user + p.cpu_times().system for p in procs]
 
 
-async def measure(n: int, base: int, window: float, spacing: float, control_hz: float,
-                  state_hz: float, keep: bool = False) -> dict[str, float]:  # fmt: skip
+async def measure(
+    n: int,
+    base: int,
+    window: float,
+    spacing: float,
+    control_hz: float,
+    state_hz: float,
+    keep: bool = False,
+) -> dict[str, float]:
     tmp = tempfile.mkdtemp(prefix="duss-bench-")
     try:
         return await _measure(n, base, window, spacing, control_hz, state_hz, Path(tmp))
@@ -57,14 +64,17 @@ async def measure(n: int, base: int, window: float, spacing: float, control_hz: 
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-async def _measure(n: int, base: int, window: float, spacing: float, control_hz: float,
-                   state_hz: float, tmp: Path) -> dict[str, float]:  # fmt: skip
+async def _measure(
+    n: int, base: int, window: float, spacing: float, control_hz: float, state_hz: float, tmp: Path
+) -> dict[str, float]:
     with ProcessGroup(log_dir=tmp / "proc-logs") as procs:
-        agent = tolerant_agent(gcs_loss_hold_s=30.0, gcs_loss_land_s=60.0,
-                               control_rate_hz=control_hz)  # fmt: skip
+        agent = tolerant_agent(
+            gcs_loss_hold_s=30.0, gcs_loss_land_s=60.0, control_rate_hz=control_hz
+        )
         link = LinkConfig(state_rate_hz=state_hz)
-        async with flight(procs, Ports(base), tmp, n, altitude=5.0, agent=agent, link=link,
-                          sim_spacing=spacing) as f:  # fmt: skip
+        async with flight(
+            procs, Ports(base), tmp, n, altitude=5.0, agent=agent, link=link, sim_spacing=spacing
+        ) as f:
             t0 = time.monotonic()
             await f.take_off(timeout=120.0)
             t_air = time.monotonic() - t0
@@ -87,10 +97,14 @@ async def _measure(n: int, base: int, window: float, spacing: float, control_hz:
         per_agent = [100.0 * (b - a) / wall for a, b in zip(a0, a1, strict=True)]
         in_form = sum(1 for s in states.values() if s.agent_state == "formation")
         return {
-            "n": n, "takeoff_s": t_air, "in_formation": in_form,
-            "agent_cpu_mean": float(np.mean(per_agent)), "agent_cpu_max": float(np.max(per_agent)),
-            "sim_cpu": 100.0 * (s1 - s0) / wall, **flight_result,
-        }  # fmt: skip
+            "n": n,
+            "takeoff_s": t_air,
+            "in_formation": in_form,
+            "agent_cpu_mean": float(np.mean(per_agent)),
+            "agent_cpu_max": float(np.max(per_agent)),
+            "sim_cpu": 100.0 * (s1 - s0) / wall,
+            **flight_result,
+        }
 
 
 def _periods(f: Flight, t_start: float, t_end: float) -> dict[str, float]:
@@ -106,9 +120,12 @@ def _periods(f: Flight, t_start: float, t_end: float) -> dict[str, float]:
         if sel.any():
             missed += int(md[sel].max() - md[sel].min())
     allp = np.concatenate(periods) * 1000.0 if periods else np.array([math.nan])
-    return {"period_p50_ms": float(np.percentile(allp, 50)),
-            "period_p99_ms": float(np.percentile(allp, 99)),
-            "period_max_ms": float(allp.max()), "missed": missed}  # fmt: skip
+    return {
+        "period_p50_ms": float(np.percentile(allp, 50)),
+        "period_p99_ms": float(np.percentile(allp, 99)),
+        "period_max_ms": float(allp.max()),
+        "missed": missed,
+    }
 
 
 def main() -> int:
@@ -122,19 +139,24 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
     a = ap.parse_args()
     cores = psutil.cpu_count() or 1
-    print(f"agent CPU per vehicle, {cores} cores, control {a.control_hz:g} Hz, state "
-          f"{a.state_hz:g} Hz, load before start {os.getloadavg()[0]:.1f}, "
-          f"window {a.window:g} s in formation (grid, {a.spacing:g} m)")  # fmt: skip
-    print("|  N | in formation | agent CPU mean % | agent CPU max % | sim CPU % | period p50 ms "
-          "| period p99 ms | period max ms | missed | takeoff s |")  # fmt: skip
+    print(
+        f"agent CPU per vehicle, {cores} cores, control {a.control_hz:g} Hz, state "
+        f"{a.state_hz:g} Hz, load before start {os.getloadavg()[0]:.1f}, "
+        f"window {a.window:g} s in formation (grid, {a.spacing:g} m)"
+    )
+    print(
+        "|  N | in formation | agent CPU mean % | agent CPU max % | sim CPU % | period p50 ms "
+        "| period p99 ms | period max ms | missed | takeoff s |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in a.counts:
-        r = asyncio.run(measure(n, a.base, a.window, a.spacing, a.control_hz, a.state_hz,
-                                a.keep))  # fmt: skip
-        print(f"| {n} | {r['in_formation']} | {r['agent_cpu_mean']:.1f} | {r['agent_cpu_max']:.1f} "
-              f"| {r['sim_cpu']:.1f} | {r['period_p50_ms']:.1f} | {r['period_p99_ms']:.1f} "
-              f"| {r['period_max_ms']:.1f} | {r['missed']} | {r['takeoff_s']:.1f} |",
-              flush=True)  # fmt: skip
+        r = asyncio.run(measure(n, a.base, a.window, a.spacing, a.control_hz, a.state_hz, a.keep))
+        print(
+            f"| {n} | {r['in_formation']} | {r['agent_cpu_mean']:.1f} | {r['agent_cpu_max']:.1f} "
+            f"| {r['sim_cpu']:.1f} | {r['period_p50_ms']:.1f} | {r['period_p99_ms']:.1f} "
+            f"| {r['period_max_ms']:.1f} | {r['missed']} | {r['takeoff_s']:.1f} |",
+            flush=True,
+        )
     return 0
 
 

@@ -56,12 +56,16 @@ def main(argv: list[str] | None = None) -> int:
     for n in (10, 100, 1_000, 10_000):
         p, v, off, prev, k = swarm_case(n, params, rng)
         rep = max(3, args.repeat // (4 if n >= 10_000 else 1))
-        t, c = median_time(lambda p=p, v=v, off=off, prev=prev: swarm_step(
-            p, v, off, target, prev, 0.05, params), rep)
+        t, c = median_time(
+            lambda p=p, v=v, off=off, prev=prev: swarm_step(p, v, off, target, prev, 0.05, params),
+            rep,
+        )
         tgt = "60 ms" if n == 10_000 else ""
         ok = ("yes" if c <= 0.060 else "NO") if n == 10_000 else ""
-        print(f"{'swarm_step N=' + format(n, ','):<26}{k:>11.1f}{t * 1e3:>9.3f} ms"
-              f"{c * 1e3:>9.3f} ms{tgt:>10}{ok:>9}")
+        print(
+            f"{'swarm_step N=' + format(n, ','):<26}{k:>11.1f}{t * 1e3:>9.3f} ms"
+            f"{c * 1e3:>9.3f} ms{tgt:>10}{ok:>9}"
+        )
     for k in (10, 50):
         nbr_p = rng.uniform(-25.0, 25.0, (k, 2))
         nbr_v = rng.normal(0.0, 1.0, (k, 2))
@@ -70,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         own = np.array([0.5, -0.3])
 
         def one(nbr_p=nbr_p, nbr_v=nbr_v, nbr_o=nbr_o, age=age, own=own) -> object:
-            return vehicle_step(own, own, own, nbr_p, nbr_v, nbr_o, age, target, own, 0.05,
-                                params)
+            return vehicle_step(own, own, own, nbr_p, nbr_v, nbr_o, age, target, own, 0.05, params)
 
         t, _ = median_time(one, args.repeat * 20)
         # process_time is too coarse for one call: time 200 calls as one unit
@@ -79,8 +82,10 @@ def main(argv: list[str] | None = None) -> int:
         c /= 200
         tgt = "100 us" if k == 50 else ""
         ok = ("yes" if c <= 100e-6 else "NO") if k == 50 else ""
-        print(f"{'vehicle_step k=' + str(k):<26}{k:>11d}{t * 1e6:>9.1f} us{c * 1e6:>9.1f} us"
-              f"{tgt:>10}{ok:>9}")
+        print(
+            f"{'vehicle_step k=' + str(k):<26}{k:>11d}{t * 1e6:>9.1f} us{c * 1e6:>9.1f} us"
+            f"{tgt:>10}{ok:>9}"
+        )
     return 0
 
 

@@ -33,17 +33,23 @@ def phase_row(label: str, r: RunResult, r_coll: float) -> str:
     tail = np.sqrt(np.mean(e[r.t >= r.t[-1] - 5.0] ** 2))
     settled = np.sqrt(np.mean(e[r.t >= r.t[0] + ts] ** 2)) if np.isfinite(ts) else float("nan")
     dmin = min_separation(r.p)
-    return (f"{label:<42}{ts:>8.1f}{tail:>12.4f}{settled:>10.3f}{dmin:>9.2f}"
-            f"{'yes' if dmin <= r_coll else 'no':>10}")
+    return (
+        f"{label:<42}{ts:>8.1f}{tail:>12.4f}{settled:>10.3f}{dmin:>9.2f}"
+        f"{'yes' if dmin <= r_coll else 'no':>10}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     p = CvpfParams()
-    print(f"{'run / phase':<42}{'T_s (s)':>8}{'steady (m)':>12}{'settled':>10}{'d_min':>9}"
-          f"{'collision':>10}")
-    cases = [(3, ["line", "triangle", "line", "triangle"], 30.0),
-             (10, ["triangle", "line", "wedge"], 40.0),
-             (50, ["triangle", "grid", "circle"], 50.0)]
+    print(
+        f"{'run / phase':<42}{'T_s (s)':>8}{'steady (m)':>12}{'settled':>10}{'d_min':>9}"
+        f"{'collision':>10}"
+    )
+    cases = [
+        (3, ["line", "triangle", "line", "triangle"], 30.0),
+        (10, ["triangle", "line", "wedge"], 40.0),
+        (50, ["triangle", "grid", "circle"], 50.0),
+    ]
     for n, shapes, each in cases:
         sw = PointMassSwarm(random_start(n, seed=n), delay=0.1)
         for shape, r in zip(shapes, fly_shapes(sw, shapes, each, p), strict=True):
@@ -51,13 +57,20 @@ def main(argv: list[str] | None = None) -> int:
     sw = PointMassSwarm(formation_offsets("line", 3, 8.0), delay=0.1)
     res = fly_shapes(sw, ["triangle", "line"] * 3, 15.0, p, target=np.zeros(2))
     for k, r in enumerate(res):
-        print(phase_row(f"N=3 mission change {k + 1} -> {'triangle' if k % 2 == 0 else 'line'}",
-                        r, p.r_coll))
+        print(
+            phase_row(
+                f"N=3 mission change {k + 1} -> {'triangle' if k % 2 == 0 else 'line'}", r, p.r_coll
+            )
+        )
     off = formation_offsets("line", 3, 8.0)
     start = off + np.random.default_rng(5).normal(0.0, 2.0, off.shape)
-    for label, par in [("delay 0.6 s, delay-aware normalised", p),
-                       ("delay 0.6 s, paper all-delayed summed",
-                        p.with_overrides(normalise=False, delay_aware=False))]:
+    for label, par in [
+        ("delay 0.6 s, delay-aware normalised", p),
+        (
+            "delay 0.6 s, paper all-delayed summed",
+            p.with_overrides(normalise=False, delay_aware=False),
+        ),
+    ]:
         r = run(PointMassSwarm(start, delay=0.6), par, [Phase(0.0, off, np.zeros(2))], 60.0)
         print(phase_row(f"N=3 {label}", r, p.r_coll))
     return 0

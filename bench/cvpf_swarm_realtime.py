@@ -46,16 +46,19 @@ def main(argv: list[str] | None = None) -> int:
                     cmd = swarm_step(sw.p, sw.v, off, target, prev, 1 / RATE_HZ, params)
                 else:
                     mp, mv, age = sw.messages()
-                    cmd = swarm_step(sw.p, sw.v, off, target, prev, 1 / RATE_HZ, params, age,
-                                     nbr_p=mp, nbr_v=mv)
+                    cmd = swarm_step(
+                        sw.p, sw.v, off, target, prev, 1 / RATE_HZ, params, age, nbr_p=mp, nbr_v=mv
+                    )
                 law += time.perf_counter() - c0
                 sw.advance(cmd, 1 / RATE_HZ)
                 prev = cmd
             wall = time.perf_counter() - t0
             sps = args.steps / wall
             label = "fresh" if delay is None else f"{delay} s late"
-            print(f"{n:>7,}{label:>12}{law / args.steps * 1e3:>9.1f}"
-                  f"{wall / args.steps * 1e3:>9.1f}{sps:>9.1f}{sps / RATE_HZ:>12.2f}x")
+            print(
+                f"{n:>7,}{label:>12}{law / args.steps * 1e3:>9.1f}"
+                f"{wall / args.steps * 1e3:>9.1f}{sps:>9.1f}{sps / RATE_HZ:>12.2f}x"
+            )
     return 0
 
 

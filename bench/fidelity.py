@@ -66,24 +66,57 @@ class Autopilot:
 
 def start_sitl(group: ProcessGroup, ports: Ports, count: int, extra: list[str]) -> Autopilot:
     argv = duss_command(
-        "sitl", "--count", str(count), "--spacing", "5", "--home", ",".join(map(str, HOME)),
-        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
-        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
-        "--status-interval", "0", *extra)
+        "sitl",
+        "--count",
+        str(count),
+        "--spacing",
+        "5",
+        "--home",
+        ",".join(map(str, HOME)),
+        "--api-remote-base",
+        str(ports.api_remote),
+        "--api-local-base",
+        str(ports.api_local),
+        "--gcs-local-base",
+        str(ports.gcs_local),
+        "--gcs-port",
+        str(ports.gcs_remote),
+        "--status-interval",
+        "0",
+        *extra,
+    )
     t0 = time.monotonic()
     child = group.start("sitl", argv)
     return Autopilot("sitl", ports, count, t0, lambda: group.stop(child))
 
 
-def start_px4(group: ProcessGroup, px4_bin: Path, ports: Ports, count: int,
-              work: Path) -> Autopilot:
+def start_px4(
+    group: ProcessGroup, px4_bin: Path, ports: Ports, count: int, work: Path
+) -> Autopilot:
     """Real PX4 SIH instances through `duss sitl --px4`, on the same port layout and homes."""
     argv = duss_command(
-        "sitl", "--px4", str(px4_bin), "--count", str(count), "--spacing", "5",
-        "--home", ",".join(map(str, HOME)),
-        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
-        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
-        "--status-interval", "0", "--work-dir", str(work / "px4"))
+        "sitl",
+        "--px4",
+        str(px4_bin),
+        "--count",
+        str(count),
+        "--spacing",
+        "5",
+        "--home",
+        ",".join(map(str, HOME)),
+        "--api-remote-base",
+        str(ports.api_remote),
+        "--api-local-base",
+        str(ports.api_local),
+        "--gcs-local-base",
+        str(ports.gcs_local),
+        "--gcs-port",
+        str(ports.gcs_remote),
+        "--status-interval",
+        "0",
+        "--work-dir",
+        str(work / "px4"),
+    )
     t0 = time.monotonic()
     child = group.start("px4", argv)
     return Autopilot("px4", ports, count, t0, lambda: group.stop(child))
@@ -101,8 +134,12 @@ class Monitor:
     def __init__(self, port: int, sysids: list[int]) -> None:
         from pymavlink import mavutil
 
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID,
-                                               source_component=190, dialect="common")
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            source_system=GCS_SYSID,
+            source_component=190,
+            dialect="common",
+        )
         self.sysids = sysids
         self.data: dict[tuple[int, str], list[tuple[float, ...]]] = {}
         self.texts: list[tuple[float, int, str]] = []
@@ -144,8 +181,9 @@ class Monitor:
                 if t - requested.get(sid, -1e9) > 2.0 and not self._has_truth(sid):
                     requested[sid] = t
                     for msgid, hz in self.RATES.items():
-                        self.conn.mav.command_long_send(sid, 1, 511, 0, msgid, 1e6 / hz,
-                                                        0, 0, 0, 0, 0)
+                        self.conn.mav.command_long_send(
+                            sid, 1, 511, 0, msgid, 1e6 / hz, 0, 0, 0, 0, 0
+                        )
                 with self.lock:
                     self.modes.append((t, sid, m.custom_mode, bool(m.base_mode & 128)))
             elif typ == "STATUSTEXT":
@@ -154,11 +192,34 @@ class Monitor:
             elif typ == "LOCAL_POSITION_NED":
                 self._add(sid, typ, (t, m.x, m.y, m.z, m.vx, m.vy, m.vz))
             elif typ == "GLOBAL_POSITION_INT":
-                self._add(sid, typ, (t, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.vx * 0.01,
-                                     m.vy * 0.01, m.vz * 0.01, m.relative_alt * 1e-3))
+                self._add(
+                    sid,
+                    typ,
+                    (
+                        t,
+                        m.lat * 1e-7,
+                        m.lon * 1e-7,
+                        m.alt * 1e-3,
+                        m.vx * 0.01,
+                        m.vy * 0.01,
+                        m.vz * 0.01,
+                        m.relative_alt * 1e-3,
+                    ),
+                )
             elif typ == "HIL_STATE_QUATERNION":
-                self._add(sid, typ, (t, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.vx * 0.01,
-                                     m.vy * 0.01, m.vz * 0.01))
+                self._add(
+                    sid,
+                    typ,
+                    (
+                        t,
+                        m.lat * 1e-7,
+                        m.lon * 1e-7,
+                        m.alt * 1e-3,
+                        m.vx * 0.01,
+                        m.vy * 0.01,
+                        m.vz * 0.01,
+                    ),
+                )
             elif typ == "ATTITUDE":
                 self._add(sid, typ, (t, m.roll, m.pitch, m.yaw))
             elif typ == "EXTENDED_SYS_STATE":
@@ -286,8 +347,12 @@ async def _healthy(system: Any) -> None:
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     async for h in TelemetryAsync(system).subscribe_health():
-        if (h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok
-                and h.is_armable):
+        if (
+            h.is_global_position_ok
+            and h.is_home_position_ok
+            and h.is_local_position_ok
+            and h.is_armable
+        ):
             return
 
 
@@ -307,10 +372,13 @@ async def _takeoff(system: Any, mon: Monitor, sid: int, fl: Flight, tag: str) ->
     # takeoff is done when PX4 switches from Takeoff to Hold (within NAV_MC_ALT_RAD of the
     # target); heartbeats come at 1 Hz, so the Hold of before the takeoff may still be reported
     t_tko = await wait_until(
-        lambda: mon.first_mode(sid, fl.ev[f"{tag}arm"], lambda m, a: m == TAKEOFF), 10,
-        "Takeoff mode")
+        lambda: mon.first_mode(sid, fl.ev[f"{tag}arm"], lambda m, a: m == TAKEOFF),
+        10,
+        "Takeoff mode",
+    )
     fl.ev[f"{tag}takeoff_hold"] = await wait_until(
-        lambda: mon.first_mode(sid, t_tko, lambda m, a: m == HOLD), 40, "Hold after takeoff")
+        lambda: mon.first_mode(sid, t_tko, lambda m, a: m == HOLD), 40, "Hold after takeoff"
+    )
 
 
 async def _hold_for(system: Any, seconds: float) -> None:
@@ -343,8 +411,12 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
             fl.yaw_steps.append((a, b, t, time.monotonic()))
             progress(f"yaw step {a:.0f} -> {b:.0f} done")
         # velocity steps: (name, axis, NED vector, seconds on, seconds after)
-        plan = [("N2", "n", (2.0, 0.0, 0.0), 5.0, 4.0), ("N5", "n", (5.0, 0.0, 0.0), 6.0, 6.0),
-                ("U2", "u", (0.0, 0.0, -2.0), 3.0, 4.0), ("U5", "u", (0.0, 0.0, -5.0), 3.0, 4.0)]
+        plan = [
+            ("N2", "n", (2.0, 0.0, 0.0), 5.0, 4.0),
+            ("N5", "n", (5.0, 0.0, 0.0), 6.0, 6.0),
+            ("U2", "u", (0.0, 0.0, -2.0), 3.0, 4.0),
+            ("U5", "u", (0.0, 0.0, -5.0), 3.0, 4.0),
+        ]
         for name, axis, vec, on_s, after_s in plan:
             t_cmd = time.monotonic()
             await off.set_velocity_ned(VelocityNedYaw(*vec, 0.0))
@@ -377,27 +449,35 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
         await asyncio.sleep(3.0)
         fl.ev["rtl"] = time.monotonic()
         await action.return_to_launch()
-        fl.ev["rtl_landed"] = await wait_until(lambda: mon.first_landed(sid, fl.ev["rtl"] + 1),
-                                               180, "RTL landing")
+        fl.ev["rtl_landed"] = await wait_until(
+            lambda: mon.first_landed(sid, fl.ev["rtl"] + 1), 180, "RTL landing"
+        )
         fl.ev["rtl_disarmed"] = await wait_until(
-            lambda: mon.first_mode(sid, fl.ev["rtl"] + 1, lambda m, a: not a), 30, "RTL disarm")
+            lambda: mon.first_mode(sid, fl.ev["rtl"] + 1, lambda m, a: not a), 30, "RTL disarm"
+        )
         await asyncio.sleep(2.0)
         # second flight: offboard, then the client goes away
         await _takeoff(system, mon, sid, fl, "2_")
         await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await off.start()
-        await wait_until(lambda: mon.first_mode(sid, time.monotonic() - 0.5,
-                                                lambda m, a: m == OFFBOARD), 10, "OFFBOARD")
+        await wait_until(
+            lambda: mon.first_mode(sid, time.monotonic() - 0.5, lambda m, a: m == OFFBOARD),
+            10,
+            "OFFBOARD",
+        )
         await asyncio.sleep(2.0)
     fl.ev["setpoints_stop"] = time.monotonic()  # the client (and its 20 Hz setpoints) is gone
     t = fl.ev["setpoints_stop"]
-    fl.ev["failsafe"] = await wait_until(lambda: mon.first_text(sid, "ailsafe", t), 10,
-                                         "failsafe text")
+    fl.ev["failsafe"] = await wait_until(
+        lambda: mon.first_text(sid, "ailsafe", t), 10, "failsafe text"
+    )
     fl.ev["fallback_mode"] = await wait_until(
-        lambda: mon.first_mode(sid, t, lambda m, a: m != OFFBOARD), 10, "leaving OFFBOARD")
+        lambda: mon.first_mode(sid, t, lambda m, a: m != OFFBOARD), 10, "leaving OFFBOARD"
+    )
     fl.ev["loss_landed"] = await wait_until(lambda: mon.first_landed(sid, t), 60, "landing")
     fl.ev["loss_disarmed"] = await wait_until(
-        lambda: mon.first_mode(sid, t, lambda m, a: not a), 30, "disarm")
+        lambda: mon.first_mode(sid, t, lambda m, a: not a), 30, "disarm"
+    )
 
 
 # ------------------------------------------------------------------------------- analysis
@@ -487,8 +567,9 @@ def noise_metrics(mon: Monitor, sid: int, t0: float, t1: float) -> dict[str, flo
     tn = np.stack([np.interp(est[:, 0], tru[:, 0], t_ne[:, k]) for k in range(2)], axis=1)
     err = e_ne - tn
     d_alt = est[:, 3] - np.interp(est[:, 0], tru[:, 0], tru[:, 3])
-    d_vel = est[:, 4:6] - np.stack([np.interp(est[:, 0], tru[:, 0], tru[:, k])
-                                    for k in (4, 5)], axis=1)
+    d_vel = est[:, 4:6] - np.stack(
+        [np.interp(est[:, 0], tru[:, 0], tru[:, k]) for k in (4, 5)], axis=1
+    )
     t = est[:, 0] - est[0, 0]
     first, last = t <= 10.0, t >= t[-1] - 10.0
     hp = err - err.mean(axis=0)
@@ -501,11 +582,12 @@ def noise_metrics(mon: Monitor, sid: int, t0: float, t1: float) -> dict[str, flo
     for ax in range(2):
         pe = np.interp(tg, est[:, 0], e_ne[:, ax])
         ve = np.interp(tg, est[:, 0], est[:, 4 + ax])
-        c.append((pe[2 * k:] - pe[:-2 * k]) / (2 * k * 0.05) - ve[k:-k])
+        c.append((pe[2 * k :] - pe[: -2 * k]) / (2 * k * 0.05) - ve[k:-k])
     cc = np.stack(c, axis=1)
     return {
-        "est_vel_inconsistency_rms_mps": float(np.sqrt(np.mean(np.sum(
-            (cc - cc.mean(0)) ** 2, axis=1)))),
+        "est_vel_inconsistency_rms_mps": float(
+            np.sqrt(np.mean(np.sum((cc - cc.mean(0)) ** 2, axis=1)))
+        ),
         "est_pos_err_rms_m": float(np.sqrt(np.mean(np.sum(hp**2, axis=1)))),
         "est_pos_drift_60s_m": float(np.linalg.norm(err[last].mean(0) - err[first].mean(0))),
         "est_alt_err_rms_m": float(np.sqrt(np.mean((d_alt - d_alt.mean()) ** 2))),
@@ -529,17 +611,23 @@ steps:
 """
 
 
-def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
-                   hold_s: float) -> dict[str, float]:
+def formation_hold(
+    kind: str, px4_bin: Path | None, ports: Ports, work: Path, hold_s: float
+) -> dict[str, float]:
     """3 vehicles, 3 agents (CVPF), the headless mission runner; e_F from the agents' logs."""
     from duss.stack import first_exited, start_agents
     from swarmconfig import FormationConfig, dump_swarm, sitl_swarm
 
     run_dir = work / f"formation-{kind}"
     run_dir.mkdir(parents=True)
-    cfg = sitl_swarm(3, name="fidelity-3", api_remote_base=ports.api_remote,
-                     link_gcs_port=ports.link_gcs, link_vehicle_base=ports.link_vehicle,
-                     formation=FormationConfig(shape="line", spacing=8.0))
+    cfg = sitl_swarm(
+        3,
+        name="fidelity-3",
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        formation=FormationConfig(shape="line", spacing=8.0),
+    )
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
     mission = run_dir / "mission.yaml"
     mission.write_text(FORMATION_MISSION % {"hold": round(hold_s)})
@@ -550,11 +638,25 @@ def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
         else:
             assert px4_bin is not None
             ap = start_px4(group, px4_bin, ports, 3, run_dir)
-        agents = list(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                                   connect_timeout=60).values())
-        runner = group.start("mission", duss_command(
-            "mission", "run", str(mission), "--config", str(cfg_path), "--run-dir",
-            str(run_dir), "--epoch", repr(epoch)))
+        agents = list(
+            start_agents(
+                group, cfg_path, run_dir, cfg.vehicle_ids, epoch, connect_timeout=60
+            ).values()
+        )
+        runner = group.start(
+            "mission",
+            duss_command(
+                "mission",
+                "run",
+                str(mission),
+                "--config",
+                str(cfg_path),
+                "--run-dir",
+                str(run_dir),
+                "--epoch",
+                repr(epoch),
+            ),
+        )
         progress(f"formation ({kind}): 3 vehicles, agents and mission runner started")
         deadline = time.monotonic() + 420
         last = time.monotonic()
@@ -564,8 +666,9 @@ def formation_hold(kind: str, px4_bin: Path | None, ports: Ports, work: Path,
                 progress(f"formation ({kind}): mission running")
             bad = first_exited(agents)
             if bad is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"formation flight failed ({bad.name if bad else 'timeout'}); "
-                                   f"see {run_dir}")
+                raise RuntimeError(
+                    f"formation flight failed ({bad.name if bad else 'timeout'}); see {run_dir}"
+                )
             time.sleep(0.5)
         for a in agents:
             group.stop(a)
@@ -594,8 +697,7 @@ def _eF_spectrum(run_dir: Path, metrics: Any) -> dict[str, float]:
         out["formation_eF_peak_hz"] = float(metrics.oscillation_freq_hz)
         out["formation_eF_peak_amp_m"] = float(metrics.oscillation_amp_m)
     hz = 10.0
-    r = read_flight(run_dir).resample(hz=hz, columns=("x", "y", "offset_x", "offset_y",
-                                                      "state"))
+    r = read_flight(run_dir).resample(hz=hz, columns=("x", "y", "offset_x", "offset_y", "state"))
     mask = r["state"] == "formation"
     e, _ = formation_error(r["x"], r["y"], r["offset_x"], r["offset_y"], mask)
     phases = [p for p in metrics.phases if p.settling_time_s is not None]
@@ -677,8 +779,10 @@ def judge(key: str, ours: float, px4: list[float]) -> str:
 
 
 def table(ours: list[dict[str, float]], px4: list[dict[str, float]]) -> str:
-    lines = ["| row | sitl/ | PX4 v1.16 SIH (mean) | PX4 min..max | ratio | verdict |",
-             "|---|---:|---:|---:|---:|---|"]
+    lines = [
+        "| row | sitl/ | PX4 v1.16 SIH (mean) | PX4 min..max | ratio | verdict |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
     for key, label in ROWS:
         o = [r[key] for r in ours if key in r and math.isfinite(r[key])]
         p = [r[key] for r in px4 if key in r and math.isfinite(r[key])]
@@ -688,13 +792,15 @@ def table(ours: list[dict[str, float]], px4: list[dict[str, float]]) -> str:
         pv = float(np.mean(p)) if p else math.nan
         spread = f"{min(p):.2f}..{max(p):.2f}" if len(p) > 1 else "-"
         ratio = f"{ov / pv:.2f}" if p and o and abs(pv) > 1e-9 else "-"
-        lines.append(f"| {label} | {ov:.2f} | {pv:.2f} | {spread} | {ratio} | "
-                     f"{judge(key, ov, p)} |")
+        lines.append(
+            f"| {label} | {ov:.2f} | {pv:.2f} | {spread} | {ratio} | {judge(key, ov, p)} |"
+        )
     return "\n".join(lines)
 
 
-def run_single(kind: str, px4_bin: Path | None, ports: Ports, work: Path, hover_s: float,
-               extra: list[str]) -> tuple[dict[str, float], dict[str, Any]]:
+def run_single(
+    kind: str, px4_bin: Path | None, ports: Ports, work: Path, hover_s: float, extra: list[str]
+) -> tuple[dict[str, float], dict[str, Any]]:
     with ProcessGroup(log_dir=work / "processes") as group:
         if kind == "sitl":
             ap = start_sitl(group, ports, 1, extra)
@@ -708,13 +814,24 @@ def run_single(kind: str, px4_bin: Path | None, ports: Ports, work: Path, hover_
             try:
                 asyncio.run(single_flight(ap, mon, hover_s, fl))
             finally:
-                raw = {"events": fl.ev, "steps": fl.steps, "yaw_steps": fl.yaw_steps,
-                       "t_launch": ap.t_launch,
-                       "series": {typ: mon.series(sysids[0], typ).tolist()
-                                  for typ in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                                              "HIL_STATE_QUATERNION", "ATTITUDE",
-                                              "EXTENDED_SYS_STATE")},
-                       "modes": mon.modes, "texts": mon.texts}
+                raw = {
+                    "events": fl.ev,
+                    "steps": fl.steps,
+                    "yaw_steps": fl.yaw_steps,
+                    "t_launch": ap.t_launch,
+                    "series": {
+                        typ: mon.series(sysids[0], typ).tolist()
+                        for typ in (
+                            "LOCAL_POSITION_NED",
+                            "GLOBAL_POSITION_INT",
+                            "HIL_STATE_QUATERNION",
+                            "ATTITUDE",
+                            "EXTENDED_SYS_STATE",
+                        )
+                    },
+                    "modes": mon.modes,
+                    "texts": mon.texts,
+                }
                 (work / "raw.json").write_text(json.dumps(raw))
             metrics = single_metrics(ap, mon, fl)
         ap.stop()
@@ -753,9 +870,12 @@ def main() -> int:
     ap.add_argument("--px4", type=Path, default=None, help="real PX4 SITL binary (bin/px4)")
     ap.add_argument("--px4-runs", type=int, default=3, help="PX4 repetitions (run-to-run spread)")
     ap.add_argument("--sitl-runs", type=int, default=1)
-    ap.add_argument("--port-base", type=int,
-                    default=int(os.environ.get("DUSS_TEST_PORT_BASE", "36000")),
-                    help="first port of a private block of 400 (sitl) + 400 (PX4)")
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=int(os.environ.get("DUSS_TEST_PORT_BASE", "36000")),
+        help="first port of a private block of 400 (sitl) + 400 (PX4)",
+    )
     ap.add_argument("--hover-s", type=float, default=60.0)
     ap.add_argument("--formation-hold-s", type=float, default=60.0)
     ap.add_argument("--skip-single", action="store_true")
@@ -763,13 +883,27 @@ def main() -> int:
     ap.add_argument("--only", choices=("sitl", "px4"), default=None)
     ap.add_argument("--sim-args", default="", help="extra `duss sitl` flags, e.g. '--ideal'")
     ap.add_argument("--save", type=Path, default=None, help="write raw traces and metrics here")
-    ap.add_argument("--load", type=Path, action="append", default=[],
-                    help="add the runs of an earlier --save directory to the table (repeatable)")
-    ap.add_argument("--doc", type=Path, default=None,
-                    help="replace the table between the fidelity markers of this Markdown file")
-    ap.add_argument("--reanalyse", type=Path, action="append", default=[],
-                    help="recompute the runs of a kept work directory (printed at the end of a "
-                         "--save run) instead of flying (repeatable)")
+    ap.add_argument(
+        "--load",
+        type=Path,
+        action="append",
+        default=[],
+        help="add the runs of an earlier --save directory to the table (repeatable)",
+    )
+    ap.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        help="replace the table between the fidelity markers of this Markdown file",
+    )
+    ap.add_argument(
+        "--reanalyse",
+        type=Path,
+        action="append",
+        default=[],
+        help="recompute the runs of a kept work directory (printed at the end of a "
+        "--save run) instead of flying (repeatable)",
+    )
     a = ap.parse_args()
     results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
     runs = [("sitl", k) for k in range(a.sitl_runs)]
@@ -804,14 +938,18 @@ def main() -> int:
                 t = time.monotonic()
                 m, _ = run_single(kind, a.px4, ports, wd, a.hover_s, extra)
                 res.update(m)
-                print(f"{kind} run {k + 1}: single-vehicle flight in {time.monotonic() - t:.0f} s",
-                      flush=True)
+                print(
+                    f"{kind} run {k + 1}: single-vehicle flight in {time.monotonic() - t:.0f} s",
+                    flush=True,
+                )
             if not a.skip_formation:
                 wd = work / f"{kind}-{k}-formation"
                 wd.mkdir()
                 res.update(formation_hold(kind, a.px4, ports, wd, a.formation_hold_s))
-                print(f"{kind} run {k + 1}: formation e_F {res.get('formation_steady_eF_m')}",
-                      flush=True)
+                print(
+                    f"{kind} run {k + 1}: formation e_F {res.get('formation_steady_eF_m')}",
+                    flush=True,
+                )
             results[kind].append(res)
             if a.save:
                 (a.save / "metrics.json").write_text(json.dumps(results, indent=1))

@@ -117,35 +117,67 @@ async def one_trial(client: SwarmClient, count: int, timeout: float) -> Trial:
     return Trial(first_land, first_agent, acks, progress.rounds)
 
 
-async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: Path,
-                     host_size: int = 1, comm_range: float | None = None,
-                     host_options: tuple[str, ...] = ()) -> Result:  # fmt: skip
+async def run_config(
+    count: int,
+    loss: float,
+    trials: int,
+    tmp: Path,
+    log_dir: Path,
+    host_size: int = 1,
+    comm_range: float | None = None,
+    host_options: tuple[str, ...] = (),
+) -> Result:
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
     ports = Ports.block(PORT_BASE, count)
-    cfg = sitl_swarm(count, name=f"bench-landall-{count}", api_remote_base=ports.api_remote,
-                     link_gcs_port=ports.link_gcs, link_vehicle_base=ports.link_vehicle,
-                     link=link, altitude=ALTITUDE, agent=AgentConfig(log_dir=str(tmp)),
-                     cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None)
+    cfg = sitl_swarm(
+        count,
+        name=f"bench-landall-{count}",
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        link=link,
+        altitude=ALTITUDE,
+        agent=AgentConfig(log_dir=str(tmp)),
+        cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None,
+    )
     cfg_path = dump_swarm(cfg, tmp / f"swarm-{count}-{loss:g}.yaml")
     run_dir = tmp / f"run-{count}-{loss:g}"
     run_dir.mkdir()
     with ProcessGroup(log_dir=log_dir / f"n{count}-loss{loss:g}") as procs:
-        start_sim(procs, cfg, ports, spacing=5.0, layout="grid" if count > 10 else "line",
-                  status_interval=0)
+        start_sim(
+            procs,
+            cfg,
+            ports,
+            spacing=5.0,
+            layout="grid" if count > 10 else "line",
+            status_interval=0,
+        )
         epoch = time.time()
-        start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                     connect_timeout=60 + 2 * count, host_size=host_size,
-                     host_options=host_options)  # fmt: skip
+        start_agents(
+            procs,
+            cfg_path,
+            run_dir,
+            cfg.vehicle_ids,
+            epoch,
+            connect_timeout=60 + 2 * count,
+            host_size=host_size,
+            host_options=host_options,
+        )
         client = await SwarmClient.open(cfg)
         beat = asyncio.create_task(client.run())
         try:
-            await wait_states(client, "all healthy and idle",
-                              lambda s: s.health_ok and s.agent_state == "idle", 60 + 3 * count)  # fmt: skip
+            await wait_states(
+                client,
+                "all healthy and idle",
+                lambda s: s.health_ok and s.agent_state == "idle",
+                60 + 3 * count,
+            )
             for _ in range(trials):
                 await client.takeoff(ALTITUDE)
-                await wait_states(client, "hovering", lambda s: s.agent_state == "hovering",
-                                  60 + count)  # fmt: skip
+                await wait_states(
+                    client, "hovering", lambda s: s.agent_state == "hovering", 60 + count
+                )
                 psutil.cpu_percent(interval=None)
                 await asyncio.sleep(1.0)
                 res.cpu_pct.append(psutil.cpu_percent(interval=None))
@@ -162,8 +194,12 @@ async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: P
                 if len(tr.agent) == count:
                     res.all_agent_ms.append(1000 * max(tr.agent.values()))
                 res.rounds.append(tr.rounds)
-                await wait_states(client, "landed", lambda s: s.agent_state == "landed"
-                                  and not s.armed, 60 + count)  # fmt: skip
+                await wait_states(
+                    client,
+                    "landed",
+                    lambda s: s.agent_state == "landed" and not s.armed,
+                    60 + count,
+                )
                 await asyncio.sleep(1.0)
         except TimeoutError as exc:
             res.note = str(exc)
@@ -177,55 +213,93 @@ async def run_config(count: int, loss: float, trials: int, tmp: Path, log_dir: P
 
 def main(argv: list[str] | None = None) -> int:
     global PORT_BASE  # --port-base moves the private block
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 50, 100])
     ap.add_argument("--loss", type=float, nargs="+", default=[0.0, 30.0], help="loss %% per run")
-    ap.add_argument("--trials", type=int, default=0, help="trials per config (0: 5 for N<=10, "
-                    "2 for N<=50, 1 above)")  # fmt: skip
-    ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
-                    help=f"vehicles per agent host process; 1: a process per vehicle "
-                         f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
-    ap.add_argument("--shared-mavsdk", action="store_true",
-                    help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)")
-    ap.add_argument("--comm-range", type=float, default=None,
-                    help="cvpf comm_range R, m (default 50): states go at full rate to the peers "
-                         "within R only (agent/fanout.py)")  # fmt: skip
-    ap.add_argument("--port-base", type=int, default=PORT_BASE,
-                    help=f"first loopback port of the private block (default {PORT_BASE})")
+    ap.add_argument(
+        "--trials",
+        type=int,
+        default=0,
+        help="trials per config (0: 5 for N<=10, 2 for N<=50, 1 above)",
+    )
+    ap.add_argument(
+        "--host-size",
+        type=int,
+        default=DEFAULT_HOST_SIZE,
+        help=f"vehicles per agent host process; 1: a process per vehicle "
+        f"(default {DEFAULT_HOST_SIZE})",
+    )
+    ap.add_argument(
+        "--shared-mavsdk",
+        action="store_true",
+        help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
+    )
+    ap.add_argument(
+        "--comm-range",
+        type=float,
+        default=None,
+        help="cvpf comm_range R, m (default 50): states go at full rate to the peers "
+        "within R only (agent/fanout.py)",
+    )
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=PORT_BASE,
+        help=f"first loopback port of the private block (default {PORT_BASE})",
+    )
     args = ap.parse_args(argv)
     PORT_BASE = args.port_base
     results: list[Result] = []
     log_root = Path(tempfile.mkdtemp(prefix="duss-bench-landall-"))
     print(f"land-all latency bench; process logs under {log_root}", flush=True)
-    print(f"host: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB; "
-          f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m, agents per process "
-          f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m",
-          flush=True)  # fmt: skip
+    print(
+        f"host: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB; "
+        f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m, agents per process "
+        f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m",
+        flush=True,
+    )
     for count in args.counts:
         for loss in args.loss:
             trials = args.trials or (5 if count <= 10 else 2 if count <= 50 else 1)
             t = time.monotonic()
             with tempfile.TemporaryDirectory(prefix=f"landall-{count}-") as tmp:
-                res = asyncio.run(run_config(count, loss, trials, Path(tmp), log_root,
-                                             args.host_size, args.comm_range,
-                                             ("--shared-mavsdk",) if args.shared_mavsdk
-                                             else ()))  # fmt: skip
+                res = asyncio.run(
+                    run_config(
+                        count,
+                        loss,
+                        trials,
+                        Path(tmp),
+                        log_root,
+                        args.host_size,
+                        args.comm_range,
+                        ("--shared-mavsdk",) if args.shared_mavsdk else (),
+                    )
+                )
             results.append(res)
-            print(f"  N={count:3d} loss={loss:2g}%: {res.trials} trial(s) in "
-                  f"{time.monotonic() - t:.0f} s {res.note}", flush=True)  # fmt: skip
+            print(
+                f"  N={count:3d} loss={loss:2g}%: {res.trials} trial(s) in "
+                f"{time.monotonic() - t:.0f} s {res.note}",
+                flush=True,
+            )
     print()
-    print("| N | link loss | trials | all in Land p50 ms | all in Land p99 ms | per vehicle p50 ms "
-          "| per vehicle p99 ms | all acked p50 / p99 ms | all agents emergency_land p50 / p99 ms "
-          "| burst rounds (median) | host CPU hovering | note |")
+    print(
+        "| N | link loss | trials | all in Land p50 ms | all in Land p99 ms | per vehicle p50 ms "
+        "| per vehicle p99 ms | all acked p50 / p99 ms | all agents emergency_land p50 / p99 ms "
+        "| burst rounds (median) | host CPU hovering | note |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         rounds = statistics.median(r.rounds) if r.rounds else float("nan")
-        print(f"| {r.count} | {r.loss_pct:g}% | {r.trials} | {pct(r.all_mode_ms, 50):.0f} | "
-              f"{pct(r.all_mode_ms, 99):.0f} | {pct(r.vehicle_mode_ms, 50):.0f} | "
-              f"{pct(r.vehicle_mode_ms, 99):.0f} | {pct(r.all_ack_ms, 50):.0f} / "
-              f"{pct(r.all_ack_ms, 99):.0f} | {pct(r.all_agent_ms, 50):.0f} / "
-              f"{pct(r.all_agent_ms, 99):.0f} | {rounds:g} | "
-              f"{statistics.mean(r.cpu_pct) if r.cpu_pct else float('nan'):.0f}% | {r.note} |")  # fmt: skip
+        print(
+            f"| {r.count} | {r.loss_pct:g}% | {r.trials} | {pct(r.all_mode_ms, 50):.0f} | "
+            f"{pct(r.all_mode_ms, 99):.0f} | {pct(r.vehicle_mode_ms, 50):.0f} | "
+            f"{pct(r.vehicle_mode_ms, 99):.0f} | {pct(r.all_ack_ms, 50):.0f} / "
+            f"{pct(r.all_ack_ms, 99):.0f} | {pct(r.all_agent_ms, 50):.0f} / "
+            f"{pct(r.all_agent_ms, 99):.0f} | {rounds:g} | "
+            f"{statistics.mean(r.cpu_pct) if r.cpu_pct else float('nan'):.0f}% | {r.note} |"
+        )
     return 0
 
 

@@ -49,13 +49,34 @@ KEY = dev_key("link-bench")
 
 def sample_state(vid: int, t: float, seq: int) -> VehicleState:
     return VehicleState(
-        vehicle_id=vid, timestamp=t, position=(12.5, -3.25, 10.0), velocity=(1.0, 0.5, 0.0),
-        seq=seq, mode="OFFBOARD", armed=True, in_air=True, battery=0.8, agent_state="FORMATION",
-        formation="wedge", slot=2, offset=(-8.0, 4.0), formation_version=3, spacing=8.0,
-        target=(100.0, 50.0), params_version=2, mission_phase="transit", last_cmd_id=123456,
-        neighbours=(1, 3, 4, 5), link_sent=1234, link_received=1200, link_loss_pct=2.5,
-        nbr_age_p50=0.3, nbr_age_p99=0.6, loop_p50_ms=50.0, loop_p99_ms=55.0,
-    )  # fmt: skip
+        vehicle_id=vid,
+        timestamp=t,
+        position=(12.5, -3.25, 10.0),
+        velocity=(1.0, 0.5, 0.0),
+        seq=seq,
+        mode="OFFBOARD",
+        armed=True,
+        in_air=True,
+        battery=0.8,
+        agent_state="FORMATION",
+        formation="wedge",
+        slot=2,
+        offset=(-8.0, 4.0),
+        formation_version=3,
+        spacing=8.0,
+        target=(100.0, 50.0),
+        params_version=2,
+        mission_phase="transit",
+        last_cmd_id=123456,
+        neighbours=(1, 3, 4, 5),
+        link_sent=1234,
+        link_received=1200,
+        link_loss_pct=2.5,
+        nbr_age_p50=0.3,
+        nbr_age_p99=0.6,
+        loop_p50_ms=50.0,
+        loop_p99_ms=55.0,
+    )
 
 
 def _rate(fn, items: list, seconds: float) -> float:  # type: ignore[no-untyped-def,type-arg]
@@ -103,20 +124,29 @@ def _pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))]
 
 
-async def open_nodes(n: int, transport: str, port_base: int,
-                     impairment: Impairment | None = None) -> tuple[LinkEndpoint, list[LinkEndpoint]]:  # fmt: skip
+async def open_nodes(
+    n: int, transport: str, port_base: int, impairment: Impairment | None = None
+) -> tuple[LinkEndpoint, list[LinkEndpoint]]:
     """A GCS (id 250) and n vehicle endpoints over `transport` (udp: ephemeral ports)."""
     if transport == "udp":
-        eps = [await LinkEndpoint.open(i + 1, ("127.0.0.1", 0), KEY, impairment)
-               for i in range(n)]  # fmt: skip
+        eps = [await LinkEndpoint.open(i + 1, ("127.0.0.1", 0), KEY, impairment) for i in range(n)]
         return await LinkEndpoint.open(250, ("127.0.0.1", 0), KEY, impairment), eps
     nodes = {i + 1: ("127.0.0.1", port_base + i) for i in range(n)}
     nodes[250] = ("127.0.0.1", port_base + n)
     gcs_ep = f"tcp/127.0.0.1:{port_base + n}"
-    gcs = await LinkEndpoint.open(250, nodes[250], KEY, impairment,
-                                  zenoh=ZenohCarrier("bench", 250, nodes, connect=[]))
-    eps = [await LinkEndpoint.open(i, nodes[i], KEY, impairment, zenoh=ZenohCarrier(
-        "bench", i, nodes, listen=[], connect=[gcs_ep])) for i in range(1, n + 1)]
+    gcs = await LinkEndpoint.open(
+        250, nodes[250], KEY, impairment, zenoh=ZenohCarrier("bench", 250, nodes, connect=[])
+    )
+    eps = [
+        await LinkEndpoint.open(
+            i,
+            nodes[i],
+            KEY,
+            impairment,
+            zenoh=ZenohCarrier("bench", i, nodes, listen=[], connect=[gcs_ep]),
+        )
+        for i in range(1, n + 1)
+    ]
     return gcs, eps
 
 
@@ -137,8 +167,9 @@ async def states_per_core(gcs: LinkEndpoint, eps: list[LinkEndpoint], seconds: f
     return got[0] / max(1e-9, time.process_time() - c0)
 
 
-async def transport_row(transport: str, n: int, rounds: int, seconds: float,
-                        port_base: int) -> tuple[float, dict[str, list[float]]]:  # fmt: skip
+async def transport_row(
+    transport: str, n: int, rounds: int, seconds: float, port_base: int
+) -> tuple[float, dict[str, list[float]]]:
     gcs, eps = await open_nodes(n, transport, port_base)
     try:
         for ep in eps:
@@ -152,8 +183,9 @@ async def transport_row(transport: str, n: int, rounds: int, seconds: float,
         land: list[float] = []
         for r in range(rounds):
             t0 = time.perf_counter()
-            acks = await sender.send(Command.goto(sender.new_cmd_id(), float(r), 0.0, speed=2.0),
-                                     deadline_s=30.0)  # fmt: skip
+            acks = await sender.send(
+                Command.goto(sender.new_cmd_id(), float(r), 0.0, speed=2.0), deadline_s=30.0
+            )
             if len(acks) == n:
                 rtt.append(time.perf_counter() - t0)
             await asyncio.sleep(0.01)
@@ -225,8 +257,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--transports", default="udp,zenoh", help="transport table: udp,zenoh")
     ap.add_argument("--sizes", default="10,50", help="transport table: swarm sizes")
-    ap.add_argument("--port-base", type=int, default=30000,
-                    help="Zenoh TCP endpoints on 127.0.0.1 from here (N+1 ports)")
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=30000,
+        help="Zenoh TCP endpoints on 127.0.0.1 from here (N+1 ports)",
+    )
     ap.add_argument("--only-transports", action="store_true", help="print only that table")
     ns = ap.parse_args(argv)
 
@@ -235,15 +271,20 @@ def main(argv: list[str] | None = None) -> int:
         print("(zenoh: eclipse-zenoh not installed, pip install 'duss[zenoh]': UDP only)\n")
         transports.remove("zenoh")
     print("## Transports side by side (one process, clean loopback)\n")
-    print("| transport | N | states/s/core | command round trip p50 ms | p99 ms | "
-          "land-all p50 ms | land-all p99 ms |\n|---|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| transport | N | states/s/core | command round trip p50 ms | p99 ms | "
+        "land-all p50 ms | land-all p99 ms |\n|---|---:|---:|---:|---:|---:|---:|"
+    )
     for n in (int(x) for x in ns.sizes.split(",")):
         for t in transports:
             rate, res = asyncio.run(transport_row(t, n, ns.rounds, ns.seconds, ns.port_base))
             rtt, land = res["rtt"], res["land"]
-            fmt = (lambda xs, q: f"{1e3 * _pct(xs, q):.1f}" if xs else "-")  # noqa: E731
-            print(f"| {t} | {n} | {rate:,.0f} | {fmt(rtt, 0.5)} | {fmt(rtt, 0.99)} | "
-                  f"{fmt(land, 0.5)} | {fmt(land, 0.99)} |", flush=True)
+            fmt = lambda xs, q: f"{1e3 * _pct(xs, q):.1f}" if xs else "-"  # noqa: E731
+            print(
+                f"| {t} | {n} | {rate:,.0f} | {fmt(rtt, 0.5)} | {fmt(rtt, 0.99)} | "
+                f"{fmt(land, 0.5)} | {fmt(land, 0.99)} |",
+                flush=True,
+            )
     if ns.only_transports:
         return 0
 
@@ -254,17 +295,21 @@ def main(argv: list[str] | None = None) -> int:
 
     for label, imp in [
         ("clean loopback", None),
-        ("30% loss, 200-600 ms delay (impairment shim, both ways)",
-         Impairment.parse(loss="30%", delay="200-600ms", seed=1)),
-    ]:  # fmt: skip
+        (
+            "30% loss, 200-600 ms delay (impairment shim, both ways)",
+            Impairment.parse(loss="30%", delay="200-600ms", seed=1),
+        ),
+    ]:
         rounds = ns.rounds if imp is None else max(10, ns.rounds // 4)
         res = asyncio.run(latency(ns.receivers, rounds, imp))
         print(f"\n## Command latency to {ns.receivers} receivers, {label}, {rounds} commands\n")
         print("| measure | samples | p50 ms | p99 ms | max ms |\n|---|---:|---:|---:|---:|")
         for name, xs in res.items():
             if xs:
-                print(f"| {name} | {len(xs)} | {1e3 * statistics.median(xs):.1f} | "
-                      f"{1e3 * _pct(xs, 0.99):.1f} | {1e3 * max(xs):.1f} |")  # fmt: skip
+                print(
+                    f"| {name} | {len(xs)} | {1e3 * statistics.median(xs):.1f} | "
+                    f"{1e3 * _pct(xs, 0.99):.1f} | {1e3 * max(xs):.1f} |"
+                )
             else:
                 print(f"| {name} | 0 | - | - | - |")
     return 0

@@ -65,8 +65,12 @@ def e_f_of(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray) -> np.n
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--observer", type=float, default=None,
-                    help="replay with the velocity-bias observer at this bandwidth (rad/s)")
+    ap.add_argument(
+        "--observer",
+        type=float,
+        default=None,
+        help="replay with the velocity-bias observer at this bandwidth (rad/s)",
+    )
     a = ap.parse_args(argv)
     an = analyse(a.run_dir)
     m, s, fl = an.metrics, an.series, an.flight
@@ -80,11 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     for _, a0, b0 in wins:
         settled |= (t >= a0 - 1e-9) & (t <= b0 + 1e-9) & np.isfinite(s.e_f)
     cond = m.conditions
-    print(f"run {a.run_dir}: {len(ids)} vehicles, {cond.get('simulator')}, link delay "
-          f"{cond.get('link_delay')}, loss {cond.get('link_loss')}")
-    print(f"scored: steady e_F {m.steady_formation_error_m:.3f} m, settling "
-          + ", ".join(f"{p.settling_time_s:.1f}" if p.settling_time_s is not None else "-"
-                      for p in m.phases) + f" s, d_min {m.min_separation_m:.2f} m")
+    print(
+        f"run {a.run_dir}: {len(ids)} vehicles, {cond.get('simulator')}, link delay "
+        f"{cond.get('link_delay')}, loss {cond.get('link_loss')}"
+    )
+    print(
+        f"scored: steady e_F {m.steady_formation_error_m:.3f} m, settling "
+        + ", ".join(
+            f"{p.settling_time_s:.1f}" if p.settling_time_s is not None else "-" for p in m.phases
+        )
+        + f" s, d_min {m.min_separation_m:.2f} m"
+    )
     # Offsets on the grid (held from the last row), per vehicle; NaN outside formation.
     ox = np.vstack([held(t, fl[v]["t"], fl[v]["offset_x"]) for v in ids])
     oy = np.vstack([held(t, fl[v]["t"], fl[v]["offset_y"]) for v in ids])
@@ -96,8 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     origin = _origin(a.run_dir)
     tracks = {}
     for v in ids:
-        ulgs = sorted((a.run_dir / "px4" / f"vehicle-{v}").rglob("*.ulg"),
-                      key=lambda p: p.stat().st_size)
+        ulgs = sorted(
+            (a.run_dir / "px4" / f"vehicle-{v}").rglob("*.ulg"), key=lambda p: p.stat().st_size
+        )
         if ulgs:
             tracks[v] = read_track(ulgs[-1])
     gt_x = np.full_like(s.x, np.nan)
@@ -128,8 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     e_true = e_f_of(gt_x, gt_y, ox, oy) if tracks else np.full(len(t), np.nan)
 
     print("\n1. steady e_F over the settled parts (RMS, m)")
-    print(f"   from the agents' estimates (scored) {_rms(e_est[settled]):.3f}, "
-          f"from SIH ground truth {_rms(e_true[settled]):.3f}")
+    print(
+        f"   from the agents' estimates (scored) {_rms(e_est[settled]):.3f}, "
+        f"from SIH ground truth {_rms(e_true[settled]):.3f}"
+    )
     print("\n2. by frequency band (RMS, m or m/s; settled parts, each phase separately)")
     print(f"{'signal':<30}{'total':>8}" + "".join(f"{f'{lo:g}-{hi:g} Hz':>11}" for lo, hi in BANDS))
 
@@ -171,44 +184,63 @@ def main(argv: list[str] | None = None) -> int:
         per = f["loop_period"][inf]
         age = f["nbr_age_max"][inf]
         ratio = _speed_ratio(f)
-        print(f"   vehicle {v}: control period p50 {np.nanpercentile(per, 50) * 1e3:.1f} ms "
-              f"p99 {np.nanpercentile(per, 99) * 1e3:.1f} ms; neighbour age p50 "
-              f"{np.nanpercentile(age, 50) * 1e3:.0f} ms p99 {np.nanpercentile(age, 99) * 1e3:.0f}"
-              f" ms; moving faster than 1.8 m/s, the position moves at {ratio:.3f} x the reported"
-              " velocity (below 1: the simulator ran slower than real time)")
+        print(
+            f"   vehicle {v}: control period p50 {np.nanpercentile(per, 50) * 1e3:.1f} ms "
+            f"p99 {np.nanpercentile(per, 99) * 1e3:.1f} ms; neighbour age p50 "
+            f"{np.nanpercentile(age, 50) * 1e3:.0f} ms p99 {np.nanpercentile(age, 99) * 1e3:.0f}"
+            f" ms; moving faster than 1.8 m/s, the position moves at {ratio:.3f} x the reported"
+            " velocity (below 1: the simulator ran slower than real time)"
+        )
     print("\n5. lag from commanded to reported velocity (agent log, formation flight)")
     for v in ids:
         f = fl[v]
         inf = (np.asarray(f["state"]) == "formation") & np.isfinite(f["cmd_vx"])
         tt = f["t"][inf]
-        lags = [xcorr_lag(tt, f[c][inf], tt, f[r][inf], 2.0, 50.0)
-                for c, r in (("cmd_vx", "vx"), ("cmd_vy", "vy"))]
+        lags = [
+            xcorr_lag(tt, f[c][inf], tt, f[r][inf], 2.0, 50.0)
+            for c, r in (("cmd_vx", "vx"), ("cmd_vy", "vy"))
+        ]
         print(f"   vehicle {v}: east {lags[0]:.2f} s, north {lags[1]:.2f} s")
     plant = Px4Plant()
     print(f"\n6. replay: the law on a PX4-like plant ({plant.describe()}), per phase")
-    params = CvpfParams.from_mapping(cond["cvpf"]) if isinstance(cond.get("cvpf"), dict) \
+    params = (
+        CvpfParams.from_mapping(cond["cvpf"])
+        if isinstance(cond.get("cvpf"), dict)
         else CvpfParams()
+    )
     rows = []
     for ph in load_phases(an):
         if ph.settled is None:
             continue
         res = {}
         for name, use_c in (("transient", False), ("transient + c", True)):
-            e, _ = replay(ph.t, ph.p0, ph.v0, ph.offsets, ph.target, params, plant,
-                          ph.c if use_c else None, a.observer)
+            e, _ = replay(
+                ph.t,
+                ph.p0,
+                ph.v0,
+                ph.offsets,
+                ph.target,
+                params,
+                plant,
+                ph.c if use_c else None,
+                a.observer,
+            )
             res[name] = _rms(e[ph.t >= ph.settled])
         sel = (t >= ph.settled) & (t <= ph.end)
-        rows.append((ph.start, res["transient"], res["transient + c"], _rms(e_est[sel]),
-                     _rms(e_true[sel])))
+        rows.append(
+            (ph.start, res["transient"], res["transient + c"], _rms(e_est[sel]), _rms(e_true[sel]))
+        )
     print(f"   {'phase at (s)':<14}{'transient':>10}{'+ c':>8}{'measured':>10}{'truth':>8}")
     for r in rows:
         print(f"   {r[0]:<14.1f}{r[1]:>10.3f}{r[2]:>8.3f}{r[3]:>10.3f}{r[4]:>8.3f}")
     tot = [math.sqrt(np.mean([r[k] ** 2 for r in rows])) for k in (1, 2, 3, 4)]
     print(f"   {'all (RMS)':<14}{tot[0]:>10.3f}{tot[1]:>8.3f}{tot[2]:>10.3f}{tot[3]:>8.3f}")
     share_c = max(0.0, tot[1] ** 2 - tot[0] ** 2)
-    print(f"   share of the measured e_F^2: transient {100 * tot[0] ** 2 / tot[2] ** 2:.0f} %, "
-          f"c {100 * share_c / tot[2] ** 2:.0f} %, unexplained "
-          f"{100 * max(0.0, tot[2] ** 2 - tot[1] ** 2) / tot[2] ** 2:.0f} %")
+    print(
+        f"   share of the measured e_F^2: transient {100 * tot[0] ** 2 / tot[2] ** 2:.0f} %, "
+        f"c {100 * share_c / tot[2] ** 2:.0f} %, unexplained "
+        f"{100 * max(0.0, tot[2] ** 2 - tot[1] ** 2) / tot[2] ** 2:.0f} %"
+    )
     return 0
 
 

@@ -54,8 +54,9 @@ def _rms(values: list[float]) -> float:
     return math.sqrt(sum(x * x for x in v) / len(v)) if v else math.nan
 
 
-def loop_design(kp: float, k: float, zoom: float, n: int, plant: Px4Plant
-                ) -> tuple[float, float, float, float, list[float]]:  # fmt: skip
+def loop_design(
+    kp: float, k: float, zoom: float, n: int, plant: Px4Plant
+) -> tuple[float, float, float, float, list[float]]:
     """(a, b, crossover rad/s, phase margin deg, |S| at 0.04, 0.1, 0.13 Hz) of the linear
     differential mode (module doc)."""
     lam = n / (n - 1)
@@ -63,14 +64,22 @@ def loop_design(kp: float, k: float, zoom: float, n: int, plant: Px4Plant
     b = zoom * kp * lam
     w = np.logspace(-2, 1.5, 20000)
     s = 1j * w
-    g = (plant.kp * s + plant.ki) / (s * s + (plant.kp + plant.drag) * s + plant.ki) \
+    g = (
+        (plant.kp * s + plant.ki)
+        / (s * s + (plant.kp + plant.drag) * s + plant.ki)
         * np.exp(-plant.dead * s)
+    )
     loop = a * g / (s * (1 + b * g))
     kc = int(np.argmin(np.abs(np.abs(loop) - 1.0)))
     pm = 180.0 + float(np.degrees(np.angle(loop[kc])))
     sens = np.abs(1.0 / (1.0 + loop))
-    return a, b, float(w[kc]), pm, [float(np.interp(2 * np.pi * f, w, sens))
-                                    for f in (0.04, 0.1, 0.13)]
+    return (
+        a,
+        b,
+        float(w[kc]),
+        pm,
+        [float(np.interp(2 * np.pi * f, w, sens)) for f in (0.04, 0.1, 0.13)],
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,13 +87,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run_dir", type=Path, nargs="?", default=None)
     ap.add_argument("--count", type=int, default=3, help="vehicles of the linear design")
     ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES))
-    ap.add_argument("--delay", type=float, default=0.6, help="neighbour delay of the robustness "
-                    "check, s")
+    ap.add_argument(
+        "--delay", type=float, default=0.6, help="neighbour delay of the robustness check, s"
+    )
     a = ap.parse_args(argv)
     plant = Px4Plant()
     print(f"linear design, {a.count} vehicles, plant {plant.describe()}")
-    print(f"{'Kp, K':<12}{'a (1/s)':>9}{'b':>7}{'a/(1+b)':>9}{'crossover':>11}{'PM (deg)':>10}"
-          f"{'|S| 0.04 Hz':>13}{'0.1 Hz':>8}{'0.13 Hz':>9}")
+    print(
+        f"{'Kp, K':<12}{'a (1/s)':>9}{'b':>7}{'a/(1+b)':>9}{'crossover':>11}{'PM (deg)':>10}"
+        f"{'|S| 0.04 Hz':>13}{'0.1 Hz':>8}{'0.13 Hz':>9}"
+    )
     seen = set()
     for name in a.candidates:
         over, _ = CANDIDATES[name]
@@ -93,8 +105,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         seen.add((kp, k))
         la, lb, wc, pm, sens = loop_design(kp, k, 0.6, a.count, plant)
-        print(f"{f'{kp:g}, {k:g}':<12}{la:>9.3f}{lb:>7.3f}{la / (1 + lb):>9.3f}{wc:>11.2f}"
-              f"{pm:>10.0f}" + "".join(f"{v:>{w}.2f}" for v, w in zip(sens, (13, 8, 9), strict=True)))
+        print(
+            f"{f'{kp:g}, {k:g}':<12}{la:>9.3f}{lb:>7.3f}{la / (1 + lb):>9.3f}{wc:>11.2f}"
+            f"{pm:>10.0f}" + "".join(f"{v:>{w}.2f}" for v, w in zip(sens, (13, 8, 9), strict=True))
+        )
     if a.run_dir is None:
         return 0
     an = analyse(a.run_dir)
@@ -102,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     base = an.metrics.conditions.get("cvpf")
     base_params = CvpfParams.from_mapping(base) if isinstance(base, dict) else CvpfParams()
     print(f"\nrun {a.run_dir}: {len(phases)} phases; plant {plant.describe()}; measured c")
-    print(f"{'candidate':<30}{'steady e_F':>11}{'T_s max':>9}{'d_min':>7}"
-          f"{f'  | delay {a.delay:g} s: steady':>24}{'T_s max':>9}")
+    print(
+        f"{'candidate':<30}{'steady e_F':>11}{'T_s max':>9}{'d_min':>7}"
+        f"{f'  | delay {a.delay:g} s: steady':>24}{'T_s max':>9}"
+    )
     for name in a.candidates:
         over, obs = CANDIDATES[name]
         params = base_params.with_overrides(**over) if over else base_params
@@ -114,13 +130,26 @@ def main(argv: list[str] | None = None) -> int:
             steady.append(st)
             settle.append(ts if ts is not None else math.inf)
             dmins.append(dmin)
-            e2, _ = replay(ph.t, ph.p0, ph.v0, ph.offsets, ph.target, params, plant, None, obs,
-                           nbr_delay=a.delay)
+            e2, _ = replay(
+                ph.t,
+                ph.p0,
+                ph.v0,
+                ph.offsets,
+                ph.target,
+                params,
+                plant,
+                None,
+                obs,
+                nbr_delay=a.delay,
+            )
             ts2, st2 = settle_and_steady(ph.t, e2, ph.threshold)
             steady_d.append(st2)
             settle_d.append(ts2 if ts2 is not None else math.inf)
-        print(f"{name:<30}{_rms(steady):>11.3f}{max(settle):>9.1f}{min(dmins):>7.2f}"
-              f"{_rms(steady_d):>24.3f}{max(settle_d):>9.1f}", flush=True)
+        print(
+            f"{name:<30}{_rms(steady):>11.3f}{max(settle):>9.1f}{min(dmins):>7.2f}"
+            f"{_rms(steady_d):>24.3f}{max(settle_d):>9.1f}",
+            flush=True,
+        )
     return 0
 
 

@@ -44,9 +44,15 @@ class Px4Instance:
     popen: subprocess.Popen[bytes] | None = None
 
     @classmethod
-    def start(cls, binary: Path, instance: int, api_local: int, api_remote: int,
-              home: tuple[float, float, float], params: dict[str, float] | None = None
-              ) -> Px4Instance:  # fmt: skip
+    def start(
+        cls,
+        binary: Path,
+        instance: int,
+        api_local: int,
+        api_remote: int,
+        home: tuple[float, float, float],
+        params: dict[str, float] | None = None,
+    ) -> Px4Instance:
         """Boot PX4 in a fresh temporary directory; `params` are set before the rcS runs on."""
         binary = binary.resolve()
         etc = binary.parent.parent / "etc"
@@ -63,23 +69,45 @@ class Px4Instance:
         rc = bin_dir / "px4-rc.mavlink"
         rc.write_text(_RC_MAVLINK.format(local=api_local, remote=api_remote))
         rc.chmod(0o755)
-        env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIM_MODEL="sihsim_quadx",
-                   PX4_SIMULATOR="sihsim", PX4_HOME_LAT=f"{home[0]:.8f}",
-                   PX4_HOME_LON=f"{home[1]:.8f}", PX4_HOME_ALT=f"{home[2]:.2f}",
-                   PATH=f"{bin_dir}:{os.environ.get('PATH', '')}")
+        env = dict(
+            os.environ,
+            PX4_SYS_AUTOSTART="10040",
+            PX4_SIM_MODEL="sihsim_quadx",
+            PX4_SIMULATOR="sihsim",
+            PX4_HOME_LAT=f"{home[0]:.8f}",
+            PX4_HOME_LON=f"{home[1]:.8f}",
+            PX4_HOME_ALT=f"{home[2]:.2f}",
+            PATH=f"{bin_dir}:{os.environ.get('PATH', '')}",
+        )
         for k, v in (params or {}).items():
             env[f"PX4_PARAM_{k}"] = f"{v:g}"
         log = open(wd / "out.log", "wb")  # noqa: SIM115 - lives as long as the child
-        popen = subprocess.Popen([str(bin_dir / "px4"), "-i", str(instance), "-d", str(etc)], cwd=wd,
-                                 env=env, stdout=log, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, start_new_session=True)
+        popen = subprocess.Popen(
+            [str(bin_dir / "px4"), "-i", str(instance), "-d", str(etc)],
+            cwd=wd,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         return cls(binary, instance, api_local, api_remote, home, wd, popen)
 
     def param_set(self, name: str, value: float) -> None:
         """`param set` through PX4's client command (the px4-param link may be missing)."""
-        subprocess.run([str(self.workdir / "bin" / "px4-param"), "--instance", str(self.instance),
-                        "set", name, f"{value:g}"], capture_output=True, timeout=10,
-                       check=False)  # fmt: skip
+        subprocess.run(
+            [
+                str(self.workdir / "bin" / "px4-param"),
+                "--instance",
+                str(self.instance),
+                "set",
+                name,
+                f"{value:g}",
+            ],
+            capture_output=True,
+            timeout=10,
+            check=False,
+        )
 
     def stop(self) -> None:
         p = self.popen
@@ -136,9 +164,16 @@ def _data(ulog: ULog, name: str) -> dict[str, np.ndarray] | None:
 
 def read_track(path: Path) -> UlogTrack:
     """The topics the error budget needs; raises ValueError if the log lacks them."""
-    u = ULog(str(path), ["vehicle_local_position", "vehicle_local_position_groundtruth",
-                         "trajectory_setpoint", "estimator_aid_src_gnss_pos",
-                         "actuator_armed"])  # fmt: skip
+    u = ULog(
+        str(path),
+        [
+            "vehicle_local_position",
+            "vehicle_local_position_groundtruth",
+            "trajectory_setpoint",
+            "estimator_aid_src_gnss_pos",
+            "actuator_armed",
+        ],
+    )
     lp = _data(u, "vehicle_local_position")
     gt = _data(u, "vehicle_local_position_groundtruth")
     if lp is None or gt is None:
@@ -166,19 +201,33 @@ def read_track(path: Path) -> UlogTrack:
     ar = _data(u, "actuator_armed")
     a_t = ar["timestamp"] / 1e6 if ar is not None else np.zeros(0)
     a_v = ar["armed"].astype(bool) if ar is not None else np.zeros(0, dtype=bool)
-    return UlogTrack(lp["timestamp"] / 1e6, xyv(lp), ref(lp), gt["timestamp"] / 1e6, xyv(gt),
-                     ref(gt), sp_t, spv.astype(float), g_t, g_i.astype(float), a_t, a_v)
+    return UlogTrack(
+        lp["timestamp"] / 1e6,
+        xyv(lp),
+        ref(lp),
+        gt["timestamp"] / 1e6,
+        xyv(gt),
+        ref(gt),
+        sp_t,
+        spv.astype(float),
+        g_t,
+        g_i.astype(float),
+        a_t,
+        a_v,
+    )
 
 
 def ned_offset(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
     """North, east metres of origin b relative to origin a (flat earth, fine over 100 m)."""
     r = 6371000.0
-    return np.array([np.radians(b[0] - a[0]) * r,
-                     np.radians(b[1] - a[1]) * r * np.cos(np.radians(a[0]))])
+    return np.array(
+        [np.radians(b[0] - a[0]) * r, np.radians(b[1] - a[1]) * r * np.cos(np.radians(a[0]))]
+    )
 
 
-def estimate_error(tr: UlogTrack, t0: float, t1: float, hz: float = 20.0
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def estimate_error(
+    tr: UlogTrack, t0: float, t1: float, hz: float = 20.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t, est - truth (n, 4), truth (n, 4)) on a uniform grid over [t0, t1], frames aligned
     through the two origins; the mean position offset is kept (it is the estimator's bias)."""
     t = np.arange(t0, t1, 1.0 / hz)
@@ -220,7 +269,7 @@ def disturbance(x: np.ndarray, vx: np.ndarray, hz: float, win_s: float = 1.0) ->
     out = np.full(len(x), np.nan)
     dp = (x[n:] - x[:-n]) * hz / n
     mv = np.convolve(vx, np.ones(n + 1) / (n + 1), "valid")[: len(dp)]
-    out[n // 2: n // 2 + len(dp)] = dp - mv
+    out[n // 2 : n // 2 + len(dp)] = dp - mv
     return out
 
 
@@ -230,15 +279,27 @@ def load_phases(an: object) -> list[PhaseData]:
     t = s.t
     hz = 1.0 / float(np.median(np.diff(t)))
     ids = list(s.ids)
-    ox = np.where(s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_x"])
-                                             for v in ids]), np.nan)
-    oy = np.where(s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_y"])
-                                             for v in ids]), np.nan)
+    ox = np.where(
+        s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_x"]) for v in ids]), np.nan
+    )
+    oy = np.where(
+        s.in_formation, np.vstack([held(t, fl[v]["t"], fl[v]["offset_y"]) for v in ids]), np.nan
+    )
     tx = np.vstack([held(t, fl[v]["t"], fl[v]["target_x"]) for v in ids])
     ty = np.vstack([held(t, fl[v]["t"], fl[v]["target_y"]) for v in ids])
-    c = np.stack([np.stack([disturbance(np.nan_to_num(s.x[i]), np.nan_to_num(s.vx[i]), hz),
-                            disturbance(np.nan_to_num(s.y[i]), np.nan_to_num(s.vy[i]), hz)], 1)
-                  for i in range(len(ids))], 1)
+    c = np.stack(
+        [
+            np.stack(
+                [
+                    disturbance(np.nan_to_num(s.x[i]), np.nan_to_num(s.vx[i]), hz),
+                    disturbance(np.nan_to_num(s.y[i]), np.nan_to_num(s.vy[i]), hz),
+                ],
+                1,
+            )
+            for i in range(len(ids))
+        ],
+        1,
+    )
     out = []
     for ph in m.phases:
         k0 = int(np.searchsorted(t, ph.start_s))
@@ -248,15 +309,27 @@ def load_phases(an: object) -> list[PhaseData]:
         tgt = np.array([np.nanmean(tx[:, k_off]), np.nanmean(ty[:, k_off])])
         if not (np.isfinite(off).all() and np.isfinite(tgt).all()) or ph.threshold_m is None:
             continue
-        out.append(PhaseData(
-            ph.start_s, None if ph.settling_time_s is None else ph.start_s + ph.settling_time_s,
-            ph.end_s, ph.threshold_m, t[k0:k1], np.stack([s.x[:, k0], s.y[:, k0]], 1),
-            np.stack([s.vx[:, k0], s.vy[:, k0]], 1), off, tgt, c[k0:k1], s.e_f[k0:k1]))
+        out.append(
+            PhaseData(
+                ph.start_s,
+                None if ph.settling_time_s is None else ph.start_s + ph.settling_time_s,
+                ph.end_s,
+                ph.threshold_m,
+                t[k0:k1],
+                np.stack([s.x[:, k0], s.y[:, k0]], 1),
+                np.stack([s.vx[:, k0], s.vy[:, k0]], 1),
+                off,
+                tgt,
+                c[k0:k1],
+                s.e_f[k0:k1],
+            )
+        )
     return out
 
 
-def settle_and_steady(t: np.ndarray, e: np.ndarray, thr: float, hold_s: float = 5.0
-                      ) -> tuple[float | None, float | None]:  # fmt: skip
+def settle_and_steady(
+    t: np.ndarray, e: np.ndarray, thr: float, hold_s: float = 5.0
+) -> tuple[float | None, float | None]:
     """metrics.md settling time (from t[0]) and the steady RMS after it, for one phase."""
     below = np.isfinite(e) & (e < thr)
     k = 0
@@ -292,14 +365,26 @@ class Px4Plant:
     acc_max: float = 9.8  # tilt limit 45 deg
 
     def describe(self) -> str:
-        return (f"PX4 velocity PI {self.kp:g}/{self.ki:g}, drag {self.drag:g}/s, "
-                f"dead time {self.dead:g} s")
+        return (
+            f"PX4 velocity PI {self.kp:g}/{self.ki:g}, drag {self.drag:g}/s, "
+            f"dead time {self.dead:g} s"
+        )
 
 
-def replay(t: np.ndarray, p0: np.ndarray, v0: np.ndarray, offsets: np.ndarray,
-           target: np.ndarray, params: object, plant: Px4Plant, c: np.ndarray | None = None,
-           observer: float | None = None, dt: float = 0.05, nbr_delay: float = 0.0,
-           msg_hz: float = 10.0) -> tuple[np.ndarray, float]:
+def replay(
+    t: np.ndarray,
+    p0: np.ndarray,
+    v0: np.ndarray,
+    offsets: np.ndarray,
+    target: np.ndarray,
+    params: object,
+    plant: Px4Plant,
+    c: np.ndarray | None = None,
+    observer: float | None = None,
+    dt: float = 0.05,
+    nbr_delay: float = 0.0,
+    msg_hz: float = 10.0,
+) -> tuple[np.ndarray, float]:
     """e_F(t) of the CVPF law (cvpf.swarm_step at 1/dt Hz) flying vehicles with `plant`'s
     velocity loop whose positions also move at c(t) ((T, n, 2) on the grid t: the part of the
     motion the velocity estimate misses), and the minimum pair distance. Neighbour states are
@@ -316,8 +401,17 @@ def replay(t: np.ndarray, p0: np.ndarray, v0: np.ndarray, offsets: np.ndarray,
     acc_hist: list[np.ndarray] = []
     tt = np.arange(t[0], t[-1], dt)
     e = np.empty(len(tt))
-    cg = None if c is None else np.stack([np.stack([np.interp(tt, t, np.nan_to_num(c[:, i, k]))
-                                                    for k in (0, 1)], 1) for i in range(n)], 1)
+    cg = (
+        None
+        if c is None
+        else np.stack(
+            [
+                np.stack([np.interp(tt, t, np.nan_to_num(c[:, i, k])) for k in (0, 1)], 1)
+                for i in range(n)
+            ],
+            1,
+        )
+    )
     obs = [VelocityBiasObserver(observer, 1.0) for _ in range(n)] if observer else None
     sent: list[tuple[float, np.ndarray, np.ndarray]] = []
     dmin = math.inf
@@ -325,8 +419,9 @@ def replay(t: np.ndarray, p0: np.ndarray, v0: np.ndarray, offsets: np.ndarray,
         bias = np.zeros_like(v)
         if obs is not None:
             for i, o in enumerate(obs):
-                o.update(float(tt[k]), float(p[i, 0]), float(p[i, 1]), float(v[i, 0]),
-                         float(v[i, 1]))
+                o.update(
+                    float(tt[k]), float(p[i, 0]), float(p[i, 1]), float(v[i, 0]), float(v[i, 1])
+                )
                 bias[i] = o.bias
         vu = v + bias
         if k % max(1, round(1.0 / (msg_hz * dt))) == 0:
@@ -335,8 +430,18 @@ def replay(t: np.ndarray, p0: np.ndarray, v0: np.ndarray, offsets: np.ndarray,
             sent.pop(0)
         t_msg, mp, mv = sent[0]
         age = np.full(n, max(0.0, float(tt[k]) - t_msg))
-        cmd = swarm_step(p, vu, offsets, target, prev, dt, params, age,  # type: ignore[arg-type]
-                         nbr_p=mp, nbr_v=mv)
+        cmd = swarm_step(
+            p,
+            vu,
+            offsets,
+            target,
+            prev,
+            dt,
+            params,
+            age,  # type: ignore[arg-type]
+            nbr_p=mp,
+            nbr_v=mv,
+        )
         dmin = min(dmin, _min_pair(p))
         prev = cmd
         sp = cmd - bias
@@ -377,7 +482,7 @@ def welch(x: np.ndarray, hz: float, seg_s: float = 40.0) -> tuple[np.ndarray, np
     acc = np.zeros(n // 2 + 1)
     k = 0
     for s in range(0, len(x) - n + 1, step):
-        seg = x[s:s + n]
+        seg = x[s : s + n]
         seg = seg - np.polyval(np.polyfit(np.arange(n), seg, 1), np.arange(n))
         acc += np.abs(np.fft.rfft(seg * w)) ** 2
         k += 1
@@ -402,8 +507,14 @@ def sine_fit(t: np.ndarray, x: np.ndarray, f: float) -> complex:
     return complex(c[0], c[1])
 
 
-def xcorr_lag(t_a: np.ndarray, a: np.ndarray, t_b: np.ndarray, b: np.ndarray,
-              max_lag: float, hz: float = 200.0) -> float:  # fmt: skip
+def xcorr_lag(
+    t_a: np.ndarray,
+    a: np.ndarray,
+    t_b: np.ndarray,
+    b: np.ndarray,
+    max_lag: float,
+    hz: float = 200.0,
+) -> float:
     """Lag (s) that b trails a by: b(t) ~ a(t - lag), from the normalised cross-correlation
     peak over |lag| <= max_lag (each lag scored on the part where both signals exist)."""
     best, best_c = 0.0, -np.inf

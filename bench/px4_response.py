@@ -107,8 +107,9 @@ async def fly(args: argparse.Namespace, out: Path) -> Path:
     for item in args.param:
         name, _, value = item.partition("=")
         params[name] = float(value)
-    px4 = Px4Instance.start(Path(args.px4), args.instance, args.api_local, args.api_remote, HOME,
-                            params)
+    px4 = Px4Instance.start(
+        Path(args.px4), args.instance, args.api_local, args.api_remote, HOME, params
+    )
     print(f"PX4 instance {args.instance} in {px4.workdir}", flush=True)
     ap = Autopilot(f"udpin://127.0.0.1:{args.api_remote}")
     try:
@@ -148,8 +149,9 @@ async def fly(args: argparse.Namespace, out: Path) -> Path:
             k, _, w = spec.partition(":")
             obs = VelocityBiasObserver(float(w or 0.0), 1.0)
 
-            def hold(t: float, o: tuple[float, ...], k: float = float(k),
-                     obs: VelocityBiasObserver = obs) -> tuple[float, float]:  # fmt: skip
+            def hold(
+                t: float, o: tuple[float, ...], k: float = float(k), obs: VelocityBiasObserver = obs
+            ) -> tuple[float, float]:
                 obs.update(rec.sample_t, o[0], o[1], o[3], o[4])
                 cx, cy = obs.bias
                 vx, vy = k * (slot[0] - o[0]), k * (slot[1] - o[1])
@@ -160,14 +162,24 @@ async def fly(args: argparse.Namespace, out: Path) -> Path:
 
             await rec.segment_run(f"hold_{spec}", args.hold_s, hold)
         # Velocity steps east, around the slot.
-        await rec.segment_run("steps", 24.0, lambda t, o: (
-            (1.0 if (t % 12.0) < 6.0 else -1.0) if t < 24 else 0.0, 0.0))
+        await rec.segment_run(
+            "steps",
+            24.0,
+            lambda t, o: ((1.0 if (t % 12.0) < 6.0 else -1.0) if t < 24 else 0.0, 0.0),
+        )
         for f in args.freqs:
             dur = max(3.0 / f if f >= 0.1 else 2.0 / f, 8.0)
-            await rec.segment_run(f"sine_{f:g}", dur, lambda t, o, f=f: (
-                0.5 * math.sin(2 * math.pi * f * t), 0.0))
-        await rec.segment_run("back", 15.0, lambda t, o: (
-            max(-2.0, min(2.0, 0.8 * (slot[0] - o[0]))), max(-2.0, min(2.0, 0.8 * (slot[1] - o[1])))))
+            await rec.segment_run(
+                f"sine_{f:g}", dur, lambda t, o, f=f: (0.5 * math.sin(2 * math.pi * f * t), 0.0)
+            )
+        await rec.segment_run(
+            "back",
+            15.0,
+            lambda t, o: (
+                max(-2.0, min(2.0, 0.8 * (slot[0] - o[0]))),
+                max(-2.0, min(2.0, 0.8 * (slot[1] - o[1]))),
+            ),
+        )
         await ap.land()
         end = time.monotonic() + 60
         while ap.snapshot().armed and time.monotonic() < end:
@@ -205,8 +217,10 @@ def _load_csv(path: Path) -> dict[str, np.ndarray]:
 def analyse(out: Path) -> None:
     h = {k: v.astype(float) for k, v in _load_csv(out / "host.csv").items()}
     seg_raw = _load_csv(out / "segments.csv")
-    segs = {s: (float(a), float(b)) for s, a, b in zip(seg_raw["segment"], seg_raw["wall0"],
-                                                         seg_raw["wall1"], strict=True)}
+    segs = {
+        s: (float(a), float(b))
+        for s, a, b in zip(seg_raw["segment"], seg_raw["wall0"], seg_raw["wall1"], strict=True)
+    }
     ulg = sorted(out.glob("*.ulg"), key=lambda p: p.stat().st_size)[-1]
     tr = read_track(ulg)
     # Host wall clock -> PX4 boot clock: the host receives each estimate `lat_tel` after PX4
@@ -217,8 +231,10 @@ def analyse(out: Path) -> None:
     ok = np.isfinite(tr.sp[:, 1]) if len(tr.sp) else np.zeros(0, bool)
     off_cmd = _clock_offset(tr.sp_t[ok], tr.sp[ok, 1], t_h, h["cmd_vx"]) if ok.any() else math.nan
     print(f"ULog {ulg.name}")
-    print(f"clock: host wall - PX4 boot = {off_tel:.3f} s (via telemetry), {off_cmd:.3f} s "
-          f"(via setpoint); round trip setpoint->PX4 + estimate->host = {off_tel - off_cmd:.3f} s")
+    print(
+        f"clock: host wall - PX4 boot = {off_tel:.3f} s (via telemetry), {off_cmd:.3f} s "
+        f"(via setpoint); round trip setpoint->PX4 + estimate->host = {off_tel - off_cmd:.3f} s"
+    )
     off = off_cmd if math.isfinite(off_cmd) else off_tel
 
     def px4_t(name: str) -> tuple[float, float]:
@@ -231,9 +247,11 @@ def analyse(out: Path) -> None:
 
     hz = 20.0
     print("\nEstimate error (EKF2 local position minus SIH ground truth), per segment")
-    print(f"{'segment':<10}{'bias N,E (m)':>16}{'std N,E (m)':>14}"
-          + "".join(f"{f'{lo:g}-{hi:g} Hz':>12}" for lo, hi in BANDS)
-          + f"{'true std':>10}{'est std':>9}")
+    print(
+        f"{'segment':<10}{'bias N,E (m)':>16}{'std N,E (m)':>14}"
+        + "".join(f"{f'{lo:g}-{hi:g} Hz':>12}" for lo, hi in BANDS)
+        + f"{'true std':>10}{'est std':>9}"
+    )
     for name in [s for s in segs if s == "hover" or s.startswith("hold_")]:
         a, b = px4_t(name)
         _, err, gt = estimate_error(tr, a + 2.0, b, hz)
@@ -245,8 +263,11 @@ def analyse(out: Path) -> None:
             bands.append(math.hypot(*vals))
         gt_std = float(np.hypot(*gt[:, 0:2].std(axis=0)))
         est_std = float(np.hypot(*(gt[:, 0:2] + err[:, 0:2]).std(axis=0)))
-        print(f"{name:<10}{bias[0]:>8.3f},{bias[1]:>6.3f}{std[0]:>7.3f},{std[1]:>6.3f}"
-              + "".join(f"{v:>12.3f}" for v in bands) + f"{gt_std:>10.3f}{est_std:>9.3f}")
+        print(
+            f"{name:<10}{bias[0]:>8.3f},{bias[1]:>6.3f}{std[0]:>7.3f},{std[1]:>6.3f}"
+            + "".join(f"{v:>12.3f}" for v in bands)
+            + f"{gt_std:>10.3f}{est_std:>9.3f}"
+        )
     print("\nDisturbance c = dp/dt - v of the reported state (host view, 1 s windows), m/s")
     print(f"{'segment':<10}{'RMS':>7}" + "".join(f"{f'{lo:g}-{hi:g} Hz':>12}" for lo, hi in BANDS))
     for name in [s for s in segs if s == "hover" or s.startswith("hold_")]:
@@ -257,13 +278,17 @@ def analyse(out: Path) -> None:
         for ax in ("x", "y"):
             p_ = np.interp(grid, t_h[m], h[ax][m])
             v_ = np.convolve(np.interp(grid, t_h[m], h["v" + ax][m]), np.ones(n) / n, "valid")
-            comp.append((p_[n - 1:] - p_[:len(p_) - n + 1]) * hz / (n - 1) - v_)
+            comp.append((p_[n - 1 :] - p_[: len(p_) - n + 1]) * hz / (n - 1) - v_)
         rms = float(np.sqrt(np.mean(comp[0] ** 2 + comp[1] ** 2)))
         bands = [math.hypot(*(band_rms(*welch(c_, hz), lo, hi) for c_ in comp)) for lo, hi in BANDS]
         print(f"{name:<10}{rms:>7.3f}" + "".join(f"{v:>12.3f}" for v in bands))
-    print(f"\nSlot hold (host view: p_est - slot; truth from the ULog), radial RMS after {SKIP_S:g} s")
-    print(f"{'gain k':<10}{'est RMS (m)':>12}{'true RMS':>10}"
-          + "".join(f"{f'est {lo:g}-{hi:g}':>13}" for lo, hi in BANDS))
+    print(
+        f"\nSlot hold (host view: p_est - slot; truth from the ULog), radial RMS after {SKIP_S:g} s"
+    )
+    print(
+        f"{'gain k':<10}{'est RMS (m)':>12}{'true RMS':>10}"
+        + "".join(f"{f'est {lo:g}-{hi:g}':>13}" for lo, hi in BANDS)
+    )
     slot = [float(v) for v in (out / "slot.txt").read_text().split()]
     for name in [s for s in segs if s.startswith("hold_")]:
         m = host_mask(name) & (t_h >= segs[name][0] + SKIP_S)
@@ -276,9 +301,14 @@ def analyse(out: Path) -> None:
         _, err, gt = estimate_error(tr, a + SKIP_S, b, hz)
         true_xy = gt[:, 0:2]
         true_rms = float(np.sqrt(np.mean(np.sum((true_xy - true_xy.mean(0)) ** 2, 1))))
-        bands = [math.hypot(band_rms(*welch(gx, hz), lo, hi), band_rms(*welch(gy, hz), lo, hi))
-                 for lo, hi in BANDS]
-        print(f"{name[5:]:<10}{est_rms:>12.3f}{true_rms:>10.3f}" + "".join(f"{v:>13.3f}" for v in bands))
+        bands = [
+            math.hypot(band_rms(*welch(gx, hz), lo, hi), band_rms(*welch(gy, hz), lo, hi))
+            for lo, hi in BANDS
+        ]
+        print(
+            f"{name[5:]:<10}{est_rms:>12.3f}{true_rms:>10.3f}"
+            + "".join(f"{v:>13.3f}" for v in bands)
+        )
     print("\nVelocity response v_est/v_cmd as the host sees it (east axis)")
     print(f"{'f (Hz)':<8}{'gain':>7}{'phase (deg)':>13}{'delay (s)':>11}{'PX4-internal delay':>20}")
     for name in [s for s in segs if s.startswith("sine_")]:
@@ -292,30 +322,38 @@ def analyse(out: Path) -> None:
         a, b = px4_t(name)
         mi = (tr.sp_t >= a) & (tr.sp_t <= b) & np.isfinite(tr.sp[:, 1])
         me = (tr.est_t >= a) & (tr.est_t <= b)
-        gi = sine_fit(tr.est_t[me] - a, tr.est[me, 3], f) / sine_fit(tr.sp_t[mi] - a,
-                                                                       tr.sp[mi, 1], f)
+        gi = sine_fit(tr.est_t[me] - a, tr.est[me, 3], f) / sine_fit(
+            tr.sp_t[mi] - a, tr.sp[mi, 1], f
+        )
         phi = math.degrees(math.atan2(gi.imag, gi.real))
-        print(f"{f:<8g}{abs(g):>7.3f}{ph:>13.1f}{-math.radians(ph) / (2 * math.pi * f):>11.3f}"
-              f"{-math.radians(phi) / (2 * math.pi * f):>20.3f}")
+        print(
+            f"{f:<8g}{abs(g):>7.3f}{ph:>13.1f}{-math.radians(ph) / (2 * math.pi * f):>11.3f}"
+            f"{-math.radians(phi) / (2 * math.pi * f):>20.3f}"
+        )
     m = host_mask("steps")
     if m.any():
         tt, v, c = t_h[m] - segs["steps"][0], h["vx"][m], h["cmd_vx"][m]
         print("\nSteps +-1 m/s (host view): time to 10/50/90 % of the change, overshoot")
         for t_step in (6.0, 12.0, 18.0):
             k0 = np.searchsorted(tt, t_step)
-            v0 = float(np.mean(v[max(0, k0 - 10):k0]))
+            v0 = float(np.mean(v[max(0, k0 - 10) : k0]))
             c1 = float(c[min(len(c) - 1, k0 + 5)])
             frac = (v[k0:] - v0) / (c1 - v0)
             ts = tt[k0:] - t_step
             w = ts < 5.0
-            t10, t50, t90 = (float(ts[w][np.argmax(frac[w] >= q)]) if (frac[w] >= q).any()
-                             else math.nan for q in (0.1, 0.5, 0.9))
-            print(f"  step at {t_step:4.1f} s to {c1:+.1f}: t10 {t10:.2f} s, t50 {t50:.2f} s, "
-                  f"t90 {t90:.2f} s, overshoot {100 * (float(frac[w].max()) - 1):.0f} %")
+            t10, t50, t90 = (
+                float(ts[w][np.argmax(frac[w] >= q)]) if (frac[w] >= q).any() else math.nan
+                for q in (0.1, 0.5, 0.9)
+            )
+            print(
+                f"  step at {t_step:4.1f} s to {c1:+.1f}: t10 {t10:.2f} s, t50 {t50:.2f} s, "
+                f"t90 {t90:.2f} s, overshoot {100 * (float(frac[w].max()) - 1):.0f} %"
+            )
 
 
-def _clock_offset(t_px4: np.ndarray, v_px4: np.ndarray, t_host: np.ndarray,
-                  v_host: np.ndarray) -> float:  # fmt: skip
+def _clock_offset(
+    t_px4: np.ndarray, v_px4: np.ndarray, t_host: np.ndarray, v_host: np.ndarray
+) -> float:
     """host wall time - PX4 boot time at which the two signals line up best."""
     guess = float(np.median(t_host)) - float(np.median(t_px4))
     # Coarse then fine search around the median difference (the logs cover the same flight).
@@ -334,12 +372,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/px4-response"))
     p.add_argument("--hover-s", type=float, default=60.0)
     p.add_argument("--hold-s", type=float, default=50.0)
-    p.add_argument("--holds", nargs="*", default=["0.6", "1.67", "3", "1.67:1", "1.67:2", "3:1"],
-                   help="slot-hold segments: gain k (1/s), or k:w with the velocity-bias "
-                        "observer at bandwidth w (rad/s)")
+    p.add_argument(
+        "--holds",
+        nargs="*",
+        default=["0.6", "1.67", "3", "1.67:1", "1.67:2", "3:1"],
+        help="slot-hold segments: gain k (1/s), or k:w with the velocity-bias "
+        "observer at bandwidth w (rad/s)",
+    )
     p.add_argument("--freqs", type=float, nargs="*", default=[0.05, 0.1, 0.2, 0.4, 0.8, 1.5])
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="PX4 parameter set before boot (e.g. EKF2_GYR_NOISE=0.1)")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="PX4 parameter set before boot (e.g. EKF2_GYR_NOISE=0.1)",
+    )
     p.add_argument("--analyse", type=Path, default=None, help="only analyse this recorded run")
     a = p.parse_args(argv)
     if a.analyse is not None:

@@ -37,14 +37,34 @@ def write_logs(run: Path, n: int, duration: float, rate: float = 20.0) -> tuple[
         with FlightLogWriter(vehicle_log_path(run, i + 1), vehicle=i + 1) as w:
             for t in np.arange(phase, duration, 1 / rate):
                 o = o1[i] if t < duration / 2 else o2[i]
-                err = rng.normal(0, 0.1, 2) + (3.0 * math.exp(-(t - duration / 2) / 3)
-                                               if t >= duration / 2 else 0.0)
-                w.write({"t": t, "mode": "offboard", "armed": True, "in_air": True,
-                         "state": "formation", "x": o[0] + err[0], "y": o[1] + err[1],
-                         "z": 10.0, "vx": 0.1, "vy": 0.0, "vz": 0.0, "cmd_vx": 0.1,
-                         "cmd_vy": 0.0, "cmd_vz": 0.0, "slot_x": o[0], "slot_y": o[1],
-                         "formation": "grid", "spacing": 8.0 if t < duration / 2 else 10.0,
-                         "neighbours": (1, 2, 3), "loop_period": 0.05, "missed_deadlines": 0})
+                err = rng.normal(0, 0.1, 2) + (
+                    3.0 * math.exp(-(t - duration / 2) / 3) if t >= duration / 2 else 0.0
+                )
+                w.write(
+                    {
+                        "t": t,
+                        "mode": "offboard",
+                        "armed": True,
+                        "in_air": True,
+                        "state": "formation",
+                        "x": o[0] + err[0],
+                        "y": o[1] + err[1],
+                        "z": 10.0,
+                        "vx": 0.1,
+                        "vy": 0.0,
+                        "vz": 0.0,
+                        "cmd_vx": 0.1,
+                        "cmd_vy": 0.0,
+                        "cmd_vz": 0.0,
+                        "slot_x": o[0],
+                        "slot_y": o[1],
+                        "formation": "grid",
+                        "spacing": 8.0 if t < duration / 2 else 10.0,
+                        "neighbours": (1, 2, 3),
+                        "loop_period": 0.05,
+                        "missed_deadlines": 0,
+                    }
+                )
                 rows += 1
     dt = time.perf_counter() - t0
     size = sum(f.stat().st_size for f in run.glob("*.csv"))
@@ -57,8 +77,10 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=120.0)
     args = ap.parse_args()
     print(f"flight of {args.duration:g} s, 20 Hz logs per vehicle, metrics on a 10 Hz grid")
-    print(f"{'N':>5} {'write us/row':>13} {'MB':>7} {'read s':>8} {'score s':>8} {'plots s':>8} "
-          f"{'steady e_F m':>13} {'d_min m':>8}")
+    print(
+        f"{'N':>5} {'write us/row':>13} {'MB':>7} {'read s':>8} {'score s':>8} {'plots s':>8} "
+        f"{'steady e_F m':>13} {'d_min m':>8}"
+    )
     for n in (int(c) for c in args.counts.split(",")):
         with tempfile.TemporaryDirectory() as d:
             run = Path(d)
@@ -71,9 +93,11 @@ def main() -> int:
             write_plots(an, run)
             t3 = time.perf_counter()
             m = an.metrics
-            print(f"{n:>5} {per_row * 1e6:>13.1f} {size / 1e6:>7.1f} {t1 - t0:>8.2f} "
-                  f"{t2 - t1:>8.2f} {t3 - t2:>8.2f} {m.steady_formation_error_m or math.nan:>13.3f} "
-                  f"{m.min_separation_m or math.nan:>8.2f}")
+            print(
+                f"{n:>5} {per_row * 1e6:>13.1f} {size / 1e6:>7.1f} {t1 - t0:>8.2f} "
+                f"{t2 - t1:>8.2f} {t3 - t2:>8.2f} {m.steady_formation_error_m or math.nan:>13.3f} "
+                f"{m.min_separation_m or math.nan:>8.2f}"
+            )
     return 0
 
 

@@ -32,10 +32,25 @@ BASE = 55000  # far from the test port blocks (20000..28000) and other helpers
 
 
 def sim_argv(n: int, status_s: float, extra: list[str]) -> list[str]:
-    return [sys.executable, "-m", "duss", "sitl", "--count", str(n),
-            "--api-remote-base", str(BASE), "--api-local-base", str(BASE + 1000),
-            "--gcs-local-base", str(BASE + 2000), "--gcs-port", str(BASE + 3000),
-            "--status-interval", str(status_s), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "duss",
+        "sitl",
+        "--count",
+        str(n),
+        "--api-remote-base",
+        str(BASE),
+        "--api-local-base",
+        str(BASE + 1000),
+        "--gcs-local-base",
+        str(BASE + 2000),
+        "--gcs-port",
+        str(BASE + 3000),
+        "--status-interval",
+        str(status_s),
+        *extra,
+    ]
 
 
 def read_status(proc: subprocess.Popen[str], until: float) -> list[tuple[float, float]]:
@@ -93,10 +108,17 @@ async def _worker(ports: list[int]) -> None:
     await asyncio.gather(*tasks)
 
 
-def measure(n: int, clients: int, warmup: float, window: float, procs_per: int,
-            extra: list[str]) -> dict[str, float]:
-    sim = subprocess.Popen(sim_argv(n, 1.0, extra), cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True, start_new_session=True)
+def measure(
+    n: int, clients: int, warmup: float, window: float, procs_per: int, extra: list[str]
+) -> dict[str, float]:
+    sim = subprocess.Popen(
+        sim_argv(n, 1.0, extra),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     workers: list[subprocess.Popen[str]] = []
     try:
         if clients:
@@ -104,10 +126,15 @@ def measure(n: int, clients: int, warmup: float, window: float, procs_per: int,
             k = max(1, min(procs_per, n))
             for j in range(k):
                 mine = ports[j::k]
-                workers.append(subprocess.Popen(
-                    [sys.executable, __file__, "--worker", *map(str, mine)], cwd=ROOT,
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    start_new_session=True))
+                workers.append(
+                    subprocess.Popen(
+                        [sys.executable, __file__, "--worker", *map(str, mine)],
+                        cwd=ROOT,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                        start_new_session=True,
+                    )
+                )
         read_status(sim, time.monotonic() + warmup)  # discard the warm-up lines
         ps = psutil.Process(sim.pid)
         wps = [psutil.Process(w.pid) for w in workers]
@@ -149,8 +176,12 @@ def main() -> int:
     ap.add_argument("--client-procs", type=int, default=4)
     ap.add_argument("--sim-args", default="", help="extra `duss sitl` flags, e.g. '--rate-cap 50'")
     ap.add_argument("--worker", type=int, nargs="*", help=argparse.SUPPRESS)
-    ap.add_argument("--port-base", type=int, default=BASE,
-                    help=f"first loopback port; the simulator uses 4 ranges of N from it (default {BASE})")
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=BASE,
+        help=f"first loopback port; the simulator uses 4 ranges of N from it (default {BASE})",
+    )
     a = ap.parse_args()
     BASE = a.port_base
     if a.worker:
@@ -160,19 +191,26 @@ def main() -> int:
             pass
         return 0
     extra = a.sim_args.split()
-    print(f"duss sitl benchmark on {psutil.cpu_count()} cores; window {a.window:.0f} s "
-          f"after {a.warmup:.0f} s warm-up; extra sim flags: {extra or 'none'}")
-    print(f"{'N':>5} {'clients':>8} {'sim %core':>10} {'%core/veh':>10} {'RTF':>7} "
-          f"{'%core/sim-s':>12} {'client %core':>13} {'load1':>6}")
+    print(
+        f"duss sitl benchmark on {psutil.cpu_count()} cores; window {a.window:.0f} s "
+        f"after {a.warmup:.0f} s warm-up; extra sim flags: {extra or 'none'}"
+    )
+    print(
+        f"{'N':>5} {'clients':>8} {'sim %core':>10} {'%core/veh':>10} {'RTF':>7} "
+        f"{'%core/sim-s':>12} {'client %core':>13} {'load1':>6}"
+    )
     rows = [(n, 0) for n in a.counts] + [(n, 1) for n in a.clients_counts]
     for n, cl in rows:
         warm = a.warmup + (n * 0.15 if cl else 0.0)
         r = measure(n, cl, warm, a.window, a.client_procs, extra)
-        print(f"{n:>5} {('yes' if cl else 'idle'):>8} {r['cpu'] * 100:>10.1f} "
-              f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} "
-              f"{r['cpu'] * 100 / max(r['rtf'], 1e-3):>12.1f} "
-              f"{r['client_cpu'] * 100:>13.1f} "
-              f"{r['load']:>6.2f}", flush=True)
+        print(
+            f"{n:>5} {('yes' if cl else 'idle'):>8} {r['cpu'] * 100:>10.1f} "
+            f"{r['cpu'] * 100 / n:>10.2f} {r['rtf']:>7.3f} "
+            f"{r['cpu'] * 100 / max(r['rtf'], 1e-3):>12.1f} "
+            f"{r['client_cpu'] * 100:>13.1f} "
+            f"{r['load']:>6.2f}",
+            flush=True,
+        )
     return 0
 
 

@@ -146,25 +146,58 @@ def _timing(run_dir: Path, t0: float, t1: float) -> tuple[float, float, int]:
 def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Popen[bytes]]:
     out.mkdir(parents=True, exist_ok=True)
     spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
-    return [subprocess.Popen([spy, "record", "--pid", str(pid), "--duration",
-                              str(int(seconds)), "--rate", "50", "--nonblocking",
-                              "--format", "raw", "-o", str(out / f"pid-{pid}.txt")],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            for pid in pids]  # fmt: skip
+    return [
+        subprocess.Popen(
+            [
+                spy,
+                "record",
+                "--pid",
+                str(pid),
+                "--duration",
+                str(int(seconds)),
+                "--rate",
+                "50",
+                "--nonblocking",
+                "--format",
+                "raw",
+                "-o",
+                str(out / f"pid-{pid}.txt"),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for pid in pids
+    ]
 
 
-async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
-               profile: Path | None, comm_range: float | None,
-               host_options: tuple[str, ...] = ()) -> None:  # fmt: skip
+async def _fly(
+    count: int,
+    tmp: Path,
+    window: float,
+    row: Row,
+    host_size: int,
+    profile: Path | None,
+    comm_range: float | None,
+    host_options: tuple[str, ...] = (),
+) -> None:
     ports = Ports.block(PORT_BASE, count)
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
     cfg = sitl_swarm(
-        count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle, altitude=ALTITUDE,
+        count,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        altitude=ALTITUDE,
         formation=FormationConfig(shape="grid", spacing=SPACING),
         cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None,
-        agent=AgentConfig(loop_stall_s=2.0, position_timeout_s=3.0, autopilot_timeout_s=6.0,
-                          gcs_loss_hold_s=10.0, gcs_loss_land_s=60.0, neighbour_timeout_s=2.0),
+        agent=AgentConfig(
+            loop_stall_s=2.0,
+            position_timeout_s=3.0,
+            autopilot_timeout_s=6.0,
+            gcs_loss_hold_s=10.0,
+            gcs_loss_land_s=60.0,
+            neighbour_timeout_s=2.0,
+        ),
     )
     run_dir = tmp / f"run-{count}"
     run_dir.mkdir(parents=True)
@@ -172,9 +205,16 @@ async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
     epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         sim = start_sim(group, cfg, ports, spacing=SPACING, layout="grid", status_interval=2.0)
-        agents = start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                              connect_timeout=120.0, host_size=host_size,
-                              host_options=host_options)  # fmt: skip
+        agents = start_agents(
+            group,
+            cfg_path,
+            run_dir,
+            cfg.vehicle_ids,
+            epoch,
+            connect_timeout=120.0,
+            host_size=host_size,
+            host_options=host_options,
+        )
         agent_procs = unique_children(agents.values())
         children = [sim, *agent_procs]
         stages = StageCpu(sim.pid, [c.pid for c in agent_procs])
@@ -183,9 +223,11 @@ async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
                 row.stage = "connect"
                 await m.wait_connected(timeout_s=60.0 + 2.0 * count)
                 row.stage_cpu.append(stages.mark("connect"))
-                idle_spies = (_profile([c.pid for c in agent_procs], 9.0,
-                                       profile / f"n{count}-idle")
-                              if profile is not None else [])  # fmt: skip
+                idle_spies = (
+                    _profile([c.pid for c in agent_procs], 9.0, profile / f"n{count}-idle")
+                    if profile is not None
+                    else []
+                )
                 await asyncio.sleep(10.0)  # idle on the ground: the fan-out's cost alone
                 for spy in idle_spies:
                     await asyncio.to_thread(spy.wait, 30)
@@ -199,10 +241,12 @@ async def _fly(count: int, tmp: Path, window: float, row: Row, host_size: int,
                 row.stage_cpu.append(stages.mark("form"))
                 row.stage = "window"
                 t0 = time.time() - epoch
-                spies = (_profile([c.pid for c in agent_procs], window, profile / f"n{count}-window")
-                         if profile is not None else [])  # fmt: skip
-                cpu, rss = await asyncio.to_thread(
-                    _sample_cpu, [c.pid for c in children], window)
+                spies = (
+                    _profile([c.pid for c in agent_procs], window, profile / f"n{count}-window")
+                    if profile is not None
+                    else []
+                )
+                cpu, rss = await asyncio.to_thread(_sample_cpu, [c.pid for c in children], window)
                 t1 = time.time() - epoch
                 row.cpu_pct, row.rss_mb = cpu, rss
                 row.stage_cpu.append(stages.mark("window"))
@@ -240,20 +284,43 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
-    ap.add_argument("--host-size", type=int, default=DEFAULT_HOST_SIZE,
-                    help=f"vehicles per agent host process; 1: a process per vehicle "
-                         f"(default {DEFAULT_HOST_SIZE})")  # fmt: skip
-    ap.add_argument("--comm-range", type=float, default=None,
-                    help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
-                         "states go at full rate to the peers within 1.2 R only")  # fmt: skip
-    ap.add_argument("--shared-mavsdk", action="store_true",
-                    help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)")
-    ap.add_argument("--keep", type=Path, default=None,
-                    help="write the run directories (logs, process output) here and keep them")
-    ap.add_argument("--profile", type=Path, default=None,
-                    help="py-spy every agent process during the window, stacks into this dir")
-    ap.add_argument("--port-base", type=int, default=PORT_BASE,
-                    help=f"first loopback port of the private block (default {PORT_BASE})")
+    ap.add_argument(
+        "--host-size",
+        type=int,
+        default=DEFAULT_HOST_SIZE,
+        help=f"vehicles per agent host process; 1: a process per vehicle "
+        f"(default {DEFAULT_HOST_SIZE})",
+    )
+    ap.add_argument(
+        "--comm-range",
+        type=float,
+        default=None,
+        help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
+        "states go at full rate to the peers within 1.2 R only",
+    )
+    ap.add_argument(
+        "--shared-mavsdk",
+        action="store_true",
+        help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
+    )
+    ap.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        help="write the run directories (logs, process output) here and keep them",
+    )
+    ap.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        help="py-spy every agent process during the window, stacks into this dir",
+    )
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=PORT_BASE,
+        help=f"first loopback port of the private block (default {PORT_BASE})",
+    )
     args = ap.parse_args(argv)
     PORT_BASE = args.port_base
     rows: list[Row] = []
@@ -266,24 +333,42 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[swarm_scale] N={n}: flying ...", flush=True)
             row = Row(n)
             t = time.monotonic()
-            asyncio.run(_fly(n, Path(tmp), args.window, row, args.host_size, args.profile,
-                             args.comm_range,
-                             ("--shared-mavsdk",) if args.shared_mavsdk else ()))  # fmt: skip
+            asyncio.run(
+                _fly(
+                    n,
+                    Path(tmp),
+                    args.window,
+                    row,
+                    args.host_size,
+                    args.profile,
+                    args.comm_range,
+                    ("--shared-mavsdk",) if args.shared_mavsdk else (),
+                )
+            )
             rows.append(row)
-            print(f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
-                  f"{'; '.join(row.notes)}", flush=True)
-    print(f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
-          f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
-          f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
-          f"{', one MAVSDK per host' if args.shared_mavsdk else ', a MAVSDK per vehicle'}"
-          f", comm range {args.comm_range or CvpfParams().comm_range:g} m")
-    print("| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
-          "| missed | steady e_F m | d_min m |")
+            print(
+                f"[swarm_scale] N={n}: {row.stage} after {time.monotonic() - t:.0f} s "
+                f"{'; '.join(row.notes)}",
+                flush=True,
+            )
+    print(
+        f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
+        f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
+        f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
+        f"{', one MAVSDK per host' if args.shared_mavsdk else ', a MAVSDK per vehicle'}"
+        f", comm range {args.comm_range or CvpfParams().comm_range:g} m"
+    )
+    print(
+        "| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "
+        "| missed | steady e_F m | d_min m |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r.count} | {r.stage} | {r.rtf_min:.3f}/{r.rtf_mean:.3f} | {r.cpu_pct:.0f} "
-              f"| {r.rss_mb:.0f} | {r.period_p50_ms:.1f}/{r.period_p99_ms:.1f} | {r.missed} "
-              f"| {r.steady_err_m:.3f} | {r.d_min_m:.2f} |")
+        print(
+            f"| {r.count} | {r.stage} | {r.rtf_min:.3f}/{r.rtf_mean:.3f} | {r.cpu_pct:.0f} "
+            f"| {r.rss_mb:.0f} | {r.period_p50_ms:.1f}/{r.period_p99_ms:.1f} | {r.missed} "
+            f"| {r.steady_err_m:.3f} | {r.d_min_m:.2f} |"
+        )
     for r in rows:
         for note in r.notes:
             print(f"N={r.count}: {note}")

@@ -124,7 +124,9 @@ def formation_offsets(
     return world
 
 
-def assign_slots(positions: NDArray[np.floating], offsets: NDArray[np.floating]) -> NDArray[np.intp]:
+def assign_slots(
+    positions: NDArray[np.floating], offsets: NDArray[np.floating]
+) -> NDArray[np.intp]:
     """Slot index per vehicle minimising total squared travel to the slots.
 
     The offsets are first moved to the vehicles' centroid: a formation change keeps the swarm

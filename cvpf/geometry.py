@@ -30,8 +30,9 @@ def settling_threshold(diameter: float) -> float:
     return max(SETTLE_FRACTION * float(diameter), SETTLE_FLOOR_M)
 
 
-def settled_from(t: npt.ArrayLike, below: npt.ArrayLike, hold: float = SETTLE_HOLD_S,
-                 slack: float = 0.0) -> int | None:
+def settled_from(
+    t: npt.ArrayLike, below: npt.ArrayLike, hold: float = SETTLE_HOLD_S, slack: float = 0.0
+) -> int | None:
     """Index of the first sample from which `below` (e_F inside the band) stays true for at
     least `hold` - `slack` s (a run of true samples spanning that long); None if never.
 
@@ -57,8 +58,9 @@ def _centred(a: FloatArray, m: BoolArray) -> FloatArray:
     return np.where(m[..., None], a, np.nan) - mean[..., None, :]
 
 
-def formation_residuals(positions: npt.ArrayLike, slots: npt.ArrayLike,
-                        mask: npt.ArrayLike | None = None) -> tuple[FloatArray, BoolArray]:  # fmt: skip
+def formation_residuals(
+    positions: npt.ArrayLike, slots: npt.ArrayLike, mask: npt.ArrayLike | None = None
+) -> tuple[FloatArray, BoolArray]:
     """Horizontal (p_i - p_bar) - (o_i - o_bar) per vehicle (..., N, 2), NaN where absent, and
     the presence mask used. `slots` may be offsets or absolute slot positions (target +
     offset): the means cancel the difference. Only x, y of either input are used."""
@@ -70,8 +72,13 @@ def formation_residuals(positions: npt.ArrayLike, slots: npt.ArrayLike,
     return _centred(p, m) - _centred(o, m), m
 
 
-def formation_error(positions: npt.ArrayLike, slots: npt.ArrayLike,
-                    mask: npt.ArrayLike | None = None, *, rotation: bool = False) -> FloatArray:  # fmt: skip
+def formation_error(
+    positions: npt.ArrayLike,
+    slots: npt.ArrayLike,
+    mask: npt.ArrayLike | None = None,
+    *,
+    rotation: bool = False,
+) -> FloatArray:
     """e_F = sqrt(mean_i |(p_i - p_bar) - (o_i - o_bar)|^2) per instant (...), NaN where
     fewer than two vehicles are present.
 
@@ -105,8 +112,9 @@ def pairs_of(n: int) -> tuple[IntArray, IntArray]:
     return i.astype(np.intp), j.astype(np.intp)
 
 
-def pair_distances(positions: npt.ArrayLike,
-                   mask: npt.ArrayLike | None = None) -> tuple[IntArray, IntArray, FloatArray]:  # fmt: skip
+def pair_distances(
+    positions: npt.ArrayLike, mask: npt.ArrayLike | None = None
+) -> tuple[IntArray, IntArray, FloatArray]:
     """Pairs (i, j) of `pairs_of(N)` and their distances (..., P) in all D dimensions of the
     input (pass x, y for horizontal, x, y, z for 3-D); NaN where either vehicle is absent."""
     p = np.asarray(positions, dtype=float)
@@ -116,8 +124,11 @@ def pair_distances(positions: npt.ArrayLike,
     return i, j, np.where(m[..., i] & m[..., j], d, np.nan)
 
 
-def min_separation(positions: npt.ArrayLike, mask: npt.ArrayLike | None = None,
-                   pair_mask: npt.ArrayLike | None = None) -> tuple[FloatArray, IntArray, IntArray]:  # fmt: skip
+def min_separation(
+    positions: npt.ArrayLike,
+    mask: npt.ArrayLike | None = None,
+    pair_mask: npt.ArrayLike | None = None,
+) -> tuple[FloatArray, IntArray, IntArray]:
     """Smallest pairwise distance per instant (...) and its pair (i, j) (...), -1 / inf where
     no pair counts. `pair_mask` (..., P) limits the pairs that count (e.g. one airborne)."""
     i, j, d = pair_distances(positions, mask)

@@ -106,8 +106,11 @@ def _candidate_pairs(pts: FloatArray, radius: float, method: str) -> tuple[IntAr
 
 
 # ----------------------------------------------------------------------------- eqs. 5-7
-def pair_potential(d: NDArray[np.floating] | float, params: CvpfParams,
-                   edge: NDArray[np.floating] | float | None = None) -> FloatArray:
+def pair_potential(
+    d: NDArray[np.floating] | float,
+    params: CvpfParams,
+    edge: NDArray[np.floating] | float | None = None,
+) -> FloatArray:
     """U(d) of the selected form (constant beyond R); `edge` = |o_i - o_j| for "s1_tied"."""
     dd = np.asarray(d, dtype=float)
     a, b = params.alpha, params.beta
@@ -157,11 +160,15 @@ def _phi(d: FloatArray, params: CvpfParams, c: FloatArray | float) -> FloatArray
     return phi * fade
 
 
-def potential_force(p_i: NDArray[np.floating], p_j: NDArray[np.floating], params: CvpfParams,
-                    offset_i: NDArray[np.floating] | None = None,
-                    offset_j: NDArray[np.floating] | None = None,
-                    v_i: NDArray[np.floating] | None = None,
-                    v_j: NDArray[np.floating] | None = None) -> FloatArray:
+def potential_force(
+    p_i: NDArray[np.floating],
+    p_j: NDArray[np.floating],
+    params: CvpfParams,
+    offset_i: NDArray[np.floating] | None = None,
+    offset_j: NDArray[np.floating] | None = None,
+    v_i: NDArray[np.floating] | None = None,
+    v_j: NDArray[np.floating] | None = None,
+) -> FloatArray:
     """Pair force on i from j (eq. 6), unclipped, zero at and beyond R; shape (..., 2).
 
     Without velocities the pair is taken at rest (no look-ahead)."""
@@ -194,10 +201,15 @@ def potential_force(p_i: NDArray[np.floating], p_j: NDArray[np.floating], params
 
 
 # ----------------------------------------------------------------------------- eqs. 8-9
-def formation_term(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
-                   own_offset: NDArray[np.floating], nbr_p: NDArray[np.floating],
-                   nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
-                   params: CvpfParams) -> FloatArray:
+def formation_term(
+    own_p: NDArray[np.floating],
+    own_v: NDArray[np.floating],
+    own_offset: NDArray[np.floating],
+    nbr_p: NDArray[np.floating],
+    nbr_v: NDArray[np.floating],
+    nbr_offset: NDArray[np.floating],
+    params: CvpfParams,
+) -> FloatArray:
     """u_f (m/s^2), consensus reading of eqs. 8-9, over the given neighbours (no filtering)."""
     rel_p = (np.asarray(nbr_p, float) - own_p) - (np.asarray(nbr_offset, float) - own_offset)
     rel_v = np.asarray(nbr_v, float) - own_v
@@ -210,8 +222,9 @@ def formation_term(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
 
 
 # ----------------------------------------------------------------------------- eqs. 10-11
-def target_velocity(s: NDArray[np.floating], v_limit: float | FloatArray,
-                    zoom: float) -> FloatArray:
+def target_velocity(
+    s: NDArray[np.floating], v_limit: float | FloatArray, zoom: float
+) -> FloatArray:
     """v(s): v_limit * s/|s| if |s| > v_limit*zoom, else (|s|/zoom) * s/|s|; shape (..., 2)."""
     sv = np.asarray(s, dtype=float)
     sx, sy = sv[..., 0], sv[..., 1]
@@ -219,8 +232,9 @@ def target_velocity(s: NDArray[np.floating], v_limit: float | FloatArray,
     return np.stack((vx, vy), axis=-1)
 
 
-def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
-               zoom: float) -> tuple[FloatArray, FloatArray]:
+def _target_xy(
+    sx: FloatArray, sy: FloatArray, v_limit: FloatArray, zoom: float
+) -> tuple[FloatArray, FloatArray]:
     n = np.sqrt(sx * sx + sy * sy)
     speed = np.where(n > v_limit * zoom, v_limit, n / zoom)
     safe = np.where(n > 0.0, n, 1.0)
@@ -236,8 +250,21 @@ def _target_xy(sx: FloatArray, sy: FloatArray, v_limit: FloatArray,
 class _Consts:
     """Parameter-derived constants as 0-d float64 arrays (numpy's fast path), built once."""
 
-    __slots__ = ("beta", "clip", "comm_range", "fade_width", "k_formation", "look", "nclip",
-                 "one", "q", "s1_c", "t_look", "two_alpha", "zero")
+    __slots__ = (
+        "beta",
+        "clip",
+        "comm_range",
+        "fade_width",
+        "k_formation",
+        "look",
+        "nclip",
+        "one",
+        "q",
+        "s1_c",
+        "t_look",
+        "two_alpha",
+        "zero",
+    )
 
     def __init__(self, params: CvpfParams) -> None:
         def f(x: float) -> FloatArray:
@@ -324,8 +351,9 @@ def _pair_terms(g: FloatArray, de: FloatArray, params: CvpfParams, c: _Consts) -
     return out
 
 
-def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
-                        params: CvpfParams) -> FloatArray:
+def _effective_distance(
+    dp: FloatArray, d: FloatArray, dv: FloatArray, params: CvpfParams
+) -> FloatArray:
     """Pair distance the potential is evaluated at: now, or t_look ahead if closer (S1 forms).
 
     A vehicle needs about vel_lag + v/a_max (~1 s) to stop, so a potential that only sees the
@@ -338,17 +366,29 @@ def _effective_distance(dp: FloatArray, d: FloatArray, dv: FloatArray,
     return np.minimum(d, np.sqrt((f * f).sum(axis=0)))
 
 
-def _clip_norm(x: FloatArray, y: FloatArray, limit: FloatArray | float
-               ) -> tuple[FloatArray, FloatArray]:
+def _clip_norm(
+    x: FloatArray, y: FloatArray, limit: FloatArray | float
+) -> tuple[FloatArray, FloatArray]:
     n = np.sqrt(x * x + y * y)
     scale = np.where(n > limit, limit / np.where(n > 0.0, n, 1.0), 1.0)
     return x * scale, y * scale
 
 
-def _finish(own_x: FloatArray, own_y: FloatArray, ox: FloatArray, oy: FloatArray,
-            target: FloatArray | None, sums: FloatArray, k: FloatArray, prev_x: FloatArray,
-            prev_y: FloatArray, dt: float, v_limit: FloatArray, a_max: FloatArray,
-            params: CvpfParams) -> tuple[FloatArray, ...]:
+def _finish(
+    own_x: FloatArray,
+    own_y: FloatArray,
+    ox: FloatArray,
+    oy: FloatArray,
+    target: FloatArray | None,
+    sums: FloatArray,
+    k: FloatArray,
+    prev_x: FloatArray,
+    prev_y: FloatArray,
+    dt: float,
+    v_limit: FloatArray,
+    a_max: FloatArray,
+    params: CvpfParams,
+) -> tuple[FloatArray, ...]:
     """Per-vehicle tail of `swarm_step` ((m,) arrays); `_finish_scalar` is its exact twin."""
     fx, fy, cx, cy = sums[0] * _QINV, sums[1] * _QINV, sums[2] * _QINV, sums[3] * _QINV
     if params.normalise:
@@ -359,8 +399,9 @@ def _finish(own_x: FloatArray, own_y: FloatArray, ox: FloatArray, oy: FloatArray
     if target is None:
         vtx, vty = np.zeros_like(own_x), np.zeros_like(own_y)
     else:
-        vtx, vty = _target_xy((target[0] + ox) - own_x, (target[1] + oy) - own_y, v_limit,
-                              params.zoom)
+        vtx, vty = _target_xy(
+            (target[0] + ox) - own_x, (target[1] + oy) - own_y, v_limit, params.zoom
+        )
     z = params.zoom
     # Collision avoidance has priority: the goal-seeking part fades out as the (clipped)
     # repulsion nears a_max, so a full repulsion can never be cancelled by the formation pull.
@@ -378,10 +419,21 @@ def _clip_norm_s(x: float, y: float, limit: float) -> tuple[float, float]:
     return x * scale, y * scale
 
 
-def _finish_scalar(own_x: float, own_y: float, ox: float, oy: float,
-                   target: tuple[float, float] | None, sums: list[float], k: int,
-                   prev_x: float, prev_y: float, dt: float, v_limit: float, a_max: float,
-                   params: CvpfParams) -> tuple[float, ...]:
+def _finish_scalar(
+    own_x: float,
+    own_y: float,
+    ox: float,
+    oy: float,
+    target: tuple[float, float] | None,
+    sums: list[float],
+    k: int,
+    prev_x: float,
+    prev_y: float,
+    dt: float,
+    v_limit: float,
+    a_max: float,
+    params: CvpfParams,
+) -> tuple[float, ...]:
     """`_finish` for one vehicle in Python floats: the same IEEE operations in the same order
     (numpy adds nothing to +, -, *, /, sqrt, min), without numpy's per-call overhead."""
     s0, s1, s2, s3 = sums
@@ -409,27 +461,50 @@ def _finish_scalar(own_x: float, own_y: float, ox: float, oy: float,
 
 
 # ----------------------------------------------------------------------------- entry points
-def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
-                 own_offset: NDArray[np.floating], nbr_p: NDArray[np.floating],
-                 nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
-                 nbr_age: NDArray[np.floating], target: NDArray[np.floating] | None,
-                 prev_cmd: NDArray[np.floating], dt: float, params: CvpfParams) -> StepResult:
+def vehicle_step(
+    own_p: NDArray[np.floating],
+    own_v: NDArray[np.floating],
+    own_offset: NDArray[np.floating],
+    nbr_p: NDArray[np.floating],
+    nbr_v: NDArray[np.floating],
+    nbr_offset: NDArray[np.floating],
+    nbr_age: NDArray[np.floating],
+    target: NDArray[np.floating] | None,
+    prev_cmd: NDArray[np.floating],
+    dt: float,
+    params: CvpfParams,
+) -> StepResult:
     """One agent tick: own current state, neighbours' latest messages with their ages (s).
 
     The neighbour order does not matter (exact fixed-point sums)."""
     # A tick is ~40 tiny array operations, so per-call overhead is the cost: well-formed float64
     # input skips the conversions and is checked for finiteness once, on the packed block;
     # anything else (or a failed check) goes through the full validation, same arithmetic.
-    if _plain_vehicle_input(own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age,
-                            target, prev_cmd, dt):
-        res = _vehicle_core(own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age,
-                            target, prev_cmd, dt, params, True)
+    if _plain_vehicle_input(
+        own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age, target, prev_cmd, dt
+    ):
+        res = _vehicle_core(
+            own_p,
+            own_v,
+            own_offset,
+            nbr_p,
+            nbr_v,
+            nbr_offset,
+            nbr_age,
+            target,
+            prev_cmd,
+            dt,
+            params,
+            True,
+        )
         if res is not None:
             return res
     own, tg, npos, nvel, noff, age = _checked_vehicle_inputs(
-        own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v, nbr_offset, nbr_age, dt)
-    res = _vehicle_core(own[0], own[1], own[2], npos, nvel, noff, age, tg, own[3], dt, params,
-                        False)
+        own_p, own_v, own_offset, prev_cmd, target, nbr_p, nbr_v, nbr_offset, nbr_age, dt
+    )
+    res = _vehicle_core(
+        own[0], own[1], own[2], npos, nvel, noff, age, tg, own[3], dt, params, False
+    )
     assert res is not None
     return res
 
@@ -437,32 +512,69 @@ def vehicle_step(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
 _F64 = np.dtype(np.float64)
 
 
-def _plain_vehicle_input(own_p: object, own_v: object, own_offset: object, nbr_p: object,
-                         nbr_v: object, nbr_offset: object, nbr_age: object, target: object,
-                         prev_cmd: object, dt: object) -> bool:
+def _plain_vehicle_input(
+    own_p: object,
+    own_v: object,
+    own_offset: object,
+    nbr_p: object,
+    nbr_v: object,
+    nbr_offset: object,
+    nbr_age: object,
+    target: object,
+    prev_cmd: object,
+    dt: object,
+) -> bool:
     """Float64 arrays of the exact shapes and a plain positive dt (finiteness comes later)."""
     arr, f64 = np.ndarray, _F64
     if not (type(nbr_p) is arr and nbr_p.ndim == 2 and nbr_p.dtype == f64):
         return False
     k = nbr_p.shape[0]
     k2, two = (k, 2), (2,)
-    return (nbr_p.shape == k2
-            and type(nbr_v) is arr and nbr_v.dtype == f64 and nbr_v.shape == k2
-            and type(nbr_offset) is arr and nbr_offset.dtype == f64 and nbr_offset.shape == k2
-            and type(nbr_age) is arr and nbr_age.dtype == f64 and nbr_age.shape == (k,)
-            and type(own_p) is arr and own_p.dtype == f64 and own_p.shape == two
-            and type(own_v) is arr and own_v.dtype == f64 and own_v.shape == two
-            and type(own_offset) is arr and own_offset.dtype == f64 and own_offset.shape == two
-            and type(prev_cmd) is arr and prev_cmd.dtype == f64 and prev_cmd.shape == two
-            and (target is None
-                 or (type(target) is arr and target.dtype == f64 and target.shape == two))
-            and (type(dt) is int or (isinstance(dt, float) and math.isfinite(dt))) and dt > 0)
+    return (
+        nbr_p.shape == k2
+        and type(nbr_v) is arr
+        and nbr_v.dtype == f64
+        and nbr_v.shape == k2
+        and type(nbr_offset) is arr
+        and nbr_offset.dtype == f64
+        and nbr_offset.shape == k2
+        and type(nbr_age) is arr
+        and nbr_age.dtype == f64
+        and nbr_age.shape == (k,)
+        and type(own_p) is arr
+        and own_p.dtype == f64
+        and own_p.shape == two
+        and type(own_v) is arr
+        and own_v.dtype == f64
+        and own_v.shape == two
+        and type(own_offset) is arr
+        and own_offset.dtype == f64
+        and own_offset.shape == two
+        and type(prev_cmd) is arr
+        and prev_cmd.dtype == f64
+        and prev_cmd.shape == two
+        and (
+            target is None or (type(target) is arr and target.dtype == f64 and target.shape == two)
+        )
+        and (type(dt) is int or (isinstance(dt, float) and math.isfinite(dt)))
+        and dt > 0
+    )
 
 
-def _vehicle_core(own_p: AnyFloat, own_v: AnyFloat, own_offset: AnyFloat, nbr_p: AnyFloat,
-                  nbr_v: AnyFloat, nbr_offset: AnyFloat, nbr_age: AnyFloat,
-                  target: AnyFloat | None, prev_cmd: AnyFloat, dt: float, params: CvpfParams,
-                  check: bool) -> StepResult | None:
+def _vehicle_core(
+    own_p: AnyFloat,
+    own_v: AnyFloat,
+    own_offset: AnyFloat,
+    nbr_p: AnyFloat,
+    nbr_v: AnyFloat,
+    nbr_offset: AnyFloat,
+    nbr_age: AnyFloat,
+    target: AnyFloat | None,
+    prev_cmd: AnyFloat,
+    dt: float,
+    params: CvpfParams,
+    check: bool,
+) -> StepResult | None:
     """`vehicle_step` on float64 arrays of the right shapes; with `check`, None if not finite."""
     k_in = len(nbr_p)
     own = np.concatenate((own_v, own_offset, own_p))
@@ -489,15 +601,15 @@ def _vehicle_core(own_p: AnyFloat, own_v: AnyFloat, own_offset: AnyFloat, nbr_p:
     c = _consts(params)
     d, de = _pair_distances(g, c)
     k = k_in
-    if k_in and not (float(np.maximum.reduce(d)) < params.comm_range
-                     and age_max <= params.max_age):
+    if k_in and not (float(np.maximum.reduce(d)) < params.comm_range and age_max <= params.max_age):
         keep = (d < params.comm_range) & (nbr_age <= params.max_age)
         k = int(np.count_nonzero(keep))
         g, de, age = g[:, keep], de[keep], nbr_age[keep]
         age_max = float(np.maximum.reduce(age)) if k else 0.0
     sums = np.add.reduce(_pair_terms(g, de, params, c), axis=1).tolist()
     cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay = _finish_scalar(
-        px, py, ox, oy, tg, sums, k, prx, pry, dt, params.v_limit, params.a_max, params)
+        px, py, ox, oy, tg, sums, k, prx, pry, dt, params.v_limit, params.a_max, params
+    )
     return StepResult(
         cmd=np.array((cmdx, cmdy)),
         v_target=np.array((vtx, vty)),
@@ -508,19 +620,25 @@ def _vehicle_core(own_p: AnyFloat, own_v: AnyFloat, own_offset: AnyFloat, nbr_p:
     )
 
 
-def _checked_vehicle_inputs(own_p: NDArray[np.floating], own_v: NDArray[np.floating],
-                            own_offset: NDArray[np.floating], prev_cmd: NDArray[np.floating],
-                            target: NDArray[np.floating] | None, nbr_p: NDArray[np.floating],
-                            nbr_v: NDArray[np.floating], nbr_offset: NDArray[np.floating],
-                            nbr_age: NDArray[np.floating], dt: float
-                            ) -> tuple[FloatArray, FloatArray | None, FloatArray, FloatArray,
-                                       FloatArray, FloatArray]:
+def _checked_vehicle_inputs(
+    own_p: NDArray[np.floating],
+    own_v: NDArray[np.floating],
+    own_offset: NDArray[np.floating],
+    prev_cmd: NDArray[np.floating],
+    target: NDArray[np.floating] | None,
+    nbr_p: NDArray[np.floating],
+    nbr_v: NDArray[np.floating],
+    nbr_offset: NDArray[np.floating],
+    nbr_age: NDArray[np.floating],
+    dt: float,
+) -> tuple[FloatArray, FloatArray | None, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Full conversion and validation of `vehicle_step` input, in the documented order."""
     own = np.array((own_p, own_v, own_offset, prev_cmd), dtype=float)
     if own.shape != (4, 2) or not np.isfinite(own).all():
         raise CvpfInputError(
             "own_p, own_v, own_offset and prev_cmd must be finite (2,) vectors, got "
-            f"{own_p!r}, {own_v!r}, {own_offset!r}, {prev_cmd!r}")
+            f"{own_p!r}, {own_v!r}, {own_offset!r}, {prev_cmd!r}"
+        )
     tg = None if target is None else _as_vec(target, "target")
     npos = _as_points(nbr_p, "nbr_p")
     k_in = len(npos)
@@ -533,15 +651,22 @@ def _checked_vehicle_inputs(own_p: NDArray[np.floating], own_v: NDArray[np.float
     return own, tg, npos, nvel, noff, age
 
 
-def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
-               offsets: NDArray[np.floating], target: NDArray[np.floating] | None,
-               prev_cmd: NDArray[np.floating], dt: float, params: CvpfParams,
-               age: NDArray[np.floating] | None = None, *,
-               nbr_p: NDArray[np.floating] | None = None,
-               nbr_v: NDArray[np.floating] | None = None,
-               v_limit: NDArray[np.floating] | None = None,
-               a_max: NDArray[np.floating] | None = None,
-               method: str = "auto") -> FloatArray:
+def swarm_step(
+    p: NDArray[np.floating],
+    v: NDArray[np.floating],
+    offsets: NDArray[np.floating],
+    target: NDArray[np.floating] | None,
+    prev_cmd: NDArray[np.floating],
+    dt: float,
+    params: CvpfParams,
+    age: NDArray[np.floating] | None = None,
+    *,
+    nbr_p: NDArray[np.floating] | None = None,
+    nbr_v: NDArray[np.floating] | None = None,
+    v_limit: NDArray[np.floating] | None = None,
+    a_max: NDArray[np.floating] | None = None,
+    method: str = "auto",
+) -> FloatArray:
     """Every vehicle's tick at once; equals `vehicle_step` per vehicle bit for bit.
 
     p, v: each vehicle's own current state. nbr_p, nbr_v (default p, v): the state each vehicle
@@ -600,8 +725,9 @@ def swarm_step(p: NDArray[np.floating], v: NDArray[np.floating],
         sums = np.stack([np.bincount(i, t, n) for t in terms])
         k = np.bincount(i, minlength=n).astype(float)
         own_x, own_y = own[:, 0], own[:, 1]
-    out = _finish(own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1], dt,
-                  vl, am, params)
+    out = _finish(
+        own_x, own_y, off[:, 0], off[:, 1], tg, sums, k, prev[:, 0], prev[:, 1], dt, vl, am, params
+    )
     return np.stack((out[0], out[1]), axis=1)
 
 
@@ -615,8 +741,9 @@ def _stack_rows(v: FloatArray, o: FloatArray, p: FloatArray) -> FloatArray:
     return x
 
 
-def _directed_candidates(own: FloatArray, mp: FloatArray, mv: FloatArray, ag: FloatArray,
-                         params: CvpfParams, method: str) -> tuple[IntArray, IntArray]:
+def _directed_candidates(
+    own: FloatArray, mp: FloatArray, mv: FloatArray, ag: FloatArray, params: CvpfParams, method: str
+) -> tuple[IntArray, IntArray]:
     """Directed (i, j), i != j, that may be neighbours once messages are extrapolated."""
     n = len(own)
     if method == "dense" or n < 2:

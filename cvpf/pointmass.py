@@ -28,9 +28,17 @@ FloatArray = NDArray[np.float64]
 class PointMassSwarm:
     """n point masses with velocity lag, a_max, and a delayed broadcast of their state."""
 
-    def __init__(self, p0: NDArray[np.floating], *, a_max: float | FloatArray = 5.0,
-                 vel_lag: float = 0.5, delay: float = 0.0, msg_rate_hz: float = 10.0,
-                 substeps: int = 5, v0: NDArray[np.floating] | None = None) -> None:
+    def __init__(
+        self,
+        p0: NDArray[np.floating],
+        *,
+        a_max: float | FloatArray = 5.0,
+        vel_lag: float = 0.5,
+        delay: float = 0.0,
+        msg_rate_hz: float = 10.0,
+        substeps: int = 5,
+        v0: NDArray[np.floating] | None = None,
+    ) -> None:
         self.p = np.array(p0, dtype=float)
         n = len(self.p)
         self.v = np.zeros((n, 2)) if v0 is None else np.array(v0, dtype=float)
@@ -98,9 +106,16 @@ class RunResult:
     phase_starts: tuple[float, ...]
 
 
-def run(swarm: PointMassSwarm, params: CvpfParams, phases: Sequence[Phase], duration: float,
-        dt: float = 0.05, *, v_limit: FloatArray | None = None,
-        a_max: FloatArray | None = None) -> RunResult:
+def run(
+    swarm: PointMassSwarm,
+    params: CvpfParams,
+    phases: Sequence[Phase],
+    duration: float,
+    dt: float = 0.05,
+    *,
+    v_limit: FloatArray | None = None,
+    a_max: FloatArray | None = None,
+) -> RunResult:
     """Close the loop: the law at 1/dt Hz on delayed messages, the point masses in between."""
     steps = round(duration / dt)
     n = swarm.n
@@ -114,8 +129,20 @@ def run(swarm: PointMassSwarm, params: CvpfParams, phases: Sequence[Phase], dura
     for k in range(steps):
         phase = [ph for ph in ordered if ph.t_start <= swarm.t + 1e-9][-1]
         mp, mv, age = swarm.messages()
-        cmd = swarm_step(swarm.p, swarm.v, phase.offsets, phase.target, prev, dt, params, age,
-                         nbr_p=mp, nbr_v=mv, v_limit=v_limit, a_max=a_max)
+        cmd = swarm_step(
+            swarm.p,
+            swarm.v,
+            phase.offsets,
+            phase.target,
+            prev,
+            dt,
+            params,
+            age,
+            nbr_p=mp,
+            nbr_v=mv,
+            v_limit=v_limit,
+            a_max=a_max,
+        )
         ts[k], ps[k], vs[k], cs[k], os_[k] = swarm.t, swarm.p, swarm.v, cmd, phase.offsets
         swarm.advance(cmd, dt)
         prev = cmd
@@ -134,8 +161,14 @@ def random_start(n: int, seed: int, min_gap: float = 4.0) -> FloatArray:
     return np.array(pts)
 
 
-def fly_shapes(swarm: PointMassSwarm, shapes: Sequence[str], each: float, params: CvpfParams,
-               spacing: float = 8.0, target: FloatArray | None = None) -> list[RunResult]:
+def fly_shapes(
+    swarm: PointMassSwarm,
+    shapes: Sequence[str],
+    each: float,
+    params: CvpfParams,
+    spacing: float = 8.0,
+    target: FloatArray | None = None,
+) -> list[RunResult]:
     """Command each shape in turn for `each` s, slots assigned from where the vehicles are;
     the target is the given point or, if None, the centroid at the time of the command."""
     out = []
@@ -153,8 +186,9 @@ def min_separation(p: FloatArray) -> float:
     return float(np.min(geometry_min_separation(p)[0]))
 
 
-def settling_time(t: FloatArray, e: FloatArray, t_cmd: float, threshold: float,
-                  hold: float = SETTLE_HOLD_S) -> float:
+def settling_time(
+    t: FloatArray, e: FloatArray, t_cmd: float, threshold: float, hold: float = SETTLE_HOLD_S
+) -> float:
     """First time after t_cmd from which e stays below threshold for `hold` s (nan if never)."""
     sel = t >= t_cmd
     k = settled_from(t[sel], e[sel] < threshold, hold)

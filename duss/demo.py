@@ -75,31 +75,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formation-spacing", type=float, default=8.0, help="formation spacing, m")
     p.add_argument("--mission", type=Path, default=None, help="mission file (default paper.yaml)")
     p.add_argument("--quick", action="store_true", help="the shortened CI mission (quick.yaml)")
-    p.add_argument("--cvpf", type=Path, default=DEFAULT_CVPF,
-                   help="CVPF parameter file (default configs/cvpf-tuned.yaml; configs/cvpf.yaml "
-                        "is the paper's Table 2)")
-    p.add_argument("--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)")
+    p.add_argument(
+        "--cvpf",
+        type=Path,
+        default=DEFAULT_CVPF,
+        help="CVPF parameter file (default configs/cvpf-tuned.yaml; configs/cvpf.yaml "
+        "is the paper's Table 2)",
+    )
+    p.add_argument(
+        "--wind", default=None, help="simulator wind: SPEED,FROM_DEG[,GUST_STD] (m/s, deg)"
+    )
     p.add_argument("--gps-noise", type=float, default=None, help="position noise sigma, m")
     p.add_argument("--delay", default=None, help="swarm-link delay, e.g. 200-600ms")
     p.add_argument("--loss", default=None, help="swarm-link loss: 10%% (Bernoulli) or ge (bursty)")
     p.add_argument("--seed", type=int, default=None, help="seed of the link impairment")
     p.add_argument("--tui", action="store_true", help="watch the flight in the GCS TUI")
-    p.add_argument("--px4", type=Path, default=None, help="fly real PX4 SITL (path to the px4 binary)")
+    p.add_argument(
+        "--px4", type=Path, default=None, help="fly real PX4 SITL (path to the px4 binary)"
+    )
     p.add_argument("--runs", type=Path, default=Path("runs"), help="parent of the run directory")
     p.add_argument("--run-dir", type=Path, default=None, help="exact run directory to write")
-    p.add_argument("--port-base", type=int, default=None,
-                   help="shift every port into a private block starting here (default: PX4 ports)")
-    p.add_argument("--timeout", type=float, default=900.0, help="abort the flight after this many s")
-    p.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
-                   help="swarm-link carrier (default udp; zenoh needs pip install 'duss[zenoh]')")
-    p.add_argument("--host-size", type=int, default=None,
-                   help=f"vehicles per agent process: 1 is a process per vehicle, as in the "
-                        f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
-                        f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)")  # fmt: skip
-    p.add_argument("--netns", action="store_true",
-                   help="every node on a network host of its own: the GCS, the simulator and "
-                        "each agent in a Linux network namespace with its own address, joined "
-                        "by a bridge (duss netlab; needs root or CAP_SYS_ADMIN), removed after")
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=None,
+        help="shift every port into a private block starting here (default: PX4 ports)",
+    )
+    p.add_argument(
+        "--timeout", type=float, default=900.0, help="abort the flight after this many s"
+    )
+    p.add_argument(
+        "--transport",
+        choices=("udp", "zenoh"),
+        default="udp",
+        help="swarm-link carrier (default udp; zenoh needs pip install 'duss[zenoh]')",
+    )
+    p.add_argument(
+        "--host-size",
+        type=int,
+        default=None,
+        help=f"vehicles per agent process: 1 is a process per vehicle, as in the "
+        f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
+        f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)",
+    )
+    p.add_argument(
+        "--netns",
+        action="store_true",
+        help="every node on a network host of its own: the GCS, the simulator and "
+        "each agent in a Linux network namespace with its own address, joined "
+        "by a bridge (duss netlab; needs root or CAP_SYS_ADMIN), removed after",
+    )
     return p
 
 
@@ -108,7 +133,9 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
         "vehicles": args.count,
         "agents_per_process": args.host_size,
         "formation_spacing_m": args.formation_spacing,
-        "simulator": f"PX4 SITL ({args.px4})" if args.px4 else "duss sitl (built-in PX4-compatible)",
+        "simulator": f"PX4 SITL ({args.px4})"
+        if args.px4
+        else "duss sitl (built-in PX4-compatible)",
         "wind": args.wind or "none",
         "position_noise_m": args.gps_noise or 0.0,
         "link_delay": args.delay or "none",
@@ -125,8 +152,10 @@ def _wait_or_die(children: list[Child], mission: Child, timeout_s: float) -> int
     while mission.alive():
         c = first_exited(children)
         if c is not None:
-            print(f"duss demo: {c.name} exited early (code {c.popen.returncode}); "
-                  f"see {c.log_path}", file=sys.stderr)
+            print(
+                f"duss demo: {c.name} exited early (code {c.popen.returncode}); see {c.log_path}",
+                file=sys.stderr,
+            )
             mission.signal(signal.SIGINT)  # the runner sends land-all on SIGINT
             mission.popen.wait(timeout=30)
             return 1
@@ -152,13 +181,16 @@ def run(args: argparse.Namespace) -> int:
     if args.count > MAX_DEMO_VEHICLES:
         raise ConfigError(f"--count: at most {MAX_DEMO_VEHICLES} vehicles in one demo")
     if args.port_base is None and args.count > MAX_PX4_LAYOUT_VEHICLES:
-        raise ConfigError(f"--count {args.count}: PX4's ports ({PX4_PORTS.api_remote}+i, "
-                          f"{PX4_PORTS.api_local}+i) overlap beyond "
-                          f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000")
+        raise ConfigError(
+            f"--count {args.count}: PX4's ports ({PX4_PORTS.api_remote}+i, "
+            f"{PX4_PORTS.api_local}+i) overlap beyond "
+            f"{MAX_PX4_LAYOUT_VEHICLES} vehicles; add --port-base 30000"
+        )
     size = block_size(args.count)
     if args.port_base is not None and not 1024 <= args.port_base <= 65535 - size:
-        raise ConfigError(f"--port-base: must be within 1024..{65535 - size} (a block of "
-                          f"{size} ports)")  # fmt: skip
+        raise ConfigError(
+            f"--port-base: must be within 1024..{65535 - size} (a block of {size} ports)"
+        )
     if args.host_size is None:
         args.host_size = 1 if args.count <= PROCESS_PER_VEHICLE_UP_TO else DEFAULT_HOST_SIZE
     if args.host_size < 1:
@@ -182,8 +214,9 @@ def run(args: argparse.Namespace) -> int:
         from swarmlink import zenoh_available
 
         if not zenoh_available():
-            raise ConfigError("--transport zenoh needs the eclipse-zenoh package: "
-                              "pip install 'duss[zenoh]'")
+            raise ConfigError(
+                "--transport zenoh needs the eclipse-zenoh package: pip install 'duss[zenoh]'"
+            )
     _check_impairment(link)
     cfg = sitl_swarm(
         args.count,
@@ -194,11 +227,17 @@ def run(args: argparse.Namespace) -> int:
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
         gcs_host=lab.gcs.address if lab is not None else "127.0.0.1",
-        vehicle_hosts=None if lab is None else [lab.agent(v).address
-                                                for v in range(1, args.count + 1)],
+        vehicle_hosts=None
+        if lab is None
+        else [lab.agent(v).address for v in range(1, args.count + 1)],
         cvpf=load_cvpf(args.cvpf),
     )
-    sim_options: dict[str, object] = {"spacing": pad_spacing(args.formation_spacing), "wind": args.wind, "gps_noise": args.gps_noise, "px4": args.px4}
+    sim_options: dict[str, object] = {
+        "spacing": pad_spacing(args.formation_spacing),
+        "wind": args.wind,
+        "gps_noise": args.gps_noise,
+        "px4": args.px4,
+    }
     if lab is not None:
         sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)
     check_sim(cfg, ports, **sim_options)
@@ -208,25 +247,40 @@ def run(args: argparse.Namespace) -> int:
         sim_options["work_dir"] = run_dir / "px4"
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
     epoch = time.time()  # t = 0 of every log; with the origin it places PX4's ULogs (report/)
-    conditions = {**_conditions(args, dict(cfg.cvpf.to_mapping())), "epoch_unix": epoch,
-                  "origin": asdict(cfg.origin)}
+    conditions = {
+        **_conditions(args, dict(cfg.cvpf.to_mapping())),
+        "epoch_unix": epoch,
+        "origin": asdict(cfg.origin),
+    }
     (run_dir / "conditions.json").write_text(json.dumps(conditions, indent=2, default=str))
     (run_dir / "ports.json").write_text(json.dumps(asdict(ports)))
     print(f"duss demo: {args.count} vehicles, mission {mission.name}, run directory {run_dir}")
     if lab is None:
-        return _score(run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir,
-                                    epoch))
+        return _score(
+            run_dir, _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, epoch)
+        )
     with lab:
         print(lab.describe())
-        (run_dir / "netlab.json").write_text(json.dumps(
-            {h.role: {"netns": h.netns, "address": h.address} for h in lab.hosts.values()}))
+        (run_dir / "netlab.json").write_text(
+            json.dumps(
+                {h.role: {"netns": h.netns, "address": h.address} for h in lab.hosts.values()}
+            )
+        )
         code = _fly(args, cfg, cfg_path, ports, sim_options, mission, run_dir, epoch, lab)
     return _score(run_dir, code)
 
 
-def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Ports,
-         sim_options: dict[str, object], mission: Path, run_dir: Path, epoch: float,
-         lab: Netlab | None = None) -> int:  # fmt: skip
+def _fly(
+    args: argparse.Namespace,
+    cfg: SwarmConfig,
+    cfg_path: Path,
+    ports: Ports,
+    sim_options: dict[str, object],
+    mission: Path,
+    run_dir: Path,
+    epoch: float,
+    lab: Netlab | None = None,
+) -> int:
     """Simulator, agents and the mission (each on its own lab host with --netns); exit code."""
     gcs_ns = lab.gcs.netns if lab is not None else None
     agent_ns = {v: lab.agent(v).netns for v in cfg.vehicle_ids} if lab is not None else None
@@ -237,14 +291,36 @@ def _fly(args: argparse.Namespace, cfg: SwarmConfig, cfg_path: Path, ports: Port
         except DussError as exc:
             print(f"duss demo: {exc}", file=sys.stderr)
             return 1
-        agents = unique_children(start_agents(group, cfg_path, run_dir, cfg.vehicle_ids, epoch,
-                                              netns=agent_ns, host_size=args.host_size,
-                                              connect_timeout=30.0 + args.count).values())  # fmt: skip
+        agents = unique_children(
+            start_agents(
+                group,
+                cfg_path,
+                run_dir,
+                cfg.vehicle_ids,
+                epoch,
+                netns=agent_ns,
+                host_size=args.host_size,
+                connect_timeout=30.0 + args.count,
+            ).values()
+        )
         if args.tui:
             # The operator watches (and may intervene) in the TUI, which flies the mission itself.
-            code = _run_foreground(in_netns(gcs_ns, duss_command(
-                "gcs", "--config", str(cfg_path), "--mission", str(mission), "--run-dir",
-                str(run_dir), "--epoch", repr(epoch))))
+            code = _run_foreground(
+                in_netns(
+                    gcs_ns,
+                    duss_command(
+                        "gcs",
+                        "--config",
+                        str(cfg_path),
+                        "--mission",
+                        str(mission),
+                        "--run-dir",
+                        str(run_dir),
+                        "--epoch",
+                        repr(epoch),
+                    ),
+                )
+            )
         else:
             runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch, gcs_ns)
             try:
@@ -270,14 +346,30 @@ def _check_impairment(link: LinkConfig) -> None:
 
 
 def _start_mission_foreground(
-    group: ProcessGroup, cfg_path: Path, mission: Path, run_dir: Path, epoch: float,
+    group: ProcessGroup,
+    cfg_path: Path,
+    mission: Path,
+    run_dir: Path,
+    epoch: float,
     netns: str | None = None,
 ) -> Child:
     """The mission runner's progress goes straight to the user's terminal."""
     import subprocess
 
-    argv = in_netns(netns, duss_command("mission", "run", str(mission), "--config", str(cfg_path),
-                                        "--run-dir", str(run_dir), "--epoch", repr(epoch)))
+    argv = in_netns(
+        netns,
+        duss_command(
+            "mission",
+            "run",
+            str(mission),
+            "--config",
+            str(cfg_path),
+            "--run-dir",
+            str(run_dir),
+            "--epoch",
+            repr(epoch),
+        ),
+    )
     popen = subprocess.Popen(argv, start_new_session=True, stdin=subprocess.DEVNULL)
     child = Child("mission", popen, None)
     group.children.append(child)

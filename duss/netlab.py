@@ -70,10 +70,13 @@ def unavailable_reason() -> str | None:
     except NetlabError as exc:
         return str(exc)
     if res.returncode != 0:
-        return f"cannot create a network namespace ({res.stderr.strip()}); needs root or CAP_SYS_ADMIN"
+        return (
+            f"cannot create a network namespace ({res.stderr.strip()}); needs root or CAP_SYS_ADMIN"
+        )
     try:
-        veth = _ip("-n", probe, "link", "add", "p0", "type", "veth", "peer", "name", "p1",
-                   check=False)  # fmt: skip
+        veth = _ip(
+            "-n", probe, "link", "add", "p0", "type", "veth", "peer", "name", "p1", check=False
+        )
         if veth.returncode != 0:
             return f"cannot create a veth pair ({veth.stderr.strip()})"
         bridge = _ip("-n", probe, "link", "add", "b0", "type", "bridge", check=False)
@@ -109,8 +112,9 @@ class Netlab:
         roles += [(f"sim{k}", SIM_HOST + k - 1) for k in range(2, self.sims + 1)]
         roles += [(f"a{v}", AGENT_HOST_BASE + v - 1) for v in range(1, self.count + 1)]
         for role, k in roles:
-            self.hosts[role] = Host(role, f"{self.tag}-{role}", f"{self.subnet}.{k}",
-                                    veth=f"v{role}")
+            self.hosts[role] = Host(
+                role, f"{self.tag}-{role}", f"{self.subnet}.{k}", veth=f"v{role}"
+            )
 
     @property
     def bridge_ns(self) -> str:
@@ -142,8 +146,20 @@ class Netlab:
             _ip("-n", br, "link", "set", "lo", "up")
             for h in self.hosts.values():
                 self._add_ns(h.netns)
-                _ip("-n", br, "link", "add", h.veth, "type", "veth", "peer", "name", "eth0",
-                    "netns", h.netns)  # fmt: skip
+                _ip(
+                    "-n",
+                    br,
+                    "link",
+                    "add",
+                    h.veth,
+                    "type",
+                    "veth",
+                    "peer",
+                    "name",
+                    "eth0",
+                    "netns",
+                    h.netns,
+                )
                 _ip("-n", br, "link", "set", h.veth, "master", "br0", "up")
                 _ip("-n", h.netns, "addr", "add", f"{h.address}/24", "dev", "eth0")
                 _ip("-n", h.netns, "link", "set", "eth0", "up")
@@ -175,14 +191,20 @@ class Netlab:
     def __enter__(self) -> Netlab:
         return self.up()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:  # fmt: skip
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.down()
 
     def describe(self) -> str:
         lines = [f"netlab {self.tag}: bridge br0 in namespace {self.bridge_ns}, {self.subnet}.0/24"]
-        lines += [f"  {h.role:<4} {h.address:<14} ip netns exec {h.netns} ..."
-                  for h in self.hosts.values()]
+        lines += [
+            f"  {h.role:<4} {h.address:<14} ip netns exec {h.netns} ..."
+            for h in self.hosts.values()
+        ]
         return "\n".join(lines)
 
 
@@ -194,9 +216,13 @@ def lab_namespaces(tag: str) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="duss netlab", description=(
-        "Network namespaces for multi-host runs on one machine: the GCS, the simulator and "
-        "every agent on a host of its own, joined by veth pairs to a bridge."))
+    ap = argparse.ArgumentParser(
+        prog="duss netlab",
+        description=(
+            "Network namespaces for multi-host runs on one machine: the GCS, the simulator and "
+            "every agent on a host of its own, joined by veth pairs to a bridge."
+        ),
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     up = sub.add_parser("up", help="create a lab and leave it up (prints its hosts)")
     up.add_argument("--count", type=int, required=True, help="number of agent hosts")
@@ -221,8 +247,10 @@ def main(argv: list[str]) -> int:
     for n in names:
         _ip("netns", "del", n, check=False)
     left = lab_namespaces(a.name)
-    print(f"netlab {a.name}: removed {len(names) - len(left)} namespace(s)"
-          + (f", {len(left)} left: {' '.join(left)}" if left else ""))
+    print(
+        f"netlab {a.name}: removed {len(names) - len(left)} namespace(s)"
+        + (f", {len(left)} left: {' '.join(left)}" if left else "")
+    )
     return 1 if left else 0
 
 

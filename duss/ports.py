@@ -71,4 +71,3 @@ PX4_PORTS = Ports()
 MAX_PX4_LAYOUT_VEHICLES = PX4_PORTS.api_local - PX4_PORTS.api_remote
 #: Vehicles one block holds: swarm-link ports base+302 .. base+399 (98).
 MAX_BLOCK_VEHICLES = BLOCK_SIZE - (Ports.block(0).link_vehicle - Ports.block(0).base)
-

@@ -37,10 +37,23 @@ def sim_argv(
     """
     o = cfg.origin
     argv = [
-        "sitl", "--count", str(len(cfg.vehicles)), "--layout", layout, "--spacing", str(spacing),
-        "--home", f"{o.lat},{o.lon},{o.alt}",
-        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
-        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
+        "sitl",
+        "--count",
+        str(len(cfg.vehicles)),
+        "--layout",
+        layout,
+        "--spacing",
+        str(spacing),
+        "--home",
+        f"{o.lat},{o.lon},{o.alt}",
+        "--api-remote-base",
+        str(ports.api_remote),
+        "--api-local-base",
+        str(ports.api_local),
+        "--gcs-local-base",
+        str(ports.gcs_local),
+        "--gcs-port",
+        str(ports.gcs_remote),
     ]
     if wind:
         argv.append(f"--wind={wind}")  # "=" so that a value starting with "-" stays a value
@@ -56,13 +69,27 @@ def sim_argv(
 
 
 def agent_argv(
-    cfg_path: Path, vid: int | Sequence[int], run_dir: Path, epoch: float,
-    connect_timeout: float | None = None, extra: Sequence[str] = (),
+    cfg_path: Path,
+    vid: int | Sequence[int],
+    run_dir: Path,
+    epoch: float,
+    connect_timeout: float | None = None,
+    extra: Sequence[str] = (),
 ) -> list[str]:
     """`duss agent` for one vehicle, or an agent host for several (a sequence of ids)."""
     ids = str(vid) if isinstance(vid, int) else id_spec(vid)
-    argv = ["agent", "--config", str(cfg_path), "--id", ids, "--run-dir", str(run_dir),
-            "--epoch", repr(epoch), *extra]  # fmt: skip
+    argv = [
+        "agent",
+        "--config",
+        str(cfg_path),
+        "--id",
+        ids,
+        "--run-dir",
+        str(run_dir),
+        "--epoch",
+        repr(epoch),
+        *extra,
+    ]
     if connect_timeout is not None:
         argv += ["--connect-timeout", str(connect_timeout)]
     return duss_command(*argv)
@@ -98,7 +125,7 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
     groups, i = [], 0
     for g in range(n):
         size = k + (1 if g < r else 0)
-        groups.append(ids[i:i + size])
+        groups.append(ids[i : i + size])
         i += size
     return groups
 
@@ -110,14 +137,20 @@ def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
     argv = sim_argv(cfg, ports, **kwargs)  # type: ignore[arg-type]
     from sitl.px4 import Px4Build
 
-    args = build_parser().parse_args(argv[argv.index("sitl") + 1:])
+    args = build_parser().parse_args(argv[argv.index("sitl") + 1 :])
     validated_config(args)
     if args.px4 is not None:
         Px4Build.locate(args.px4)
 
 
-def start_sim(group: ProcessGroup, cfg: SwarmConfig, ports: Ports, *, netns: str | None = None,
-              **kwargs: object) -> Child:
+def start_sim(
+    group: ProcessGroup,
+    cfg: SwarmConfig,
+    ports: Ports,
+    *,
+    netns: str | None = None,
+    **kwargs: object,
+) -> Child:
     """`duss sitl` (in network namespace `netns` if given)."""
     return group.start("sitl", in_netns(netns, sim_argv(cfg, ports, **kwargs)))  # type: ignore[arg-type]
 
@@ -126,8 +159,14 @@ def netns_sim_options(cfg: SwarmConfig, sim_address: str) -> list[str]:
     """`duss sitl` options for a simulator on a host of its own: bind its address, send each
     vehicle's API link to its agent's host and the GCS links to the GCS host."""
     hosts = [v.link_host for v in cfg.vehicles]
-    return ["--bind", sim_address, "--api-remote-host", ",".join(hosts),
-            "--gcs-remote-host", cfg.gcs_host]
+    return [
+        "--bind",
+        sim_address,
+        "--api-remote-host",
+        ",".join(hosts),
+        "--gcs-remote-host",
+        cfg.gcs_host,
+    ]
 
 
 SIM_BANNER = "duss sitl:"  # printed by either backend once its vehicles can be connected to
@@ -141,11 +180,14 @@ def wait_sim_ready(sim: Child, timeout_s: float = SIM_READY_TIMEOUT_S) -> float:
     t0 = time.monotonic()
     while SIM_BANNER not in sim.log_text():
         if not sim.alive():
-            raise DussError(f"the simulator exited (code {sim.popen.returncode}) before it was "
-                            f"ready:\n{sim.log_text()[-2000:]}")
+            raise DussError(
+                f"the simulator exited (code {sim.popen.returncode}) before it was "
+                f"ready:\n{sim.log_text()[-2000:]}"
+            )
         if time.monotonic() - t0 > timeout_s:
-            raise DussError(f"the simulator was not ready after {timeout_s:g} s; see "
-                            f"{sim.log_path}")
+            raise DussError(
+                f"the simulator was not ready after {timeout_s:g} s; see {sim.log_path}"
+            )
         time.sleep(0.05)
     return time.monotonic() - t0
 
@@ -173,19 +215,23 @@ def start_agents(
     ids = list(vids)
     if host_size <= 1:
         return {
-            v: group.start(f"agent-{v}",
-                           in_netns((netns or {}).get(v),
-                                    agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)),
-                           env=(env or {}).get(v))
+            v: group.start(
+                f"agent-{v}",
+                in_netns(
+                    (netns or {}).get(v), agent_argv(cfg_path, v, run_dir, epoch, connect_timeout)
+                ),
+                env=(env or {}).get(v),
+            )
             for v in ids
         }
     if env or netns:
         raise DussError("agent hosts take no per-vehicle environment or network namespace")
     out: dict[int, Child] = {}
     for members in host_groups(ids, host_size):
-        child = group.start(f"agents-{id_spec(members)}",
-                            agent_argv(cfg_path, members, run_dir, epoch, connect_timeout,
-                                       host_options))  # fmt: skip
+        child = group.start(
+            f"agents-{id_spec(members)}",
+            agent_argv(cfg_path, members, run_dir, epoch, connect_timeout, host_options),
+        )
         out.update(dict.fromkeys(members, child))
     return out
 

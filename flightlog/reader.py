@@ -29,8 +29,18 @@ from flightlog.schema import (
 )
 
 HOLD_COLUMNS: tuple[str, ...] = (
-    "slot_x", "slot_y", "target_x", "target_y", "spacing", "cmd_vx", "cmd_vy", "cmd_vz",
-    "missed_deadlines", "battery", "loop_period", "nbr_age_max",
+    "slot_x",
+    "slot_y",
+    "target_x",
+    "target_y",
+    "spacing",
+    "cmd_vx",
+    "cmd_vy",
+    "cmd_vz",
+    "missed_deadlines",
+    "battery",
+    "loop_period",
+    "nbr_age_max",
 )
 """Columns resampled by zero-order hold rather than linear interpolation."""
 
@@ -152,7 +162,10 @@ class Flight:
         return {c: a[idx] for c, a in out.items()}
 
     def resample(
-        self, hz: float = 10.0, columns: Iterable[str] | None = None, max_gap: float = 1.0,
+        self,
+        hz: float = 10.0,
+        columns: Iterable[str] | None = None,
+        max_gap: float = 1.0,
         hold: Iterable[str] = HOLD_COLUMNS,
     ) -> Resampled:
         """Interpolate every vehicle onto a grid of multiples of 1/hz over the flight's span.
@@ -170,9 +183,11 @@ class Flight:
         grid = np.arange(first, last + 1) / hz
         held = frozenset(hold)
         ids = self.ids
-        names = list(columns) if columns is not None else [
-            c for c in STANDARD_COLUMNS if c not in ("t", "vehicle")
-        ]
+        names = (
+            list(columns)
+            if columns is not None
+            else [c for c in STANDARD_COLUMNS if c not in ("t", "vehicle")]
+        )
         values: dict[str, np.ndarray] = {}
         valid = np.zeros((len(ids), len(grid)), dtype=bool)
         for n, vid in enumerate(ids):
@@ -239,8 +254,9 @@ def _parse_bool(s: str, where: str) -> bool:
         raise FlightLogError(f"{where}: not a boolean: {s!r}") from None
 
 
-def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = None,
-                     strict: bool = True) -> VehicleLog:
+def read_vehicle_csv(
+    path: str | os.PathLike[str], warnings: list[str] | None = None, strict: bool = True
+) -> VehicleLog:
     """Parse one vehicle CSV; `strict` requires every column of docs/metrics.md."""
     p = Path(path)
     warns = warnings if warnings is not None else []
@@ -267,16 +283,18 @@ def read_vehicle_csv(path: str | os.PathLike[str], warnings: list[str] | None = 
     for h, vals in raw.items():
         if h in BOOL_COLUMNS:
             blank[h] = np.array([s.strip() == "" for s in vals], dtype=bool)
-            cols[h] = np.array([_parse_bool(s, f"{p}:{i + 2}:{h}") for i, s in enumerate(vals)],
-                               dtype=bool)
+            cols[h] = np.array(
+                [_parse_bool(s, f"{p}:{i + 2}:{h}") for i, s in enumerate(vals)], dtype=bool
+            )
         elif h in STRING_COLUMNS:
             cols[h] = np.array(vals, dtype=object) if vals else np.array([], dtype=object)
         elif h in STANDARD_COLUMNS:
             try:  # fast path: numpy parses the strings
                 cols[h] = np.array([s or "nan" for s in vals], dtype=float)
             except ValueError:  # find and name the bad cell
-                cols[h] = np.array([_parse_float(s, f"{p}:{i + 2}:{h}")
-                                    for i, s in enumerate(vals)], dtype=float)
+                cols[h] = np.array(
+                    [_parse_float(s, f"{p}:{i + 2}:{h}") for i, s in enumerate(vals)], dtype=float
+                )
         else:  # extra column: numeric if every cell is, else text
             try:
                 cols[h] = np.array([s or "nan" for s in vals], dtype=float)
@@ -358,8 +376,9 @@ def _is_events_file(path: Path) -> bool:
     return tuple(c.strip() for c in next(csv.reader([first]), [])) == EVENT_COLUMNS
 
 
-def read_flight(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
-                strict: bool = True) -> Flight:
+def read_flight(
+    source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], strict: bool = True
+) -> Flight:
     """Read a run directory (vehicle-*.csv, events*.csv), one CSV, or a list of CSV files.
 
     Logs of the same vehicle from several files (an agent restarted) are joined in time order.
@@ -402,8 +421,10 @@ def read_flight(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
         blanks = {c: np.concatenate([lg.blank[c] for lg in logs]) for c in BOOL_COLUMNS}
         order = np.argsort(cols["t"], kind="stable")
         vehicles[vid] = VehicleLog(
-            vehicle=vid, columns={c: a[order] for c, a in cols.items()},
-            present=frozenset.intersection(*(lg.present for lg in logs)), path=logs[0].path,
+            vehicle=vid,
+            columns={c: a[order] for c, a in cols.items()},
+            present=frozenset.intersection(*(lg.present for lg in logs)),
+            path=logs[0].path,
             blank={c: a[order] for c, a in blanks.items()},
         )
         warns.append(f"vehicle {vid}: joined {len(logs)} log files")

@@ -7,14 +7,36 @@ tools can score any flight; the standard extras are what DUSS agents add on top.
 from __future__ import annotations
 
 REQUIRED_COLUMNS: tuple[str, ...] = (
-    "t", "vehicle", "mode", "armed", "x", "y", "z", "vx", "vy", "vz",
-    "cmd_vx", "cmd_vy", "cmd_vz", "slot_x", "slot_y", "formation", "neighbours",
+    "t",
+    "vehicle",
+    "mode",
+    "armed",
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "cmd_vx",
+    "cmd_vy",
+    "cmd_vz",
+    "slot_x",
+    "slot_y",
+    "formation",
+    "neighbours",
 )
 """Columns every scored log must have (docs/metrics.md), in file order."""
 
 EXTRA_STANDARD_COLUMNS: tuple[str, ...] = (
-    "state", "in_air", "battery", "target_x", "target_y", "loop_period",
-    "missed_deadlines", "nbr_age_max", "spacing",
+    "state",
+    "in_air",
+    "battery",
+    "target_x",
+    "target_y",
+    "loop_period",
+    "missed_deadlines",
+    "nbr_age_max",
+    "spacing",
 )
 
 STANDARD_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS + EXTRA_STANDARD_COLUMNS

@@ -79,17 +79,21 @@ class GcsApp(App[None]):
     # --- link -------------------------------------------------------------------------------
     async def _link(self) -> None:
         try:
-            client = await SwarmClient.open(self.config, model=self.model, clock=self.clock,
-                                            on_event=self.log_event)  # fmt: skip
+            client = await SwarmClient.open(
+                self.config, model=self.model, clock=self.clock, on_event=self.log_event
+            )
         except DussError as exc:
             self.log_event("failsafe", f"swarm link not open: {exc}")
             return
         self.client = client
         self.log_event("info", f"swarm link open on {self.config.gcs_host}:{client.port}")
         if self.mission is not None:
-            self._mission_worker = self.run_worker(self._fly(client, self.mission),
-                                                   name="mission", group="mission",
-                                                   exit_on_error=False)  # fmt: skip
+            self._mission_worker = self.run_worker(
+                self._fly(client, self.mission),
+                name="mission",
+                group="mission",
+                exit_on_error=False,
+            )
         try:
             await client.run()
         finally:
@@ -130,8 +134,11 @@ class GcsApp(App[None]):
         if p.kind in ("start", "ok", "fail"):
             step = "connect" if p.index < 0 else f"step {p.index + 1}/{p.total} {p.step}"
             level = {"start": "info", "ok": "ack", "fail": "reject"}[p.kind]
-            text = {"start": "start", "ok": f"ok ({p.elapsed_s:.1f} s)",
-                    "fail": f"FAILED: {p.detail}"}[p.kind]  # fmt: skip
+            text = {
+                "start": "start",
+                "ok": f"ok ({p.elapsed_s:.1f} s)",
+                "fail": f"FAILED: {p.detail}",
+            }[p.kind]
             self.log_event(level, f"mission {step}: {text}")
 
     def stop_mission(self) -> bool:
@@ -204,8 +211,11 @@ class GcsApp(App[None]):
             self.log_event("failsafe", "swarm link not open: LAND-ALL could not be sent")
         else:
             progress = client.begin_land_all()
-            self.run_worker(self._command(client.finish_land_all(progress)), group="emergency",
-                            exit_on_error=False)  # fmt: skip
+            self.run_worker(
+                self._command(client.finish_land_all(progress)),
+                group="emergency",
+                exit_on_error=False,
+            )
         main = self._main()
         if main is not None and main.is_mounted:
             main.paint_land_all()

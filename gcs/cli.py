@@ -35,12 +35,19 @@ EXIT_INTERRUPTED = 130
 def _tui_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="duss gcs", description="the Textual ground control station")
     p.add_argument("--config", required=True, help="swarm config YAML (configs/sitl-3.yaml)")
-    p.add_argument("--offline", action="store_true",
-                   help="do not open the swarm link (look at the screen only)")  # fmt: skip
+    p.add_argument(
+        "--offline",
+        action="store_true",
+        help="do not open the swarm link (look at the screen only)",
+    )
     p.add_argument("--mission", help="fly this mission file from the TUI (keys stay live)")
     p.add_argument("--run-dir", help="with --mission: write events.csv here")
-    p.add_argument("--epoch", type=float, default=None,
-                   help="flight epoch (unix time) shared with the agents' logs")  # fmt: skip
+    p.add_argument(
+        "--epoch",
+        type=float,
+        default=None,
+        help="flight epoch (unix time) shared with the agents' logs",
+    )
     return p
 
 
@@ -53,8 +60,13 @@ def main_tui(argv: list[str]) -> int:
         raise ConfigError("--mission needs the swarm link: drop --offline")
     from gcs.app import GcsApp  # Textual only when the TUI is wanted
 
-    app = GcsApp(cfg, connect=not args.offline, mission=spec,
-                 run_dir=Path(args.run_dir) if args.run_dir else None, epoch=args.epoch)  # fmt: skip
+    app = GcsApp(
+        cfg,
+        connect=not args.offline,
+        mission=spec,
+        run_dir=Path(args.run_dir) if args.run_dir else None,
+        epoch=args.epoch,
+    )
     app.run()
     if spec is None:
         return EXIT_OK
@@ -93,8 +105,11 @@ class ProgressPrinter:
             if p.kind in ("ok", "fail"):
                 mark = "ok" if p.kind == "ok" else "FAILED"
                 self._clear()
-                print(f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
-                      + (f": {p.detail}" if p.detail else ""), file=self.out)  # fmt: skip
+                print(
+                    f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                    + (f": {p.detail}" if p.detail else ""),
+                    file=self.out,
+                )
             line = f"{self._bar(done, p.total)}  {label}{p.step}  {p.elapsed_s:5.1f}s  {p.detail}"
             self._clear()
             self.out.write(line[:160])
@@ -107,9 +122,13 @@ class ProgressPrinter:
                 print(f"{label}{p.step} ...", file=self.out, flush=True)
             else:
                 mark = "ok" if p.kind == "ok" else "FAILED"
-                print(f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
-                      + (f": {p.detail}" if p.detail else "") + f"  {self._bar(done, p.total)}",
-                      file=self.out, flush=True)  # fmt: skip
+                print(
+                    f"{label}{p.step}: {mark} ({p.elapsed_s:.1f} s)"
+                    + (f": {p.detail}" if p.detail else "")
+                    + f"  {self._bar(done, p.total)}",
+                    file=self.out,
+                    flush=True,
+                )
 
     def line(self, text: str) -> None:
         """One line of its own (the progress bar, if any, is redrawn by the next tick)."""
@@ -134,10 +153,18 @@ def _mission_parser() -> argparse.ArgumentParser:
     run.add_argument("mission", help="mission file (configs/missions/paper.yaml)")
     run.add_argument("--config", required=True, help="swarm config YAML")
     run.add_argument("--run-dir", help="write events.csv (formation changes, commands) here")
-    run.add_argument("--epoch", type=float, default=None,
-                     help="flight epoch (unix time) shared with the agents' logs")  # fmt: skip
-    run.add_argument("--connect-timeout", type=float, default=30.0,
-                     help="seconds to wait for every vehicle to report (default 30)")  # fmt: skip
+    run.add_argument(
+        "--epoch",
+        type=float,
+        default=None,
+        help="flight epoch (unix time) shared with the agents' logs",
+    )
+    run.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=30.0,
+        help="seconds to wait for every vehicle to report (default 30)",
+    )
     check = sub.add_parser("check", help="validate a mission file and print its steps")
     check.add_argument("mission")
     return p
@@ -165,9 +192,11 @@ async def run_mission(
             print(_result_line(spec, result), file=out, flush=True)
 
             def flying(ids: tuple[int, ...]) -> None:
-                printer.line(f"vehicle(s) {', '.join(map(str, ids))} still armed or in the air: "
-                             "keeping the swarm link up until they are on the ground "
-                             "(Ctrl-C: EMERGENCY LAND-ALL)")  # fmt: skip
+                printer.line(
+                    f"vehicle(s) {', '.join(map(str, ids))} still armed or in the air: "
+                    "keeping the swarm link up until they are on the ground "
+                    "(Ctrl-C: EMERGENCY LAND-ALL)"
+                )
 
             await mission.keep_link_while_flying(flying)
             return result
@@ -196,8 +225,13 @@ async def run_mission(
                 lost = " (lost)" if vid in mission.lost else ""
                 print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=out)
             missing = [v for v in cfg.vehicle_ids if v not in acks]
-            print("land-all acked by every vehicle" if not missing
-                  else f"land-all NOT acked by {missing}", file=out, flush=True)  # fmt: skip
+            print(
+                "land-all acked by every vehicle"
+                if not missing
+                else f"land-all NOT acked by {missing}",
+                file=out,
+                flush=True,
+            )
             return EXIT_INTERRUPTED
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -212,8 +246,10 @@ def _result_line(spec: MissionSpec, result: MissionResult) -> str:
         return f"mission {spec.name}: OK, {len(result.outcomes)} steps in {total:.0f} s"
     failed = result.failed_step
     if failed is None:  # every step done, but without some vehicles
-        return (f"mission {spec.name}: INCOMPLETE, {result.reason} "
-                f"(on_vehicle_lost: {spec.on_vehicle_lost})")  # fmt: skip
+        return (
+            f"mission {spec.name}: INCOMPLETE, {result.reason} "
+            f"(on_vehicle_lost: {spec.on_vehicle_lost})"
+        )
     where = f"step {failed.index + 1} {failed.step}" if failed.index >= 0 else "connect"
     sent = result.followup or "nothing sent: nothing took off"
     return f"mission {spec.name}: FAILED at {where}: {result.reason} ({sent})"
@@ -225,8 +261,10 @@ def main_mission(argv: list[str]) -> int:
     if args.action == "check":
         from gcs.mission_file import describe
 
-        print(f"mission {spec.name}: {len(spec.steps)} steps, on_failure {spec.on_failure}, "
-              f"on_vehicle_lost {spec.on_vehicle_lost}, at most {spec.total_timeout_s:.0f} s")  # fmt: skip
+        print(
+            f"mission {spec.name}: {len(spec.steps)} steps, on_failure {spec.on_failure}, "
+            f"on_vehicle_lost {spec.on_vehicle_lost}, at most {spec.total_timeout_s:.0f} s"
+        )
         for i, s in enumerate(spec.steps):
             print(f"  {i + 1:2d}. {describe(s)}")
         return EXIT_OK
@@ -234,5 +272,8 @@ def main_mission(argv: list[str]) -> int:
     if args.connect_timeout <= 0:
         raise ConfigError("--connect-timeout: must be > 0")
     run_dir = Path(args.run_dir) if args.run_dir else None
-    return asyncio.run(run_mission(spec, cfg, run_dir=run_dir, epoch=args.epoch,
-                                   connect_timeout_s=args.connect_timeout))  # fmt: skip
+    return asyncio.run(
+        run_mission(
+            spec, cfg, run_dir=run_dir, epoch=args.epoch, connect_timeout_s=args.connect_timeout
+        )
+    )

@@ -91,8 +91,12 @@ class SwarmClient:
     ) -> SwarmClient:
         key = load_key(config.key_file, config.kind, dev_name=config.name)
         endpoint = await LinkEndpoint.open(
-            config.gcs_id, bind or config.gcs_addr, key, configured_impairment(config.link),
-            zenoh=carrier_for(config.name, config.gcs_id, config.nodes(), config.link))
+            config.gcs_id,
+            bind or config.gcs_addr,
+            key,
+            configured_impairment(config.link),
+            zenoh=carrier_for(config.name, config.gcs_id, config.nodes(), config.link),
+        )
         if model is None:
             model = SwarmModel(config.vehicle_ids, clock=clock)
         return cls(config, endpoint, model=model, on_event=on_event)
@@ -107,8 +111,9 @@ class SwarmClient:
         addrs = list(self.roster.values())
         while not self.endpoint.closed:
             self._hb_seq += 1
-            self.endpoint.send_many(GcsHeartbeat(self.config.gcs_id, self._hb_seq, time.time()),
-                                    addrs)  # fmt: skip
+            self.endpoint.send_many(
+                GcsHeartbeat(self.config.gcs_id, self._hb_seq, time.time()), addrs
+            )
             await asyncio.sleep(period)
 
     async def close(self) -> None:
@@ -127,15 +132,19 @@ class SwarmClient:
         if not self.model.update(msg):
             if sender not in self._warned_unknown:
                 self._warned_unknown.add(sender)
-                self._event("warn", f"state from vehicle {sender} at {addr[0]}:{addr[1]}, "
-                            "which is not in the roster: ignored")  # fmt: skip
+                self._event(
+                    "warn",
+                    f"state from vehicle {sender} at {addr[0]}:{addr[1]}, "
+                    "which is not in the roster: ignored",
+                )
             return
         prev = self._failsafe.get(msg.vehicle_id, "")
         if msg.failsafe != prev:
             self._failsafe[msg.vehicle_id] = msg.failsafe
             if msg.failsafe:
-                self._event("failsafe", f"vehicle {msg.vehicle_id}: {msg.failsafe} "
-                            f"-> {msg.agent_state}")  # fmt: skip
+                self._event(
+                    "failsafe", f"vehicle {msg.vehicle_id}: {msg.failsafe} -> {msg.agent_state}"
+                )
             else:
                 self._event("info", f"vehicle {msg.vehicle_id}: failsafe {prev} cleared")
 
@@ -154,8 +163,10 @@ class SwarmClient:
         if la is not None and ack.cmd_id == la.cmd_id:
             self.model.land_all_ack(ack.vehicle_id, ack.status)
         if ack.status is AckStatus.REJECTED:
-            self._event("reject", f"vehicle {ack.vehicle_id} rejected {label}: "
-                        f"{ack.reason or 'no reason given'}")  # fmt: skip
+            self._event(
+                "reject",
+                f"vehicle {ack.vehicle_id} rejected {label}: {ack.reason or 'no reason given'}",
+            )
         else:
             self._event("ack", f"vehicle {ack.vehicle_id} {ack.status.value} {label}")
 
@@ -189,8 +200,11 @@ class SwarmClient:
 
     async def takeoff(self, altitude: float, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
         self.model.goto_target = None
-        return await self.send(Command.takeoff(self._cid(), altitude, targets, time.time()),
-                               f"takeoff {altitude:g} m", f"takeoff {altitude:g}m")  # fmt: skip
+        return await self.send(
+            Command.takeoff(self._cid(), altitude, targets, time.time()),
+            f"takeoff {altitude:g} m",
+            f"takeoff {altitude:g}m",
+        )
 
     async def _simple(self, kind: CommandKind, targets: tuple[int, ...]) -> dict[int, Ack]:
         self.model.goto_target = None
@@ -205,25 +219,32 @@ class SwarmClient:
     async def return_home(self, targets: tuple[int, ...] = ()) -> dict[int, Ack]:
         return await self._simple(CommandKind.RETURN, targets)
 
-    async def goto(self, x: float, y: float, speed: float | None = None,
-                   targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+    async def goto(
+        self, x: float, y: float, speed: float | None = None, targets: tuple[int, ...] = ()
+    ) -> dict[int, Ack]:
         sp = "" if speed is None else f" at {speed:g} m/s"
-        acks = await self.send(Command.goto(self._cid(), x, y, speed, targets, time.time()),
-                               f"goto {x:g},{y:g}{sp}", f"goto {x:g},{y:g}")  # fmt: skip
+        acks = await self.send(
+            Command.goto(self._cid(), x, y, speed, targets, time.time()),
+            f"goto {x:g},{y:g}{sp}",
+            f"goto {x:g},{y:g}",
+        )
         if any(a.status is not AckStatus.REJECTED for a in acks.values()):
             self.model.goto_target = (x, y)
         return acks
 
-    def formation_command(self, shape: str, spacing: float, heading_deg: float,
-                          targets: tuple[int, ...] = ()) -> Command:  # fmt: skip
+    def formation_command(
+        self, shape: str, spacing: float, heading_deg: float, targets: tuple[int, ...] = ()
+    ) -> Command:
         """SET_FORMATION with slots assigned from the current positions (cvpf.assign_slots) and
         the target: the active goto point, else the current centroid of the vehicles."""
         ids = targets or self.model.vehicle_ids
         positions = self.model.positions()
         missing = [vid for vid in ids if vid not in positions]
         if missing:
-            raise CommandError(f"formation {shape}: no recent position from vehicle(s) "
-                               f"{','.join(map(str, missing))}, cannot assign slots")  # fmt: skip
+            raise CommandError(
+                f"formation {shape}: no recent position from vehicle(s) "
+                f"{','.join(map(str, missing))}, cannot assign slots"
+            )
         pos = np.array([positions[vid][:2] for vid in ids], dtype=float)
         try:
             offsets = formation_offsets(shape, len(ids), spacing, heading_deg)
@@ -236,18 +257,31 @@ class SwarmClient:
         else:
             c = pos.mean(axis=0)
             target = (float(c[0]), float(c[1]))
-        return Command.set_formation(self._cid(), shape, spacing, heading_deg, slots, target,
-                                     targets=targets, issued_at=time.time())  # fmt: skip
+        return Command.set_formation(
+            self._cid(),
+            shape,
+            spacing,
+            heading_deg,
+            slots,
+            target,
+            targets=targets,
+            issued_at=time.time(),
+        )
 
-    async def set_formation(self, shape: str, spacing: float, heading_deg: float = 0.0,
-                            targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+    async def set_formation(
+        self, shape: str, spacing: float, heading_deg: float = 0.0, targets: tuple[int, ...] = ()
+    ) -> dict[int, Ack]:
         cmd = self.formation_command(shape, spacing, heading_deg, targets)
         self.formation = (shape, spacing, heading_deg)
-        return await self.send(cmd, f"formation {shape} {spacing:g} m {heading_deg:g} deg",
-                               f"{shape} {spacing:g}m {heading_deg:g}°")  # fmt: skip
+        return await self.send(
+            cmd,
+            f"formation {shape} {spacing:g} m {heading_deg:g} deg",
+            f"{shape} {spacing:g}m {heading_deg:g}°",
+        )
 
-    async def set_params(self, params: CvpfParams, version: int,
-                         targets: tuple[int, ...] = ()) -> dict[int, Ack]:  # fmt: skip
+    async def set_params(
+        self, params: CvpfParams, version: int, targets: tuple[int, ...] = ()
+    ) -> dict[int, Ack]:
         mapping: Mapping[str, Any] = params.to_mapping()
         cmd = Command.set_params(self._cid(), version, mapping, targets, time.time())
         acks = await self.send(cmd, f"CVPF params v{version}", f"params v{version}")

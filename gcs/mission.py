@@ -198,9 +198,11 @@ class Mission:
     def flying_ids(self) -> tuple[int, ...]:
         """Reporting vehicles that are armed or in the air (lost ones count again if they
         report again)."""
-        return tuple(v.vehicle_id for v in self.model.views()
-                     if v.reporting and v.state is not None
-                     and (v.state.armed or v.state.in_air))  # fmt: skip
+        return tuple(
+            v.vehicle_id
+            for v in self.model.views()
+            if v.reporting and v.state is not None and (v.state.armed or v.state.in_air)
+        )
 
     async def keep_link_while_flying(
         self, notify: Callable[[tuple[int, ...]], None] | None = None
@@ -236,7 +238,9 @@ class Mission:
         want = targets or self.model.vehicle_ids
         rejected = [a for a in acks.values() if a.status is AckStatus.REJECTED]
         if rejected:
-            parts = ", ".join(f"vehicle {a.vehicle_id}: {a.reason or 'no reason'}" for a in rejected)
+            parts = ", ".join(
+                f"vehicle {a.vehicle_id}: {a.reason or 'no reason'}" for a in rejected
+            )
             raise MissionError(f"{what} rejected ({parts})")
         missing = sorted(set(want) - set(acks))
         if missing:
@@ -250,8 +254,9 @@ class Mission:
                 self._vehicle_lost(v.vehicle_id, f"vehicle {v.vehicle_id} {age}")
                 continue
             if s.failsafe:
-                raise MissionError(f"vehicle {v.vehicle_id} failsafe: {s.failsafe} "
-                                   f"(state {s.agent_state})")  # fmt: skip
+                raise MissionError(
+                    f"vehicle {v.vehicle_id} failsafe: {s.failsafe} (state {s.agent_state})"
+                )
             if s.agent_state == "killed":
                 raise MissionError(f"vehicle {v.vehicle_id} was killed")
             if airborne and s.agent_state in LEFT_STATES:
@@ -262,8 +267,11 @@ class Mission:
         if cmd_id is None:
             return
         acks = self.client.latest_acks(cmd_id)
-        failed = [a for vid, a in sorted(acks.items())
-                  if a.status is AckStatus.REJECTED and vid not in self.lost]  # fmt: skip
+        failed = [
+            a
+            for vid, a in sorted(acks.items())
+            if a.status is AckStatus.REJECTED and vid not in self.lost
+        ]
         if failed:
             parts = ", ".join(f"vehicle {a.vehicle_id}: {a.reason or 'no reason'}" for a in failed)
             raise MissionError(f"{what} failed ({parts})")
@@ -309,8 +317,11 @@ class Mission:
             silent = [v.vehicle_id for v in views if v.state is None or v.stale]
             if silent:
                 return False, f"no state yet from {silent}"
-            sick = [f"{v.vehicle_id}:{','.join(v.state.health) or 'not ok'}" for v in views
-                    if v.state is not None and not v.state.health_ok]  # fmt: skip
+            sick = [
+                f"{v.vehicle_id}:{','.join(v.state.health) or 'not ok'}"
+                for v in views
+                if v.state is not None and not v.state.health_ok
+            ]
             if sick:
                 return False, f"health checks failing: {' '.join(sick)}"
             return True, "all reporting and healthy"
@@ -332,20 +343,33 @@ class Mission:
         acks = await self.client.takeoff(alt, targets)
         self._check_acks("takeoff", acks, targets)
         want = frozenset({"hovering"})
-        await self._wait("takeoff", timeout_s, lambda: (not self._not_in(want), self._not_in(want)),
-                         airborne=False, cmd_id=_cmd_id(acks))  # fmt: skip
+        await self._wait(
+            "takeoff",
+            timeout_s,
+            lambda: (not self._not_in(want), self._not_in(want)),
+            airborne=False,
+            cmd_id=_cmd_id(acks),
+        )
 
     async def hover(self, seconds: float) -> None:
         start = time.monotonic()
         await self._wait(
-            "hover", seconds + 5.0,
-            lambda: (time.monotonic() - start >= seconds,
-                     f"{max(0.0, seconds - (time.monotonic() - start)):.0f} s left"),
+            "hover",
+            seconds + 5.0,
+            lambda: (
+                time.monotonic() - start >= seconds,
+                f"{max(0.0, seconds - (time.monotonic() - start)):.0f} s left",
+            ),
             airborne=True,
-        )  # fmt: skip
+        )
 
-    async def set_formation(self, shape: str, spacing: float | None = None,
-                            heading_deg: float | None = None, timeout_s: float = 10.0) -> None:  # fmt: skip
+    async def set_formation(
+        self,
+        shape: str,
+        spacing: float | None = None,
+        heading_deg: float | None = None,
+        timeout_s: float = 10.0,
+    ) -> None:
         _, cur_spacing, cur_heading = self.client.formation
         sp = cur_spacing if spacing is None else spacing
         hd = cur_heading if heading_deg is None else heading_deg
@@ -355,8 +379,9 @@ class Mission:
         self._check_acks(f"set_formation {shape}", acks, targets)
         self._check_health(airborne=True)
 
-    async def wait_formed(self, tolerance: float = 0.5, hold_s: float = 5.0,
-                          timeout_s: float = 60.0) -> float:  # fmt: skip
+    async def wait_formed(
+        self, tolerance: float = 0.5, hold_s: float = 5.0, timeout_s: float = 60.0
+    ) -> float:
         """Wait until every vehicle flies the commanded formation within `tolerance` for `hold_s`.
 
         Returns the formation error at the end.
@@ -367,9 +392,14 @@ class Mission:
 
         def done() -> tuple[bool, str]:
             views = self._views()
-            behind = [v.vehicle_id for v in views if v.state is None
-                      or v.state.agent_state != "formation" or v.state.formation != shape
-                      or abs(v.state.spacing - spacing) > 1e-6]  # fmt: skip
+            behind = [
+                v.vehicle_id
+                for v in views
+                if v.state is None
+                or v.state.agent_state != "formation"
+                or v.state.formation != shape
+                or abs(v.state.spacing - spacing) > 1e-6
+            ]
             err, _ = self.model.formation_errors()
             last[0] = err
             now = time.monotonic()
@@ -387,8 +417,14 @@ class Mission:
         self.log("info", f"formed shape={shape} e_F={last[0]:.3f}")
         return last[0]
 
-    async def goto(self, x: float, y: float, speed: float | None = None, tolerance: float = 1.0,
-                   timeout_s: float = 120.0) -> float:  # fmt: skip
+    async def goto(
+        self,
+        x: float,
+        y: float,
+        speed: float | None = None,
+        tolerance: float = 1.0,
+        timeout_s: float = 120.0,
+    ) -> float:
         """Move the formation target to (x, y); returns the final centroid distance to it."""
         self.log("goto", f"x={x:g} y={y:g} speed={'' if speed is None else f'{speed:g}'}")
         targets = self._targets()
@@ -417,9 +453,14 @@ class Mission:
         self._check_acks("land", acks, targets)
 
         def done() -> tuple[bool, str]:
-            up = [v.vehicle_id for v in self._views()
-                  if v.state is None or v.state.armed or v.state.in_air
-                  or v.state.agent_state not in ("landed", "idle")]  # fmt: skip
+            up = [
+                v.vehicle_id
+                for v in self._views()
+                if v.state is None
+                or v.state.armed
+                or v.state.in_air
+                or v.state.agent_state not in ("landed", "idle")
+            ]
             return not up, f"still landing: {up}" if up else "all landed"
 
         await self._wait("land", timeout_s, done, airborne=False)
@@ -466,8 +507,12 @@ class Mission:
         else:  # pragma: no cover - the schema has no other step types
             raise MissionError(f"unknown step {step!r}")
 
-    async def run(self, spec: MissionSpec, progress: ProgressFn | None = None,
-                  connect_timeout_s: float = CONNECT_TIMEOUT_S) -> MissionResult:  # fmt: skip
+    async def run(
+        self,
+        spec: MissionSpec,
+        progress: ProgressFn | None = None,
+        connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    ) -> MissionResult:
         """Fly every step in order; on the first failure apply `spec.on_failure` and stop.
 
         Cancellation (Ctrl-C) propagates untouched: the caller decides to send LAND-ALL.
@@ -487,8 +532,9 @@ class Mission:
             def tick(detail: str, idx: int = idx, text: str = text, start: float = start) -> None:
                 report(Progress("tick", idx, total, text, time.monotonic() - start, detail))
 
-            def note_lost(detail: str, idx: int = idx, text: str = text,
-                          start: float = start) -> None:  # fmt: skip
+            def note_lost(
+                detail: str, idx: int = idx, text: str = text, start: float = start
+            ) -> None:
                 report(Progress("lost", idx, total, text, time.monotonic() - start, detail))
 
             self._tick, self._note_lost = tick, note_lost
@@ -512,8 +558,9 @@ class Mission:
                     key, action = self._followup(exc, spec)
                     followup = f"{key}: {action}"
                     await self._on_failure(action)
-                return MissionResult(spec.name, False, tuple(outcomes), reason,
-                                     tuple(self.lost), followup)  # fmt: skip
+                return MissionResult(
+                    spec.name, False, tuple(outcomes), reason, tuple(self.lost), followup
+                )
             finally:
                 self._tick = self._note_lost = lambda _detail: None
             dur = time.monotonic() - start
@@ -523,8 +570,9 @@ class Mission:
             report(Progress("ok", idx, total, text, dur))
         if self.lost:
             lost = tuple(self.lost)
-            reason = (f"completed without vehicle(s) {', '.join(map(str, lost))}: "
-                      + "; ".join(self.lost.values()))  # fmt: skip
+            reason = f"completed without vehicle(s) {', '.join(map(str, lost))}: " + "; ".join(
+                self.lost.values()
+            )
             self.log("info", f"mission {spec.name} {reason}")
             return MissionResult(spec.name, False, tuple(outcomes), reason, lost)
         self.log("info", f"mission {spec.name} done")

@@ -160,8 +160,10 @@ def _parse_step(raw: Any, path: str) -> Step:
         if body is None:
             body = {}
     else:
-        raise ConfigError(f"{path}: a step is one of {', '.join(STEP_TYPES)} "
-                          "written as `- name: {{options}}` or `- name`")  # fmt: skip
+        raise ConfigError(
+            f"{path}: a step is one of {', '.join(STEP_TYPES)} "
+            "written as `- name: {{options}}` or `- name`"
+        )
     if name not in STEP_TYPES:
         raise ConfigError(f"{path}: unknown step {name!r} (known: {', '.join(STEP_TYPES)})")
     path = f"{path}.{name}"
@@ -174,8 +176,9 @@ def _parse_step(raw: Any, path: str) -> Step:
     hints = typing.get_type_hints(cls)
     unknown = sorted(set(body) - set(fields))
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(map(str, unknown))} "
-                          f"(known: {', '.join(fields)})")  # fmt: skip
+        raise ConfigError(
+            f"{path}: unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(fields)})"
+        )
     missing = [k for k in _REQUIRED.get(name, ()) if k not in body]
     if missing:
         raise ConfigError(f"{path}: missing {', '.join(missing)}")
@@ -201,8 +204,9 @@ def _parse_step(raw: Any, path: str) -> Step:
         known = ", ".join(SHAPES)
         raise ConfigError(f"{path}.shape: unknown formation {step.shape!r} (known: {known})")
     if isinstance(step, WaitFormedStep) and step.hold_s >= step.timeout_s:
-        raise ConfigError(f"{path}: hold_s ({step.hold_s:g}) must be shorter than timeout_s "
-                          f"({step.timeout_s:g})")  # fmt: skip
+        raise ConfigError(
+            f"{path}: hold_s ({step.hold_s:g}) must be shorter than timeout_s ({step.timeout_s:g})"
+        )
     return step
 
 
@@ -213,8 +217,9 @@ def parse_mission(raw: Any, source: Path | None = None) -> MissionSpec:
     known = ("name", "description", "on_failure", "on_vehicle_lost", "steps")
     unknown = sorted(set(raw) - set(known))
     if unknown:
-        raise ConfigError(f"mission: unknown key(s) {', '.join(map(str, unknown))} "
-                          f"(known: {', '.join(known)})")  # fmt: skip
+        raise ConfigError(
+            f"mission: unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(known)})"
+        )
     name = raw.get("name", source.stem if source else "")
     if not isinstance(name, str) or not name:
         raise ConfigError("name: expected a non-empty string")
@@ -226,14 +231,21 @@ def parse_mission(raw: Any, source: Path | None = None) -> MissionSpec:
         raise ConfigError(f"on_failure: must be one of {', '.join(ON_FAILURE)}, got {on_failure!r}")
     on_lost = raw.get("on_vehicle_lost", DEFAULT_ON_VEHICLE_LOST)
     if on_lost not in ON_VEHICLE_LOST:
-        raise ConfigError(f"on_vehicle_lost: must be one of {', '.join(ON_VEHICLE_LOST)}, "
-                          f"got {on_lost!r}")  # fmt: skip
+        raise ConfigError(
+            f"on_vehicle_lost: must be one of {', '.join(ON_VEHICLE_LOST)}, got {on_lost!r}"
+        )
     steps_raw = raw.get("steps")
     if not isinstance(steps_raw, list) or not steps_raw:
         raise ConfigError("steps: expected a non-empty list of steps")
     steps = tuple(_parse_step(s, f"steps[{i}]") for i, s in enumerate(steps_raw))
-    return MissionSpec(name=name, steps=steps, description=description.strip(),
-                       on_failure=on_failure, source=source, on_vehicle_lost=on_lost)  # fmt: skip
+    return MissionSpec(
+        name=name,
+        steps=steps,
+        description=description.strip(),
+        on_failure=on_failure,
+        source=source,
+        on_vehicle_lost=on_lost,
+    )
 
 
 def load_mission(path: str | Path) -> MissionSpec:

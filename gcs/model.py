@@ -260,9 +260,7 @@ class SwarmModel:
 
     def formation_errors(self, now: float | None = None) -> tuple[float, dict[int, float]]:
         """e_F over the vehicles in formation that report a slot, and each one's contribution."""
-        states = [
-            s for s in self.fresh_states(now) if s.agent_state == "formation" and s.slot >= 0
-        ]
+        states = [s for s in self.fresh_states(now) if s.agent_state == "formation" and s.slot >= 0]
         if len(states) < 2:
             return math.nan, {}
         p = np.array([s.position[:2] for s in states])

@@ -77,8 +77,9 @@ def analyse(source: Source, hz: float = 10.0, work_dir: Path | None = None) -> A
     return an
 
 
-def _px4_views(run_dir: Path, given: dict[str, Any], conditions: dict[str, Any],
-               hz: float) -> tuple[dict[str, RunMetrics], list[str]]:
+def _px4_views(
+    run_dir: Path, given: dict[str, Any], conditions: dict[str, Any], hz: float
+) -> tuple[dict[str, RunMetrics], list[str]]:
     """Score a --px4 run again from PX4's ULogs: alone, and with the agents' slots."""
     out: dict[str, RunMetrics] = {}
     notes: list[str] = []
@@ -89,13 +90,18 @@ def _px4_views(run_dir: Path, given: dict[str, Any], conditions: dict[str, Any],
         out["ulog_only"] = compute(alone, {**conditions, **extra}, hz=hz).metrics
         epoch, origin = given.get("epoch_unix"), given.get("origin")
         if not isinstance(epoch, (int, float)) or not isinstance(origin, dict):
-            notes.append("the run states no epoch_unix and origin (conditions.json): PX4's "
-                         "ULogs cannot be placed on the agents' clock and frame")
+            notes.append(
+                "the run states no epoch_unix and origin (conditions.json): PX4's "
+                "ULogs cannot be placed on the agents' clock and frame"
+            )
             return out, notes
         try:
             d, more = ulog_with_agent_logs(
-                run_dir, Path(tmp) / "slots", float(epoch),
-                (float(origin["lat"]), float(origin["lon"]), float(origin["alt"])))
+                run_dir,
+                Path(tmp) / "slots",
+                float(epoch),
+                (float(origin["lat"]), float(origin["lon"]), float(origin["alt"])),
+            )
         except (ConfigError, KeyError, ValueError, TypeError) as e:
             notes.append(f"ULogs not scored with the agents' slots: {e}")
             return out, notes
@@ -110,8 +116,9 @@ def score_run(run_dir: Source, hz: float = 10.0) -> RunMetrics:
     return analyse(run_dir, hz=hz).metrics
 
 
-def write_report(run_dir: Source, out_dir: str | os.PathLike[str] | None = None,
-                 hz: float = 10.0) -> RunMetrics:
+def write_report(
+    run_dir: Source, out_dir: str | os.PathLike[str] | None = None, hz: float = 10.0
+) -> RunMetrics:
     """Score a run and write metrics.json, report.md and the PNG figures into out_dir
     (default: the run directory)."""
     out = Path(out_dir) if out_dir is not None else default_out_dir(run_dir)

@@ -15,12 +15,16 @@ def main(argv: list[str]) -> int:
         prog="duss report",
         description="Score a flight from its logs (metrics of docs/metrics.md) and write "
         "report.md, metrics.json and PNG plots. Accepts a run directory, vehicle CSV files, "
-        "or PX4 ULog (.ulg) files, one per vehicle.")
+        "or PX4 ULog (.ulg) files, one per vehicle.",
+    )
     ap.add_argument("logs", nargs="+", help="run directory, CSV logs, or .ulg files")
-    ap.add_argument("--out", help="output directory (default: the run directory; "
-                    "<first>-report/ for ULog files)")
-    ap.add_argument("--rate", type=float, default=10.0,
-                    help="common resampling rate in Hz (default 10)")
+    ap.add_argument(
+        "--out",
+        help="output directory (default: the run directory; <first>-report/ for ULog files)",
+    )
+    ap.add_argument(
+        "--rate", type=float, default=10.0, help="common resampling rate in Hz (default 10)"
+    )
     args = ap.parse_args(argv)
     if not args.rate > 0:
         print("duss report: error: --rate must be > 0", file=sys.stderr)

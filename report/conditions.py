@@ -18,8 +18,15 @@ from duss.errors import ConfigError
 from flightlog import Flight
 
 CONDITION_KEYS: tuple[str, ...] = (
-    "vehicle_count", "formation_spacing_m", "simulator", "wind", "position_noise",
-    "link_delay", "link_loss", "cvpf_params", "potential_form",
+    "vehicle_count",
+    "formation_spacing_m",
+    "simulator",
+    "wind",
+    "position_noise",
+    "link_delay",
+    "link_loss",
+    "cvpf_params",
+    "potential_form",
 )
 UNKNOWN = "unknown"
 #: Other names a writer may use for a condition (the first that is present counts).

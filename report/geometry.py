@@ -17,8 +17,9 @@ def stack(x: np.ndarray, y: np.ndarray, z: np.ndarray | None = None) -> np.ndarr
     return np.stack([x, y] if z is None else [x, y, z], axis=-1).swapaxes(0, 1)
 
 
-def formation_error(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray,
-                    mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def formation_error(
+    x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """e_F(t) translation-aligned and rotation-aligned (Kabsch, proper rotation), both (T,).
 
     NaN where fewer than two vehicles are in formation (cvpf.geometry.formation_error).

@@ -43,8 +43,20 @@ BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: 
 SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
 GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
 GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
-USED_COLUMNS = ("x", "y", "z", "vx", "vy", "state", "formation", "in_air", "armed", "spacing",
-                "target_x", "target_y")  # resampled for cross-vehicle metrics
+USED_COLUMNS = (
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "state",
+    "formation",
+    "in_air",
+    "armed",
+    "spacing",
+    "target_x",
+    "target_y",
+)  # resampled for cross-vehicle metrics
 EDGE_FACTOR = 1.5  # formation edges: slot pairs within 1.5x the nearest slot spacing
 
 
@@ -64,8 +76,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Half-open index runs [a, b) where mask is True."""
     m = np.concatenate([[False], mask.astype(bool), [False]])
     d = np.diff(m.astype(int))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
-                    strict=True))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
 def _airborne(flight: Flight, rs: Any) -> np.ndarray:
@@ -83,8 +94,9 @@ def _airborne(flight: Flight, rs: Any) -> np.ndarray:
     return out
 
 
-def _in_formation(flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray,
-                  oy: np.ndarray) -> np.ndarray:
+def _in_formation(
+    flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray, oy: np.ndarray
+) -> np.ndarray:
     out = np.zeros_like(rs.valid)
     for n, vid in enumerate(rs.ids):
         log = flight[vid]
@@ -126,13 +138,14 @@ def _majority(values: np.ndarray, mask: np.ndarray) -> str:
 
 def _is_formation_event(kind: str, detail: str) -> bool:
     d = detail.strip().lower()
-    return (kind == "formation" or (kind == "command" and d.startswith(("set_formation",
-                                                                        "formation")))
-            ) and "reject" not in d
+    return (
+        kind == "formation" or (kind == "command" and d.startswith(("set_formation", "formation")))
+    ) and "reject" not in d
 
 
-def _boundaries(flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray,
-                oy_all: np.ndarray) -> list[float]:
+def _boundaries(
+    flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray, oy_all: np.ndarray
+) -> list[float]:
     """Times of formation commands: events.csv `formation` events, the start of formation
     flight, and changes in shape, spacing or centred slot offsets seen in the logs."""
     t = rs.t
@@ -149,8 +162,12 @@ def _boundaries(flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray,
         m = inf[:, k]
         sp = spacing[m, k]
         sp = sp[np.isfinite(sp)]
-        shape_sig.append((_majority(rs["formation"][:, k], m),
-                          round(float(np.median(sp)), 1) if len(sp) else None))
+        shape_sig.append(
+            (
+                _majority(rs["formation"][:, k], m),
+                round(float(np.median(sp)), 1) if len(sp) else None,
+            )
+        )
     ox, oy = ox_all, oy_all
     for k in range(1, len(t)):
         both = inf[:, k] & inf[:, k - 1]
@@ -160,8 +177,9 @@ def _boundaries(flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray,
             times.append(float(t[k]))
             continue
         if both.sum() >= 2:
-            c0 = np.stack([ox[both, k - 1] - ox[both, k - 1].mean(),
-                           oy[both, k - 1] - oy[both, k - 1].mean()])
+            c0 = np.stack(
+                [ox[both, k - 1] - ox[both, k - 1].mean(), oy[both, k - 1] - oy[both, k - 1].mean()]
+            )
             c1 = np.stack([ox[both, k] - ox[both, k].mean(), oy[both, k] - oy[both, k].mean()])
             if np.max(np.hypot(*(c1 - c0))) > SLOT_JUMP_M:
                 times.append(float(t[k]))
@@ -175,8 +193,11 @@ def _boundaries(flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray,
 def _edges(ox: np.ndarray, oy: np.ndarray) -> list[tuple[int, int, float]]:
     """Formation edges (i, j, d*) of one slot layout: pairs within EDGE_FACTOR x nearest."""
     n = len(ox)
-    d = [(i, j, float(math.hypot(ox[i] - ox[j], oy[i] - oy[j])))
-         for i in range(n) for j in range(i + 1, n)]
+    d = [
+        (i, j, float(math.hypot(ox[i] - ox[j], oy[i] - oy[j])))
+        for i in range(n)
+        for j in range(i + 1, n)
+    ]
     pos = [x for x in d if x[2] > 1e-6]
     if not pos:
         return []
@@ -189,9 +210,17 @@ def _is_goto_event(kind: str, detail: str) -> bool:
     return (kind == "goto" or (kind == "command" and d.startswith("goto"))) and "reject" not in d
 
 
-def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.ndarray,
-           airborne: np.ndarray, active: np.ndarray, tx: np.ndarray, ty: np.ndarray
-           ) -> tuple[list[GotoResult], str]:
+def _gotos(
+    flight: Flight,
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    inf: np.ndarray,
+    airborne: np.ndarray,
+    active: np.ndarray,
+    tx: np.ndarray,
+    ty: np.ndarray,
+) -> tuple[list[GotoResult], str]:
     """Target error at the end of each goto.
 
     The commanded target is the median of the in-formation vehicles' target columns; a goto is
@@ -240,10 +269,15 @@ def _gotos(flight: Flight, t: np.ndarray, x: np.ndarray, y: np.ndarray, inf: np.
         only = np.zeros_like(inf)
         only[members] = True
         c0, c1 = centroid(ka, only), centroid(kb, only)
-        out.append(GotoResult(start_s=float(t[ka]), end_s=float(t[kb]),
-                              target=(float(here[0]), float(here[1])),
-                              start_distance_m=float(np.hypot(*(c0 - here))),
-                              error_m=float(np.hypot(*(c1 - here)))))
+        out.append(
+            GotoResult(
+                start_s=float(t[ka]),
+                end_s=float(t[kb]),
+                target=(float(here[0]), float(here[1])),
+                start_distance_m=float(np.hypot(*(c0 - here))),
+                error_m=float(np.hypot(*(c1 - here))),
+            )
+        )
     rule = "goto commands in events.csv" if goto_events else "target changes in the logs"
     return out, rule
 
@@ -279,8 +313,9 @@ class _Separation:
     min_sep: np.ndarray  # (T,) smallest considered pair distance, NaN where none
 
 
-def _phase_metrics(g: _Grid, bounds: list[float], diam: np.ndarray
-                   ) -> tuple[list[PhaseMetrics], np.ndarray, list[np.ndarray]]:  # fmt: skip
+def _phase_metrics(
+    g: _Grid, bounds: list[float], diam: np.ndarray
+) -> tuple[list[PhaseMetrics], np.ndarray, list[np.ndarray]]:
     """One PhaseMetrics per formation phase (settling, steady error, edge oscillation); also
     the samples settled in any phase and every phase's edge deviations."""
     t, ids, hz, rs = g.t, g.ids, g.hz, g.rs
@@ -303,8 +338,9 @@ def _phase_metrics(g: _Grid, bounds: list[float], diam: np.ndarray
         settle_t: float | None = None
         settled = np.zeros(len(t), dtype=bool)
         if thr is not None:
-            k = settled_from(t, in_phase & np.isfinite(e_f) & (e_f < thr), SETTLE_HOLD_S,
-                             slack=0.5 / hz)  # fmt: skip
+            k = settled_from(
+                t, in_phase & np.isfinite(e_f) & (e_f < thr), SETTLE_HOLD_S, slack=0.5 / hz
+            )
             settle_t = None if k is None else float(t[k])
         if settle_t is not None:
             settled = in_phase & (t >= settle_t) & np.isfinite(e_f)
@@ -335,18 +371,26 @@ def _phase_metrics(g: _Grid, bounds: list[float], diam: np.ndarray
                 freq, amp = fa
         sp = rs["spacing"][:, idx][inf[:, idx]]
         sp = sp[np.isfinite(sp)]
-        phases.append(PhaseMetrics(
-            index=len(phases), start_s=float(start), end_s=float(t[idx[-1]]),
-            formation=_majority(rs["formation"][:, idx].ravel(), inf[:, idx].ravel()),
-            spacing_m=_f(np.median(sp)) if len(sp) else None, vehicles=members,
-            diameter_m=d_med, threshold_m=thr,
-            settling_time_s=None if settle_t is None else settle_t - float(start),
-            steady_error_m=_rms(e_f[settled]) if len(sidx) else None,
-            steady_error_rot_m=_rms(e_rot[settled]) if len(sidx) else None,
-            velocity_consensus_mps=_rms(e_v[settled]) if len(sidx) else None,
-            edge_rms_m=edge_rms, osc_freq_hz=freq, osc_amp_m=amp,
-            max_error_m=_f(np.nanmax(e_f[idx])) if np.isfinite(e_f[idx]).any() else None,
-        ))
+        phases.append(
+            PhaseMetrics(
+                index=len(phases),
+                start_s=float(start),
+                end_s=float(t[idx[-1]]),
+                formation=_majority(rs["formation"][:, idx].ravel(), inf[:, idx].ravel()),
+                spacing_m=_f(np.median(sp)) if len(sp) else None,
+                vehicles=members,
+                diameter_m=d_med,
+                threshold_m=thr,
+                settling_time_s=None if settle_t is None else settle_t - float(start),
+                steady_error_m=_rms(e_f[settled]) if len(sidx) else None,
+                steady_error_rot_m=_rms(e_rot[settled]) if len(sidx) else None,
+                velocity_consensus_mps=_rms(e_v[settled]) if len(sidx) else None,
+                edge_rms_m=edge_rms,
+                osc_freq_hz=freq,
+                osc_amp_m=amp,
+                max_error_m=_f(np.nanmax(e_f[idx])) if np.isfinite(e_f[idx]).any() else None,
+            )
+        )
     return phases, settled_all, edge_dev_all
 
 
@@ -373,9 +417,14 @@ def _separation(g: _Grid, r_coll: float, notes: list[str]) -> _Separation:
         for p, (i, j) in enumerate(pairs):
             close = considered[p] & (dist[p] <= r_coll)
             for a, b in _runs(close):
-                collisions.append(CollisionEvent(
-                    t_s=float(t[a]), vehicles=(ids[i], ids[j]),
-                    min_distance_m=float(dist[p, a:b].min()), duration_s=float(t[b - 1] - t[a])))
+                collisions.append(
+                    CollisionEvent(
+                        t_s=float(t[a]),
+                        vehicles=(ids[i], ids[j]),
+                        min_distance_m=float(dist[p, a:b].min()),
+                        duration_s=float(t[b - 1] - t[a]),
+                    )
+                )
         collisions.sort(key=lambda c: c.t_s)
     else:
         notes.append("a single vehicle: no separation metrics")
@@ -384,8 +433,9 @@ def _separation(g: _Grid, r_coll: float, notes: list[str]) -> _Separation:
 
 def _goto_results(flight: Flight, g: _Grid, notes: list[str]) -> list[GotoResult]:
     """Gotos: runs of a constant commanded target while in formation."""
-    gotos, goto_rule = _gotos(flight, g.t, g.x, g.y, g.inf, g.airborne, g.active,
-                              g.rs["target_x"], g.rs["target_y"])
+    gotos, goto_rule = _gotos(
+        flight, g.t, g.x, g.y, g.inf, g.airborne, g.active, g.rs["target_x"], g.rs["target_y"]
+    )
     if gotos:
         notes.append(f"gotos found by {goto_rule}")
     return gotos
@@ -411,8 +461,9 @@ def _landed(flight: Flight, ids: tuple[int, ...], notes: list[str]) -> dict[int,
     return landed
 
 
-def _control_and_link(flight: Flight, ids: tuple[int, ...]
-                      ) -> tuple[dict[int, dict[str, float | None]], dict[int, dict[str, float | None]]]:  # fmt: skip
+def _control_and_link(
+    flight: Flight, ids: tuple[int, ...]
+) -> tuple[dict[int, dict[str, float | None]], dict[int, dict[str, float | None]]]:
     """Per-vehicle control timing and link figures, from each vehicle's own log."""
     control: dict[int, dict[str, float | None]] = {}
     link: dict[int, dict[str, float | None]] = {}
@@ -421,9 +472,11 @@ def _control_and_link(flight: Flight, ids: tuple[int, ...]
         c: dict[str, float | None] = {}
         if log.has("loop_period"):
             lp = log["loop_period"][np.isfinite(log["loop_period"])]
-            c.update(period_p50_ms=float(np.percentile(lp, 50)) * 1e3,
-                     period_p99_ms=float(np.percentile(lp, 99)) * 1e3,
-                     period_max_ms=float(lp.max()) * 1e3)
+            c.update(
+                period_p50_ms=float(np.percentile(lp, 50)) * 1e3,
+                period_p99_ms=float(np.percentile(lp, 99)) * 1e3,
+                period_max_ms=float(lp.max()) * 1e3,
+            )
         if log.has("missed_deadlines"):
             md = log["missed_deadlines"][np.isfinite(log["missed_deadlines"])]
             c["missed_deadlines"] = float(md[-1])
@@ -433,15 +486,20 @@ def _control_and_link(flight: Flight, ids: tuple[int, ...]
         lk: dict[str, float | None] = {}
         if log.has("nbr_age_max"):
             age = log["nbr_age_max"][np.isfinite(log["nbr_age_max"])]
-            lk.update(nbr_age_p50_s=float(np.percentile(age, 50)),
-                      nbr_age_p99_s=float(np.percentile(age, 99)))
+            lk.update(
+                nbr_age_p50_s=float(np.percentile(age, 50)),
+                nbr_age_p99_s=float(np.percentile(age, 99)),
+            )
         if log.has("neighbours"):
-            counts = np.array([len([s for s in str(v).split(";") if s.strip()])
-                               for v in log["neighbours"]])
+            counts = np.array(
+                [len([s for s in str(v).split(";") if s.strip()]) for v in log["neighbours"]]
+            )
             air = log["in_air"] if "in_air" in log.present else np.ones(len(log), dtype=bool)
             if air.any():
-                lk.update(neighbours_min=float(counts[air].min()),
-                          neighbours_mean=float(counts[air].mean()))
+                lk.update(
+                    neighbours_min=float(counts[air].min()),
+                    neighbours_mean=float(counts[air].mean()),
+                )
         for name in ("msgs_sent", "msgs_received", "msgs_lost"):
             if log.has(name):
                 col = log[name]
@@ -453,15 +511,20 @@ def _control_and_link(flight: Flight, ids: tuple[int, ...]
     return control, link
 
 
-def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float = 10.0,
-            r_coll: float = R_COLL_M) -> Analysis:
+def compute(
+    flight: Flight,
+    conditions: dict[str, Any] | None = None,
+    hz: float = 10.0,
+    r_coll: float = R_COLL_M,
+) -> Analysis:
     """Score a flight: every metric of docs/metrics.md, per phase and overall."""
     # o_i: the slot offset. DUSS agents log it as offset_x/offset_y next to the absolute slot
     # (slot_x/slot_y = target + o_i); the centred values agree unless the vehicles' targets
     # differ (a goto reaching them at different times), so prefer the offsets when logged.
     use_offsets = all(flight[v].has("offset_x") and flight[v].has("offset_y") for v in flight.ids)
-    formation_logged = any(flight[v].has(c) for v in flight.ids
-                           for c in ("offset_x", "slot_x", "formation"))
+    formation_logged = any(
+        flight[v].has(c) for v in flight.ids for c in ("offset_x", "slot_x", "formation")
+    )
     ocols = ("offset_x", "offset_y") if use_offsets else ("slot_x", "slot_y")
     names = [*USED_COLUMNS, *ocols]
     rs = flight.resample(hz, columns=names, hold=(*HOLD_COLUMNS, *ocols))
@@ -492,24 +555,48 @@ def compute(flight: Flight, conditions: dict[str, Any] | None = None, hz: float 
     edge_all = np.concatenate(edge_dev_all) if edge_dev_all else np.array([])
     t0, t1 = flight.span()
     metrics = RunMetrics(
-        vehicles=ids, duration_s=t1 - t0, resample_hz=hz,
+        vehicles=ids,
+        duration_s=t1 - t0,
+        resample_hz=hz,
         steady_formation_error_m=_rms(e_f[settled_all]) if settled_all.any() else None,
         steady_formation_error_rot_m=_rms(e_rot[settled_all]) if settled_all.any() else None,
         settling_times_s=settles,
         max_settling_time_s=max(known) if known and len(known) == len(settles) else None,
-        min_separation_m=sep.d_min, min_separation_p1_m=sep.d_p1, min_separation_t_s=sep.d_t,
-        min_separation_pair=sep.d_pair, collisions=len(sep.collisions),
+        min_separation_m=sep.d_min,
+        min_separation_p1_m=sep.d_p1,
+        min_separation_t_s=sep.d_t,
+        min_separation_pair=sep.d_pair,
+        collisions=len(sep.collisions),
         collision_events=tuple(sep.collisions),
         velocity_consensus_error_mps=_rms(e_v[settled_all]) if settled_all.any() else None,
         oscillation_edge_rms_m=_rms(edge_all) if len(edge_all) else None,
         oscillation_freq_hz=worst.osc_freq_hz if worst else None,
         oscillation_amp_m=worst.osc_amp_m if worst else None,
-        target_error_m=gotos[-1].error_m if gotos else None, gotos=tuple(gotos),
-        all_landed_disarmed=bool(landed) and all(landed.values()), landed_disarmed=landed,
-        phases=tuple(phases), control=control, link=link,
-        conditions=dict(conditions or {}), notes=tuple(notes), formation_logged=formation_logged,
+        target_error_m=gotos[-1].error_m if gotos else None,
+        gotos=tuple(gotos),
+        all_landed_disarmed=bool(landed) and all(landed.values()),
+        landed_disarmed=landed,
+        phases=tuple(phases),
+        control=control,
+        link=link,
+        conditions=dict(conditions or {}),
+        notes=tuple(notes),
+        formation_logged=formation_logged,
     )
-    series = Series(t=t, ids=ids, x=x, y=y, z=z, vx=rs["vx"], vy=rs["vy"], in_formation=inf,
-                    airborne=airborne, e_f=e_f, e_f_rot=e_rot, e_v=e_v, min_sep=sep.min_sep,
-                    boundaries=tuple(bounds))
+    series = Series(
+        t=t,
+        ids=ids,
+        x=x,
+        y=y,
+        z=z,
+        vx=rs["vx"],
+        vy=rs["vy"],
+        in_formation=inf,
+        airborne=airborne,
+        e_f=e_f,
+        e_f_rot=e_rot,
+        e_v=e_v,
+        min_sep=sep.min_sep,
+        boundaries=tuple(bounds),
+    )
     return Analysis(metrics=metrics, series=series, flight=flight)

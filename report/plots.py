@@ -43,8 +43,13 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
         if not ok.any():
             continue
         c = colours[n % len(colours)]
-        ax.plot(log["x"][ok], log["y"][ok], color=c, lw=1.0,
-                label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_")
+        ax.plot(
+            log["x"][ok],
+            log["y"][ok],
+            color=c,
+            lw=1.0,
+            label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_",
+        )
         ax.plot(log["x"][ok][0], log["y"][ok][0], "o", color=c, ms=6)
         ax.plot(log["x"][ok][-1], log["y"][ok][-1], "s", color=c, ms=6)
     ax.plot([], [], "ko", label="start")
@@ -66,8 +71,13 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
     for n, vid in enumerate(s.ids):
         log = an.flight[vid]
         c = colours[n % len(colours)]
-        axes[0].plot(log.t, log["vx"], color=c, lw=0.9,
-                     label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_")
+        axes[0].plot(
+            log.t,
+            log["vx"],
+            color=c,
+            lw=0.9,
+            label=f"vehicle {vid}" if len(s.ids) <= MAX_LEGEND else "_nolegend_",
+        )
         axes[1].plot(log.t, log["vy"], color=c, lw=0.9)
     for ax, name in zip(axes, ("east velocity vx (m/s)", "north velocity vy (m/s)"), strict=True):
         _mark_phases(ax, s.boundaries)
@@ -86,12 +96,19 @@ def write_plots(an: Analysis, out_dir: Path, dpi: int = 90) -> dict[str, Path]:
     ax.plot(s.t, s.e_f_rot, lw=0.8, alpha=0.7, label="e_F rotation-aligned (Kabsch)")
     _mark_phases(ax, s.boundaries)
     for n, g in enumerate(an.metrics.gotos):
-        ax.axvline(g.start_s, color="tab:green", ls=":", lw=1.0,
-                   label="goto" if n == 0 else "_nolegend_")
+        ax.axvline(
+            g.start_s, color="tab:green", ls=":", lw=1.0, label="goto" if n == 0 else "_nolegend_"
+        )
     for p in an.metrics.phases:
         if p.threshold_m is not None:
-            ax.hlines(p.threshold_m, p.start_s, p.end_s, colors="tab:red", lw=0.8,
-                      label="settling threshold" if p.index == 0 else "_nolegend_")
+            ax.hlines(
+                p.threshold_m,
+                p.start_s,
+                p.end_s,
+                colors="tab:red",
+                lw=0.8,
+                label="settling threshold" if p.index == 0 else "_nolegend_",
+            )
         if p.settling_time_s is not None and p.threshold_m is not None:
             ax.plot(p.start_s + p.settling_time_s, p.threshold_m, "v", color="tab:red")
     ax.set_xlabel("t (s)")

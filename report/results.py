@@ -15,9 +15,11 @@ from flightlog import Flight
 
 STEADY_TARGET_M = 0.3  # issue 7: without impairment
 STEADY_TARGET_IMPAIRED_M = 1.0  # issue 7: with --delay 200-600ms --loss 10%
-NO_SLOTS = ("no formation slots in these logs (PX4 ULogs hold none), so formation error, "
-            "settling, edge RMS, velocity consensus and goto target error cannot be scored; "
-            "score the agents' vehicle-<id>.csv logs for those")
+NO_SLOTS = (
+    "no formation slots in these logs (PX4 ULogs hold none), so formation error, "
+    "settling, edge RMS, velocity consensus and goto target error cannot be scored; "
+    "score the agents' vehicle-<id>.csv logs for those"
+)
 
 
 @dataclass(frozen=True)
@@ -97,20 +99,26 @@ class RunMetrics:
 
     def impaired(self) -> bool:
         """True if the conditions state a link delay or loss (the issue's looser target)."""
+
         def stated(v: Any) -> bool:
             return v not in (None, "", "none", "unknown", 0, 0.0, False)
+
         c = self.conditions
         return stated(c.get("link_delay")) or stated(c.get("link_loss"))
 
-    def failures(self, max_steady_error_m: float | None = None,
-                 min_separation_m: float = R_COLL_M) -> list[str]:
+    def failures(
+        self, max_steady_error_m: float | None = None, min_separation_m: float = R_COLL_M
+    ) -> list[str]:
         """Why the flight misses the targets of the demo issue (empty: it meets them).
 
         Steady formation error <= 0.3 m (1.0 m with link impairment stated), minimum separation
         >= 3 m, no collision, every vehicle landed and disarmed.
         """
-        limit = max_steady_error_m if max_steady_error_m is not None else (
-            STEADY_TARGET_IMPAIRED_M if self.impaired() else STEADY_TARGET_M)
+        limit = (
+            max_steady_error_m
+            if max_steady_error_m is not None
+            else (STEADY_TARGET_IMPAIRED_M if self.impaired() else STEADY_TARGET_M)
+        )
         out: list[str] = []
         e = self.steady_formation_error_m
         if not self.formation_logged:
@@ -140,21 +148,27 @@ class RunMetrics:
 
     def summary(self) -> str:
         """A few lines for a terminal."""
+
         def f(v: float | None, unit: str, d: int = 3) -> str:
             return "n/a" if v is None else f"{v:.{d}f} {unit}"
-        settles = ", ".join("not settled" if s is None else f"{s:.1f}"
-                            for s in self.settling_times_s) or "n/a"
+
+        settles = (
+            ", ".join("not settled" if s is None else f"{s:.1f}" for s in self.settling_times_s)
+            or "n/a"
+        )
         fails = self.failures()
-        return "\n".join([
-            f"  vehicles                {len(self.vehicles)}, {self.duration_s:.1f} s logged",
-            f"  steady formation error  {f(self.steady_formation_error_m, 'm')}",
-            f"  settling times (s)      {settles}",
-            f"  minimum separation      {f(self.min_separation_m, 'm', 2)}, "
-            f"collisions {self.collisions}",
-            f"  target error            {f(self.target_error_m, 'm')}",
-            f"  landed and disarmed     {'yes' if self.all_landed_disarmed else 'no'}",
-            f"  targets                 {self._verdict(fails)}",
-        ])
+        return "\n".join(
+            [
+                f"  vehicles                {len(self.vehicles)}, {self.duration_s:.1f} s logged",
+                f"  steady formation error  {f(self.steady_formation_error_m, 'm')}",
+                f"  settling times (s)      {settles}",
+                f"  minimum separation      {f(self.min_separation_m, 'm', 2)}, "
+                f"collisions {self.collisions}",
+                f"  target error            {f(self.target_error_m, 'm')}",
+                f"  landed and disarmed     {'yes' if self.all_landed_disarmed else 'no'}",
+                f"  targets                 {self._verdict(fails)}",
+            ]
+        )
 
 
 def _jsonable(o: Any) -> Any:

@@ -29,14 +29,34 @@ from duss.errors import ConfigError
 from flightlog import STANDARD_COLUMNS, FlightLogWriter, vehicle_log_path
 
 NAV_STATE_NAMES = {
-    0: "manual", 1: "altctl", 2: "posctl", 3: "mission", 4: "hold", 5: "return_to_launch",
-    10: "acro", 12: "descend", 13: "termination", 14: "offboard", 15: "stabilized",
-    17: "takeoff", 18: "land", 19: "follow_me", 20: "precision_land", 21: "orbit",
+    0: "manual",
+    1: "altctl",
+    2: "posctl",
+    3: "mission",
+    4: "hold",
+    5: "return_to_launch",
+    10: "acro",
+    12: "descend",
+    13: "termination",
+    14: "offboard",
+    15: "stabilized",
+    17: "takeoff",
+    18: "land",
+    19: "follow_me",
+    20: "precision_land",
+    21: "orbit",
 }
 ARMING_STATE_ARMED = 2
-_TOPICS = ["vehicle_local_position", "vehicle_global_position", "vehicle_status",
-           "vehicle_land_detected", "trajectory_setpoint", "battery_status", "sensor_gps",
-           "vehicle_gps_position"]
+_TOPICS = [
+    "vehicle_local_position",
+    "vehicle_global_position",
+    "vehicle_status",
+    "vehicle_land_detected",
+    "trajectory_setpoint",
+    "battery_status",
+    "sensor_gps",
+    "vehicle_gps_position",
+]
 
 
 @dataclass(frozen=True)
@@ -97,24 +117,37 @@ def load_ulog(path: Path) -> UlogVehicle:
         ok = np.asarray(lp.get("xy_global", np.ones(n_)), bool) & (np.abs(lp["ref_lat"]) > 1e-9)
         if ok.any():
             k = int(np.flatnonzero(ok)[0])
-            ref = (float(lp["ref_lat"][k]), float(lp["ref_lon"][k]),
-                   float(lp["ref_alt"][k]) if "ref_alt" in lp else 0.0)
+            ref = (
+                float(lp["ref_lat"][k]),
+                float(lp["ref_lon"][k]),
+                float(lp["ref_alt"][k]) if "ref_alt" in lp else 0.0,
+            )
     gp = _dataset(ulog, "vehicle_global_position")
     glla = None
     if gp is not None and len(gp.get("timestamp", ())):
-        glla = (np.asarray(gp["timestamp"], float) * 1e-6, np.asarray(gp["lat"], float),
-                np.asarray(gp["lon"], float), np.asarray(gp["alt"], float))
+        glla = (
+            np.asarray(gp["timestamp"], float) * 1e-6,
+            np.asarray(gp["lat"], float),
+            np.asarray(gp["lon"], float),
+            np.asarray(gp["alt"], float),
+        )
     st = _dataset(ulog, "vehicle_status")
     if st is not None and len(st.get("timestamp", ())):
         ts = np.asarray(st["timestamp"], float) * 1e-6
         nav = _hold(ts, st["nav_state"], tb)
-        cols["mode"] = np.array([NAV_STATE_NAMES.get(int(v), f"nav_state_{int(v)}")
-                                 if np.isfinite(v) else "" for v in nav], dtype=object)
+        cols["mode"] = np.array(
+            [
+                NAV_STATE_NAMES.get(int(v), f"nav_state_{int(v)}") if np.isfinite(v) else ""
+                for v in nav
+            ],
+            dtype=object,
+        )
         cols["armed"] = _hold(ts, np.asarray(st["arming_state"]) == ARMING_STATE_ARMED, tb, 0.0)
     ld = _dataset(ulog, "vehicle_land_detected")
     if ld is not None and len(ld.get("timestamp", ())):
-        cols["in_air"] = 1.0 - _hold(np.asarray(ld["timestamp"], float) * 1e-6,
-                                     np.asarray(ld["landed"], float), tb, 1.0)
+        cols["in_air"] = 1.0 - _hold(
+            np.asarray(ld["timestamp"], float) * 1e-6, np.asarray(ld["landed"], float), tb, 1.0
+        )
     sp = _dataset(ulog, "trajectory_setpoint")
     if sp is not None and len(sp.get("timestamp", ())):
         tsp = np.asarray(sp["timestamp"], float) * 1e-6
@@ -133,18 +166,38 @@ def load_ulog(path: Path) -> UlogVehicle:
         if g is not None and "time_utc_usec" in g:
             good = np.asarray(g["time_utc_usec"], float) > 0
             if good.any():
-                d = (np.asarray(g["time_utc_usec"], float)[good]
-                     - np.asarray(g["timestamp"], float)[good]) * 1e-6
+                d = (
+                    np.asarray(g["time_utc_usec"], float)[good]
+                    - np.asarray(g["timestamp"], float)[good]
+                ) * 1e-6
                 utc = float(np.median(d))
                 break
     sys_id = ulog.initial_parameters.get("MAV_SYS_ID")
-    return UlogVehicle(path=path, sys_id=int(sys_id) if sys_id is not None else None, t_boot=tb,
-                       utc_offset_s=utc, ref=ref, columns=cols, global_lla=glla)
+    return UlogVehicle(
+        path=path,
+        sys_id=int(sys_id) if sys_id is not None else None,
+        t_boot=tb,
+        utc_offset_s=utc,
+        ref=ref,
+        columns=cols,
+        global_lla=glla,
+    )
 
 
 CLOCK_FILE = "clock.csv"  # written by `duss sitl --px4` beside each vehicle's logs
-SLOT_COLUMNS = ("state", "formation", "offset_x", "offset_y", "slot_x", "slot_y", "spacing",
-                "target_x", "target_y", "members", "neighbours")
+SLOT_COLUMNS = (
+    "state",
+    "formation",
+    "offset_x",
+    "offset_y",
+    "slot_x",
+    "slot_y",
+    "spacing",
+    "target_x",
+    "target_y",
+    "members",
+    "neighbours",
+)
 """What a ULog lacks and the agents' logs give: the formation the vehicle was asked to hold."""
 
 
@@ -169,8 +222,7 @@ def find_run_ulogs(run_dir: Path) -> list[RunUlog]:
         ulgs = sorted(d.glob("log/**/*.ulg"), key=lambda p: p.stat().st_size, reverse=True)
         if ulgs:
             clock = d / CLOCK_FILE
-            out.append(RunUlog(vid, ulgs[0], clock if clock.is_file() else None,
-                               tuple(ulgs[1:])))
+            out.append(RunUlog(vid, ulgs[0], clock if clock.is_file() else None, tuple(ulgs[1:])))
     return out
 
 
@@ -207,13 +259,17 @@ def _frame(v: UlogVehicle, origin: tuple[float, float, float]) -> dict[str, np.n
     elif v.global_lla is not None:
         tg, lat, lon, alt = v.global_lla
         e, n, u = pymap3d.geodetic2enu(lat, lon, alt, *origin)
-        c["x"], c["y"], c["z"] = (np.interp(v.t_boot, tg, e), np.interp(v.t_boot, tg, n),
-                                  np.interp(v.t_boot, tg, u))
+        c["x"], c["y"], c["z"] = (
+            np.interp(v.t_boot, tg, e),
+            np.interp(v.t_boot, tg, n),
+            np.interp(v.t_boot, tg, u),
+        )
     return c
 
 
-def _hold_any(t_src: np.ndarray, values: np.ndarray, t: np.ndarray,
-              max_age_s: float = 1.0) -> list[Any]:
+def _hold_any(
+    t_src: np.ndarray, values: np.ndarray, t: np.ndarray, max_age_s: float = 1.0
+) -> list[Any]:
     """Zero-order hold of any column (strings too); None where the source has no recent row."""
     if len(t_src) == 0:
         return [None] * len(t)
@@ -238,8 +294,9 @@ def _write_rows(path: Path, vid: int, t: np.ndarray, cols: dict[str, Any]) -> No
             w.write(row)
 
 
-def ulog_with_agent_logs(run_dir: Path, out_dir: Path, epoch_unix: float,
-                         origin: tuple[float, float, float]) -> tuple[Path, list[str]]:
+def ulog_with_agent_logs(
+    run_dir: Path, out_dir: Path, epoch_unix: float, origin: tuple[float, float, float]
+) -> tuple[Path, list[str]]:
     """Vehicle CSVs of PX4's own estimate (the ULogs of a --px4 run) carrying the agents'
     formation slots, on the agents' clock and in their frame; returns out_dir and notes."""
     from flightlog import read_flight
@@ -255,12 +312,16 @@ def ulog_with_agent_logs(run_dir: Path, out_dir: Path, epoch_unix: float,
         v = load_ulog(ru.path)
         unix = _boot_to_unix(v, ru.clock)
         if unix is None:
-            notes.append(f"vehicle {ru.vehicle}: no GPS UTC time and no {CLOCK_FILE}: cannot "
-                         "place its ULog on the agents' clock; left out")
+            notes.append(
+                f"vehicle {ru.vehicle}: no GPS UTC time and no {CLOCK_FILE}: cannot "
+                "place its ULog on the agents' clock; left out"
+            )
             continue
         if ru.others:
-            notes.append(f"vehicle {ru.vehicle}: scored {ru.path.name}, the largest of "
-                         f"{1 + len(ru.others)} ULogs")
+            notes.append(
+                f"vehicle {ru.vehicle}: scored {ru.path.name}, the largest of "
+                f"{1 + len(ru.others)} ULogs"
+            )
         t = unix - epoch_unix
         cols: dict[str, Any] = _frame(v, origin)
         log = agents[ru.vehicle]

@@ -28,10 +28,16 @@ class EstimatorModel:
     -k2 (ep - n) is what the velocity estimate misses of the motion.
     """
 
-    def __init__(self, k1: tuple[float, float, float], k2: tuple[float, float, float],
-                 drive_sigma: tuple[float, float, float], drive_tau: tuple[float, float, float],
-                 drift_sigma: tuple[float, float, float], drift_tau: tuple[float, float, float],
-                 touchdown_unseen: float = 1.0) -> None:
+    def __init__(
+        self,
+        k1: tuple[float, float, float],
+        k2: tuple[float, float, float],
+        drive_sigma: tuple[float, float, float],
+        drive_tau: tuple[float, float, float],
+        drift_sigma: tuple[float, float, float],
+        drift_tau: tuple[float, float, float],
+        touchdown_unseen: float = 1.0,
+    ) -> None:
         self.k1, self.k2 = np.array(k1), np.array(k2)
         self.drive_sigma, self.drive_tau = np.array(drive_sigma), np.array(drive_tau)
         self.drift_sigma, self.drift_tau = np.array(drift_sigma), np.array(drift_tau)
@@ -39,8 +45,13 @@ class EstimatorModel:
 
 
 PX4_SIH_ESTIMATOR = EstimatorModel(
-    k1=(0.67, 0.67, 0.13), k2=(1.22, 1.22, 0.33), drive_sigma=(0.11, 0.17, 0.095),
-    drive_tau=(2.24, 2.24, 0.45), drift_sigma=(0.06, 0.06, 0.12), drift_tau=(60.0, 60.0, 60.0))
+    k1=(0.67, 0.67, 0.13),
+    k2=(1.22, 1.22, 0.33),
+    drive_sigma=(0.11, 0.17, 0.095),
+    drive_tau=(2.24, 2.24, 0.45),
+    drift_sigma=(0.06, 0.06, 0.12),
+    drift_tau=(60.0, 60.0, 60.0),
+)
 
 
 class Estimator:
@@ -67,8 +78,9 @@ class Estimator:
             unseen[mask] = v_impact[mask] / dt * self.model.touchdown_unseen
         return unseen
 
-    def update(self, pos: np.ndarray, vel: np.ndarray, dt: float,
-               unseen: np.ndarray | None = None) -> None:
+    def update(
+        self, pos: np.ndarray, vel: np.ndarray, dt: float, unseen: np.ndarray | None = None
+    ) -> None:
         """Advance the error by dt; est = truth + error."""
         em = self.model
         if em is None:

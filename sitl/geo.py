@@ -25,8 +25,9 @@ class LocalFrames:
         lat, lon, h = np.radians(o[:, 0]), np.radians(o[:, 1]), o[:, 2]
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
         nrad = A / np.sqrt(1.0 - E2 * sl * sl)
-        self.origin_ecef = np.stack([(nrad + h) * cl * co, (nrad + h) * cl * so,
-                                     (nrad * (1.0 - E2) + h) * sl], axis=1)
+        self.origin_ecef = np.stack(
+            [(nrad + h) * cl * co, (nrad + h) * cl * so, (nrad * (1.0 - E2) + h) * sl], axis=1
+        )
         # columns: ECEF direction of local north, east, down
         north = np.stack([-sl * co, -sl * so, cl], axis=1)
         east = np.stack([-so, co, np.zeros_like(so)], axis=1)
@@ -53,7 +54,8 @@ def ecef_to_geodetic(ecef: np.ndarray) -> np.ndarray:
     pp = f / (3.0 * k * k * g * g)
     q = np.sqrt(1.0 + 2.0 * E2 * E2 * pp)
     r0 = -(pp * E2 * p) / (1.0 + q) + np.sqrt(
-        0.5 * A * A * (1.0 + 1.0 / q) - pp * (1.0 - E2) * z2 / (q * (1.0 + q)) - 0.5 * pp * p2)
+        0.5 * A * A * (1.0 + 1.0 / q) - pp * (1.0 - E2) * z2 / (q * (1.0 + q)) - 0.5 * pp * p2
+    )
     t = p - E2 * r0
     u = np.sqrt(t * t + z2)
     v = np.sqrt(t * t + (1.0 - E2) * z2)

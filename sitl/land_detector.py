@@ -41,9 +41,17 @@ class LandDetector:
     def set_landed(self, i: int) -> None:
         self.landed[i] = self.maybe_landed[i] = self.ground_contact[i] = True
 
-    def update(self, now: float, armed: np.ndarray, thrust: np.ndarray, hover: np.ndarray,
-               sp_vz: np.ndarray, height: np.ndarray, est_vel: np.ndarray,
-               rot_rate: np.ndarray) -> None:
+    def update(
+        self,
+        now: float,
+        armed: np.ndarray,
+        thrust: np.ndarray,
+        hover: np.ndarray,
+        sp_vz: np.ndarray,
+        height: np.ndarray,
+        est_vel: np.ndarray,
+        rot_rate: np.ndarray,
+    ) -> None:
         """thrust: collective thrust setpoint (0 with the motors off); sp_vz: the trajectory's
         vertical velocity setpoint (NED, NaN if none); height: above the ground (range sensor)."""
         span = hover - THR_MIN
@@ -51,13 +59,18 @@ class LandDetector:
         v = est_vel
         with np.errstate(invalid="ignore"):
             in_descend = sp_vz > DESCENT_VZ_THRESHOLD
-        contact = ((thrust <= THR_MIN + span * 0.6)
-                   & (in_descend | self.maybe_landed | self.landed)
-                   & (height < 1.0)
-                   & (np.abs(v[:, 2]) <= self.z_vel_max * widen)
-                   & (np.hypot(v[:, 0], v[:, 1]) <= self.xy_vel_max))
-        maybe = ((thrust <= THR_MIN + span * 0.1) & self.ground_contact
-                 & (rot_rate <= self.rot_max * widen))
+        contact = (
+            (thrust <= THR_MIN + span * 0.6)
+            & (in_descend | self.maybe_landed | self.landed)
+            & (height < 1.0)
+            & (np.abs(v[:, 2]) <= self.z_vel_max * widen)
+            & (np.hypot(v[:, 0], v[:, 1]) <= self.xy_vel_max)
+        )
+        maybe = (
+            (thrust <= THR_MIN + span * 0.1)
+            & self.ground_contact
+            & (rot_rate <= self.rot_max * widen)
+        )
         since = self._since
         out = []
         for k, cond in enumerate((contact, maybe, self.maybe_landed)):

@@ -32,17 +32,34 @@ MAX_DATAGRAM = 1200
 # PX4 default stream rates (Hz): mavlink_main.cpp configure_streams_to_default, plus the SITL
 # px4-rc.mavlink raises on the GCS link. HEARTBEAT is always 1 Hz.
 ONBOARD_RATES: dict[str, float] = {
-    "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0,
-    "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 100.0,
-    "ATTITUDE_QUATERNION": 50.0, "GPS_RAW_INT": 8.0, "HOME_POSITION": 0.5,
-    "BATTERY_STATUS": 0.5, "VFR_HUD": 10.0, "ALTITUDE": 10.0, "SYSTEM_TIME": 1.0,
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 5.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "ATTITUDE": 100.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "GPS_RAW_INT": 8.0,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
+    "VFR_HUD": 10.0,
+    "ALTITUDE": 10.0,
+    "SYSTEM_TIME": 1.0,
     "HIL_STATE_QUATERNION": 0.0,  # off unless requested; PX4 streams SIH's ground truth in it
 }
 NORMAL_RATES: dict[str, float] = {
-    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
-    "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 50.0, "GPS_RAW_INT": 5.0, "HOME_POSITION": 0.5,
-    "BATTERY_STATUS": 0.5, "VFR_HUD": 4.0, "ALTITUDE": 1.0,
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "GPS_RAW_INT": 5.0,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
+    "VFR_HUD": 4.0,
+    "ALTITUDE": 1.0,
 }
 
 
@@ -100,8 +117,9 @@ class Link:
             s.bind(self.bind)
         except OSError as exc:
             s.close()
-            raise LinkError(f"cannot bind {self.name} UDP {self.bind[0]}:{self.bind[1]}: "
-                            f"{exc.strerror}") from exc
+            raise LinkError(
+                f"cannot bind {self.name} UDP {self.bind[0]}:{self.bind[1]}: {exc.strerror}"
+            ) from exc
         s.setblocking(False)
         self.sock = s
 
@@ -181,8 +199,20 @@ class Link:
 
 #: termios speed constants by baud rate (the ones Linux UARTs and ptys take).
 BAUD_RATES: dict[int, int] = {
-    b: getattr(termios, f"B{b}") for b in (57600, 115200, 230400, 460800, 500000, 576000,
-                                           921600, 1000000, 1500000, 2000000, 3000000)
+    b: getattr(termios, f"B{b}")
+    for b in (
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        576000,
+        921600,
+        1000000,
+        1500000,
+        2000000,
+        3000000,
+    )
     if hasattr(termios, f"B{b}")
 }
 #: Transmit buffer of a serial link (PX4's UART TX buffer is of this order).
@@ -220,8 +250,10 @@ class SerialLink(Link):
 
     def _open(self) -> None:
         if self.baud not in BAUD_RATES:
-            raise LinkError(f"{self.name}: baud rate {self.baud} is not one of "
-                            f"{', '.join(map(str, BAUD_RATES))}")
+            raise LinkError(
+                f"{self.name}: baud rate {self.baud} is not one of "
+                f"{', '.join(map(str, BAUD_RATES))}"
+            )
         self.decoder = Decoder(stream=True)
         try:
             if self.device is None:
@@ -237,8 +269,9 @@ class SerialLink(Link):
         except OSError as exc:
             self.close()
             where = self.device or "a pseudo-terminal"
-            raise LinkError(f"cannot open {self.name} serial port {where}: "
-                            f"{exc.strerror or exc}") from exc
+            raise LinkError(
+                f"cannot open {self.name} serial port {where}: {exc.strerror or exc}"
+            ) from exc
         self._credit_t = time.monotonic()
 
     def fileno(self) -> int:

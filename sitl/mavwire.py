@@ -38,8 +38,16 @@ class Encoder:
     values are in the message's wire order (`ordered_fieldnames`), arrays flattened.
     """
 
-    __slots__ = ("crc_extra", "extra_rev", "length", "msgid", "msgid_hi", "msgid_lo", "name",
-                 "payload")
+    __slots__ = (
+        "crc_extra",
+        "extra_rev",
+        "length",
+        "msgid",
+        "msgid_hi",
+        "msgid_lo",
+        "name",
+        "payload",
+    )
 
     def __init__(self, msgcls: Any) -> None:
         self.payload = struct.Struct(msgcls.unpacker.format)
@@ -56,8 +64,9 @@ class Encoder:
 
     def frame_payload(self, seq: int, sysid: int, compid: int, payload: bytes) -> bytes:
         """Frame an already packed payload (payloads are shared between links)."""
-        head = _HEADER.pack(0xFD, self.length, 0, 0, seq & 0xFF, sysid, compid, self.msgid_lo,
-                            self.msgid_hi)
+        head = _HEADER.pack(
+            0xFD, self.length, 0, 0, seq & 0xFF, sysid, compid, self.msgid_lo, self.msgid_hi
+        )
         body = head + payload
         crc = _REV16[_crc_hqx(self.extra_rev, _crc_hqx(body[1:].translate(_REV), 0xFFFF))]
         return body + _CRC_BYTES[crc]
@@ -110,9 +119,14 @@ class _Fast:
 
 # The messages clients stream (offboard setpoints at 20 Hz, heartbeats): decoded without
 # pymavlink's byte-by-byte parser. Everything else goes through pymavlink.
-_FAST = {int(c.id): _Fast(c) for c in (mavlink2.MAVLink_set_position_target_local_ned_message,
-                                       mavlink2.MAVLink_set_position_target_global_int_message,
-                                       mavlink2.MAVLink_heartbeat_message)}
+_FAST = {
+    int(c.id): _Fast(c)
+    for c in (
+        mavlink2.MAVLink_set_position_target_local_ned_message,
+        mavlink2.MAVLink_set_position_target_global_int_message,
+        mavlink2.MAVLink_heartbeat_message,
+    )
+}
 
 
 @dataclass
@@ -169,17 +183,19 @@ class Decoder:
         spec = _FAST.get(data[7] | (data[8] << 8) | (data[9] << 16))
         if spec is None or plen > spec.length:
             return None
-        crc = _REV16[_crc_hqx(spec.extra_rev, _crc_hqx(data[1:10 + plen].translate(_REV),
-                                                        0xFFFF))]
+        crc = _REV16[
+            _crc_hqx(spec.extra_rev, _crc_hqx(data[1 : 10 + plen].translate(_REV), 0xFFFF))
+        ]
         if crc != data[10 + plen] | (data[11 + plen] << 8):
             self.bad_frames += 1
             return []
-        payload = data[10:10 + plen]
+        payload = data[10 : 10 + plen]
         if plen < spec.length:  # MAVLink 2 trailing-zero truncation
             payload += bytes(spec.length - plen)
         values = spec.unpack(payload)
-        return [FastMessage(spec.name, data[5], data[6], dict(zip(spec.fields, values,
-                                                                   strict=True)))]
+        return [
+            FastMessage(spec.name, data[5], data[6], dict(zip(spec.fields, values, strict=True)))
+        ]
 
     def _reset(self) -> None:
         self._mav = mavlink2.MAVLink(None)

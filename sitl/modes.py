@@ -51,8 +51,14 @@ _CUSTOM: dict[NavState, tuple[int, int]] = {
 }
 
 AUTO_STATES = frozenset(
-    {NavState.AUTO_MISSION, NavState.AUTO_LOITER, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF,
-     NavState.AUTO_LAND, NavState.DESCEND}
+    {
+        NavState.AUTO_MISSION,
+        NavState.AUTO_LOITER,
+        NavState.AUTO_RTL,
+        NavState.AUTO_TAKEOFF,
+        NavState.AUTO_LAND,
+        NavState.DESCEND,
+    }
 )
 MANUAL_INPUT_STATES = frozenset(
     {NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavState.ACRO, NavState.STAB}
@@ -82,8 +88,11 @@ def base_mode(state: NavState, armed: bool) -> int:
     if state in (NavState.ALTCTL, NavState.POSCTL, NavState.STAB, NavState.OFFBOARD):
         bm |= MAV_MODE_FLAG_STABILIZE_ENABLED
     if state in AUTO_STATES:
-        bm |= (MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED
-               | MAV_MODE_FLAG_STABILIZE_ENABLED)
+        bm |= (
+            MAV_MODE_FLAG_AUTO_ENABLED
+            | MAV_MODE_FLAG_GUIDED_ENABLED
+            | MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
     return bm
 
 
@@ -92,12 +101,20 @@ def nav_state_from_set_mode(base: int, main: int, sub: int) -> NavState | None:
     if base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         if main == 4:
             return {
-                0: NavState.AUTO_MISSION, 2: NavState.AUTO_TAKEOFF, 3: NavState.AUTO_LOITER,
-                4: NavState.AUTO_MISSION, 5: NavState.AUTO_RTL, 6: NavState.AUTO_LAND,
+                0: NavState.AUTO_MISSION,
+                2: NavState.AUTO_TAKEOFF,
+                3: NavState.AUTO_LOITER,
+                4: NavState.AUTO_MISSION,
+                5: NavState.AUTO_RTL,
+                6: NavState.AUTO_LAND,
             }.get(sub)
         return {
-            1: NavState.MANUAL, 2: NavState.ALTCTL, 3: NavState.POSCTL, 5: NavState.ACRO,
-            6: NavState.OFFBOARD, 7: NavState.STAB,
+            1: NavState.MANUAL,
+            2: NavState.ALTCTL,
+            3: NavState.POSCTL,
+            5: NavState.ACRO,
+            6: NavState.OFFBOARD,
+            7: NavState.STAB,
         }.get(main)
     if base & MAV_MODE_FLAG_AUTO_ENABLED:
         return NavState.AUTO_MISSION

@@ -40,8 +40,12 @@ SIH_HOVER = G / 20.0  # SIH: 1 kg on 4 x SIH_T_MAX 5 N hovers at 0.49
 class Physics:
     """State and control of N vehicles; `step(dt)` advances all of them together."""
 
-    def __init__(self, n: int, rng: np.random.Generator | None = None,
-                 estimator: EstimatorModel | None = PX4_SIH_ESTIMATOR) -> None:
+    def __init__(
+        self,
+        n: int,
+        rng: np.random.Generator | None = None,
+        estimator: EstimatorModel | None = PX4_SIH_ESTIMATOR,
+    ) -> None:
         self.n = n
         self.rng = rng if rng is not None else np.random.default_rng(0)
         z3 = lambda: np.zeros((n, 3))  # noqa: E731
@@ -154,13 +158,24 @@ class Physics:
             return
         if self.auto.any():
             self._flight_task(dt)
-        self.takeoff.update(dt, self.armed, self.thrust_on, self._wants_takeoff(), self.idle,
-                            self.landed)
+        self.takeoff.update(
+            dt, self.armed, self.thrust_on, self._wants_takeoff(), self.idle, self.landed
+        )
         tko = self.takeoff.state
         flying = tko == TKO_FLIGHT
         no_thrust = (tko < TKO_RAMPUP) | (flying & self.ground_contact) | self.idle
-        thr = self.control.update(dt, self.sp_pos, self.sp_vel, self.sp_acc, self.est_pos,
-                                  self.est_vel, self.takeoff, flying, no_thrust, self.thrust_on)
+        thr = self.control.update(
+            dt,
+            self.sp_pos,
+            self.sp_vel,
+            self.sp_acc,
+            self.est_pos,
+            self.est_vel,
+            self.takeoff,
+            flying,
+            no_thrust,
+            self.thrust_on,
+        )
         # ------------------------------------------------------------ attitude & motors
         cmd = np.where(self.thrust_on[:, None], thr * (G / SIH_HOVER), 0.0)
         k_tilt = dt / TAU_TILT
@@ -174,7 +189,8 @@ class Physics:
         if self.gust_sigma > 0:
             tau = 2.0
             self.gust += (-self.gust / tau) * dt + self.gust_sigma * math.sqrt(
-                2.0 * dt / tau) * self.rng.standard_normal((n, 3))
+                2.0 * dt / tau
+            ) * self.rng.standard_normal((n, 3))
             self.gust[:, 2] *= 0.3
         wind = self.wind_mean + self.gust
         vel, pos = self.vel, self.pos
@@ -217,9 +233,16 @@ class Physics:
         self._step_noise(dt)
         self.time += dt
         thrust = np.where(self.thrust_on, np.sqrt((self.thr_sp**2).sum(axis=1)), 0.0)
-        self.land_detector.update(self.time, self.armed, thrust, self.control.hover,
-                                  self.sp_vel[:, 2], -self.pos[:, 2], self.est_vel,
-                                  np.hypot(self.rollspeed, self.pitchspeed))
+        self.land_detector.update(
+            self.time,
+            self.armed,
+            thrust,
+            self.control.hover,
+            self.sp_vel[:, 2],
+            -self.pos[:, 2],
+            self.est_vel,
+            np.hypot(self.rollspeed, self.pitchspeed),
+        )
 
     def _wants_takeoff(self) -> np.ndarray:
         """FlightTask::_checkTakeoff on the smoothed setpoint (auto), or an offboard setpoint
@@ -253,11 +276,15 @@ class Physics:
     def _yaw(self, dt: float) -> None:
         auto = self.auto
         yaw_sp = np.where(auto, self._yaw_sp_auto, self.sp_yaw)
-        ff = np.where(auto, self._yaw_rate_ff,
-                      np.where(np.isnan(self.sp_yawrate), 0.0, self.sp_yawrate))
+        ff = np.where(
+            auto, self._yaw_rate_ff, np.where(np.isnan(self.sp_yawrate), 0.0, self.sp_yawrate)
+        )
         err = np.where(np.isnan(yaw_sp), 0.0, _wrap(yaw_sp - self.yaw))
-        rate_sp = np.where(np.isnan(self.sp_yaw) & ~auto & ~np.isnan(self.sp_yawrate),
-                           self.sp_yawrate, self.yaw_p * err + ff)
+        rate_sp = np.where(
+            np.isnan(self.sp_yaw) & ~auto & ~np.isnan(self.sp_yawrate),
+            self.sp_yawrate,
+            self.yaw_p * err + ff,
+        )
         rate_sp = np.clip(rate_sp, -self.yawrate_max, self.yawrate_max)
         live = self.thrust_on & ~self.on_ground
         rate = self.yawspeed + (dt / TAU_YAWRATE) * (rate_sp - self.yawspeed)
@@ -269,7 +296,8 @@ class Physics:
         if self.noise_sigma > 0:
             tau = 3.0
             self.noise += (-self.noise / tau) * dt + self.noise_sigma * math.sqrt(
-                2.0 * dt / tau) * self.rng.standard_normal((self.n, 3))
+                2.0 * dt / tau
+            ) * self.rng.standard_normal((self.n, 3))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -282,5 +310,11 @@ def quaternion(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarr
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
     return np.stack(
-        [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], axis=1)
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        axis=1,
+    )

@@ -37,8 +37,15 @@ class Takeoff:
         self.progress = np.zeros(n)
         self.ramp_t = np.full(n, 3.0)  # MPC_TKO_RAMP_T
 
-    def update(self, dt: float, armed: np.ndarray, spooled: np.ndarray, want: np.ndarray,
-               idle: np.ndarray, landed: np.ndarray) -> None:
+    def update(
+        self,
+        dt: float,
+        armed: np.ndarray,
+        spooled: np.ndarray,
+        want: np.ndarray,
+        idle: np.ndarray,
+        landed: np.ndarray,
+    ) -> None:
         """One cycle: `want` is the setpoint asking to leave the ground (takeoff requested)."""
         st = self.state
         st = np.where(~armed, TKO_DISARMED, st)
@@ -48,8 +55,9 @@ class Takeoff:
         self.progress = np.where(start, 0.0, self.progress)
         st = np.where(start, TKO_RAMPUP, st)
         ramp = st == TKO_RAMPUP
-        self.progress = np.where(ramp, self.progress + dt / np.maximum(self.ramp_t, dt),
-                                 self.progress)
+        self.progress = np.where(
+            ramp, self.progress + dt / np.maximum(self.ramp_t, dt), self.progress
+        )
         st = np.where(ramp & (self.progress >= 1.0), TKO_FLIGHT, st)
         st = np.where((st == TKO_FLIGHT) & landed, TKO_READY, st)
         self.state = st.astype(np.int8)
@@ -58,9 +66,11 @@ class Takeoff:
         """updateRamp: the upward velocity limit while ramping (m/s, positive up)."""
         ramp_init = -G / np.maximum(kv_z, 0.01)
         st = self.state
-        return np.where(st < TKO_RAMPUP, ramp_init,
-                        np.where(st == TKO_RAMPUP, ramp_init + self.progress * (up - ramp_init),
-                                 up))
+        return np.where(
+            st < TKO_RAMPUP,
+            ramp_init,
+            np.where(st == TKO_RAMPUP, ramp_init + self.progress * (up - ramp_init), up),
+        )
 
     def reset(self, i: int) -> None:
         self.state[i] = TKO_DISARMED
@@ -113,9 +123,19 @@ class PositionControl:
             a[i] = 0.0
         self.hover[i] = HOVER_THRUST
 
-    def update(self, dt: float, sp_pos: np.ndarray, sp_vel: np.ndarray, sp_acc: np.ndarray,
-               est_pos: np.ndarray, est_vel: np.ndarray, takeoff: Takeoff, flying: np.ndarray,
-               no_thrust: np.ndarray, motors: np.ndarray) -> np.ndarray:
+    def update(
+        self,
+        dt: float,
+        sp_pos: np.ndarray,
+        sp_vel: np.ndarray,
+        sp_acc: np.ndarray,
+        est_pos: np.ndarray,
+        est_vel: np.ndarray,
+        takeoff: Takeoff,
+        flying: np.ndarray,
+        no_thrust: np.ndarray,
+        motors: np.ndarray,
+    ) -> np.ndarray:
         """One control cycle; returns the thrust setpoint (N, 3), normalised, NED.
 
         flying: takeoff done (the MPC_THR_MIN floor and the air tilt limit apply); no_thrust:
@@ -166,12 +186,14 @@ class PositionControl:
         self.thr_sp = thr
         # integrator: vertical anti-windup at the thrust limits, horizontal tracking ARW
         ev = np.nan_to_num(ev)
-        ev[:, 2] = np.where((sat_low & (ev[:, 2] >= 0)) | (sat_high & (ev[:, 2] <= 0)), 0.0,
-                            ev[:, 2])
+        ev[:, 2] = np.where(
+            (sat_low & (ev[:, 2] >= 0)) | (sat_high & (ev[:, 2] <= 0)), 0.0, ev[:, 2]
+        )
         produced = thr[:, :2] * (G / hover)[:, None]
         want = acc[:, :2]
-        lim_xy = np.where((want**2).sum(1, keepdims=True) > (produced**2).sum(1, keepdims=True),
-                          produced, want)
+        lim_xy = np.where(
+            (want**2).sum(1, keepdims=True) > (produced**2).sum(1, keepdims=True), produced, want
+        )
         ev[:, :2] -= (2.0 / np.maximum(self.kv[:, :1], 1e-3)) * (want - lim_xy)
         self.integ += ev * self.ki * dt
         self.integ[:, 2] = np.clip(self.integ[:, 2], -G, G)
@@ -186,8 +208,11 @@ class PositionControl:
         """Hover thrust estimator: the vertical thrust that would hold altitude, while flying."""
         if airborne.any():
             h_meas = -self.thr_sp[:, 2] / np.maximum(1.0 - acc_z / G, 0.1)
-            self.hover = np.where(airborne, self.hover + (dt / TAU_HTE) * (
-                np.clip(h_meas, 0.1, 0.8) - self.hover), self.hover)
+            self.hover = np.where(
+                airborne,
+                self.hover + (dt / TAU_HTE) * (np.clip(h_meas, 0.1, 0.8) - self.hover),
+                self.hover,
+            )
 
 
 def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray:
@@ -208,8 +233,11 @@ def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray
             a = (v1[rest] ** 2).sum(1)
             b = 2.0 * (v0[rest] * v1[rest]).sum(1)
             c = (v0[rest] ** 2).sum(1) - vmax[rest] ** 2
-            k = np.where(a > 1e-12, (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) /
-                         (2 * np.maximum(a, 1e-12)), 0.0)
+            k = np.where(
+                a > 1e-12,
+                (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) / (2 * np.maximum(a, 1e-12)),
+                0.0,
+            )
             out[rest] = v0[rest] + k[:, None] * v1[rest]
     return out
 

@@ -64,16 +64,39 @@ STOP_GRACE_S = 5.0
 _RCS_SYSID = "param set MAV_SYS_ID $((px4_instance+1))"
 _RCS_SYSID_ENV = "param set MAV_SYS_ID ${DUSS_MAV_SYS_ID:-$((px4_instance+1))}"
 # PX4's GCS link streams (its stock px4-rc.mavlink), kept for a GCS on our GCS link.
-_GCS_STREAMS = (("POSITION_TARGET_LOCAL_NED", 50), ("LOCAL_POSITION_NED", 50),
-                ("GLOBAL_POSITION_INT", 50), ("ATTITUDE", 50), ("ATTITUDE_QUATERNION", 50),
-                ("ATTITUDE_TARGET", 50), ("SERVO_OUTPUT_RAW_0", 50), ("RC_CHANNELS", 20))
-_LINK_RE = re.compile(r"\[mavlink\] mode: (\w+), data rate: \d+ B/s on udp port (\d+) "
-                      r"remote port (\d+)")
+_GCS_STREAMS = (
+    ("POSITION_TARGET_LOCAL_NED", 50),
+    ("LOCAL_POSITION_NED", 50),
+    ("GLOBAL_POSITION_INT", 50),
+    ("ATTITUDE", 50),
+    ("ATTITUDE_QUATERNION", 50),
+    ("ATTITUDE_TARGET", 50),
+    ("SERVO_OUTPUT_RAW_0", 50),
+    ("RC_CHANNELS", 20),
+)
+_LINK_RE = re.compile(
+    r"\[mavlink\] mode: (\w+), data rate: \d+ B/s on udp port (\d+) "
+    r"remote port (\d+)"
+)
 _LINK_FAILED_RE = re.compile(r"DUSS-LINK-FAILED (\w+) (\d+) (\d+)")
-NAV_STATES = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER",
-              5: "AUTO_RTL", 10: "ACRO", 12: "DESCEND", 13: "TERMINATION", 14: "OFFBOARD",
-              15: "STAB", 17: "AUTO_TAKEOFF", 18: "AUTO_LAND", 19: "AUTO_FOLLOW",
-              20: "AUTO_PRECLAND", 21: "ORBIT"}
+NAV_STATES = {
+    0: "MANUAL",
+    1: "ALTCTL",
+    2: "POSCTL",
+    3: "AUTO_MISSION",
+    4: "AUTO_LOITER",
+    5: "AUTO_RTL",
+    10: "ACRO",
+    12: "DESCEND",
+    13: "TERMINATION",
+    14: "OFFBOARD",
+    15: "STAB",
+    17: "AUTO_TAKEOFF",
+    18: "AUTO_LAND",
+    19: "AUTO_FOLLOW",
+    20: "AUTO_PRECLAND",
+    21: "ORBIT",
+}
 
 
 @dataclass(frozen=True)
@@ -89,11 +112,16 @@ class Px4Build:
         if not binary.is_file() or not os.access(binary, os.X_OK):
             raise ConfigError(f"--px4: {px4_bin} is not an executable PX4 binary")
         etc = binary.parent.parent / "etc"
-        for need in ("init.d-posix/rcS", "init.d-posix/px4-rc.mavlink",
-                     f"init.d-posix/airframes/{SIH_QUADX_AIRFRAME}_sihsim_quadx"):
+        for need in (
+            "init.d-posix/rcS",
+            "init.d-posix/px4-rc.mavlink",
+            f"init.d-posix/airframes/{SIH_QUADX_AIRFRAME}_sihsim_quadx",
+        ):
             if not (etc / need).is_file():
-                raise ConfigError(f"--px4: {etc / need} not found: {px4_bin} is not the bin/px4 "
-                                  f"of a PX4 SITL build (px4_sitl_default)")
+                raise ConfigError(
+                    f"--px4: {etc / need} not found: {px4_bin} is not the bin/px4 "
+                    f"of a PX4 SITL build (px4_sitl_default)"
+                )
         return cls(binary, etc)
 
 
@@ -122,18 +150,26 @@ class Px4Vehicle:
 def plan_vehicles(cfg: WorldConfig, work_dir: Path) -> list[Px4Vehicle]:
     enu = layout_positions(cfg.count, cfg.layout, cfg.spacing)
     lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], np.zeros(cfg.count), *cfg.home)
-    return [Px4Vehicle(index=i, sysid=i + 1, instance=cfg.api_local_base + i,
-                       api_local=cfg.api_local_base + i, api_remote=cfg.api_remote_base + i,
-                       gcs_local=cfg.gcs_local_base + i if cfg.gcs_link else None,
-                       gcs_remote=cfg.gcs_port,
-                       home=(float(lat[i]), float(lon[i]), float(alt[i])),
-                       cwd=work_dir / f"vehicle-{i + 1}")
-            for i in range(cfg.count)]
+    return [
+        Px4Vehicle(
+            index=i,
+            sysid=i + 1,
+            instance=cfg.api_local_base + i,
+            api_local=cfg.api_local_base + i,
+            api_remote=cfg.api_remote_base + i,
+            gcs_local=cfg.gcs_local_base + i if cfg.gcs_link else None,
+            gcs_remote=cfg.gcs_port,
+            home=(float(lat[i]), float(lon[i]), float(alt[i])),
+            cwd=work_dir / f"vehicle-{i + 1}",
+        )
+        for i in range(cfg.count)
+    ]
 
 
 def _mavlink_rc() -> str:
-    gcs_streams = "\n".join(f"\tmavlink stream -r {hz} -s {name} -u $DUSS_MAV_GCS_LOCAL"
-                            for name, hz in _GCS_STREAMS)
+    gcs_streams = "\n".join(
+        f"\tmavlink stream -r {hz} -s {name} -u $DUSS_MAV_GCS_LOCAL" for name, hz in _GCS_STREAMS
+    )
     return f"""#!/bin/sh
 # Written by `duss sitl --px4`: exactly the links of the run's port layout, none of PX4's defaults.
 if ! mavlink start -x -u $DUSS_MAV_API_LOCAL -r 4000000 -f -m onboard -o $DUSS_MAV_API_REMOTE
@@ -163,14 +199,19 @@ def prepare_work_dir(build: Px4Build, work_dir: Path) -> Path:
     rcs = etc / "init.d-posix" / "rcS"
     text = rcs.read_text()
     if _RCS_SYSID not in text:
-        raise ConfigError(f"--px4: {build.etc}/init.d-posix/rcS has no `{_RCS_SYSID}` line: "
-                          f"unsupported PX4 version (v1.16 expected)")
+        raise ConfigError(
+            f"--px4: {build.etc}/init.d-posix/rcS has no `{_RCS_SYSID}` line: "
+            f"unsupported PX4 version (v1.16 expected)"
+        )
     rcs.write_text(text.replace(_RCS_SYSID, _RCS_SYSID_ENV))
     (etc / "init.d-posix" / "px4-rc.mavlink").write_text(_mavlink_rc())
     bin_dir = work_dir / "bin"
     bin_dir.mkdir(parents=True, exist_ok=True)
-    alias = (build.binary.parent / "px4-alias.sh").read_text(errors="replace") \
-        if (build.binary.parent / "px4-alias.sh").is_file() else ""
+    alias = (
+        (build.binary.parent / "px4-alias.sh").read_text(errors="replace")
+        if (build.binary.parent / "px4-alias.sh").is_file()
+        else ""
+    )
     modules = set(re.findall(r"px4-(\w+)", alias)) | {"param", "listener", "mavlink", "shutdown"}
     modules |= {p.name[4:] for p in build.binary.parent.glob("px4-*") if "." not in p.name}
     for m in sorted(modules):
@@ -187,19 +228,27 @@ def _param_text(v: float) -> str:
 
 def vehicle_env(v: Px4Vehicle, params: dict[str, float], bin_dir: Path) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(PATH=f"{bin_dir}:{env.get('PATH', '/usr/bin:/bin')}",
-               PX4_SYS_AUTOSTART=SIH_QUADX_AIRFRAME, PX4_SIM_MODEL="sihsim_quadx",
-               PX4_SIMULATOR="sihsim", DUSS_MAV_SYS_ID=str(v.sysid),
-               DUSS_MAV_API_LOCAL=str(v.api_local), DUSS_MAV_API_REMOTE=str(v.api_remote),
-               DUSS_MAV_GCS_REMOTE=str(v.gcs_remote))
+    env.update(
+        PATH=f"{bin_dir}:{env.get('PATH', '/usr/bin:/bin')}",
+        PX4_SYS_AUTOSTART=SIH_QUADX_AIRFRAME,
+        PX4_SIM_MODEL="sihsim_quadx",
+        PX4_SIMULATOR="sihsim",
+        DUSS_MAV_SYS_ID=str(v.sysid),
+        DUSS_MAV_API_LOCAL=str(v.api_local),
+        DUSS_MAV_API_REMOTE=str(v.api_remote),
+        DUSS_MAV_GCS_REMOTE=str(v.gcs_remote),
+    )
     env.pop("DUSS_MAV_GCS_LOCAL", None)
     if v.gcs_local is not None:
         env["DUSS_MAV_GCS_LOCAL"] = str(v.gcs_local)
     for k, val in params.items():
         env[f"PX4_PARAM_{k}"] = _param_text(val)
     lat, lon, alt = v.home
-    env.update(PX4_PARAM_SIH_LOC_LAT0=f"{lat:.8f}", PX4_PARAM_SIH_LOC_LON0=f"{lon:.8f}",
-               PX4_PARAM_SIH_LOC_H0=f"{alt:.2f}")
+    env.update(
+        PX4_PARAM_SIH_LOC_LAT0=f"{lat:.8f}",
+        PX4_PARAM_SIH_LOC_LON0=f"{lon:.8f}",
+        PX4_PARAM_SIH_LOC_H0=f"{alt:.2f}",
+    )
     return env
 
 
@@ -226,8 +275,12 @@ class Px4Instance:
 
     def start_reader(self) -> None:
         assert self.popen.stdout is not None
-        self._thread = threading.Thread(target=self._read, args=(self.popen.stdout,),
-                                        name=f"px4-{self.vehicle.sysid}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._read,
+            args=(self.popen.stdout,),
+            name=f"px4-{self.vehicle.sysid}",
+            daemon=True,
+        )
         self._thread.start()
 
     def _read(self, stream: IO[bytes]) -> None:
@@ -278,30 +331,44 @@ def check_ports_free(vehicles: list[Px4Vehicle]) -> None:
                     try:
                         s.bind((addr, local))
                     except OSError as e:
-                        raise Px4Failure(f"vehicle {v.sysid}: the {name} link's port udp {local} "
-                                         f"is in use ({e.strerror}); is another run on these "
-                                         f"ports?") from None
+                        raise Px4Failure(
+                            f"vehicle {v.sysid}: the {name} link's port udp {local} "
+                            f"is in use ({e.strerror}); is another run on these "
+                            f"ports?"
+                        ) from None
 
 
-def start_instance(build: Px4Build, v: Px4Vehicle, params: dict[str, float],
-                   bin_dir: Path) -> Px4Instance:
+def start_instance(
+    build: Px4Build, v: Px4Vehicle, params: dict[str, float], bin_dir: Path
+) -> Px4Instance:
     v.cwd.mkdir(parents=True, exist_ok=True)
     log_path = v.cwd / "out.log"
     popen = subprocess.Popen(
         [str(build.binary), "-i", str(v.instance), "-d", str(v.cwd.parent / "etc")],
-        cwd=v.cwd, env=vehicle_env(v, params, bin_dir), stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        cwd=v.cwd,
+        env=vehicle_env(v, params, bin_dir),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        preexec_fn=_die_with_parent,
+    )
     inst = Px4Instance(v, popen, log_path)
     inst.start_reader()
     return inst
 
 
-def px4_client(build: Px4Build, instance: int, module: str, *args: str,
-               timeout: float = 5.0) -> str:
+def px4_client(
+    build: Px4Build, instance: int, module: str, *args: str, timeout: float = 5.0
+) -> str:
     """Run PX4's `px4-<module>` client command against one instance; returns its output."""
-    r = subprocess.run([f"px4-{module}", "--instance", str(instance), *args],
-                       executable=str(build.binary), capture_output=True, text=True,
-                       timeout=timeout, check=False)
+    r = subprocess.run(
+        [f"px4-{module}", "--instance", str(instance), *args],
+        executable=str(build.binary),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
     return r.stdout + r.stderr
 
 
@@ -376,16 +443,19 @@ def status_line(build: Px4Build, v: Px4Vehicle) -> str:
         battery = f"{float(bat['remaining']) * 100:4.0f}%"
     except (KeyError, ValueError):
         battery = "   -"
-    return (f"v{v.sysid:<3} {nav:<12} {armed:<6} {landed:<9} N{n:8.1f} E{e:8.1f} "
-            f"alt{alt:6.1f} bat{battery} api->{v.api_remote} px4 -i {v.instance}")
+    return (
+        f"v{v.sysid:<3} {nav:<12} {armed:<6} {landed:<9} N{n:8.1f} E{e:8.1f} "
+        f"alt{alt:6.1f} bat{battery} api->{v.api_remote} px4 -i {v.instance}"
+    )
 
 
 class Px4Failure(DussError):
     """A PX4 instance could not start, refused a link or died: the message says which."""
 
 
-def wait_ready(build: Px4Build, instances: list[Px4Instance], timeout_s: float,
-               stop: Callable[[], bool]) -> float:
+def wait_ready(
+    build: Px4Build, instances: list[Px4Instance], timeout_s: float, stop: Callable[[], bool]
+) -> float:
     """Wait until every instance confirmed its links and has a home; returns the wait, s."""
     t0 = time.monotonic()
     pending = list(instances)
@@ -395,16 +465,24 @@ def wait_ready(build: Px4Build, instances: list[Px4Instance], timeout_s: float,
             if inst.popen.poll() is not None:
                 inst.join(1.0)
                 why = "; ".join(inst.errors[-3:]) or f"see {inst.log_path}"
-                raise Px4Failure(f"vehicle {v.sysid} (PX4 instance {v.instance}) exited with "
-                                 f"code {inst.popen.returncode} during boot: {why}")
-            missing = [f"{n} udp {lo} -> {re_}" for n, (lo, re_) in v.links().items()
-                       if n not in inst.links]
+                raise Px4Failure(
+                    f"vehicle {v.sysid} (PX4 instance {v.instance}) exited with "
+                    f"code {inst.popen.returncode} during boot: {why}"
+                )
+            missing = [
+                f"{n} udp {lo} -> {re_}"
+                for n, (lo, re_) in v.links().items()
+                if n not in inst.links
+            ]
             if inst.failed_links or (inst.script_done and missing):
                 refused = inst.failed_links or missing
                 detail = "; ".join(e for e in inst.errors if "[mavlink]" in e)[-400:]
-                raise Px4Failure(f"vehicle {v.sysid}: PX4 refused the link(s) "
-                                 f"{', '.join(refused)}" + (f": {detail}" if detail else "")
-                                 + f" (see {inst.log_path})")
+                raise Px4Failure(
+                    f"vehicle {v.sysid}: PX4 refused the link(s) "
+                    f"{', '.join(refused)}"
+                    + (f": {detail}" if detail else "")
+                    + f" (see {inst.log_path})"
+                )
             if not missing and inst.home_set and home_position(build, v.instance) is not None:
                 pending.remove(inst)
         if stop():
@@ -413,7 +491,8 @@ def wait_ready(build: Px4Build, instances: list[Px4Instance], timeout_s: float,
             raise Px4Failure(
                 f"not ready after {timeout_s:g} s: vehicle(s) "
                 f"{[i.vehicle.sysid for i in pending]} have no confirmed links and global "
-                f"position (see {', '.join(str(i.log_path) for i in pending)})")
+                f"position (see {', '.join(str(i.log_path) for i in pending)})"
+            )
         time.sleep(0.1)
     return time.monotonic() - t0
 
@@ -433,9 +512,14 @@ def stop_instances(instances: list[Px4Instance], grace_s: float = STOP_GRACE_S) 
         inst.join(2.0)
 
 
-def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
-            duration: float | None = None, work_dir: str | Path | None = None,
-            ready_timeout: float = READY_TIMEOUT_S) -> int:
+def run_px4(
+    px4_bin: str,
+    cfg: WorldConfig,
+    status_interval: float = 5.0,
+    duration: float | None = None,
+    work_dir: str | Path | None = None,
+    ready_timeout: float = READY_TIMEOUT_S,
+) -> int:
     """Run cfg.count PX4 SIH instances on cfg's ports until SIGINT/SIGTERM or `duration`."""
     build = Px4Build.locate(px4_bin)
     wd = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="duss-px4-"))
@@ -455,8 +539,11 @@ def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
-    print(f"duss sitl --px4: starting {cfg.count} PX4 SIH instance(s) of {build.binary} as PX4 "
-          f"instances {vehicles[0].instance}..{vehicles[-1].instance}, work dir {wd}", flush=True)
+    print(
+        f"duss sitl --px4: starting {cfg.count} PX4 SIH instance(s) of {build.binary} as PX4 "
+        f"instances {vehicles[0].instance}..{vehicles[-1].instance}, work dir {wd}",
+        flush=True,
+    )
     instances: list[Px4Instance] = []
     code = 0
     try:
@@ -466,14 +553,21 @@ def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
         waited = wait_ready(build, instances, ready_timeout, stop.is_set)
         # The built-in simulator's banner, once PX4 has bound its sockets and has a position.
         # PX4 binds every address but sends to localhost only.
-        print(f"duss sitl: {cfg.count} vehicle(s); API udp 0.0.0.0:{cfg.api_local_base}+i -> "
-              f"127.0.0.1:{cfg.api_remote_base}+i; GCS udp 0.0.0.0:{cfg.gcs_local_base}+i -> "
-              f"127.0.0.1:{cfg.gcs_port}" + ("" if cfg.gcs_link else " (disabled)")
-              + f"; real PX4, ready after {waited:.1f} s", flush=True)
+        print(
+            f"duss sitl: {cfg.count} vehicle(s); API udp 0.0.0.0:{cfg.api_local_base}+i -> "
+            f"127.0.0.1:{cfg.api_remote_base}+i; GCS udp 0.0.0.0:{cfg.gcs_local_base}+i -> "
+            f"127.0.0.1:{cfg.gcs_port}"
+            + ("" if cfg.gcs_link else " (disabled)")
+            + f"; real PX4, ready after {waited:.1f} s",
+            flush=True,
+        )
         for v in vehicles:
             home = home_position(build, v.instance)
-            print(f"v{v.sysid:<3} px4 -i {v.instance} home {home} links {v.links()} "
-                  f"log {v.cwd / 'log'}", flush=True)
+            print(
+                f"v{v.sysid:<3} px4 -i {v.instance} home {home} links {v.links()} "
+                f"log {v.cwd / 'log'}",
+                flush=True,
+            )
         sample_clocks(build, vehicles)
         t0 = time.monotonic()
         next_status = t0 + status_interval
@@ -487,17 +581,21 @@ def run_px4(px4_bin: str, cfg: WorldConfig, status_interval: float = 5.0,
             dead = [i for i in instances if i.popen.poll() is not None]
             if dead and not stop.is_set():
                 for i in dead:
-                    print(f"duss sitl --px4: vehicle {i.vehicle.sysid} (PX4 instance "
-                          f"{i.vehicle.instance}) exited with code {i.popen.returncode}; see "
-                          f"{i.log_path}", flush=True)
+                    print(
+                        f"duss sitl --px4: vehicle {i.vehicle.sysid} (PX4 instance "
+                        f"{i.vehicle.instance}) exited with code {i.popen.returncode}; see "
+                        f"{i.log_path}",
+                        flush=True,
+                    )
                 code = 1
                 break
             if duration is not None and now - t0 >= duration:
                 break
             if status_interval > 0 and now >= next_status:
                 next_status = now + status_interval
-                print(f"--- t={now - t0:7.1f}s px4 instances={len(instances)} (real time)",
-                      flush=True)
+                print(
+                    f"--- t={now - t0:7.1f}s px4 instances={len(instances)} (real time)", flush=True
+                )
                 print("\n".join(status_line(build, v) for v in vehicles), flush=True)
     except Px4Failure as e:
         print(f"duss sitl --px4: {e}", file=sys.stderr, flush=True)

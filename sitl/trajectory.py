@@ -23,8 +23,9 @@ from sitl.params import ParamLookup
 _EPS = 1.1920929e-07  # FLT_EPSILON, as PX4 compares in float
 
 
-def max_speed_from_distance(jerk: np.ndarray, accel: np.ndarray, dist: np.ndarray,
-                            final_speed: np.ndarray | float = 0.0) -> np.ndarray:
+def max_speed_from_distance(
+    jerk: np.ndarray, accel: np.ndarray, dist: np.ndarray, final_speed: np.ndarray | float = 0.0
+) -> np.ndarray:
     """TrajMath computeMaxSpeedFromDistance: the speed from which `dist` still suffices to slow
     down to `final_speed` at `accel`, allowing 2*accel/jerk to build the deceleration up."""
     b = 4.0 * accel * accel / jerk
@@ -70,14 +71,19 @@ class Smoother:
         sq = np.sqrt(np.maximum(delta, 0.0))
         t1p = (-a0 + 0.5 * sq) / j
         t1m = (-a0 - 0.5 * sq) / j
-        t1 = np.where((t1p >= 0) & (a0 / j + t1p >= 0), t1p,
-                      np.where((t1m >= 0) & (a0 / j + t1m >= 0), t1m, 0.0))
+        t1 = np.where(
+            (t1p >= 0) & (a0 / j + t1p >= 0),
+            t1p,
+            np.where((t1m >= 0) & (a0 / j + t1m >= 0), t1m, 0.0),
+        )
         t1 = np.where(delta < 0, 0.0, t1)
         t1 = np.maximum(_sat_t1(a0, j, t1, self.max_accel), 0.0)
         t3 = np.maximum(a0 / j + t1, 0.0)
         den = a0 + j * t1
         with np.errstate(divide="ignore", invalid="ignore"):
-            t2 = (-0.5 * t1 * t1 * j - t1 * t3 * j - t1 * a0 + 0.5 * t3 * t3 * j - t3 * a0 + dv) / den
+            t2 = (
+                -0.5 * t1 * t1 * j - t1 * t3 * j - t1 * a0 + 0.5 * t3 * t3 * j - t3 * a0 + dv
+            ) / den
         t2 = np.where(np.abs(den) > _EPS, np.maximum(t2, 0.0), 0.0)
         zero = ~moving
         t1, t2, t3 = (np.where(zero, 0.0, t) for t in (t1, t2, t3))
@@ -101,8 +107,11 @@ class Smoother:
             t1m = np.maximum((-b - sq) / (2.0 * aa), 0.0)
             t3p = a0 / j + t1p
             t3m = a0 / j + t1m
-            s1 = np.where((t3p >= 0) & (t1p + t3p <= big_t), t1p,
-                          np.where((t3m >= 0) & (t1m + t3m <= big_t), t1m, 0.0))
+            s1 = np.where(
+                (t3p >= 0) & (t1p + t3p <= big_t),
+                t1p,
+                np.where((t3m >= 0) & (t1m + t3m <= big_t), t1m, 0.0),
+            )
             s1 = np.where(delta < 0, 0.0, s1)
             s1 = _sat_t1(a0, j, s1, self.max_accel)
             s3 = np.maximum(a0 / j + s1, 0.0)
@@ -179,8 +188,14 @@ class PositionSmoothing:
         self.err_max = np.full(n, 2.0)
         self.unsmoothed = np.zeros((n, 3))
 
-    def configure(self, i: int, p: ParamLookup, cruise: float | None = None,
-                  up: float | None = None, down: float | None = None) -> None:
+    def configure(
+        self,
+        i: int,
+        p: ParamLookup,
+        cruise: float | None = None,
+        up: float | None = None,
+        down: float | None = None,
+    ) -> None:
         """Limits of vehicle i from its parameters (FlightTaskAuto::_updateTrajConstraints);
         cruise/up/down: a DO_CHANGE_SPEED override of MPC_XY_CRUISE / MPC_Z_V_AUTO_UP / _DN."""
         self.cruise[i] = min(cruise or p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
@@ -193,19 +208,27 @@ class PositionSmoothing:
         self.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
         self.tko_speed[i] = min(p["MPC_TKO_SPEED"], p["MPC_Z_VEL_MAX_UP"])
         ramp = p["MPC_TKO_RAMP_T"]
-        self.tko_acc[i] = min(p["MPC_ACC_UP_MAX"], self.tko_speed[i] / ramp if ramp > 0
-                              else math.inf)
+        self.tko_acc[i] = min(
+            p["MPC_ACC_UP_MAX"], self.tko_speed[i] / ramp if ramp > 0 else math.inf
+        )
         self.land_alt1[i] = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"])
         self.err_max[i] = p["MPC_XY_ERR_MAX"]
 
-    def step(self, target: np.ndarray, ff_vel_z: np.ndarray, pos: np.ndarray, dt: float,
-             takeoff: np.ndarray) -> None:
+    def step(
+        self,
+        target: np.ndarray,
+        ff_vel_z: np.ndarray,
+        pos: np.ndarray,
+        dt: float,
+        takeoff: np.ndarray,
+    ) -> None:
         """One FlightTaskAuto cycle; `takeoff` (N,): takeoff waypoint below MPC_LAND_ALT1."""
         tr = self.traj
         up = self.unsmoothed[:, 2] < 0.0  # the constraints follow last cycle's direction
         tko = takeoff & up
-        acc_z = np.where(up, np.where(tko, np.minimum(self.acc_up, self.tko_acc), self.acc_up),
-                         self.acc_dn)
+        acc_z = np.where(
+            up, np.where(tko, np.minimum(self.acc_up, self.tko_acc), self.acc_up), self.acc_dn
+        )
         vmax_z = np.where(up, np.where(tko, self.tko_speed, self.vz_up), self.vz_dn)
         if tko.any():  # keep the altitude setpoint at the vehicle during the initial ramp
             tr.x[tko, 2] = pos[tko, 2]
@@ -221,8 +244,9 @@ class PositionSmoothing:
         with np.errstate(divide="ignore", invalid="ignore"):
             u3 = np.where(dist[:, None] > _EPS, d / dist[:, None], 0.0)
             u2 = np.where(dxy[:, None] > _EPS, d[:, :2] / dxy[:, None], 0.0)
-        vel3 = clamp_norms(u3 * np.sqrt(xy_speed * xy_speed + z_speed * z_speed)[:, None],
-                           xy_speed, z_speed)
+        vel3 = clamp_norms(
+            u3 * np.sqrt(xy_speed * xy_speed + z_speed * z_speed)[:, None], xy_speed, z_speed
+        )
         vel = vel3
         vel[z_mode, :2] = (u2 * xy_speed[:, None])[z_mode]
         vel[z_mode, 2] = ff_vel_z[z_mode]

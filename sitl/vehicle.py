@@ -57,17 +57,23 @@ class RtlPhase(IntEnum):
 
 # COM_OBL_RC_ACT -> fallback nav state (failsafe.cpp fromOffboardLossActParam)
 _OBL_FALLBACK = {
-    0: NavState.POSCTL, 1: NavState.ALTCTL, 2: NavState.STAB, 3: NavState.AUTO_RTL,
-    4: NavState.AUTO_LAND, 5: NavState.AUTO_LOITER,
+    0: NavState.POSCTL,
+    1: NavState.ALTCTL,
+    2: NavState.STAB,
+    3: NavState.AUTO_RTL,
+    4: NavState.AUTO_LAND,
+    5: NavState.AUTO_LOITER,
 }
 # NAV_DLL_ACT / NAV_RCL_ACT style actions -> nav state
 _DLL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 # modes that need manual control (sticks); in SITL without RC PX4 descends in them
-_NEEDS_RC = frozenset({NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavState.STAB,
-                       NavState.ACRO})
+_NEEDS_RC = frozenset(
+    {NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavState.STAB, NavState.ACRO}
+)
 # modes PX4 never arms in (mode_requirements.cpp: mode_req_prevent_arming)
-_PREVENTS_ARMING = frozenset({NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND,
-                              NavState.TERMINATION})
+_PREVENTS_ARMING = frozenset(
+    {NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND, NavState.TERMINATION}
+)
 
 OF_LOSS_LATENCY_S = 0.05  # commander/failsafe update latency seen on PX4
 
@@ -196,8 +202,13 @@ class Vehicle:
             return "Arming denied: flight termination active, reboot required"
         if mode in _PREVENTS_ARMING:  # PX4 says why in an event; its STATUSTEXT is generic
             return "Arming denied: Resolve system health failures first"
-        if mode in (NavState.AUTO_LOITER, NavState.AUTO_TAKEOFF, NavState.AUTO_RTL,
-                    NavState.AUTO_MISSION, NavState.AUTO_LAND):
+        if mode in (
+            NavState.AUTO_LOITER,
+            NavState.AUTO_TAKEOFF,
+            NavState.AUTO_RTL,
+            NavState.AUTO_MISSION,
+            NavState.AUTO_LAND,
+        ):
             if not self.gps_ok:
                 return "Arming denied: Resolve system health failures first"
             if self.home is None:
@@ -254,13 +265,17 @@ class Vehicle:
     def set_mode(self, target: NavState) -> Result:
         """Commander's answer to a mode change request (DO_SET_MODE and friends)."""
         if self.terminated:
-            self.text(Severity.CRITICAL, f"Switching to {MODE_NAMES[target]} is currently not available")
+            self.text(
+                Severity.CRITICAL, f"Switching to {MODE_NAMES[target]} is currently not available"
+            )
             return Result.TEMPORARILY_REJECTED
         if self.armed:
             ok = self._mode_can_run(target)
             if not ok:
-                self.text(Severity.CRITICAL,
-                          f"Switching to {MODE_NAMES[target]} is currently not available")
+                self.text(
+                    Severity.CRITICAL,
+                    f"Switching to {MODE_NAMES[target]} is currently not available",
+                )
                 return Result.TEMPORARILY_REJECTED
         self._enter_user_mode(target)
         return Result.ACCEPTED
@@ -322,8 +337,9 @@ class Vehicle:
             self.text(Severity.INFO, "Returning to launch")
         return r
 
-    def do_reposition(self, lat: float, lon: float, alt_amsl: float, yaw: float,
-                      speed: float) -> Result:
+    def do_reposition(
+        self, lat: float, lon: float, alt_amsl: float, yaw: float, speed: float
+    ) -> Result:
         if self.terminated or not self.gps_ok:
             self.text(Severity.CRITICAL, "Switching to Hold is currently not available")
             return Result.TEMPORARILY_REJECTED
@@ -353,8 +369,9 @@ class Vehicle:
         elif speed_type == 2:
             self.up_override = None if speed == -1 else (speed if speed > 0 else self.up_override)
         elif speed_type == 3:
-            self.down_override = (None if speed == -1
-                                  else (speed if speed > 0 else self.down_override))
+            self.down_override = (
+                None if speed == -1 else (speed if speed > 0 else self.down_override)
+            )
         else:
             return Result.DENIED
         return Result.ACCEPTED
@@ -478,16 +495,25 @@ class Vehicle:
         self.rtl_alt_z = home[2] - ret
         self.rtl_start_xy = (float(p[0]), float(p[1]))
         self.rtl_phase = RtlPhase.CLIMB
-        self.text(Severity.INFO, f"RTL: start return at {round(self.origin[2] - self.rtl_alt_z)} m "
-                                 f"({round(ret)} m above destination)")
+        self.text(
+            Severity.INFO,
+            f"RTL: start return at {round(self.origin[2] - self.rtl_alt_z)} m "
+            f"({round(ret)} m above destination)",
+        )
 
     # ---------------------------------------------------------------- tick
     def update(self, dt: float) -> None:
         """Commander + navigator + land detector, once per physics tick."""
         i = self.index
         ph = self.phys
-        if (not self.armed and self.landed and self.failsafe is None and ph.on_ground[i]
-                and self.gps_ok == self.has_gps and not ph.thrust_on[i]):
+        if (
+            not self.armed
+            and self.landed
+            and self.failsafe is None
+            and ph.on_ground[i]
+            and self.gps_ok == self.has_gps
+            and not ph.thrust_on[i]
+        ):
             return  # idle on the ground: nothing can change until a command arrives
         now = self.clock()
         p = self.params
@@ -496,8 +522,9 @@ class Vehicle:
             if self.home is None:
                 self._set_home_here()
         # motors
-        spooled = self.armed and not self.terminated and (
-            now - self.arm_time >= p["COM_SPOOLUP_TIME"])
+        spooled = (
+            self.armed and not self.terminated and (now - self.arm_time >= p["COM_SPOOLUP_TIME"])
+        )
         ph.thrust_on[i] = spooled
         self._land_detector(now)
         if self.armed:
@@ -529,8 +556,11 @@ class Vehicle:
             self.landed_state = LandedState.ON_GROUND
         elif st == NavState.AUTO_TAKEOFF:
             self.landed_state = LandedState.TAKEOFF
-        elif st == NavState.AUTO_LAND or st == NavState.DESCEND or (
-                st == NavState.AUTO_RTL and self.rtl_phase == RtlPhase.LAND):
+        elif (
+            st == NavState.AUTO_LAND
+            or st == NavState.DESCEND
+            or (st == NavState.AUTO_RTL and self.rtl_phase == RtlPhase.LAND)
+        ):
             self.landed_state = LandedState.LANDING
         else:
             self.landed_state = LandedState.IN_AIR
@@ -551,8 +581,10 @@ class Vehicle:
     def _failsafes(self, now: float) -> None:
         p = self.params
         # offboard signal loss (mode fallback: immediate, clears when the signal returns)
-        lost = (self.user_mode == NavState.OFFBOARD and
-                now - self.last_offboard_time > p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S)
+        lost = (
+            self.user_mode == NavState.OFFBOARD
+            and now - self.last_offboard_time > p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S
+        )
         if lost and self.failsafe is None:
             act = int(p["COM_OBL_RC_ACT"])
             self.text(Severity.CRITICAL, "Failsafe activated: no offboard signal")
@@ -587,13 +619,15 @@ class Vehicle:
             pos = self.phys.est_pos[self.index]
             h = self.home.ned
             breach = (gh > 0 and math.hypot(pos[0] - h[0], pos[1] - h[1]) > gh) or (
-                gv > 0 and h[2] - pos[2] > gv)
+                gv > 0 and h[2] - pos[2] > gv
+            )
             if breach and not self.geofence_breached:
                 self.geofence_breached = True
                 self.text(Severity.CRITICAL, "Geofence breached")
                 act = int(p["GF_ACTION"])
-                mode = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL,
-                        5: NavState.AUTO_LAND}.get(act)
+                mode = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}.get(
+                    act
+                )
                 if mode is not None:
                     self._enter_user_mode(mode)
                 elif act == 4:
@@ -615,8 +649,11 @@ class Vehicle:
             lvl = 1
         if lvl > self.battery_warned:
             self.battery_warned = lvl
-            texts = {1: "Low battery level! Return advised",
-                     2: "Critical battery level!", 3: "Emergency battery level! Land now!"}
+            texts = {
+                1: "Low battery level! Return advised",
+                2: "Critical battery level!",
+                3: "Emergency battery level! Land now!",
+            }
             self.text(Severity.WARNING if lvl == 1 else Severity.CRITICAL, texts[lvl])
             act = int(p["COM_LOW_BAT_ACT"])
             if act == 2 and lvl >= 2 and self.in_air:
@@ -651,10 +688,15 @@ class Vehicle:
         ph.yaw_p[i] = p["MC_YAW_P"]
         ph.yawrate_max[i] = math.radians(p["MC_YAWRATE_MAX"])
 
-    def _set(self, pos: tuple[float, float, float] = (math.nan,) * 3,
-             vel: tuple[float, float, float] = (math.nan,) * 3,
-             acc: tuple[float, float, float] = (math.nan,) * 3,
-             yaw: float = math.nan, yawrate: float = math.nan, idle: bool = False) -> None:
+    def _set(
+        self,
+        pos: tuple[float, float, float] = (math.nan,) * 3,
+        vel: tuple[float, float, float] = (math.nan,) * 3,
+        acc: tuple[float, float, float] = (math.nan,) * 3,
+        yaw: float = math.nan,
+        yawrate: float = math.nan,
+        idle: bool = False,
+    ) -> None:
         """A trajectory setpoint straight to the position controller (offboard, descend)."""
         key = (pos, vel, acc, yaw, yawrate, idle)
         i, ph = self.index, self.phys
@@ -670,8 +712,13 @@ class Vehicle:
         ph.sp_yawrate[i] = yawrate
         ph.idle[i] = idle
 
-    def _goto(self, target: tuple[float, float, float], yaw: float = math.nan,
-              ff_vz: float = 0.0, takeoff: bool = False) -> None:
+    def _goto(
+        self,
+        target: tuple[float, float, float],
+        yaw: float = math.nan,
+        ff_vz: float = 0.0,
+        takeoff: bool = False,
+    ) -> None:
         """FlightTaskAuto toward `target` (NaN z: descend at ff_vz), smoothed in physics."""
         i, ph = self.index, self.phys
         if not self._task_active:
@@ -743,8 +790,9 @@ class Vehicle:
         self._limits(auto=True)
         if st == NavState.AUTO_TAKEOFF:
             target = (self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z)
-            self._goto(target, yaw=self.hold_yaw,
-                       takeoff=self._height() < self.params["MPC_LAND_ALT1"])
+            self._goto(
+                target, yaw=self.hold_yaw, takeoff=self._height() < self.params["MPC_LAND_ALT1"]
+            )
             if float(ph.est_pos[i, 2]) <= self.takeoff_target_z + self.params["NAV_MC_ALT_RAD"]:
                 self.hold_pos = target
                 self.user_mode = NavState.AUTO_LOITER
@@ -766,8 +814,11 @@ class Vehicle:
             if self.landed:
                 self._apply_setpoint()
                 return
-            self._goto((self.land_xy[0], self.land_xy[1], math.nan), yaw=self.hold_yaw,
-                       ff_vz=self._land_speed())
+            self._goto(
+                (self.land_xy[0], self.land_xy[1], math.nan),
+                yaw=self.hold_yaw,
+                ff_vz=self._land_speed(),
+            )
             return
         if st == NavState.AUTO_RTL:
             self._rtl(now)
@@ -780,8 +831,9 @@ class Vehicle:
         home = self.home.ned if self.home is not None else (0.0, 0.0, 0.0)
         pos = ph.est_pos[i]
         if self.rtl_phase == RtlPhase.CLIMB:
-            self._goto((self.rtl_start_xy[0], self.rtl_start_xy[1], self.rtl_alt_z),
-                       yaw=self.hold_yaw)
+            self._goto(
+                (self.rtl_start_xy[0], self.rtl_start_xy[1], self.rtl_alt_z), yaw=self.hold_yaw
+            )
             if float(pos[2]) <= self.rtl_alt_z + p["NAV_MC_ALT_RAD"]:
                 self.rtl_phase = RtlPhase.RETURN
         if self.rtl_phase == RtlPhase.RETURN:
@@ -807,5 +859,6 @@ class Vehicle:
             if self.landed:
                 self._apply_setpoint()
             else:
-                self._goto((home[0], home[1], math.nan), yaw=self.hold_yaw,
-                           ff_vz=self._land_speed())
+                self._goto(
+                    (home[0], home[1], math.nan), yaw=self.hold_yaw, ff_vz=self._land_speed()
+                )

@@ -38,7 +38,7 @@ MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_GCS = 6
 FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0 official
-CAPABILITIES = (1 | 2 | 4 | 8 | 16 | 32 | 64 | 128 | 2048 | 8192 | 16384 | 32768)
+CAPABILITIES = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 128 | 2048 | 8192 | 16384 | 32768
 
 # SYS_STATUS sensor bits
 _GYRO, _ACCEL, _MAG, _BARO, _GPS = 1, 2, 4, 8, 32
@@ -48,14 +48,39 @@ _SENSORS_BASE = _GYRO | _ACCEL | _MAG | _BARO | _MOTORS | _AHRS | _BATTERY
 _MSG_IDS = {encoder(n).msgid: n for n in ONBOARD_RATES}
 _STREAM_ENCODERS = [encoder(name) for name in STREAMS]
 _VECTOR: dict[str, np.dtype] = {
-    "ATTITUDE": np.dtype([("t", "<u4"), ("roll", "<f4"), ("pitch", "<f4"), ("yaw", "<f4"),
-                          ("rs", "<f4"), ("ps", "<f4"), ("ys", "<f4")]),
-    "ATTITUDE_QUATERNION": np.dtype([("t", "<u4"), ("q", "<f4", (4,)), ("rs", "<f4"),
-                                     ("ps", "<f4"), ("ys", "<f4"), ("off", "<f4", (4,))]),
+    "ATTITUDE": np.dtype(
+        [
+            ("t", "<u4"),
+            ("roll", "<f4"),
+            ("pitch", "<f4"),
+            ("yaw", "<f4"),
+            ("rs", "<f4"),
+            ("ps", "<f4"),
+            ("ys", "<f4"),
+        ]
+    ),
+    "ATTITUDE_QUATERNION": np.dtype(
+        [
+            ("t", "<u4"),
+            ("q", "<f4", (4,)),
+            ("rs", "<f4"),
+            ("ps", "<f4"),
+            ("ys", "<f4"),
+            ("off", "<f4", (4,)),
+        ]
+    ),
     "LOCAL_POSITION_NED": np.dtype([("t", "<u4"), ("p", "<f4", (3,)), ("v", "<f4", (3,))]),
-    "GLOBAL_POSITION_INT": np.dtype([("t", "<u4"), ("lat", "<i4"), ("lon", "<i4"),
-                                     ("alt", "<i4"), ("rel", "<i4"), ("v", "<i2", (3,)),
-                                     ("hdg", "<u2")]),
+    "GLOBAL_POSITION_INT": np.dtype(
+        [
+            ("t", "<u4"),
+            ("lat", "<i4"),
+            ("lon", "<i4"),
+            ("alt", "<i4"),
+            ("rel", "<i4"),
+            ("v", "<i2", (3,)),
+            ("hdg", "<u2"),
+        ]
+    ),
 }
 
 # MAV_CMD numbers
@@ -149,18 +174,24 @@ class WorldConfig:
         if not 1 <= self.count <= 250:
             raise ConfigError(f"count must be 1..250 (MAVLink system ids), not {self.count}")
         if not 1 <= self.first_id <= 251 - self.count:
-            raise ConfigError(f"first id {self.first_id} with {self.count} vehicles leaves the "
-                              f"MAVLink system ids 1..250")
+            raise ConfigError(
+                f"first id {self.first_id} with {self.count} vehicles leaves the "
+                f"MAVLink system ids 1..250"
+            )
         if len(self.api_remote_hosts) not in (1, self.count):
-            raise ConfigError(f"api remote hosts: give one host or one per vehicle "
-                              f"({self.count}), not {len(self.api_remote_hosts)}")
-        if self.serial_devices and (not self.serial_api
-                                    or len(self.serial_devices) != self.count):
-            raise ConfigError(f"serial devices: give one per vehicle ({self.count}), not "
-                              f"{len(self.serial_devices)}")
+            raise ConfigError(
+                f"api remote hosts: give one host or one per vehicle "
+                f"({self.count}), not {len(self.api_remote_hosts)}"
+            )
+        if self.serial_devices and (not self.serial_api or len(self.serial_devices) != self.count):
+            raise ConfigError(
+                f"serial devices: give one per vehicle ({self.count}), not "
+                f"{len(self.serial_devices)}"
+            )
         if self.serial_baud not in BAUD_RATES:
-            raise ConfigError(f"serial baud {self.serial_baud} is not one of "
-                              f"{', '.join(map(str, BAUD_RATES))}")
+            raise ConfigError(
+                f"serial baud {self.serial_baud} is not one of {', '.join(map(str, BAUD_RATES))}"
+            )
         if not 10.0 <= self.rate_hz <= 1000.0:
             raise ConfigError("rate_hz must be within 10..1000")
         if not 1 <= self.flush_ticks <= 10:
@@ -189,7 +220,8 @@ class WorldConfig:
                     raise ConfigError(
                         f"port ranges overlap for {n} vehicles: {n1} {l1}..{h1} and {n2} "
                         f"{l2}..{h2}; choose other bases, e.g. --api-remote-base 24540 "
-                        f"--api-local-base 25540 --gcs-local-base 26540 --gcs-port 27540")
+                        f"--api-local-base 25540 --gcs-local-base 26540 --gcs-port 27540"
+                    )
         for d in self.no_gps:
             if not 0 <= d < n:
                 raise ConfigError(f"--no-gps index {d} is not a vehicle (0..{n - 1})")
@@ -215,8 +247,9 @@ class World:
         f = cfg.first_index
         enu = layout_positions(f + n, cfg.layout, cfg.spacing)[f:]
         lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], np.zeros(n), *cfg.home)
-        self.origins = np.stack([np.asarray(lat, float), np.asarray(lon, float),
-                                 np.asarray(alt, float)], axis=1)
+        self.origins = np.stack(
+            [np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=1
+        )
         self.frames = LocalFrames(self.origins)
         self.vehicles: list[Vehicle] = []
         self.api_links: list[Link] = []
@@ -229,8 +262,15 @@ class World:
         try:
             for i in range(n):
                 params = ParamStore(cfg.params)
-                v = Vehicle(i, self.phys, tuple(self.origins[i]), params, self.clock,
-                            has_gps=i not in cfg.no_gps, boot_s=cfg.boot_s)
+                v = Vehicle(
+                    i,
+                    self.phys,
+                    tuple(self.origins[i]),
+                    params,
+                    self.clock,
+                    has_gps=i not in cfg.no_gps,
+                    boot_s=cfg.boot_s,
+                )
                 v.sysid = f + i + 1
                 v.params["MAV_SYS_ID"] = v.sysid
                 v.statustext_sink = self._statustext
@@ -238,24 +278,39 @@ class World:
                 row = len(self._all_links)
                 api: Link
                 if cfg.serial_api:
-                    api = SerialLink(f"vehicle {f + i} API", onboard=True,
-                                     intervals=self._iv[row], next_due=self._nd[row],
-                                     rate_cap_hz=cfg.rate_cap_hz, baud=cfg.serial_baud,
-                                     device=cfg.serial_devices[i] if cfg.serial_devices else None)
+                    api = SerialLink(
+                        f"vehicle {f + i} API",
+                        onboard=True,
+                        intervals=self._iv[row],
+                        next_due=self._nd[row],
+                        rate_cap_hz=cfg.rate_cap_hz,
+                        baud=cfg.serial_baud,
+                        device=cfg.serial_devices[i] if cfg.serial_devices else None,
+                    )
                 else:
-                    api = Link(f"vehicle {f + i} API", onboard=True, intervals=self._iv[row],
-                               next_due=self._nd[row], rate_cap_hz=cfg.rate_cap_hz,
-                               bind=(cfg.bind, cfg.api_local_base + f + i),
-                               default_remote=(cfg.api_remote_host(i), cfg.api_remote_base + f + i))
+                    api = Link(
+                        f"vehicle {f + i} API",
+                        onboard=True,
+                        intervals=self._iv[row],
+                        next_due=self._nd[row],
+                        rate_cap_hz=cfg.rate_cap_hz,
+                        bind=(cfg.bind, cfg.api_local_base + f + i),
+                        default_remote=(cfg.api_remote_host(i), cfg.api_remote_base + f + i),
+                    )
                 self.api_links.append(api)
                 self._all_links.append(api)
                 self._link_vehicle.append(i)
                 if cfg.gcs_link:
                     row += 1
-                    gcs = Link(f"vehicle {f + i} GCS", onboard=False, intervals=self._iv[row],
-                               next_due=self._nd[row], rate_cap_hz=cfg.rate_cap_hz,
-                               bind=(cfg.bind, cfg.gcs_local_base + f + i),
-                               default_remote=(cfg.gcs_remote_host, cfg.gcs_port))
+                    gcs = Link(
+                        f"vehicle {f + i} GCS",
+                        onboard=False,
+                        intervals=self._iv[row],
+                        next_due=self._nd[row],
+                        rate_cap_hz=cfg.rate_cap_hz,
+                        bind=(cfg.bind, cfg.gcs_local_base + f + i),
+                        default_remote=(cfg.gcs_remote_host, cfg.gcs_port),
+                    )
                     self.gcs_links.append(gcs)
                     self._all_links.append(gcs)
                     self._link_vehicle.append(i)
@@ -265,8 +320,9 @@ class World:
         self._nd[np.isinf(self._iv)] = np.inf
         self._sysids = [v.sysid for v in self.vehicles]
         self._index_of = {v.sysid: i for i, v in enumerate(self.vehicles)}
-        self._links_of = [[self.api_links[i]] + ([self.gcs_links[i]] if cfg.gcs_link else [])
-                          for i in range(n)]
+        self._links_of = [
+            [self.api_links[i]] + ([self.gcs_links[i]] if cfg.gcs_link else []) for i in range(n)
+        ]
         self._fd_map: dict[int, tuple[int, Link]] = {}
         self._poll = select.epoll()
         for i, links in enumerate(self._links_of):
@@ -319,8 +375,10 @@ class World:
 
     def api_link_lines(self) -> list[str]:
         """`vehicle <id> API <link>` per vehicle: where clients connect (serial: the pty path)."""
-        return [f"vehicle {v.sysid} API {lk.describe()}"
-                for v, lk in zip(self.vehicles, self.api_links, strict=True)]
+        return [
+            f"vehicle {v.sysid} API {lk.describe()}"
+            for v, lk in zip(self.vehicles, self.api_links, strict=True)
+        ]
 
     def close(self) -> None:
         for lk in self.api_links + self.gcs_links:
@@ -451,10 +509,17 @@ class World:
             if m.type == MAV_TYPE_GCS:
                 v.gcs_heartbeat()
         elif t == "COMMAND_LONG":
-            self._command(v, lk, src_sys, src_comp, m.command, m.target_system,
-                          m.target_component,
-                          [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
-                          frame=None)
+            self._command(
+                v,
+                lk,
+                src_sys,
+                src_comp,
+                m.command,
+                m.target_system,
+                m.target_component,
+                [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
+                frame=None,
+            )
         elif t == "COMMAND_INT":
             p5 = m.x / 1e7 if m.frame in (0, 3, 5, 6, 10, 11) else float(m.x)
             p6 = m.y / 1e7 if m.frame in (0, 3, 5, 6, 10, 11) else float(m.y)
@@ -462,9 +527,17 @@ class World:
                 p5 = math.nan
             if m.y == 0x7FFFFFFF:
                 p6 = math.nan
-            self._command(v, lk, src_sys, src_comp, m.command, m.target_system,
-                          m.target_component, [m.param1, m.param2, m.param3, m.param4, p5, p6,
-                                               m.z], frame=m.frame)
+            self._command(
+                v,
+                lk,
+                src_sys,
+                src_comp,
+                m.command,
+                m.target_system,
+                m.target_component,
+                [m.param1, m.param2, m.param3, m.param4, p5, p6, m.z],
+                frame=m.frame,
+            )
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint_local(v, lk, m)
         elif t == "SET_POSITION_TARGET_GLOBAL_INT":
@@ -493,20 +566,44 @@ class World:
                         self._send_param(v, other, idx)
         elif t == "MISSION_REQUEST_LIST":
             if self._for_me(v, m.target_system, m.target_component):
-                lk.queue(encoder("MISSION_COUNT").frame(
-                    lk.next_seq(), v.sysid, COMPID, 0, src_sys, src_comp,
-                    getattr(m, "mission_type", 0) or 0))
+                lk.queue(
+                    encoder("MISSION_COUNT").frame(
+                        lk.next_seq(),
+                        v.sysid,
+                        COMPID,
+                        0,
+                        src_sys,
+                        src_comp,
+                        getattr(m, "mission_type", 0) or 0,
+                    )
+                )
         elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM"):
             if self._for_me(v, m.target_system, m.target_component):
                 v.text(Severity.ERROR, "Mission upload is not supported by the simulator")
-                lk.queue(encoder("MISSION_ACK").frame(
-                    lk.next_seq(), v.sysid, COMPID, src_sys, src_comp, 3,
-                    getattr(m, "mission_type", 0) or 0))
+                lk.queue(
+                    encoder("MISSION_ACK").frame(
+                        lk.next_seq(),
+                        v.sysid,
+                        COMPID,
+                        src_sys,
+                        src_comp,
+                        3,
+                        getattr(m, "mission_type", 0) or 0,
+                    )
+                )
         elif t == "MISSION_CLEAR_ALL":
             if self._for_me(v, m.target_system, m.target_component):
-                lk.queue(encoder("MISSION_ACK").frame(
-                    lk.next_seq(), v.sysid, COMPID, src_sys, src_comp, 0,
-                    getattr(m, "mission_type", 0) or 0))
+                lk.queue(
+                    encoder("MISSION_ACK").frame(
+                        lk.next_seq(),
+                        v.sysid,
+                        COMPID,
+                        src_sys,
+                        src_comp,
+                        0,
+                        getattr(m, "mission_type", 0) or 0,
+                    )
+                )
         elif t == "TIMESYNC" and m.tc1 == 0:  # answer time sync requests as PX4 does
             now_ns = int(time.monotonic() * 1e9)
             lk.queue(encoder("TIMESYNC").frame(lk.next_seq(), v.sysid, COMPID, now_ns, m.ts1))
@@ -515,13 +612,27 @@ class World:
     def _for_me(v: Vehicle, tsys: int, tcomp: int) -> bool:
         return tsys in (0, v.sysid) and tcomp in (0, COMPID)
 
-    def _ack(self, v: Vehicle, lk: Link, command: int, result: int, src_sys: int,
-             src_comp: int) -> None:
-        lk.queue(encoder("COMMAND_ACK").frame(lk.next_seq(), v.sysid, COMPID, command,
-                                              int(result), 0, 0, src_sys, src_comp))
+    def _ack(
+        self, v: Vehicle, lk: Link, command: int, result: int, src_sys: int, src_comp: int
+    ) -> None:
+        lk.queue(
+            encoder("COMMAND_ACK").frame(
+                lk.next_seq(), v.sysid, COMPID, command, int(result), 0, 0, src_sys, src_comp
+            )
+        )
 
-    def _command(self, v: Vehicle, lk: Link, src_sys: int, src_comp: int, cmd: int,
-                 tsys: int, tcomp: int, p: list[float], frame: int | None) -> None:
+    def _command(
+        self,
+        v: Vehicle,
+        lk: Link,
+        src_sys: int,
+        src_comp: int,
+        cmd: int,
+        tsys: int,
+        tcomp: int,
+        p: list[float],
+        frame: int | None,
+    ) -> None:
         target_ok = tsys == v.sysid and tcomp in (0, COMPID)
         if cmd in _TARGET_ZERO_OK and tsys == 0:
             target_ok = True
@@ -532,8 +643,16 @@ class World:
         if res is not None:
             self._ack(v, lk, cmd, res, src_sys, src_comp)
 
-    def _dispatch(self, v: Vehicle, lk: Link, cmd: int, p: list[float], frame: int | None,
-                  src_sys: int, src_comp: int) -> Result | None:
+    def _dispatch(
+        self,
+        v: Vehicle,
+        lk: Link,
+        cmd: int,
+        p: list[float],
+        frame: int | None,
+        src_sys: int,
+        src_comp: int,
+    ) -> Result | None:
         fin = math.isfinite
         if cmd == CMD_COMPONENT_ARM_DISARM:
             if not fin(p[0]):
@@ -555,8 +674,7 @@ class World:
         if cmd == CMD_DO_SET_MODE:
             if not (fin(p[0]) and fin(p[1])):
                 return Result.DENIED
-            target = nav_state_from_set_mode(int(p[0]), int(p[1]),
-                                             int(p[2]) if fin(p[2]) else 0)
+            target = nav_state_from_set_mode(int(p[0]), int(p[1]), int(p[2]) if fin(p[2]) else 0)
             # PX4's MAVLink receiver acks at once; the commander's verdict follows.
             self._ack(v, lk, cmd, Result.ACCEPTED, src_sys, src_comp)
             if target is None or target == NavState.AUTO_MISSION:
@@ -610,11 +728,11 @@ class World:
                 return Result.FAILED
             iv = lk.interval(name)
             us = -1 if math.isinf(iv) else round(iv * 1e6)
-            lk.queue(encoder("MESSAGE_INTERVAL").frame(lk.next_seq(), v.sysid, COMPID, us,
-                                                       int(p[0])))
+            lk.queue(
+                encoder("MESSAGE_INTERVAL").frame(lk.next_seq(), v.sysid, COMPID, us, int(p[0]))
+            )
             return Result.ACCEPTED
-        if cmd in (CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION,
-                   CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+        if cmd in (CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             if cmd == CMD_GET_HOME_POSITION:
                 msgid = 242
             elif cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -628,8 +746,11 @@ class World:
 
     def _send_requested(self, v: Vehicle, lk: Link, msgid: int) -> bool:
         if msgid == 148:
-            lk.queue(encoder("AUTOPILOT_VERSION").frame_payload(
-                lk.next_seq(), v.sysid, COMPID, self._autopilot_version(v)))
+            lk.queue(
+                encoder("AUTOPILOT_VERSION").frame_payload(
+                    lk.next_seq(), v.sysid, COMPID, self._autopilot_version(v)
+                )
+            )
             return True
         name = _MSG_IDS.get(msgid)
         if name is None:
@@ -680,11 +801,20 @@ class World:
             pos = (float(n), float(e), float(d))
         else:
             pos = (0.0, 0.0, 0.0)
-        self._apply_setpoint(v, tm, pos, (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw,
-                             m.yaw_rate)
+        self._apply_setpoint(
+            v, tm, pos, (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate
+        )
 
-    def _apply_setpoint(self, v: Vehicle, tm: int, pos: Sequence[float], vel: Sequence[float],
-                        acc: Sequence[float], yaw: float, yaw_rate: float) -> None:
+    def _apply_setpoint(
+        self,
+        v: Vehicle,
+        tm: int,
+        pos: Sequence[float],
+        vel: Sequence[float],
+        acc: Sequence[float],
+        yaw: float,
+        yaw_rate: float,
+    ) -> None:
         nan = math.nan
         if tm & 512 and (tm & 448) != 448:
             self._reject_setpoint(v, "force setpoints are not supported")
@@ -704,8 +834,15 @@ class World:
                     self._reject_setpoint(v, "setpoint out of range rejected")
                     return
                 out[k] = x
-        v.offboard_setpoint(OffboardSetpoint((out[0], out[1], out[2]), (out[3], out[4], out[5]),
-                                             (out[6], out[7], out[8]), out[9], out[10]))
+        v.offboard_setpoint(
+            OffboardSetpoint(
+                (out[0], out[1], out[2]),
+                (out[3], out[4], out[5]),
+                (out[6], out[7], out[8]),
+                out[9],
+                out[10],
+            )
+        )
 
     def _reject_setpoint(self, v: Vehicle, why: str) -> None:
         now = self.sim_time
@@ -725,9 +862,18 @@ class World:
     def _send_param(self, v: Vehicle, lk: Link, idx: int) -> None:
         d = PARAM_DEFS[idx]
         value = v.params.values[idx]
-        lk.queue(encoder("PARAM_VALUE").frame(
-            lk.next_seq(), v.sysid, COMPID, encode_value(value, d.type), len(PARAM_DEFS), idx,
-            d.name.encode(), int(d.type)))
+        lk.queue(
+            encoder("PARAM_VALUE").frame(
+                lk.next_seq(),
+                v.sysid,
+                COMPID,
+                encode_value(value, d.type),
+                len(PARAM_DEFS),
+                idx,
+                d.name.encode(),
+                int(d.type),
+            )
+        )
 
     def _geodetic(self) -> np.ndarray:
         """(N, 3) lat, lon, alt of the reported positions; recomputed only when they moved."""
@@ -772,8 +918,9 @@ class World:
             arr["v"] = ph.est_vel
         elif name == "GLOBAL_POSITION_INT":
             g = self._geodetic()
-            home_alt = np.array([v.home.alt if v.home is not None else v.origin[2]
-                                 for v in self.vehicles])
+            home_alt = np.array(
+                [v.home.alt if v.home is not None else v.origin[2] for v in self.vehicles]
+            )
             arr["lat"] = np.round(g[:, 0] * 1e7)
             arr["lon"] = np.round(g[:, 1] * 1e7)
             arr["alt"] = np.round(g[:, 2] * 1000)
@@ -782,7 +929,7 @@ class World:
             arr["hdg"] = np.round(np.degrees(ph.yaw) * 100) % 36000
         buf = arr.tobytes()
         size = arr.itemsize
-        out: list[bytes | None] = [buf[k * size:(k + 1) * size] for k in range(n)]
+        out: list[bytes | None] = [buf[k * size : (k + 1) * size] for k in range(n)]
         if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
             for k, v in enumerate(self.vehicles):
                 if not v.gps_ok:
@@ -795,8 +942,14 @@ class World:
         enc = encoder(name).payload
         if name == "HEARTBEAT":
             st = v.nav_state
-            return enc.pack(custom_mode(st), MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
-                            base_mode(st, v.armed), v.system_status, 3)
+            return enc.pack(
+                custom_mode(st),
+                MAV_TYPE_QUADROTOR,
+                MAV_AUTOPILOT_PX4,
+                base_mode(st, v.armed),
+                v.system_status,
+                3,
+            )
         if name == "SYS_STATUS":
             present = _SENSORS_BASE | _GPS | _PREARM | _EXT
             health = _SENSORS_BASE | _EXT
@@ -805,8 +958,24 @@ class World:
             if v.can_arm() is None:
                 health |= _PREARM
             volt, cur, rem = self._battery_electrics(v)
-            return enc.pack(present, present, health, 250, round(volt * 1000), round(cur * 100),
-                            0, 0, 0, 0, 0, 0, round(rem * 100), 0, 0, 0)
+            return enc.pack(
+                present,
+                present,
+                health,
+                250,
+                round(volt * 1000),
+                round(cur * 100),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                round(rem * 100),
+                0,
+                0,
+                0,
+            )
         if name == "EXTENDED_SYS_STATE":
             return enc.pack(0, int(v.landed_state))
         if name == "GPS_RAW_INT":
@@ -814,34 +983,101 @@ class World:
                 g = self._geodetic()[i]
                 vel = ph.est_vel[i]
                 gs = math.hypot(vel[0], vel[1])
-                cog = round(math.degrees(math.atan2(vel[1], vel[0])) * 100) % 36000 \
-                    if gs > 0.1 else 65535
-                return enc.pack(round(self.sim_time * 1e6), round(g[0] * 1e7), round(g[1] * 1e7),
-                                round(g[2] * 1000), 70, 110, min(round(gs * 100), 65534), cog, 3,
-                                12, round(g[2] * 1000) + 47000, 700, 1100, 200, 0, 0)
-            return enc.pack(round(self.sim_time * 1e6), 0, 0, 0, 65535, 65535, 65535, 65535, 1,
-                            0, 0, 0, 0, 0, 0, 0)
+                cog = (
+                    round(math.degrees(math.atan2(vel[1], vel[0])) * 100) % 36000
+                    if gs > 0.1
+                    else 65535
+                )
+                return enc.pack(
+                    round(self.sim_time * 1e6),
+                    round(g[0] * 1e7),
+                    round(g[1] * 1e7),
+                    round(g[2] * 1000),
+                    70,
+                    110,
+                    min(round(gs * 100), 65534),
+                    cog,
+                    3,
+                    12,
+                    round(g[2] * 1000) + 47000,
+                    700,
+                    1100,
+                    200,
+                    0,
+                    0,
+                )
+            return enc.pack(
+                round(self.sim_time * 1e6),
+                0,
+                0,
+                0,
+                65535,
+                65535,
+                65535,
+                65535,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
         if name == "HOME_POSITION":
             h = v.home
             if h is None:
                 return None
-            return enc.pack(round(h.lat * 1e7), round(h.lon * 1e7), round(h.alt * 1000),
-                            h.ned[0], h.ned[1], h.ned[2], 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                            round(self.sim_time * 1e6))
+            return enc.pack(
+                round(h.lat * 1e7),
+                round(h.lon * 1e7),
+                round(h.alt * 1000),
+                h.ned[0],
+                h.ned[1],
+                h.ned[2],
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                round(self.sim_time * 1e6),
+            )
         if name == "BATTERY_STATUS":
             volt, cur, rem = self._battery_electrics(v)
             cells = max(1, int(v.params["BAT1_N_CELLS"]))
             cell_mv = round(volt * 1000 / cells)
             voltages = [cell_mv] * min(cells, 10) + [65535] * (10 - min(cells, 10))
             charge = 1 + v.battery_warned
-            return enc.pack(round(v.consumed_mah), -1, 32767, *voltages, round(cur * 100), 0, 1,
-                            1, round(rem * 100), 0, charge, 0, 0, 0, 0, 0, 0)
+            return enc.pack(
+                round(v.consumed_mah),
+                -1,
+                32767,
+                *voltages,
+                round(cur * 100),
+                0,
+                1,
+                1,
+                round(rem * 100),
+                0,
+                charge,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
         if name == "VFR_HUD":
             vel = ph.est_vel[i]
             g = self._geodetic()[i] if v.gps_ok else (0.0, 0.0, v.origin[2] - ph.est_pos[i, 2])
             hdg = round(math.degrees(ph.yaw[i])) % 360
-            thr = 0 if not ph.thrust_on[i] else min(100, round(float(np.linalg.norm(
-                ph.thr_sp[i])) * 100))
+            thr = (
+                0
+                if not ph.thrust_on[i]
+                else min(100, round(float(np.linalg.norm(ph.thr_sp[i])) * 100))
+            )
             gs = math.hypot(vel[0], vel[1])
             return enc.pack(gs, gs, g[2], -vel[2], hdg, thr)
         if name == "SYSTEM_TIME":
@@ -852,16 +1088,26 @@ class World:
             rel = amsl - (v.home.alt if v.home is not None else v.origin[2])
             return enc.pack(round(self.sim_time * 1e6), amsl, amsl, local, rel, math.nan, -1.0)
         if name == "HIL_STATE_QUATERNION":  # the simulator's ground truth, as PX4 SIH sends it
-            g = self.frames.ned_to_geodetic(ph.pos[i:i + 1])[0]
-            q = quaternion(ph.roll[i:i + 1], ph.pitch[i:i + 1], ph.yaw[i:i + 1])[0]
+            g = self.frames.ned_to_geodetic(ph.pos[i : i + 1])[0]
+            q = quaternion(ph.roll[i : i + 1], ph.pitch[i : i + 1], ph.yaw[i : i + 1])[0]
             vel = np.clip(np.round(ph.vel[i] * 100), -32768, 32767).astype(int)
             acc = ph.acc[i] - np.array([0.0, 0.0, 9.80665])
             mg = np.clip(np.round(acc / 9.80665 * 1000), -32768, 32767).astype(int)
             speed = min(65535, round(float(np.linalg.norm(ph.vel[i])) * 100))
-            return enc.pack(round(self.sim_time * 1e6), *q.tolist(), float(ph.rollspeed[i]),
-                            float(ph.pitchspeed[i]), float(ph.yawspeed[i]),
-                            round(g[0] * 1e7), round(g[1] * 1e7), round(g[2] * 1000),
-                            *vel.tolist(), speed, speed, *mg.tolist())
+            return enc.pack(
+                round(self.sim_time * 1e6),
+                *q.tolist(),
+                float(ph.rollspeed[i]),
+                float(ph.pitchspeed[i]),
+                float(ph.yawspeed[i]),
+                round(g[0] * 1e7),
+                round(g[1] * 1e7),
+                round(g[2] * 1000),
+                *vel.tolist(),
+                speed,
+                speed,
+                *mg.tolist(),
+            )
         return None
 
     def _battery_electrics(self, v: Vehicle) -> tuple[float, float, float]:
@@ -878,8 +1124,19 @@ class World:
             uid2 = [0] * 18
             uid2[0] = v.sysid - 1
             got = encoder("AUTOPILOT_VERSION").payload.pack(
-                CAPABILITIES, uid, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, 0, 0,
-                *git, *([0] * 8), *([0] * 8), *uid2)
+                CAPABILITIES,
+                uid,
+                FLIGHT_SW_VERSION,
+                FLIGHT_SW_VERSION,
+                0,
+                0,
+                0,
+                0,
+                *git,
+                *([0] * 8),
+                *([0] * 8),
+                *uid2,
+            )
             self._av_payloads[v.sysid] = got
         return got
 
@@ -895,7 +1152,8 @@ class World:
             lines.append(
                 f"v{v.sysid:<3} {v.nav_state.name:<12} {'ARMED' if v.armed else 'disarm':<6} "
                 f"{LandedState(v.landed_state).name:<9} N{p[0]:8.1f} E{p[1]:8.1f} "
-                f"alt{-p[2]:6.1f} bat{v.battery * 100:4.0f}% api<-{peer}")
+                f"alt{-p[2]:6.1f} bat{v.battery * 100:4.0f}% api<-{peer}"
+            )
         return lines
 
 

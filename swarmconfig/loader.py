@@ -35,8 +35,17 @@ from swarmconfig.schema import (
 T = TypeVar("T")
 
 _TOP_KEYS = {
-    "name", "kind", "key_file", "origin", "altitude", "gcs", "link", "cvpf", "formation",
-    "agent", "vehicles",
+    "name",
+    "kind",
+    "key_file",
+    "origin",
+    "altitude",
+    "gcs",
+    "link",
+    "cvpf",
+    "formation",
+    "agent",
+    "vehicles",
 }
 
 
@@ -82,7 +91,9 @@ def _section(cls: type[T], raw: Any, path: str, **fixed: Any) -> T:
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(raw) - names - set(fixed))
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(sorted(names))})")
+        raise ConfigError(
+            f"{path}: unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(sorted(names))})"
+        )
     kwargs = {k: _coerce(v, hints[k], f"{path}.{k}") for k, v in raw.items()}
     kwargs.update(fixed)
     try:
@@ -97,8 +108,15 @@ def _positive(value: float, path: str) -> None:
 
 
 def _validate_agent(a: AgentConfig) -> None:
-    for name in ("control_rate_hz", "gcs_loss_hold_s", "gcs_loss_land_s", "loop_stall_s",
-                 "neighbour_timeout_s", "position_timeout_s", "autopilot_timeout_s"):
+    for name in (
+        "control_rate_hz",
+        "gcs_loss_hold_s",
+        "gcs_loss_land_s",
+        "loop_stall_s",
+        "neighbour_timeout_s",
+        "position_timeout_s",
+        "autopilot_timeout_s",
+    ):
         _positive(getattr(a, name), f"agent.{name}")
     for name in ("velocity_bias_bw", "velocity_bias_max"):
         v = getattr(a, name)
@@ -153,7 +171,9 @@ def _parse_vehicles(raw: Any) -> tuple[VehicleConfig, ...]:
         if not isinstance(link, Mapping) or set(link) - {"host", "port"} or "port" not in link:
             raise ConfigError(f"{path}.link: expected {{host: ..., port: ...}}")
         v = _section(
-            VehicleConfig, item, path,
+            VehicleConfig,
+            item,
+            path,
             link_host=_coerce(link.get("host", "127.0.0.1"), str, f"{path}.link.host"),
             link_port=_coerce(link["port"], int, f"{path}.link.port"),
         )
@@ -184,7 +204,9 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
         raise ConfigError("swarm config: expected a mapping at the top level")
     unknown = sorted(set(raw) - _TOP_KEYS)
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(sorted(_TOP_KEYS))})")
+        raise ConfigError(
+            f"unknown key(s) {', '.join(map(str, unknown))} (known: {', '.join(sorted(_TOP_KEYS))})"
+        )
     for key in ("name", "kind", "vehicles"):
         if key not in raw:
             raise ConfigError(f"{key}: missing (required)")
@@ -200,8 +222,10 @@ def parse_swarm(raw: Any, source: Path | None = None) -> SwarmConfig:
             key_path = base_dir / key_path
     gcs = raw.get("gcs") or {}
     if not isinstance(gcs, Mapping) or set(gcs) - {"host", "port", "id"}:
-        raise ConfigError("gcs: expected {host: ..., port: ..., id: ...} (id optional, default "
-                          f"{DEFAULT_GCS_ID})")  # fmt: skip
+        raise ConfigError(
+            "gcs: expected {host: ..., port: ..., id: ...} (id optional, default "
+            f"{DEFAULT_GCS_ID})"
+        )
     agent = _section(AgentConfig, raw.get("agent"), "agent")
     _validate_agent(agent)
     link = _section(LinkConfig, raw.get("link"), "link")
@@ -243,8 +267,9 @@ def _validate_gcs_id(gcs_id: int, vehicle_ids: tuple[int, ...]) -> None:
     if not 1 <= gcs_id <= MAX_NODE_ID:
         raise ConfigError(f"gcs.id: must be a node id in 1..{MAX_NODE_ID}, got {gcs_id}")
     if gcs_id in vehicle_ids:
-        raise ConfigError(f"gcs.id: {gcs_id} is also a vehicle id (commands are taken from the "
-                          "GCS id only)")  # fmt: skip
+        raise ConfigError(
+            f"gcs.id: {gcs_id} is also a vehicle id (commands are taken from the GCS id only)"
+        )
 
 
 def read_yaml(path: str | Path, what: str) -> Any:

@@ -126,7 +126,9 @@ class SwarmConfig:
                 return v
         from duss.errors import ConfigError
 
-        raise ConfigError(f"vehicle id {vid} is not in swarm {self.name!r} (ids: {self.vehicle_ids})")
+        raise ConfigError(
+            f"vehicle id {vid} is not in swarm {self.name!r} (ids: {self.vehicle_ids})"
+        )
 
     def roster(self) -> dict[int, tuple[str, int]]:
         """Swarm-link address of every vehicle, keyed by vehicle id."""
@@ -139,7 +141,9 @@ class SwarmConfig:
     def cvpf_for(self, vid: int) -> CvpfParams:
         """CVPF parameters of one vehicle, with its per-vehicle overrides (heterogeneous swarms)."""
         v = self.vehicle(vid)
-        overrides = {k: val for k, val in (("v_limit", v.v_limit), ("a_max", v.a_max)) if val is not None}
+        overrides = {
+            k: val for k, val in (("v_limit", v.v_limit), ("a_max", v.a_max)) if val is not None
+        }
         return self.cvpf.with_overrides(**overrides) if overrides else self.cvpf
 
     def with_link(self, **changes: object) -> SwarmConfig:

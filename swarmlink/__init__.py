@@ -83,4 +83,4 @@ __all__ = [
     "parse_loss",
     "write_key_file",
     "zenoh_available",
-]  # fmt: skip
+]

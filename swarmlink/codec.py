@@ -80,22 +80,60 @@ _OT = _T | {_NONE}
 # by each dataclass's __post_init__ (which also turns enum strings into enums).
 _WIRE: dict[type, dict[str, frozenset[type]]] = {
     VehicleState: {
-        "vehicle_id": _I, "timestamp": _F, "position": _T, "velocity": _T, "seq": _I,
-        "mode": _S, "armed": _B, "in_air": _B, "battery": _F, "health_ok": _B, "health": _T,
-        "agent_state": _S, "formation": _S, "slot": _I, "offset": _T, "formation_version": _I,
-        "spacing": _F, "target": _OT, "params_version": _I, "mission_phase": _S,
-        "last_cmd_id": _I, "failsafe": _S, "neighbours": _T, "link_sent": _I,
-        "link_received": _I, "link_loss_pct": _F, "nbr_age_p50": _F, "nbr_age_p99": _F,
-        "loop_p50_ms": _F, "loop_p99_ms": _F, "missed_deadlines": _I,
+        "vehicle_id": _I,
+        "timestamp": _F,
+        "position": _T,
+        "velocity": _T,
+        "seq": _I,
+        "mode": _S,
+        "armed": _B,
+        "in_air": _B,
+        "battery": _F,
+        "health_ok": _B,
+        "health": _T,
+        "agent_state": _S,
+        "formation": _S,
+        "slot": _I,
+        "offset": _T,
+        "formation_version": _I,
+        "spacing": _F,
+        "target": _OT,
+        "params_version": _I,
+        "mission_phase": _S,
+        "last_cmd_id": _I,
+        "failsafe": _S,
+        "neighbours": _T,
+        "link_sent": _I,
+        "link_received": _I,
+        "link_loss_pct": _F,
+        "nbr_age_p50": _F,
+        "nbr_age_p99": _F,
+        "loop_p50_ms": _F,
+        "loop_p99_ms": _F,
+        "missed_deadlines": _I,
     },
     Command: {
-        "kind": _S, "cmd_id": _I, "targets": _T, "issued_at": _F, "altitude": _OF, "x": _OF,
-        "y": _OF, "speed": _OF, "shape": _OS, "spacing": _OF, "heading_deg": _OF, "slots": _M,
-        "target": _OT, "version": _OI, "params": _M, "mission": _OS, "confirm": _OS,
+        "kind": _S,
+        "cmd_id": _I,
+        "targets": _T,
+        "issued_at": _F,
+        "altitude": _OF,
+        "x": _OF,
+        "y": _OF,
+        "speed": _OF,
+        "shape": _OS,
+        "spacing": _OF,
+        "heading_deg": _OF,
+        "slots": _M,
+        "target": _OT,
+        "version": _OI,
+        "params": _M,
+        "mission": _OS,
+        "confirm": _OS,
     },
     Ack: {"cmd_id": _I, "vehicle_id": _I, "status": _S, "reason": _S},
     GcsHeartbeat: {"gcs_id": _I, "seq": _I, "time": _F},
-}  # fmt: skip
+}
 
 
 class _Spec:
@@ -113,10 +151,15 @@ class _Spec:
         )
         # Every field, in order, with its default (required ones are always overwritten).
         self.defaults = {
-            f.name: (f.default if f.default is not MISSING
-                     else f.default_factory() if f.default_factory is not MISSING else None)
+            f.name: (
+                f.default
+                if f.default is not MISSING
+                else f.default_factory()
+                if f.default_factory is not MISSING
+                else None
+            )
             for f in fields(cls)
-        }  # fmt: skip
+        }
         self.getter = attrgetter(*names)
         self.sig_ok: dict[tuple[type, ...], bool] = {}
 
@@ -131,9 +174,10 @@ class _Spec:
             for name, t, a in zip(self.names, sig, self.allowed, strict=False):
                 if t not in a:
                     want = "/".join(sorted(x.__name__ for x in a))
-                    raise DecodeError(DropReason.UNDECODABLE,
-                                      f"{self.cls.__name__}.{name}: expected {want}, "
-                                      f"got {t.__name__}")  # fmt: skip
+                    raise DecodeError(
+                        DropReason.UNDECODABLE,
+                        f"{self.cls.__name__}.{name}: expected {want}, got {t.__name__}",
+                    )
 
 
 _SPECS = {cls: _Spec(cls) for cls in TYPE_CODES}
@@ -186,8 +230,10 @@ def decode(body: bytes) -> Message:
     spec = _SPECS[cls]
     vals = data[1 : 1 + len(spec.names)]  # trailing fields of a newer writer are ignored
     if len(vals) < spec.n_required:
-        raise DecodeError(DropReason.UNDECODABLE,
-                          f"{cls.__name__} has {len(vals)} fields, needs {spec.n_required}")  # fmt: skip
+        raise DecodeError(
+            DropReason.UNDECODABLE,
+            f"{cls.__name__} has {len(vals)} fields, needs {spec.n_required}",
+        )
     spec.check_types(vals)
     # Build without the generated __init__ (wire types are checked above; __post_init__ runs
     # every value check), which roughly halves the cost of decoding a state.
@@ -255,13 +301,21 @@ def decode_state_digest(body: bytes) -> StateDigest:
     vid, ts, p, v, seq, health, state, slot, off = _digest_fields(data)
     try:
         ok = (
-            type(vid) is int and 1 <= vid <= MAX_NODE_ID and type(seq) is int
-            and type(slot) is int and type(state) is str and type(health) is tuple
-            and type(p) is tuple and len(p) == 3 and type(v) is tuple and len(v) == 3
-            and type(off) is tuple and len(off) == 2
+            type(vid) is int
+            and 1 <= vid <= MAX_NODE_ID
+            and type(seq) is int
+            and type(slot) is int
+            and type(state) is str
+            and type(health) is tuple
+            and type(p) is tuple
+            and len(p) == 3
+            and type(v) is tuple
+            and len(v) == 3
+            and type(off) is tuple
+            and len(off) == 2
             and math.isfinite(ts + sum(p) + sum(v) + sum(off))  # numbers (TypeError if not)
             and (not health or all(type(h) is str for h in health))
-        )  # fmt: skip
+        )
     except (TypeError, OverflowError):
         ok = False
     if not ok:

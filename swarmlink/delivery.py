@@ -45,8 +45,12 @@ DONE_COPIES = 2
 class Backoff:
     """The retry schedule as a small state machine: `next()` returns the next wait."""
 
-    def __init__(self, initial: float = RETRY_INITIAL_S, factor: float = RETRY_FACTOR,
-                 maximum: float = RETRY_MAX_S) -> None:  # fmt: skip
+    def __init__(
+        self,
+        initial: float = RETRY_INITIAL_S,
+        factor: float = RETRY_FACTOR,
+        maximum: float = RETRY_MAX_S,
+    ) -> None:
         self.initial, self.factor, self.maximum = initial, factor, maximum
         self.current = initial
         self.attempts = 0
@@ -127,9 +131,14 @@ class LandAllProgress:
 class CommandSender:
     """Sends commands from one node (the GCS) to vehicles in `roster` (vehicle id -> addr)."""
 
-    def __init__(self, endpoint: LinkEndpoint, roster: Mapping[int, Addr], *,
-                 deadline_s: float = DEFAULT_DEADLINE_S,
-                 clock: Callable[[], float] = time.time) -> None:  # fmt: skip
+    def __init__(
+        self,
+        endpoint: LinkEndpoint,
+        roster: Mapping[int, Addr],
+        *,
+        deadline_s: float = DEFAULT_DEADLINE_S,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         self.endpoint = endpoint
         self.roster = dict(roster)
         self.deadline_s = deadline_s
@@ -201,9 +210,14 @@ class CommandSender:
             p.cancelled = True
             p.event.set()
 
-    def land_all(self, cmd_id: int | None = None, *, burst: int = LAND_ALL_BURST,
-                 repeat_s: float = LAND_ALL_REPEAT_S,
-                 deadline_s: float = LAND_ALL_DEADLINE_S) -> LandAllProgress:  # fmt: skip
+    def land_all(
+        self,
+        cmd_id: int | None = None,
+        *,
+        burst: int = LAND_ALL_BURST,
+        repeat_s: float = LAND_ALL_REPEAT_S,
+        deadline_s: float = LAND_ALL_DEADLINE_S,
+    ) -> LandAllProgress:
         """EMERGENCY: LAND_ALL to every roster vehicle now; returns the live progress.
 
         The first burst is sent before this returns (no await in between); a task repeats it
@@ -228,8 +242,14 @@ class CommandSender:
             self.endpoint.send_many(command, addrs)
         progress.rounds += 1
 
-    async def _land_all_loop(self, command: Command, progress: LandAllProgress, burst: int,
-                             repeat_s: float, deadline_s: float) -> None:  # fmt: skip
+    async def _land_all_loop(
+        self,
+        command: Command,
+        progress: LandAllProgress,
+        burst: int,
+        repeat_s: float,
+        deadline_s: float,
+    ) -> None:
         loop = asyncio.get_running_loop()
         end = loop.time() + deadline_s
         try:
@@ -261,11 +281,18 @@ def _to_ack(result: object, cmd: Command, vid: int) -> Ack:
         return Ack(cmd.cmd_id, vid, AckStatus.ACCEPTED)
     if isinstance(result, AckStatus):
         return Ack(cmd.cmd_id, vid, result)
-    if (isinstance(result, tuple) and len(result) == 2 and isinstance(result[0], AckStatus)
-            and isinstance(result[1], str)):  # fmt: skip
+    if (
+        isinstance(result, tuple)
+        and len(result) == 2
+        and isinstance(result[0], AckStatus)
+        and isinstance(result[1], str)
+    ):
         return Ack(cmd.cmd_id, vid, result[0], result[1])
-    log.error("command handler returned %r for %s; expected AckStatus or (AckStatus, str)",
-              result, cmd.kind.name)  # fmt: skip
+    log.error(
+        "command handler returned %r for %s; expected AckStatus or (AckStatus, str)",
+        result,
+        cmd.kind.name,
+    )
     return Ack(cmd.cmd_id, vid, AckStatus.REJECTED, f"internal error: handler returned {result!r}")
 
 
@@ -286,9 +313,15 @@ class CommandReceiver:
     rejected without running.
     """
 
-    def __init__(self, endpoint: LinkEndpoint, handler: Handler, *, vehicle_id: int | None = None,
-                 accept_from: Collection[int] | None = None,
-                 history: int = RECEIVER_HISTORY) -> None:  # fmt: skip
+    def __init__(
+        self,
+        endpoint: LinkEndpoint,
+        handler: Handler,
+        *,
+        vehicle_id: int | None = None,
+        accept_from: Collection[int] | None = None,
+        history: int = RECEIVER_HISTORY,
+    ) -> None:
         self.endpoint = endpoint
         self.handler = handler
         self.vehicle_id = endpoint.sender_id if vehicle_id is None else vehicle_id
@@ -313,8 +346,15 @@ class CommandReceiver:
             self.ignored += 1
             return
         if self.accept_from is not None and sender not in self.accept_from:
-            self._send_ack(Ack(cmd.cmd_id, self.vehicle_id, AckStatus.REJECTED,
-                               f"node {sender} may not command this vehicle"), addr)  # fmt: skip
+            self._send_ack(
+                Ack(
+                    cmd.cmd_id,
+                    self.vehicle_id,
+                    AckStatus.REJECTED,
+                    f"node {sender} may not command this vehicle",
+                ),
+                addr,
+            )
             return
         key = (sender, cmd.cmd_id)
         rec = self._records.get(key)
@@ -333,8 +373,15 @@ class CommandReceiver:
             result = self.handler(cmd, sender)
         except Exception as exc:
             log.exception("command handler failed on %s %d", cmd.kind.name, cmd.cmd_id)
-            self._finish(rec, Ack(cmd.cmd_id, self.vehicle_id, AckStatus.REJECTED,
-                                  f"error: {type(exc).__name__}: {exc}"))  # fmt: skip
+            self._finish(
+                rec,
+                Ack(
+                    cmd.cmd_id,
+                    self.vehicle_id,
+                    AckStatus.REJECTED,
+                    f"error: {type(exc).__name__}: {exc}",
+                ),
+            )
             return
         if inspect.isawaitable(result):
             task = asyncio.ensure_future(self._await(cmd, rec, result))
@@ -348,8 +395,15 @@ class CommandReceiver:
             result = await aw
         except Exception as exc:
             log.exception("command handler failed on %s %d", cmd.kind.name, cmd.cmd_id)
-            self._finish(rec, Ack(cmd.cmd_id, self.vehicle_id, AckStatus.REJECTED,
-                                  f"error: {type(exc).__name__}: {exc}"))  # fmt: skip
+            self._finish(
+                rec,
+                Ack(
+                    cmd.cmd_id,
+                    self.vehicle_id,
+                    AckStatus.REJECTED,
+                    f"error: {type(exc).__name__}: {exc}",
+                ),
+            )
             return
         self._finish(rec, _to_ack(result, cmd, self.vehicle_id))
 
@@ -357,8 +411,9 @@ class CommandReceiver:
         rec.ack = ack
         self._send_ack(ack, rec.addr)
 
-    def complete(self, cmd_id: int, sender: int, reason: str = "",
-                 status: AckStatus = AckStatus.DONE) -> bool:  # fmt: skip
+    def complete(
+        self, cmd_id: int, sender: int, reason: str = "", status: AckStatus = AckStatus.DONE
+    ) -> bool:
         """Report a long command finished (DONE) or failed later (REJECTED); duplicates of the
         command are answered with this from now on. False if the command is unknown."""
         rec = self._records.get((sender, cmd_id))

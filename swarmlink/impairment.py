@@ -63,9 +63,11 @@ class GilbertElliott:
         return pi_bad * self.loss_bad + (1 - pi_bad) * self.loss_good
 
     def describe(self) -> str:
-        return (f"gilbert-elliott p_gb={self.p_gb:g} p_bg={self.p_bg:g} "
-                f"loss_bad={self.loss_bad:g} loss_good={self.loss_good:g} "
-                f"(mean {100 * self.mean_loss:.1f}%)")  # fmt: skip
+        return (
+            f"gilbert-elliott p_gb={self.p_gb:g} p_bg={self.p_bg:g} "
+            f"loss_bad={self.loss_bad:g} loss_good={self.loss_good:g} "
+            f"(mean {100 * self.mean_loss:.1f}%)"
+        )
 
 
 LossModel = Bernoulli | GilbertElliott
@@ -116,9 +118,15 @@ class Impairment:
         return ", ".join(parts)
 
     @classmethod
-    def parse(cls, *, loss: str | None = None, delay: str | None = None,
-              duplicate: str | None = None, reorder: str | None = None,
-              seed: int = 0) -> Impairment:  # fmt: skip
+    def parse(
+        cls,
+        *,
+        loss: str | None = None,
+        delay: str | None = None,
+        duplicate: str | None = None,
+        reorder: str | None = None,
+        seed: int = 0,
+    ) -> Impairment:
         """From CLI / YAML strings, keyword-only: loss "10%" | "0.1" | "ge" |
         "ge:P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]", delay "200-600ms" | "300ms" | "0.2-0.6s",
         duplicate/reorder "1%" | "0.01"; None or "" = none of it. Raises ConfigError."""
@@ -132,8 +140,12 @@ class Impairment:
 
     @property
     def is_null(self) -> bool:
-        return (self.loss is None or self.loss.mean_loss == 0) and self.delay[1] == 0 and \
-            self.duplicate == 0 and self.reorder == 0  # fmt: skip
+        return (
+            (self.loss is None or self.loss.mean_loss == 0)
+            and self.delay[1] == 0
+            and self.duplicate == 0
+            and self.reorder == 0
+        )
 
 
 @dataclass
@@ -236,8 +248,13 @@ def impairment_from_args(ns: argparse.Namespace) -> Impairment | None:
     """The Impairment the flags ask for, or None when no flag is set."""
     if not any(getattr(ns, k, None) for k in ("loss", "delay", "duplicate", "reorder")):
         return None
-    return Impairment.parse(loss=ns.loss, delay=ns.delay, duplicate=ns.duplicate,
-                            reorder=ns.reorder, seed=ns.impair_seed)  # fmt: skip
+    return Impairment.parse(
+        loss=ns.loss,
+        delay=ns.delay,
+        duplicate=ns.duplicate,
+        reorder=ns.reorder,
+        seed=ns.impair_seed,
+    )
 
 
 class ImpairmentSettings(Protocol):

@@ -78,8 +78,9 @@ def _parse_keys(text: str, source: str) -> tuple[bytes, ...]:
     return tuple(keys)
 
 
-def write_key_file(path: Path | str, keys: tuple[bytes, ...] | None = None, *,
-                   overwrite: bool = False) -> Path:  # fmt: skip
+def write_key_file(
+    path: Path | str, keys: tuple[bytes, ...] | None = None, *, overwrite: bool = False
+) -> Path:
     """Write a key file with mode 0600 (created that way, never world-readable in between)."""
     p = Path(path)
     keys = keys or (generate_key(),)
@@ -124,6 +125,7 @@ def load_key(path: Path | str | None, kind: str, *, dev_name: str = "duss-sitl")
     if env:
         return SwarmKey(_parse_keys(env.replace(",", "\n"), f"${ENV_VAR}"), source=f"${ENV_VAR}")
     if kind == "field":
-        raise ConfigError(f"a field config needs a real swarm key: {KEYGEN_HINT} "
-                          f"(or set {ENV_VAR})")  # fmt: skip
+        raise ConfigError(
+            f"a field config needs a real swarm key: {KEYGEN_HINT} (or set {ENV_VAR})"
+        )
     return dev_key(dev_name)

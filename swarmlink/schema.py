@@ -163,11 +163,15 @@ class VehicleState:
         p, v, o, t = self.position, self.velocity, self.offset, self.target
         try:
             fast = (
-                type(p) is tuple and len(p) == 3 and type(v) is tuple and len(v) == 3
-                and type(o) is tuple and len(o) == 2
+                type(p) is tuple
+                and len(p) == 3
+                and type(v) is tuple
+                and len(v) == 3
+                and type(o) is tuple
+                and len(o) == 2
                 and (t is None or (type(t) is tuple and len(t) == 2))
                 and math.isfinite(sum(p) + sum(v) + sum(o) + (sum(t) if t else 0.0))
-            )  # fmt: skip
+            )
         except (TypeError, OverflowError):
             fast = False
         if not fast:
@@ -202,9 +206,18 @@ _KIND_FIELDS: dict[CommandKind, frozenset[str]] = {
     CommandKind.KILL: frozenset({"confirm"}),
 }
 _OPTIONAL = (
-    "altitude", "x", "y", "speed", "shape", "spacing", "heading_deg", "target", "version",
-    "mission", "confirm",
-)  # fmt: skip
+    "altitude",
+    "x",
+    "y",
+    "speed",
+    "shape",
+    "spacing",
+    "heading_deg",
+    "target",
+    "version",
+    "mission",
+    "confirm",
+)
 
 
 @dataclass(frozen=True)
@@ -346,42 +359,81 @@ class Command:
 
     # Factories: one per kind, so call sites read like a typed API.
     @classmethod
-    def takeoff(cls, cmd_id: int, altitude: float, targets: tuple[int, ...] = (),
-                issued_at: float = 0.0) -> Command:  # fmt: skip
+    def takeoff(
+        cls, cmd_id: int, altitude: float, targets: tuple[int, ...] = (), issued_at: float = 0.0
+    ) -> Command:
         return cls(CommandKind.TAKEOFF, cmd_id, targets, issued_at, altitude=altitude)
 
     @classmethod
-    def simple(cls, kind: CommandKind, cmd_id: int, targets: tuple[int, ...] = (),
-               issued_at: float = 0.0) -> Command:  # fmt: skip
+    def simple(
+        cls, kind: CommandKind, cmd_id: int, targets: tuple[int, ...] = (), issued_at: float = 0.0
+    ) -> Command:
         """LAND, HOLD, RETURN, LAND_ALL (no kind-specific fields)."""
         return cls(kind, cmd_id, targets, issued_at)
 
     @classmethod
-    def goto(cls, cmd_id: int, x: float, y: float, speed: float | None = None,
-             targets: tuple[int, ...] = (), issued_at: float = 0.0,
-             altitude: float | None = None) -> Command:  # fmt: skip
-        return cls(CommandKind.GOTO, cmd_id, targets, issued_at, x=x, y=y, speed=speed,
-                   altitude=altitude)  # fmt: skip
+    def goto(
+        cls,
+        cmd_id: int,
+        x: float,
+        y: float,
+        speed: float | None = None,
+        targets: tuple[int, ...] = (),
+        issued_at: float = 0.0,
+        altitude: float | None = None,
+    ) -> Command:
+        return cls(
+            CommandKind.GOTO, cmd_id, targets, issued_at, x=x, y=y, speed=speed, altitude=altitude
+        )
 
     @classmethod
-    def set_formation(cls, cmd_id: int, shape: str, spacing: float, heading_deg: float = 0.0,
-                      slots: Mapping[int, int] | None = None,
-                      target: tuple[float, float] | None = None, version: int | None = None,
-                      targets: tuple[int, ...] = (), issued_at: float = 0.0) -> Command:  # fmt: skip
-        return cls(CommandKind.SET_FORMATION, cmd_id, targets, issued_at, shape=shape,
-                   spacing=spacing, heading_deg=heading_deg,
-                   slots=MappingProxyType(dict(slots or {})), target=target,
-                   version=version)  # fmt: skip
+    def set_formation(
+        cls,
+        cmd_id: int,
+        shape: str,
+        spacing: float,
+        heading_deg: float = 0.0,
+        slots: Mapping[int, int] | None = None,
+        target: tuple[float, float] | None = None,
+        version: int | None = None,
+        targets: tuple[int, ...] = (),
+        issued_at: float = 0.0,
+    ) -> Command:
+        return cls(
+            CommandKind.SET_FORMATION,
+            cmd_id,
+            targets,
+            issued_at,
+            shape=shape,
+            spacing=spacing,
+            heading_deg=heading_deg,
+            slots=MappingProxyType(dict(slots or {})),
+            target=target,
+            version=version,
+        )
 
     @classmethod
-    def set_params(cls, cmd_id: int, version: int, params: Mapping[str, ParamValue],
-                   targets: tuple[int, ...] = (), issued_at: float = 0.0) -> Command:  # fmt: skip
-        return cls(CommandKind.SET_PARAMS, cmd_id, targets, issued_at, version=version,
-                   params=MappingProxyType(dict(params)))  # fmt: skip
+    def set_params(
+        cls,
+        cmd_id: int,
+        version: int,
+        params: Mapping[str, ParamValue],
+        targets: tuple[int, ...] = (),
+        issued_at: float = 0.0,
+    ) -> Command:
+        return cls(
+            CommandKind.SET_PARAMS,
+            cmd_id,
+            targets,
+            issued_at,
+            version=version,
+            params=MappingProxyType(dict(params)),
+        )
 
     @classmethod
-    def kill(cls, cmd_id: int, confirm: str, targets: tuple[int, ...] = (),
-             issued_at: float = 0.0) -> Command:  # fmt: skip
+    def kill(
+        cls, cmd_id: int, confirm: str, targets: tuple[int, ...] = (), issued_at: float = 0.0
+    ) -> Command:
         return cls(CommandKind.KILL, cmd_id, targets, issued_at, confirm=confirm)
 
 

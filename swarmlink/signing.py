@@ -88,8 +88,14 @@ class Signer:
     restarted sender (seq back to 1) is recognised as a new boot rather than as a replay.
     """
 
-    def __init__(self, key: SwarmKey | bytes, sender_id: int, *, boot_id: int | None = None,
-                 clock: Callable[[], float] = time.time) -> None:  # fmt: skip
+    def __init__(
+        self,
+        key: SwarmKey | bytes,
+        sender_id: int,
+        *,
+        boot_id: int | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         if isinstance(key, bytes):
             key = SwarmKey((key,), source="bytes")
         if not 1 <= sender_id <= MAX_NODE_ID:
@@ -113,8 +119,17 @@ class Signer:
         if len(body) > MAX_BODY:
             raise ValueError(f"message body is {len(body)} bytes; at most {MAX_BODY} fit")
         self.seq = (self.seq + 1) & 0xFFFFFFFF
-        header = _HEADER.pack(MAGIC, VERSION, FLAG_SIGNED, self._sign_id, self.sender_id,
-                              self.boot_id, self.seq, self._clock(), len(body))  # fmt: skip
+        header = _HEADER.pack(
+            MAGIC,
+            VERSION,
+            FLAG_SIGNED,
+            self._sign_id,
+            self.sender_id,
+            self.boot_id,
+            self.seq,
+            self._clock(),
+            len(body),
+        )
         signed = header + body
         return signed + self._sign.tag(signed)
 

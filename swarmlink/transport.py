@@ -85,12 +85,17 @@ class LinkEndpoint:
     datagrams (multicast loopback) are ignored.
     """
 
-    def __init__(self, sender_id: int, key: SwarmKey | bytes,
-                 impairment: Impairment | None = None, *,
-                 clock: Callable[[], float] = time.time,
-                 on_message: MessageCallback | None = None,
-                 allow: SenderPolicy | None = None,
-                 state_digests: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        sender_id: int,
+        key: SwarmKey | bytes,
+        impairment: Impairment | None = None,
+        *,
+        clock: Callable[[], float] = time.time,
+        on_message: MessageCallback | None = None,
+        allow: SenderPolicy | None = None,
+        state_digests: bool = False,
+    ) -> None:
         self.sender_id = sender_id
         self.state_digests = state_digests
         self.signer = Signer(key, sender_id, clock=clock)
@@ -116,15 +121,22 @@ class LinkEndpoint:
         self._carrier: ZenohCarrier | None = None
 
     @classmethod
-    async def open(cls, sender_id: int, bind: Addr, key: SwarmKey | bytes,
-                   impairment: Impairment | None = None, *,
-                   on_message: MessageCallback | None = None,
-                   clock: Callable[[], float] = time.time,
-                   multicast: Addr | None = None,
-                   multicast_if: str = "127.0.0.1", multicast_ttl: int = 0,
-                   allow: SenderPolicy | None = None,
-                   zenoh: ZenohCarrier | None = None,
-                   state_digests: bool = False) -> LinkEndpoint:  # fmt: skip
+    async def open(
+        cls,
+        sender_id: int,
+        bind: Addr,
+        key: SwarmKey | bytes,
+        impairment: Impairment | None = None,
+        *,
+        on_message: MessageCallback | None = None,
+        clock: Callable[[], float] = time.time,
+        multicast: Addr | None = None,
+        multicast_if: str = "127.0.0.1",
+        multicast_ttl: int = 0,
+        allow: SenderPolicy | None = None,
+        zenoh: ZenohCarrier | None = None,
+        state_digests: bool = False,
+    ) -> LinkEndpoint:
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
 
         zenoh=ZenohCarrier(...): carry the same sealed frames over Zenoh instead of UDP (no UDP
@@ -147,8 +159,15 @@ class LinkEndpoint:
         every multicast datagram on this host; a field mesh passes its interface address and
         multicast_ttl=1.
         """
-        ep = cls(sender_id, key, impairment, clock=clock, on_message=on_message, allow=allow,
-                 state_digests=state_digests)  # fmt: skip
+        ep = cls(
+            sender_id,
+            key,
+            impairment,
+            clock=clock,
+            on_message=on_message,
+            allow=allow,
+            state_digests=state_digests,
+        )
         loop = asyncio.get_running_loop()
         if zenoh is not None:
             ep._loop = loop
@@ -171,8 +190,9 @@ class LinkEndpoint:
                 transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(ep), sock=sock)
                 ep._group = multicast
         except OSError as exc:
-            raise LinkError(f"cannot open the swarm link on {bind[0]}:{bind[1]}: "
-                            f"{exc.strerror or exc}") from None  # fmt: skip
+            raise LinkError(
+                f"cannot open the swarm link on {bind[0]}:{bind[1]}: {exc.strerror or exc}"
+            ) from None
         ep._transport = transport
         ep._loop = loop
         sock = transport.get_extra_info("socket")
@@ -193,8 +213,9 @@ class LinkEndpoint:
     def closed(self) -> bool:
         return self._transport is None and self._carrier is None
 
-    def subscribe(self, msg_type: type[M], callback: Callable[[M, int, Addr], None]
-                  ) -> Callable[[], None]:  # fmt: skip
+    def subscribe(
+        self, msg_type: type[M], callback: Callable[[M, int, Addr], None]
+    ) -> Callable[[], None]:
         """Call `callback(msg, sender_id, addr)` for every accepted message of `msg_type`.
 
         Returns a function that removes the subscription.
@@ -292,8 +313,7 @@ class LinkEndpoint:
             return
         if raw.sender_id == self.sender_id:
             return  # our own multicast datagram looped back
-        reason = self.guard.check(raw.sender_id, raw.boot_id, raw.seq, raw.timestamp,
-                                  self._clock())  # fmt: skip
+        reason = self.guard.check(raw.sender_id, raw.boot_id, raw.seq, raw.timestamp, self._clock())
         if reason is not None:
             stats.drop(reason)
             return
@@ -338,14 +358,20 @@ class LinkEndpoint:
         if self.on_message is not None:
             self._call(self.on_message, msg, sender, addr)
 
-    def _call(self, cb: Callable[[Any, int, Addr], None], msg: Message | StateDigest, sender: int,
-              addr: Addr) -> None:  # fmt: skip
+    def _call(
+        self,
+        cb: Callable[[Any, int, Addr], None],
+        msg: Message | StateDigest,
+        sender: int,
+        addr: Addr,
+    ) -> None:
         try:
             cb(msg, sender, addr)
         except Exception:
             self.stats.handler_errors += 1
-            log.exception("swarm-link callback %r failed on %s from %d", cb, type(msg).__name__,
-                          sender)  # fmt: skip
+            log.exception(
+                "swarm-link callback %r failed on %s from %d", cb, type(msg).__name__, sender
+            )
 
     def close(self) -> None:
         """Close the socket and cancel datagrams still held by the impairment shim."""

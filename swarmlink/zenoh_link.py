@@ -26,8 +26,12 @@ from duss.errors import ConfigError, LinkError
 from swarmlink.schema import Ack, Command, GcsHeartbeat, Message, VehicleState
 
 Addr = tuple[str, int]
-KINDS: dict[type, str] = {VehicleState: "state", Command: "command", Ack: "ack",
-                          GcsHeartbeat: "heartbeat"}  # fmt: skip
+KINDS: dict[type, str] = {
+    VehicleState: "state",
+    Command: "command",
+    Ack: "ack",
+    GcsHeartbeat: "heartbeat",
+}
 MODES = ("peer", "client", "router")
 _KEY_CHUNK = re.compile(r"[A-Za-z0-9_.\-]+")
 
@@ -43,8 +47,9 @@ def zenoh_available() -> bool:
 def key_prefix(swarm: str) -> str:
     """`duss/<swarm>`: the swarm name must be one key chunk (no `/ * $ # ?`)."""
     if not _KEY_CHUNK.fullmatch(swarm):
-        raise ConfigError(f"swarm name {swarm!r} cannot be a Zenoh key chunk: use letters, "
-                          f"digits, '_', '-', '.'")
+        raise ConfigError(
+            f"swarm name {swarm!r} cannot be a Zenoh key chunk: use letters, digits, '_', '-', '.'"
+        )
     return f"duss/{swarm}"
 
 
@@ -55,9 +60,16 @@ class ZenohCarrier:
     gives the default endpoints and lets a command sent to a roster address find its key.
     """
 
-    def __init__(self, swarm: str, node_id: int, nodes: Mapping[int, Addr], *,
-                 mode: str = "peer", listen: Sequence[str] | None = None,
-                 connect: Sequence[str] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        swarm: str,
+        node_id: int,
+        nodes: Mapping[int, Addr],
+        *,
+        mode: str = "peer",
+        listen: Sequence[str] | None = None,
+        connect: Sequence[str] | None = None,
+    ) -> None:
         if mode not in MODES:
             raise ConfigError(f"link.zenoh_mode: {mode!r} is not one of {', '.join(MODES)}")
         self.prefix = key_prefix(swarm)
@@ -68,8 +80,11 @@ class ZenohCarrier:
         if listen is None:
             listen = [f"tcp/{own[0]}:{own[1]}"] if own is not None and mode != "client" else []
         if connect is None:
-            connect = [] if mode != "peer" else [
-                f"tcp/{a[0]}:{a[1]}" for i, a in sorted(nodes.items()) if i != node_id]
+            connect = (
+                []
+                if mode != "peer"
+                else [f"tcp/{a[0]}:{a[1]}" for i, a in sorted(nodes.items()) if i != node_id]
+            )
         self.listen, self.connect = list(listen), list(connect)
         self._session: Any = None
         self._subs: list[Any] = []
@@ -84,19 +99,24 @@ class ZenohCarrier:
         try:
             import zenoh
         except ImportError:
-            raise LinkError("link.transport zenoh needs the eclipse-zenoh package: "
-                            "pip install 'duss[zenoh]'") from None
+            raise LinkError(
+                "link.transport zenoh needs the eclipse-zenoh package: pip install 'duss[zenoh]'"
+            ) from None
         conf = zenoh.Config()
         settings: dict[str, object] = {
-            "mode": self.mode, "listen/endpoints": self.listen,
-            "connect/endpoints": self.connect, "scouting/multicast/enabled": False,
+            "mode": self.mode,
+            "listen/endpoints": self.listen,
+            "connect/endpoints": self.connect,
+            "scouting/multicast/enabled": False,
         }
         for path, value in settings.items():
             conf.insert_json5(path, json.dumps(value))
         try:
             self._session = zenoh.open(conf)
         except Exception as exc:  # zenoh.ZError: a busy or bad endpoint
-            raise LinkError(f"cannot open the Zenoh session (listen {self.listen}): {exc}") from None
+            raise LinkError(
+                f"cannot open the Zenoh session (listen {self.listen}): {exc}"
+            ) from None
 
         def on_sample(sample: Any) -> None:
             key = str(sample.key_expr)
@@ -107,10 +127,15 @@ class ZenohCarrier:
             deliver(sample.payload.to_bytes(), ("zenoh", vid))
 
         remote = zenoh.Locality.REMOTE
-        for expr in (f"{self.prefix}/*/state", f"{self.prefix}/*/ack",
-                     f"{self.prefix}/*/heartbeat", self.key(self.node_id, "command")):
-            self._subs.append(self._session.declare_subscriber(expr, on_sample,
-                                                               allowed_origin=remote))
+        for expr in (
+            f"{self.prefix}/*/state",
+            f"{self.prefix}/*/ack",
+            f"{self.prefix}/*/heartbeat",
+            self.key(self.node_id, "command"),
+        ):
+            self._subs.append(
+                self._session.declare_subscriber(expr, on_sample, allowed_origin=remote)
+            )
 
     def keys_for(self, msg: Message, addrs: Iterable[Addr]) -> list[str]:
         """The keys one sealed message goes to: its sender's for state/ack/heartbeat, each
@@ -137,7 +162,8 @@ class ZenohCarrier:
 
             with self._lock:
                 pub = self._pubs[key] = self._session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                    key, congestion_control=zenoh.CongestionControl.DROP, express=True
+                )
         pub.put(data)
 
     def close(self) -> None:
@@ -165,11 +191,17 @@ class LinkSettings(Protocol):
     def zenoh_endpoints(self, which: str) -> list[str] | None: ...
 
 
-def carrier_for(swarm: str, node_id: int, nodes: Mapping[int, Addr],
-                link: LinkSettings) -> ZenohCarrier | None:  # fmt: skip
+def carrier_for(
+    swarm: str, node_id: int, nodes: Mapping[int, Addr], link: LinkSettings
+) -> ZenohCarrier | None:
     """This node's Zenoh carrier when the link block says `transport: zenoh`, else None (UDP)."""
     if link.transport != "zenoh":
         return None
-    return ZenohCarrier(swarm, node_id, nodes, mode=link.zenoh_mode,
-                        listen=link.zenoh_endpoints("listen"),
-                        connect=link.zenoh_endpoints("connect"))
+    return ZenohCarrier(
+        swarm,
+        node_id,
+        nodes,
+        mode=link.zenoh_mode,
+        listen=link.zenoh_endpoints("listen"),
+        connect=link.zenoh_endpoints("connect"),
+    )

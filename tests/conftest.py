@@ -72,11 +72,15 @@ def px4_bin() -> str | None:
 
 AUTOPILOTS = [
     pytest.param("sim", id="sim"),
-    pytest.param("px4", id="px4", marks=[
-        pytest.mark.px4,
-        pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)"),
-    ]),
-]  # fmt: skip
+    pytest.param(
+        "px4",
+        id="px4",
+        marks=[
+            pytest.mark.px4,
+            pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)"),
+        ],
+    ),
+]
 
 
 @pytest.fixture(params=AUTOPILOTS)
@@ -93,8 +97,9 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     if rep.skipped and px4_bin() is not None and item.get_closest_marker("px4") is not None:
         reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
         rep.outcome = "failed"
-        rep.longrepr = (f"PX4 test skipped although DUSS_PX4_BIN={px4_bin()} names a PX4 "
-                        f"binary: {reason}")
+        rep.longrepr = (
+            f"PX4 test skipped although DUSS_PX4_BIN={px4_bin()} names a PX4 binary: {reason}"
+        )
 
 
 @pytest.fixture

@@ -37,8 +37,15 @@ def error_classes() -> list[type[BaseException]]:
 
 def test_the_walk_finds_the_errors_of_every_room() -> None:
     names = {c.__name__ for c in error_classes()}
-    assert {"ConfigError", "MessageError", "FormationPlanError", "CvpfParamError",
-            "FormationError", "FlightLogError", "CommandError"} <= names  # fmt: skip
+    assert {
+        "ConfigError",
+        "MessageError",
+        "FormationPlanError",
+        "CvpfParamError",
+        "FormationError",
+        "FlightLogError",
+        "CommandError",
+    } <= names
 
 
 @pytest.mark.parametrize("cls", error_classes(), ids=lambda c: f"{c.__module__}.{c.__name__}")

@@ -27,8 +27,14 @@ def tree_copy(dest: Path) -> Path:
 def lint_imports(tree: Path) -> subprocess.CompletedProcess[str]:
     """lint-imports on `tree` (its copy of the packages first on the path)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    return subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=tree, env=env,
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    return subprocess.run(
+        [str(LINT_IMPORTS), "--no-cache"],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def inject(path: Path, line: str) -> None:
@@ -41,16 +47,28 @@ def test_the_tree_keeps_the_contract(tmp_path: Path) -> None:
     assert "0 broken" in out.stdout
 
 
-@pytest.mark.parametrize("module, line, contract", [
-    ("cvpf/law.py", "import swarmconfig", "cvpf imports nothing of ours BROKEN"),
-    ("sitl/physics.py", "import swarmlink", "sitl knows nothing of the other rooms BROKEN"),
-    ("gcs/model.py", "import agent.states", "gcs and agent never import each other BROKEN"),
-    ("agent/frames.py", "import duss.stack", "only duss/ composes: rooms import only its leaves BROKEN"),
-    ("flightlog/reader.py", "import duss.errors", "flightlog imports nothing of ours BROKEN"),
-    ("agent/frames.py", "from cvpf.law import vehicle_step", "cvpf is used through its exports only BROKEN"),
-])  # fmt: skip
-def test_a_forbidden_import_breaks_the_contract(tmp_path: Path, module: str, line: str,
-                                                contract: str) -> None:  # fmt: skip
+@pytest.mark.parametrize(
+    "module, line, contract",
+    [
+        ("cvpf/law.py", "import swarmconfig", "cvpf imports nothing of ours BROKEN"),
+        ("sitl/physics.py", "import swarmlink", "sitl knows nothing of the other rooms BROKEN"),
+        ("gcs/model.py", "import agent.states", "gcs and agent never import each other BROKEN"),
+        (
+            "agent/frames.py",
+            "import duss.stack",
+            "only duss/ composes: rooms import only its leaves BROKEN",
+        ),
+        ("flightlog/reader.py", "import duss.errors", "flightlog imports nothing of ours BROKEN"),
+        (
+            "agent/frames.py",
+            "from cvpf.law import vehicle_step",
+            "cvpf is used through its exports only BROKEN",
+        ),
+    ],
+)
+def test_a_forbidden_import_breaks_the_contract(
+    tmp_path: Path, module: str, line: str, contract: str
+) -> None:
     tree = tree_copy(tmp_path)
     inject(tree / module, line)
     out = lint_imports(tree)

@@ -89,7 +89,9 @@ class GotoDialog(NumberDialog):
             [
                 NumberField("x", "x east (m)", x),
                 NumberField("y", "y north (m)", y),
-                NumberField("speed", "speed (m/s, empty = v_limit)", speed, minimum=0.0, optional=True),
+                NumberField(
+                    "speed", "speed (m/s, empty = v_limit)", speed, minimum=0.0, optional=True
+                ),
             ],
         )
 

@@ -22,7 +22,9 @@ class KillDialog(Dialog[bool]):
         self.targets = targets
 
     def compose(self) -> ComposeResult:
-        who = "EVERY vehicle" if not self.targets else "vehicles " + ", ".join(map(str, self.targets))
+        who = (
+            "EVERY vehicle" if not self.targets else "vehicles " + ", ".join(map(str, self.targets))
+        )
         with Vertical(id="kill-box"):
             yield Static("KILL: DISARM IN THE AIR", classes="title error")
             yield Static(f"Motors stop at once on {who}. They will fall.")

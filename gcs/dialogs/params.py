@@ -42,14 +42,20 @@ def parse_value(raw: str, current: Any) -> Any:
 
 
 class ParamsDialog(Dialog[CvpfParams]):
-    DEFAULT_CSS = Dialog.DEFAULT_CSS + """
+    DEFAULT_CSS = (
+        Dialog.DEFAULT_CSS
+        + """
     ParamsDialog > Vertical { height: 90%; }
     ParamsDialog VerticalScroll { height: 1fr; }
     ParamsDialog Horizontal { height: 3; }
     ParamsDialog Horizontal Label { width: 16; padding-top: 1; }
     ParamsDialog Horizontal Input { width: 1fr; margin: 0; }
     """
-    BINDINGS: ClassVar[list[BindingType]] = [("ctrl+s", "send", "broadcast"), ("escape", "cancel", "cancel")]
+    )
+    BINDINGS: ClassVar[list[BindingType]] = [
+        ("ctrl+s", "send", "broadcast"),
+        ("escape", "cancel", "cancel"),
+    ]
 
     def __init__(self, params: CvpfParams, version: int) -> None:
         super().__init__()
@@ -66,8 +72,9 @@ class ParamsDialog(Dialog[CvpfParams]):
                         yield Label(name)
                         yield Input(_text(value), id=f"p-{name}")
             yield Static("", id="error", classes="error")
-            yield Static("ctrl+s or enter on a field: validate + broadcast   esc: cancel",
-                         classes="hint")
+            yield Static(
+                "ctrl+s or enter on a field: validate + broadcast   esc: cancel", classes="hint"
+            )
 
     def collect(self) -> CvpfParams | str:
         out: dict[str, Any] = {}

@@ -31,7 +31,9 @@ class VehicleSelectDialog(Dialog[tuple[int, ...]]):
                 *[(f"vehicle {vid}", vid, vid in self.selected) for vid in self.vehicle_ids],
                 id="vehicles",
             )
-            yield Static("space: tick   enter: apply   a: all vehicles   esc: cancel", classes="hint")
+            yield Static(
+                "space: tick   enter: apply   a: all vehicles   esc: cancel", classes="hint"
+            )
 
     def on_mount(self) -> None:
         self.query_one(SelectionList).focus()

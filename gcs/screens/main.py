@@ -58,7 +58,6 @@ SELECTABLE = tuple(s for s in FORMATIONS if s != "custom")
 
 
 class MainScreen(Screen[None]):
-
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("t", "takeoff", "takeoff"),
         Binding("l", "land", "land"),
@@ -117,9 +116,13 @@ class MainScreen(Screen[None]):
         small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
         self.set_class(small, "-small")
         if small:
-            self.query_one("#too-small", Static).update(Text(
-                f" terminal {width}x{height} < {MIN_SIZE[0]}x{MIN_SIZE[1]}: map and events "
-                "hidden ", style="bold black on yellow"))  # fmt: skip
+            self.query_one("#too-small", Static).update(
+                Text(
+                    f" terminal {width}x{height} < {MIN_SIZE[0]}x{MIN_SIZE[1]}: map and events "
+                    "hidden ",
+                    style="bold black on yellow",
+                )
+            )
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         if action == "dismiss_land_all":
@@ -186,7 +189,9 @@ class MainScreen(Screen[None]):
 
     # --- helpers ----------------------------------------------------------------------------
     def _who(self) -> str:
-        return "ALL vehicles" if not self.targets else "vehicles " + ",".join(map(str, self.targets))
+        return (
+            "ALL vehicles" if not self.targets else "vehicles " + ",".join(map(str, self.targets))
+        )
 
     def _confirm_then(self, question: str, detail: str, send: CommandFactory) -> None:
         """One-key confirmation, then hand the coroutine factory to the app's command worker."""
@@ -209,22 +214,28 @@ class MainScreen(Screen[None]):
         model = self.gcs.model
         status = model.land_all_status()
         if status is None:
-            self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?", "",
-                               lambda c: c.takeoff(alt, targets))  # fmt: skip
+            self._confirm_then(
+                f"TAKEOFF {self._who()} to {alt:g} m?", "", lambda c: c.takeoff(alt, targets)
+            )
             return
         # Never take off under a stale emergency banner unseen: the question names it, and
         # confirming dismisses it, so the panel then shows only a new LAND-ALL.
-        outcome = (f"done, all landed in {status.elapsed_s:.1f} s" if status.phase == "landed"
-                   else f"NOT done: {status.phase}, {status.elapsed_s:.0f} s")  # fmt: skip
+        outcome = (
+            f"done, all landed in {status.elapsed_s:.1f} s"
+            if status.phase == "landed"
+            else f"NOT done: {status.phase}, {status.elapsed_s:.0f} s"
+        )
 
         def takeoff(c: SwarmClient) -> Awaitable[object]:
             model.dismiss_land_all()
             self.paint_land_all()
             return c.takeoff(alt, targets)
 
-        self._confirm_then(f"TAKEOFF {self._who()} to {alt:g} m?",
-                           f"The EMERGENCY LAND-ALL is still shown ({outcome}); "
-                           "taking off dismisses it.", takeoff)  # fmt: skip
+        self._confirm_then(
+            f"TAKEOFF {self._who()} to {alt:g} m?",
+            f"The EMERGENCY LAND-ALL is still shown ({outcome}); taking off dismisses it.",
+            takeoff,
+        )
 
     def action_dismiss_land_all(self) -> None:
         """`d`: the operator has seen the LAND-ALL's outcome; before every vehicle is down it
@@ -244,14 +255,20 @@ class MainScreen(Screen[None]):
             return
         not_down = [str(v.vehicle_id) for v in status.views if not v.down]
         self.app.push_screen(
-            ConfirmDialog("Hide the LAND-ALL status?",
-                          f"vehicles {','.join(not_down)} are not down and disarmed yet"),
-            lambda ok: dismiss() if ok else None)  # fmt: skip
+            ConfirmDialog(
+                "Hide the LAND-ALL status?",
+                f"vehicles {','.join(not_down)} are not down and disarmed yet",
+            ),
+            lambda ok: dismiss() if ok else None,
+        )
 
     def action_land(self) -> None:
         targets = self.targets
-        self._confirm_then(f"LAND {self._who()}?", "normal landing (emergency: ctrl+e / F12)",
-                           lambda c: c.land(targets))  # fmt: skip
+        self._confirm_then(
+            f"LAND {self._who()}?",
+            "normal landing (emergency: ctrl+e / F12)",
+            lambda c: c.land(targets),
+        )
 
     def action_hold(self) -> None:
         targets = self.targets
@@ -300,8 +317,11 @@ class MainScreen(Screen[None]):
             gx, gy, speed = result["x"], result["y"], result["speed"]
             assert gx is not None and gy is not None
             sp = "v_limit" if speed is None else f"{speed:g} m/s"
-            self._confirm_then(f"GOTO {gx:g}, {gy:g} at {sp}, {self._who()}?", "",
-                               lambda c: c.goto(gx, gy, speed, targets))  # fmt: skip
+            self._confirm_then(
+                f"GOTO {gx:g}, {gy:g} at {sp}, {self._who()}?",
+                "",
+                lambda c: c.goto(gx, gy, speed, targets),
+            )
 
         self.app.push_screen(GotoDialog(round(x, 1), round(y, 1), None), entered)
 
@@ -322,8 +342,11 @@ class MainScreen(Screen[None]):
         def entered(params: CvpfParams | None) -> None:
             if params is None:
                 return
-            self._confirm_then(f"BROADCAST CVPF parameters v{version} to {self._who()}?", "",
-                               lambda c: c.set_params(params, version, targets))  # fmt: skip
+            self._confirm_then(
+                f"BROADCAST CVPF parameters v{version} to {self._who()}?",
+                "",
+                lambda c: c.set_params(params, version, targets),
+            )
 
         self.app.push_screen(ParamsDialog(app.params, version), entered)
 
@@ -365,8 +388,9 @@ class MainScreen(Screen[None]):
                 self.app.exit()
 
         self.app.push_screen(
-            ConfirmDialog("Quit the GCS?", "The swarm is NOT landed: agents apply their "
-                          "GCS-loss failsafe (hold, then land)."),
+            ConfirmDialog(
+                "Quit the GCS?",
+                "The swarm is NOT landed: agents apply their GCS-loss failsafe (hold, then land).",
+            ),
             done,
         )
-

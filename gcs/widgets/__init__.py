@@ -7,5 +7,12 @@ from gcs.widgets.summary import SwarmSummaryView
 from gcs.widgets.swarm_map import MapData, SwarmMap
 from gcs.widgets.swarm_table import SwarmTable
 
-__all__ = ["EventLog", "KeyBar", "LandAllPanel", "MapData", "SwarmMap", "SwarmSummaryView",
-           "SwarmTable"]
+__all__ = [
+    "EventLog",
+    "KeyBar",
+    "LandAllPanel",
+    "MapData",
+    "SwarmMap",
+    "SwarmSummaryView",
+    "SwarmTable",
+]

@@ -34,8 +34,11 @@ def event_line(stamp_s: float, level: str, message: str) -> Table:
     grid.add_column(width=STAMP_W, no_wrap=True)
     grid.add_column(width=LEVEL_W, no_wrap=True)
     grid.add_column(overflow="fold")
-    grid.add_row(Text(f"{stamp_s:7.1f}s ", style="dim"), Text(f"{level:<{LEVEL_W}}", style=style),
-                 Text(message, style=style if level in ("reject", "failsafe", "emergency") else ""))
+    grid.add_row(
+        Text(f"{stamp_s:7.1f}s ", style="dim"),
+        Text(f"{level:<{LEVEL_W}}", style=style),
+        Text(message, style=style if level in ("reject", "failsafe", "emergency") else ""),
+    )
     return grid
 
 

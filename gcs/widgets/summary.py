@@ -23,14 +23,19 @@ def summary_text(s: SwarmSummary, targets: tuple[int, ...] = ()) -> Text:
         t.append(f" @ {s.spacing:g} m")
     t.append("   e_F ", style="bold")
     if math.isfinite(s.formation_error):
-        style = "green" if s.formation_error <= 0.5 else ("yellow" if s.formation_error <= 2 else "red")
+        style = (
+            "green" if s.formation_error <= 0.5 else ("yellow" if s.formation_error <= 2 else "red")
+        )
         t.append(f"{s.formation_error:.2f} m", style=style)
     else:
         t.append("-")
     t.append("   min sep ", style="bold")
     if math.isfinite(s.min_separation):
-        style = "bold white on red" if s.min_separation <= R_COLL else (
-            "yellow" if s.min_separation <= 2 * R_COLL else "green")
+        style = (
+            "bold white on red"
+            if s.min_separation <= R_COLL
+            else ("yellow" if s.min_separation <= 2 * R_COLL else "green")
+        )
         t.append(f"{s.min_separation:.1f} m", style=style)
         if s.min_pair:
             t.append(f" ({s.min_pair[0]}-{s.min_pair[1]})", style="dim")
@@ -43,8 +48,10 @@ def summary_text(s: SwarmSummary, targets: tuple[int, ...] = ()) -> Text:
     t.append("   target ", style="bold")
     t.append("-" if s.target is None else f"{s.target[0]:.1f}, {s.target[1]:.1f}")
     t.append("   cmd to ", style="bold")
-    t.append("all" if not targets else ",".join(map(str, targets)),
-             style="" if not targets else "bold black on yellow")
+    t.append(
+        "all" if not targets else ",".join(map(str, targets)),
+        style="" if not targets else "bold black on yellow",
+    )
     t.append("\n")
     t.append("CVPF params ", style="bold")
     versions = sorted(set(s.params_versions.values()))
@@ -61,7 +68,9 @@ def summary_text(s: SwarmSummary, targets: tuple[int, ...] = ()) -> Text:
     if s.failsafes:
         t.append("\n")
         t.append("FAILSAFE ", style="bold white on red")
-        t.append("  ".join(f"{vid}: {fs}" for vid, fs in sorted(s.failsafes.items())), style="bold red")
+        t.append(
+            "  ".join(f"{vid}: {fs}" for vid, fs in sorted(s.failsafes.items())), style="bold red"
+        )
     return t
 
 

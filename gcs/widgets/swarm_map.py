@@ -122,7 +122,7 @@ def render_map(data: MapData, width: int, height: int) -> Text:
         put(v.state.position[0], v.state.position[1], vehicle_glyph(v.vehicle_id), style)
 
     header = f" N↑  centre {cx:.0f},{cy:.0f} m "
-    for i, ch in enumerate(header[: width]):
+    for i, ch in enumerate(header[:width]):
         grid[0][i] = ch
         styles[0][i] = "bold"
     text = Text()

@@ -38,8 +38,22 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 
 #: Columns by how much an operator needs them; on a narrow terminal they are dropped from the
 #: end of this list until a row fits with at least ACK_MIN cells for `last ack`.
-KEEP_ORDER = ("id", "state", "mode", "arm", "link", "ack", "alt", "batt", "err", "pos", "air",
-              "speed", "slot", "nbrs")  # fmt: skip
+KEEP_ORDER = (
+    "id",
+    "state",
+    "mode",
+    "arm",
+    "link",
+    "ack",
+    "alt",
+    "batt",
+    "err",
+    "pos",
+    "air",
+    "speed",
+    "slot",
+    "nbrs",
+)
 ALWAYS = 5  # id, state, mode, arm, link are never dropped
 ACK_MIN = 18  # fits every compact form but a rejection reason ("triangle 8m 0° done")
 PAD = 1  # DataTable cell padding, each side

@@ -57,8 +57,9 @@ class Driver:
 
     async def __aenter__(self) -> Driver:
         key = load_key(self.cfg.key_file, self.cfg.kind, dev_name=self.cfg.name)
-        self.link = await LinkEndpoint.open(self.cfg.gcs_id, self.cfg.gcs_addr, key,
-                                            on_message=self._on_message)  # fmt: skip
+        self.link = await LinkEndpoint.open(
+            self.cfg.gcs_id, self.cfg.gcs_addr, key, on_message=self._on_message
+        )
         self.sender = CommandSender(self.link, self.cfg.roster())
         self._hb_task = asyncio.create_task(self._heartbeat(), name="driver-heartbeat")
         return self
@@ -82,8 +83,9 @@ class Driver:
         while True:
             if self.heartbeats and self.link is not None:
                 seq += 1
-                self.link.send_many(GcsHeartbeat(self.cfg.gcs_id, seq, time.time()),
-                                    self.cfg.roster().values())  # fmt: skip
+                self.link.send_many(
+                    GcsHeartbeat(self.cfg.gcs_id, seq, time.time()), self.cfg.roster().values()
+                )
             await asyncio.sleep(period)
 
     def new_id(self) -> int:
@@ -94,19 +96,24 @@ class Driver:
         assert self.sender is not None
         return await self.sender.send(cmd, deadline_s=deadline_s)
 
-    async def wait_for(self, pred: Callable[[dict[int, VehicleState]], bool], timeout: float,
-                       what: str) -> float:  # fmt: skip
+    async def wait_for(
+        self, pred: Callable[[dict[int, VehicleState]], bool], timeout: float, what: str
+    ) -> float:
         """Poll the newest states until `pred` holds; returns the wait, raises on timeout."""
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout:
             if pred(self.states):
                 return time.monotonic() - t0
             await asyncio.sleep(0.05)
-        summary = {v: (s.agent_state, s.mode, round(s.position[2], 1), s.failsafe)
-                   for v, s in sorted(self.states.items())}  # fmt: skip
+        summary = {
+            v: (s.agent_state, s.mode, round(s.position[2], 1), s.failsafe)
+            for v, s in sorted(self.states.items())
+        }
         raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; states {summary}")
 
-    def all_in(self, vids: Sequence[int], *states: str) -> Callable[[dict[int, VehicleState]], bool]:
+    def all_in(
+        self, vids: Sequence[int], *states: str
+    ) -> Callable[[dict[int, VehicleState]], bool]:
         def pred(st: dict[int, VehicleState]) -> bool:
             return all(v in st and st[v].agent_state in states for v in vids)
 
@@ -156,7 +163,7 @@ def heartbeat_frames(data: bytes) -> list[bytes]:
         plen, incompat = data[i + 1], data[i + 2]
         if plen <= 9 and data[i + 7] == data[i + 8] == data[i + 9] == 0:  # message id 0
             # a candidate: the caller's parser checks its CRC (a false start fails it)
-            out.append(data[i:i + 12 + plen + (13 if incompat & 1 else 0)])
+            out.append(data[i : i + 12 + plen + (13 if incompat & 1 else 0)])
         i = data.find(b"\xfd", i + 1)
     return out
 
@@ -182,7 +189,8 @@ class MavMonitor:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, MONITOR_RCVBUF)
         sock.bind(("127.0.0.1", port))
         self._transport, _ = await loop.create_datagram_endpoint(
-            lambda: _MavProtocol(self), sock=sock)
+            lambda: _MavProtocol(self), sock=sock
+        )
         return self
 
     def _feed(self, data: bytes) -> None:
@@ -191,8 +199,7 @@ class MavMonitor:
             parser = mavlink2.MAVLink(None)  # one per frame: a false start leaves no state
             parser.robust_parsing = True
             try:
-                msgs += [m for m in parser.parse_buffer(frame) or []
-                         if m.get_type() == "HEARTBEAT"]
+                msgs += [m for m in parser.parse_buffer(frame) or [] if m.get_type() == "HEARTBEAT"]
             except Exception:
                 continue
         for msg in msgs:
@@ -211,8 +218,10 @@ class MavMonitor:
             if v is not None and v.last_rx > t0:
                 return v
             await asyncio.sleep(0.02)
-        raise AssertionError(f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
-                             f"({self.vehicles.get(sysid)})")
+        raise AssertionError(
+            f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
+            f"({self.vehicles.get(sysid)})"
+        )
 
     def close(self) -> None:
         if self._transport is not None:
@@ -254,8 +263,12 @@ class Flight(Rig):
     async def healthy(self, timeout: float = 40.0) -> None:
         d = self.driver
         await d.wait_for(
-            lambda st: all(v in st and st[v].health_ok and st[v].agent_state == "idle"
-                           for v in self.vids), timeout, "every vehicle idle and healthy")
+            lambda st: all(
+                v in st and st[v].health_ok and st[v].agent_state == "idle" for v in self.vids
+            ),
+            timeout,
+            "every vehicle idle and healthy",
+        )
 
     async def take_off(self, altitude: float | None = None, timeout: float = 60.0) -> None:
         await self.healthy()
@@ -264,12 +277,17 @@ class Flight(Rig):
         assert all(a.status.value == "accepted" for a in acks.values()), acks
         await d.wait_for(d.all_in(self.vids, "hovering"), timeout, "hovering")
 
-    async def formation(self, shape: str, spacing: float,
-                        target: tuple[float, float] | None = None,
-                        slots: dict[int, int] | None = None) -> dict[int, Ack]:
+    async def formation(
+        self,
+        shape: str,
+        spacing: float,
+        target: tuple[float, float] | None = None,
+        slots: dict[int, int] | None = None,
+    ) -> dict[int, Ack]:
         d = self.driver
-        acks = await d.send(Command.set_formation(d.new_id(), shape, spacing, slots=slots,
-                                                  target=target))
+        acks = await d.send(
+            Command.set_formation(d.new_id(), shape, spacing, slots=slots, target=target)
+        )
         assert all(a.status.value == "accepted" for a in acks.values()), acks
         return acks
 
@@ -281,29 +299,52 @@ def tolerant_agent(**changes: Any) -> AgentConfig:
     loop-stall or position-loss failsafes of a test about something else. Tests of those
     failsafes pass their own limits.
     """
-    base: dict[str, Any] = {"loop_stall_s": 1.5, "position_timeout_s": 2.5, "autopilot_timeout_s": 5.0,
-            "neighbour_timeout_s": 2.0}  # fmt: skip
+    base: dict[str, Any] = {
+        "loop_stall_s": 1.5,
+        "position_timeout_s": 2.5,
+        "autopilot_timeout_s": 5.0,
+        "neighbour_timeout_s": 2.0,
+    }
     base.update(changes)
     return AgentConfig(**base)
 
 
 @asynccontextmanager
-async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
-              autopilot: str = "sim", altitude: float = 5.0,
-              agent: AgentConfig | None = None, cvpf: Any = None,
-              link: LinkConfig | None = None,
-              agent_env: dict[int, dict[str, str]] | None = None,
-              sim_spacing: float = 5.0, gcs_id: int = GCS_ID,
-              serial: bool = False, host_size: int = 1, sim_layout: str = "line",
-              connect_timeout: float = 20.0) -> AsyncIterator[Rig]:
+async def rig(
+    procs: ProcessGroup,
+    ports: Any,
+    tmp_path: Path,
+    count: int,
+    *,
+    autopilot: str = "sim",
+    altitude: float = 5.0,
+    agent: AgentConfig | None = None,
+    cvpf: Any = None,
+    link: LinkConfig | None = None,
+    agent_env: dict[int, dict[str, str]] | None = None,
+    sim_spacing: float = 5.0,
+    gcs_id: int = GCS_ID,
+    serial: bool = False,
+    host_size: int = 1,
+    sim_layout: str = "line",
+    connect_timeout: float = 20.0,
+) -> AsyncIterator[Rig]:
     """Simulator (or real PX4 SITL) and `count` agents, all on the test's ports.
 
     serial=True: the simulator serves every API link on a pty pair (`--serial-api`) and each
     agent's autopilot URL is `serial:///dev/pts/N:921600`, read from the simulator's output.
     """
-    cfg = sitl_swarm(count, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-                     link_vehicle_base=ports.link_vehicle, altitude=altitude,
-                     agent=agent or tolerant_agent(), cvpf=cvpf, link=link, gcs_id=gcs_id)
+    cfg = sitl_swarm(
+        count,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        altitude=altitude,
+        agent=agent or tolerant_agent(),
+        cvpf=cvpf,
+        link=link,
+        gcs_id=gcs_id,
+    )
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     mav = await MavMonitor().open(ports.gcs_remote)
@@ -311,19 +352,35 @@ async def rig(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, *,
     if autopilot == "px4":
         px4 = px4_bin()
         assert px4, "DUSS_PX4_BIN is not set"
-    sim = start_sim(procs, cfg, ports, spacing=sim_spacing, layout=sim_layout, status_interval=0,
-                    px4=px4,
-                    work_dir=run_dir / "px4" if px4 else None,
-                    extra=["--serial-api"] if serial else ())
+    sim = start_sim(
+        procs,
+        cfg,
+        ports,
+        spacing=sim_spacing,
+        layout=sim_layout,
+        status_interval=0,
+        px4=px4,
+        work_dir=run_dir / "px4" if px4 else None,
+        extra=["--serial-api"] if serial else (),
+    )
     await asyncio.to_thread(wait_sim_ready, sim)
     if serial:
         urls = await serial_urls(sim, count)
-        cfg = dataclasses.replace(cfg, vehicles=tuple(
-            dataclasses.replace(v, autopilot=urls[v.id]) for v in cfg.vehicles))
+        cfg = dataclasses.replace(
+            cfg, vehicles=tuple(dataclasses.replace(v, autopilot=urls[v.id]) for v in cfg.vehicles)
+        )
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     epoch = time.time()
-    agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch, env=agent_env,
-                          connect_timeout=connect_timeout, host_size=host_size)  # fmt: skip
+    agents = start_agents(
+        procs,
+        cfg_path,
+        run_dir,
+        cfg.vehicle_ids,
+        epoch,
+        env=agent_env,
+        connect_timeout=connect_timeout,
+        host_size=host_size,
+    )
     try:
         yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
     finally:
@@ -337,20 +394,25 @@ async def serial_urls(sim: Child, count: int, timeout: float = 20.0) -> dict[int
     """MAVSDK URLs of the simulator's serial API links (`serial://PATH:BAUD`), by vehicle id."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        found = {int(m[1]): f"serial://{m[2]}:{m[3]}" for m in _SERIAL_LINE.finditer(sim.log_text())}
+        found = {
+            int(m[1]): f"serial://{m[2]}:{m[3]}" for m in _SERIAL_LINE.finditer(sim.log_text())
+        }
         if len(found) >= count:
             return found
         if not sim.alive():
             break
         await asyncio.sleep(0.05)
-    raise AssertionError(f"the simulator printed no serial paths for {count} vehicles:\n"
-                         f"{sim.log_text()[-2000:]}")
+    raise AssertionError(
+        f"the simulator printed no serial paths for {count} vehicles:\n{sim.log_text()[-2000:]}"
+    )
 
 
 @asynccontextmanager
-async def flight(procs: ProcessGroup, ports: Any, tmp_path: Path, count: int,
-                 **kwargs: Any) -> AsyncIterator[Flight]:  # fmt: skip
+async def flight(
+    procs: ProcessGroup, ports: Any, tmp_path: Path, count: int, **kwargs: Any
+) -> AsyncIterator[Flight]:
     """A rig (same options) and a driver standing in for the GCS."""
     async with rig(procs, ports, tmp_path, count, **kwargs) as r, Driver(r.cfg) as d:
-        yield Flight(r.cfg, r.cfg_path, r.run_dir, r.epoch, r.procs, r.mav, r.sim, r.agents,
-                     driver=d)  # fmt: skip
+        yield Flight(
+            r.cfg, r.cfg_path, r.run_dir, r.epoch, r.procs, r.mav, r.sim, r.agents, driver=d
+        )

@@ -14,8 +14,12 @@ from swarmconfig import dump_swarm, sitl_swarm
 
 
 def _config(tmp_path: Path, ports: Any, edit: Any = None) -> Path:
-    cfg = sitl_swarm(2, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-                     link_vehicle_base=ports.link_vehicle)  # fmt: skip
+    cfg = sitl_swarm(
+        2,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+    )
     path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     doc = yaml.safe_load(path.read_text())
     if edit is not None:
@@ -45,21 +49,26 @@ CASES = {
     "unknown-key": (lambda d: d["agent"].update(bogus_knob=1), ("bogus_knob",)),
     "missing-key-file": (lambda d: _field(d, "/nonexistent/duss.key"), ("/nonexistent/duss.key",)),
     "field-without-key": (lambda d: _field(d, None), ("key",)),
-    "bad-url": (lambda d: d["vehicles"][0].update(autopilot="udpin://not a host:x"), ("udpin://not a host:x",)),
+    "bad-url": (
+        lambda d: d["vehicles"][0].update(autopilot="udpin://not a host:x"),
+        ("udpin://not a host:x",),
+    ),
     "unknown-vehicle": (None, ("vehicle id 9",)),
     "unreachable-autopilot": (None, ("no autopilot answered",)),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_wrong_start_fails_with_one_line(procs: ProcessGroup, ports: Any, tmp_path: Path,
-                                         case: str, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+def test_wrong_start_fails_with_one_line(
+    procs: ProcessGroup, ports: Any, tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.delenv("DUSS_SWARM_KEY", raising=False)
     edit, needles = CASES[case]
     cfg = _config(tmp_path, ports, edit)
     vid = "9" if case == "unknown-vehicle" else "1"
-    rc, lines = _run(procs, cfg, "--id", vid, "--connect-timeout", "1.5",
-                     "--run-dir", str(tmp_path / "run"))  # fmt: skip
+    rc, lines = _run(
+        procs, cfg, "--id", vid, "--connect-timeout", "1.5", "--run-dir", str(tmp_path / "run")
+    )
     errors = [ln for ln in lines if "error" in ln.lower()]
     assert rc == 2, lines
     assert len(errors) == 1, lines
@@ -69,8 +78,9 @@ def test_wrong_start_fails_with_one_line(procs: ProcessGroup, ports: Any, tmp_pa
     assert not (tmp_path / "run" / "vehicle-1.csv").exists()  # nothing started
 
 
-def test_shipped_field_config_refuses_to_start_without_its_key(procs: ProcessGroup,
-                                                               tmp_path: Path) -> None:  # fmt: skip
+def test_shipped_field_config_refuses_to_start_without_its_key(
+    procs: ProcessGroup, tmp_path: Path
+) -> None:
     cfg = Path(__file__).resolve().parents[2] / "configs" / "field-3.yaml"
     rc, lines = _run(procs, cfg, "--id", "1", "--run-dir", str(tmp_path / "run"))
     errors = [ln for ln in lines if "error" in ln.lower()]

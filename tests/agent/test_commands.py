@@ -59,28 +59,44 @@ def test_set_formation_keeps_the_target_unless_given() -> None:
 
 
 def test_land_all_in_the_air_lands_now_and_on_the_ground_does_nothing() -> None:
-    out = decide(Command.simple(CommandKind.LAND_ALL, 5), FlightStateMachine(S.HOLD),
-                 Motion.initial(CFG), CFG, 1, healthy=True)  # fmt: skip
+    out = decide(
+        Command.simple(CommandKind.LAND_ALL, 5),
+        FlightStateMachine(S.HOLD),
+        Motion.initial(CFG),
+        CFG,
+        1,
+        healthy=True,
+    )
     assert out.status is AckStatus.ACCEPTED and out.land_now
-    out = decide(Command.simple(CommandKind.LAND_ALL, 6), FlightStateMachine(S.IDLE),
-                 Motion.initial(CFG), CFG, 1, healthy=True)  # fmt: skip
+    out = decide(
+        Command.simple(CommandKind.LAND_ALL, 6),
+        FlightStateMachine(S.IDLE),
+        Motion.initial(CFG),
+        CFG,
+        1,
+        healthy=True,
+    )
     assert out.status is AckStatus.ACCEPTED and not out.land_now
 
 
 def test_kill_needs_its_confirmation_value() -> None:
     sm = FlightStateMachine(S.FORMATION)
-    assert decide(Command.kill(7, KILL_CONFIRM), sm, Motion.initial(CFG), CFG, 1,
-                  healthy=True).status is AckStatus.ACCEPTED  # fmt: skip
+    assert (
+        decide(Command.kill(7, KILL_CONFIRM), sm, Motion.initial(CFG), CFG, 1, healthy=True).status
+        is AckStatus.ACCEPTED
+    )
     assert sm.state == S.KILLED
 
 
 def test_set_params_merges_over_the_swarm_block_and_rejects_bad_values() -> None:
     sm = FlightStateMachine(S.FORMATION)
-    ok = decide(Command.set_params(8, 3, {"v_limit": 1.5}), sm, Motion.initial(CFG), CFG, 1,
-                healthy=True)  # fmt: skip
+    ok = decide(
+        Command.set_params(8, 3, {"v_limit": 1.5}), sm, Motion.initial(CFG), CFG, 1, healthy=True
+    )
     assert ok.status is AckStatus.ACCEPTED and ok.params is not None
     assert math.isclose(ok.params.v_limit, 1.5)
-    bad = decide(Command.set_params(9, 4, {"v_limit": -1.0}), sm, Motion.initial(CFG), CFG, 1,
-                 healthy=True)  # fmt: skip
+    bad = decide(
+        Command.set_params(9, 4, {"v_limit": -1.0}), sm, Motion.initial(CFG), CFG, 1, healthy=True
+    )
     assert bad.status is AckStatus.REJECTED and bad.reason.startswith("set_params:")
     assert bad.params is None

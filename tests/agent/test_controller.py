@@ -39,9 +39,14 @@ def test_plan_offsets_follow_cvpf_and_slots() -> None:
     assert dict(by_id.slots) == {2: 0, 5: 1, 9: 2}
 
 
-@pytest.mark.parametrize("slots, match", [
-    ({}, "no slots"), ({1: 0, 2: 2}, "0..1"), ({1: 0, 2: 0}, "0..1|share"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "slots, match",
+    [
+        ({}, "no slots"),
+        ({1: 0, 2: 2}, "0..1"),
+        ({1: 0, 2: 0}, "0..1|share"),
+    ],
+)
 def test_plan_rejects_bad_slots(slots: dict[int, int], match: str) -> None:
     with pytest.raises(FormationPlanError, match=match):
         FormationPlan.build("line", 8.0, 0.0, slots)
@@ -55,8 +60,9 @@ def test_plan_rejects_unknown_shape() -> None:
 def test_in_slot_and_level_means_no_command() -> None:
     plan = FormationPlan.build("line", 8.0, 0.0, {1: 0, 2: 1})
     ns = nbrs((2, 8.0, 0.0))
-    out = control_step(1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (4.0, 0.0),
-                       np.zeros(2), 0.05, P)  # fmt: skip
+    out = control_step(
+        1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (4.0, 0.0), np.zeros(2), 0.05, P
+    )
     assert np.allclose(out.cmd, 0.0, atol=1e-6)
     assert out.slot == pytest.approx((0.0, 0.0)) and out.members == (2,)
     assert out.offset == pytest.approx((-4.0, 0.0))
@@ -65,8 +71,9 @@ def test_in_slot_and_level_means_no_command() -> None:
 def test_off_slot_steers_toward_it_rate_limited() -> None:
     plan = FormationPlan.build("line", 8.0, 0.0, {1: 0, 2: 1})
     ns = nbrs((2, 8.0, 0.0))
-    out = control_step(1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (4.0, 20.0),
-                       np.zeros(2), 0.05, P)  # fmt: skip
+    out = control_step(
+        1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (4.0, 20.0), np.zeros(2), 0.05, P
+    )
     assert out.cmd[1] > 0  # slot is north
     assert np.hypot(out.cmd[0], out.cmd[1]) <= P.a_max * 0.05 + 1e-9  # from rest: one step
 
@@ -74,21 +81,34 @@ def test_off_slot_steers_toward_it_rate_limited() -> None:
 def test_bystanders_only_push_away() -> None:
     plan = FormationPlan.build("line", 8.0, 0.0, {1: 0})  # vehicle 3 is not in the formation
     ns = nbrs((3, 2.0, 0.0))
-    out = control_step(1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (0.0, 0.0),
-                       np.zeros(2), 0.05, P)  # fmt: skip
+    out = control_step(
+        1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, ns, (0.0, 0.0), np.zeros(2), 0.05, P
+    )
     assert out.bystanders == (3,) and out.members == ()
     assert out.cmd[0] < 0  # pushed west, away from the bystander east of it
     assert np.hypot(out.cmd[0], out.cmd[1]) <= P.v_limit + 1e-9
-    far = control_step(1, np.array([0.0, 0.0]), np.zeros(2), 5.0, 5.0, plan, nbrs((3, 20.0, 0.0)),
-                       (0.0, 0.0), np.zeros(2), 0.05, P)  # fmt: skip
+    far = control_step(
+        1,
+        np.array([0.0, 0.0]),
+        np.zeros(2),
+        5.0,
+        5.0,
+        plan,
+        nbrs((3, 20.0, 0.0)),
+        (0.0, 0.0),
+        np.zeros(2),
+        0.05,
+        P,
+    )
     assert np.allclose(far.cmd[:2], 0.0)  # beyond d_rep: no pull towards it
 
 
 def test_own_id_must_have_a_slot() -> None:
     plan = FormationPlan.build("line", 8.0, 0.0, {2: 0})
     with pytest.raises(FormationPlanError, match="no slot"):
-        control_step(1, np.zeros(2), np.zeros(2), 5.0, 5.0, plan, nbrs(), (0.0, 0.0),
-                     np.zeros(2), 0.05, P)  # fmt: skip
+        control_step(
+            1, np.zeros(2), np.zeros(2), 5.0, 5.0, plan, nbrs(), (0.0, 0.0), np.zeros(2), 0.05, P
+        )
 
 
 def test_altitude_loop_and_centroid_and_speed_cap() -> None:

@@ -49,13 +49,20 @@ def e_f(states: dict[int, VehicleState], vids: Sequence[int]) -> float:
 
 def formed(vids: Sequence[int], shape: str, tol: float = 0.5):
     def pred(st: dict[int, VehicleState]) -> bool:
-        return (all(v in st and st[v].agent_state == "formation" and st[v].formation == shape
-                    for v in vids) and e_f(st, vids) < tol)  # fmt: skip
+        return (
+            all(
+                v in st and st[v].agent_state == "formation" and st[v].formation == shape
+                for v in vids
+            )
+            and e_f(st, vids) < tol
+        )
 
     return pred
 
 
-async def hold_for(f: Flight, seconds: float, vids: Sequence[int], state: str = "formation") -> None:
+async def hold_for(
+    f: Flight, seconds: float, vids: Sequence[int], state: str = "formation"
+) -> None:
     """Stay `seconds` and check every listed vehicle keeps `state` the whole time."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -72,8 +79,9 @@ def stop_agents(f: Flight) -> None:
 
 
 @pytest.mark.xdist_group("agent-flight-3")
-async def test_mission_line_goto_triangle_land(procs: ProcessGroup, ports, tmp_path: Path,
-                                               autopilot: str) -> None:  # fmt: skip
+async def test_mission_line_goto_triangle_land(
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     vids = (1, 2, 3)
     async with flight(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=5.0) as f:
         d = f.driver
@@ -95,13 +103,18 @@ async def test_mission_line_goto_triangle_land(procs: ProcessGroup, ports, tmp_p
         await hold_for(f, 6.0, vids)
         acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
         assert all(a.status.value == "accepted" for a in acks.values()), acks
-        await d.wait_for(lambda st: all(not st[v].armed and st[v].agent_state == "landed"
-                                        for v in vids), 60, "landed and disarmed")  # fmt: skip
+        await d.wait_for(
+            lambda st: all(not st[v].armed and st[v].agent_state == "landed" for v in vids),
+            60,
+            "landed and disarmed",
+        )
         stop_agents(f)
     m = report.score_run(f.run_dir)
-    print(f"\nmission: steady e_F {m.steady_formation_error_m:.3f} m, settling "
-          f"{m.settling_times_s} s, d_min {m.min_separation_m:.2f} m, goto error "
-          f"{m.target_error_m}, control {m.control}")  # fmt: skip
+    print(
+        f"\nmission: steady e_F {m.steady_formation_error_m:.3f} m, settling "
+        f"{m.settling_times_s} s, d_min {m.min_separation_m:.2f} m, goto error "
+        f"{m.target_error_m}, control {m.control}"
+    )
     assert m.vehicles == vids
     assert len(m.phases) >= 2 and all(ph.settling_time_s is not None for ph in m.phases), m.phases
     assert m.steady_formation_error_m is not None and m.steady_formation_error_m < 0.5
@@ -113,7 +126,8 @@ async def test_mission_line_goto_triangle_land(procs: ProcessGroup, ports, tmp_p
 
 @pytest.mark.xdist_group("agent-flight-3")
 async def test_killed_agent_falls_back_and_the_rest_keep_formation(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     async with flight(procs, ports, tmp_path, 3, autopilot=autopilot) as f:
         d = f.driver
         await f.take_off()
@@ -127,8 +141,11 @@ async def test_killed_agent_falls_back_and_the_rest_keep_formation(
             assert time.monotonic() - t_kill < 15, "vehicle 2 stayed in Offboard"
             await asyncio.sleep(0.05)
         print(f"\nkill -9: vehicle 2 left Offboard after {time.monotonic() - t_kill:.2f} s")
-        await d.wait_for(lambda st: all(2 not in st[v].neighbours for v in (1, 3)), 10,
-                         "vehicle 2 dropped from the neighbour sets")  # fmt: skip
+        await d.wait_for(
+            lambda st: all(2 not in st[v].neighbours for v in (1, 3)),
+            10,
+            "vehicle 2 dropped from the neighbour sets",
+        )
         print(f"kill -9: dropped from neighbour sets after {time.monotonic() - t_kill:.2f} s")
         end = time.monotonic() + 6.0
         while time.monotonic() < end:
@@ -142,7 +159,8 @@ async def test_killed_agent_falls_back_and_the_rest_keep_formation(
 
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     t1, t2 = 1.5, 4.0
     agent = tolerant_agent(gcs_loss_hold_s=t1, gcs_loss_land_s=t2)
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent) as f:
@@ -170,35 +188,48 @@ async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
         t0 = time.monotonic()
         task = asyncio.create_task(impersonate())
         try:
-            await d.wait_for(lambda st: st[1].agent_state == "hold"
-                             and st[1].failsafe == "gcs_lost_hold", 15, "hold")  # fmt: skip
+            await d.wait_for(
+                lambda st: st[1].agent_state == "hold" and st[1].failsafe == "gcs_lost_hold",
+                15,
+                "hold",
+            )
             t_hold = time.monotonic() - t0
-            await d.wait_for(lambda st: st[1].agent_state in ("landing", "landed")
-                             and st[1].failsafe == "gcs_lost_land", 20, "landing")  # fmt: skip
+            await d.wait_for(
+                lambda st: (
+                    st[1].agent_state in ("landing", "landed") and st[1].failsafe == "gcs_lost_land"
+                ),
+                20,
+                "landing",
+            )
             t_land = time.monotonic() - t0
         finally:
             task.cancel()
             impostor.close()
         assert answers == []  # not even a rejection: the agent does not talk to it
-        print(f"\nGCS loss: hold after {t_hold:.2f} s (T1 {t1}), land after {t_land:.2f} s "
-              f"(T2 {t2})")  # fmt: skip
+        print(
+            f"\nGCS loss: hold after {t_hold:.2f} s (T1 {t1}), land after {t_land:.2f} s (T2 {t2})"
+        )
         # Never early: the last heartbeat went out at most one period before t0.
         period = 1.0 / f.cfg.link.gcs_heartbeat_hz
         assert t_hold >= t1 - period and t_land >= t2 - period
-        await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60,
-                         "landed")  # fmt: skip
-    refused = [e.detail for e in read_events(f.run_dir / "events.csv")
-               if str(e.vehicle) == "1" and "refused datagrams" in e.detail]  # fmt: skip
+        await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60, "landed")
+    refused = [
+        e.detail
+        for e in read_events(f.run_dir / "events.csv")
+        if str(e.vehicle) == "1" and "refused datagrams" in e.detail
+    ]
     assert refused and "node 254" in refused[0] and "GCS id(s) 255 only" in refused[0], refused
 
 
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_frozen_control_loop_is_held_by_the_watchdog(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     agent = tolerant_agent(loop_stall_s=0.5)
     hooks = {1: {"DUSS_FAULT_HOOKS": "1"}}
-    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent,
-                      agent_env=hooks) as f:  # fmt: skip
+    async with flight(
+        procs, ports, tmp_path, 1, autopilot=autopilot, agent=agent, agent_env=hooks
+    ) as f:
         d = f.driver
         await f.take_off()
         await f.formation("line", 8.0, slots={1: 0})
@@ -207,14 +238,21 @@ async def test_frozen_control_loop_is_held_by_the_watchdog(
         await d.wait_for(lambda st: math.hypot(*st[1].velocity[:2]) > 1.5, 20, "moving")
         f.agents[1].signal(signal.SIGUSR1)
         t0 = time.monotonic()
-        await d.wait_for(lambda st: st[1].agent_state == "hold" and st[1].failsafe == "loop_stall",
-                         10, "hold by the loop watchdog")  # fmt: skip
-        print(f"\nloop stall: hold reported {time.monotonic() - t0:.2f} s after the freeze "
-              f"(limit {agent.loop_stall_s} s)")  # fmt: skip
+        await d.wait_for(
+            lambda st: st[1].agent_state == "hold" and st[1].failsafe == "loop_stall",
+            10,
+            "hold by the loop watchdog",
+        )
+        print(
+            f"\nloop stall: hold reported {time.monotonic() - t0:.2f} s after the freeze "
+            f"(limit {agent.loop_stall_s} s)"
+        )
         mav = f.mav.vehicles[1]
         t_mode = time.monotonic()
-        while not ((mav.custom_mode >> 16) & 0xFF == PX4_MAIN_AUTO
-                   and (mav.custom_mode >> 24) & 0xFF == PX4_SUB_LOITER):  # fmt: skip
+        while not (
+            (mav.custom_mode >> 16) & 0xFF == PX4_MAIN_AUTO
+            and (mav.custom_mode >> 24) & 0xFF == PX4_SUB_LOITER
+        ):
             assert time.monotonic() - t_mode < 5, "autopilot not in Hold"
             await asyncio.sleep(0.05)
         # Hold stops the vehicle although MAVSDK still repeats the frozen loop's last setpoint.
@@ -229,7 +267,8 @@ async def test_frozen_control_loop_is_held_by_the_watchdog(
 
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_garbage_and_forged_datagrams_change_nothing(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     vids = (1, 2)
     async with flight(procs, ports, tmp_path, 2, autopilot=autopilot) as f:
         d = f.driver
@@ -258,8 +297,9 @@ async def test_garbage_and_forged_datagrams_change_nothing(
                 forger.send_raw(rng.randbytes(rng.randrange(0, 1400)), target)
                 for msg in forged:
                     forger.send(msg, target)
-                async with await LinkEndpoint.open(2, ("127.0.0.1", ports.spare + 1),
-                                                   wrong) as peer:  # fmt: skip
+                async with await LinkEndpoint.open(
+                    2, ("127.0.0.1", ports.spare + 1), wrong
+                ) as peer:
                     peer.send(fake_peer, target)
                 cut = rng.randrange(1, len(genuine))
                 forger.send_raw(genuine[:cut], target)  # truncated genuine LAND_ALL
@@ -277,10 +317,10 @@ async def test_garbage_and_forged_datagrams_change_nothing(
         assert (await f.mav.fresh(1)).main_mode == PX4_MAIN_OFFBOARD
 
 
-
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_land_all_lands_at_once_and_wrong_commands_are_rejected(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     vids = (1, 2)
     async with flight(procs, ports, tmp_path, 2, autopilot=autopilot) as f:
         d = f.driver
@@ -288,8 +328,9 @@ async def test_land_all_lands_at_once_and_wrong_commands_are_rejected(
         await f.formation("line", 8.0, target=(2.5, 0.0))
         await d.wait_for(formed(vids, "line"), 30, "line formed")
         acks = await d.send(Command.takeoff(d.new_id(), 5.0))
-        assert all(a.status.value == "rejected" and "takeoff" in a.reason
-                   for a in acks.values()), acks  # fmt: skip
+        assert all(a.status.value == "rejected" and "takeoff" in a.reason for a in acks.values()), (
+            acks
+        )
         acks = await d.send(Command.set_formation(d.new_id(), "line", 8.0, slots={1: 0, 2: 5}))
         assert all(a.status.value == "rejected" for a in acks.values()), acks
         assert d.sender is not None
@@ -297,32 +338,43 @@ async def test_land_all_lands_at_once_and_wrong_commands_are_rejected(
         progress = d.sender.land_all()
         assert await progress.wait(10.0), progress.status
         t_ack = time.monotonic() - t0
-        while not all((f.mav.vehicles[v].custom_mode >> 16) & 0xFF == 4
-                      and (f.mav.vehicles[v].custom_mode >> 24) & 0xFF == 6 for v in vids):
+        while not all(
+            (f.mav.vehicles[v].custom_mode >> 16) & 0xFF == 4
+            and (f.mav.vehicles[v].custom_mode >> 24) & 0xFF == 6
+            for v in vids
+        ):
             assert time.monotonic() - t0 < 10, "autopilots not in Land"
             await asyncio.sleep(0.02)
         t_land = time.monotonic() - t0
-        print(f"\nLAND_ALL: acked by all after {t_ack:.3f} s, every autopilot in Land after "
-              f"{t_land:.2f} s")  # fmt: skip
+        print(
+            f"\nLAND_ALL: acked by all after {t_ack:.3f} s, every autopilot in Land after "
+            f"{t_land:.2f} s"
+        )
         await d.wait_for(d.all_in(vids, "emergency_land", "landed"), 5, "emergency_land")
         acks = await d.send(Command.simple(CommandKind.HOLD, d.new_id()))
-        assert all(a.status.value == "rejected" and "emergency" in a.reason
-                   for a in acks.values()), acks  # fmt: skip
-        await d.wait_for(lambda st: all(st[v].agent_state == "landed" and not st[v].armed
-                                        for v in vids), 60, "landed")  # fmt: skip
+        assert all(
+            a.status.value == "rejected" and "emergency" in a.reason for a in acks.values()
+        ), acks
+        await d.wait_for(
+            lambda st: all(st[v].agent_state == "landed" and not st[v].armed for v in vids),
+            60,
+            "landed",
+        )
 
 
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_confirmed_kill_disarms_in_the_air(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, altitude=3.0) as f:
         d = f.driver
         await f.take_off()
         assert (await f.mav.fresh(1)).armed
         acks = await d.send(Command.kill(d.new_id(), "KILL-DISARM-IN-AIR"))
         assert acks[1].status.value == "accepted", acks
-        await d.wait_for(lambda st: st[1].agent_state == "killed" and not st[1].armed, 10,
-                         "killed and disarmed")  # fmt: skip
+        await d.wait_for(
+            lambda st: st[1].agent_state == "killed" and not st[1].armed, 10, "killed and disarmed"
+        )
         t0 = time.monotonic()
         while f.mav.vehicles[1].armed:
             assert time.monotonic() - t0 < 5, "autopilot still armed"
@@ -330,8 +382,9 @@ async def test_confirmed_kill_disarms_in_the_air(
 
 
 @pytest.mark.xdist_group("agent-flight-3")
-async def test_formation_holds_over_an_impaired_link(procs: ProcessGroup, ports, tmp_path: Path,
-                                                     autopilot: str) -> None:  # fmt: skip
+async def test_formation_holds_over_an_impaired_link(
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     """The paper's field link: 200-600 ms delay and loss, applied at every agent's endpoint."""
     vids = (1, 2, 3)
     link = LinkConfig(delay="200-600ms", loss="10%", seed=5)

@@ -113,29 +113,43 @@ def _held(vid: int, failsafe: str) -> Any:
 async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_path: Path) -> None:
     n = 4
     agent_cfg = tolerant_agent(loop_stall_s=0.6, autopilot_timeout_s=2.0)
-    cfg = sitl_swarm(n, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-                     link_vehicle_base=ports.link_vehicle, altitude=5.0, agent=agent_cfg)  # fmt: skip
+    cfg = sitl_swarm(
+        n,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        altitude=5.0,
+        agent=agent_cfg,
+    )
     # Vehicle 3's API link goes through a relay: the simulator sends to its usual port, the
     # agent listens on a spare one.
     v3 = cfg.vehicle(3)
     relay_port = ports.spare
-    cfg = dataclasses.replace(cfg, vehicles=tuple(
-        dataclasses.replace(v, autopilot=f"udpin://127.0.0.1:{relay_port}") if v.id == 3 else v
-        for v in cfg.vehicles))  # fmt: skip
+    cfg = dataclasses.replace(
+        cfg,
+        vehicles=tuple(
+            dataclasses.replace(v, autopilot=f"udpin://127.0.0.1:{relay_port}") if v.id == 3 else v
+            for v in cfg.vehicles
+        ),
+    )
     relay = _Relay(int(v3.autopilot.rsplit(":", 1)[1]), relay_port)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
     await asyncio.to_thread(wait_sim_ready, sim)
-    host = AgentHost(cfg, cfg.vehicle_ids, run_dir=run_dir, epoch=time.time(),
-                     connect_timeout=20.0)  # fmt: skip
+    host = AgentHost(cfg, cfg.vehicle_ids, run_dir=run_dir, epoch=time.time(), connect_timeout=20.0)
     stop = asyncio.Event()
     host_task = asyncio.create_task(host.run(stop))
     try:
         async with Driver(cfg) as d:
             vids = cfg.vehicle_ids
-            await d.wait_for(lambda st: all(v in st and st[v].health_ok and st[v].agent_state
-                                            == "idle" for v in vids), 60, "all idle, healthy")  # fmt: skip
+            await d.wait_for(
+                lambda st: all(
+                    v in st and st[v].health_ok and st[v].agent_state == "idle" for v in vids
+                ),
+                60,
+                "all idle, healthy",
+            )
             acks = await d.send(Command.takeoff(d.new_id(), 5.0))
             assert all(a.status.value == "accepted" for a in acks.values()), acks
             await d.wait_for(d.all_in(vids, "hovering"), 60, "hovering")

@@ -39,11 +39,17 @@ async def wait_until(cond, timeout: float = 5.0) -> bool:  # type: ignore[no-unt
 
 
 @pytest.fixture(params=[None, 200], ids=["default-gcs-id", "gcs-id-200"])
-async def agent(request: pytest.FixtureRequest, ports: PortBlock,
-                tmp_path: Path) -> AsyncIterator[Agent]:  # fmt: skip
+async def agent(
+    request: pytest.FixtureRequest, ports: PortBlock, tmp_path: Path
+) -> AsyncIterator[Agent]:
     kw = {} if request.param is None else {"gcs_id": request.param}
-    cfg = sitl_swarm(3, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-                     link_vehicle_base=ports.link_vehicle, **kw)  # fmt: skip
+    cfg = sitl_swarm(
+        3,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        **kw,
+    )
     ap = Autopilot(cfg.vehicle(1).autopilot)
     a = Agent(cfg, 1, run_dir=tmp_path, epoch=time.time(), key=swarm_key(cfg), autopilot=ap)
     await a.open_link()
@@ -75,8 +81,9 @@ async def node(a: Agent, sender: int, port: int) -> Node:
     return Node(await LinkEndpoint.open(sender, ("127.0.0.1", port), swarm_key(a.cfg)))
 
 
-async def test_commands_and_heartbeats_only_from_the_configured_gcs_id(agent: Agent,
-                                                                       ports: PortBlock) -> None:  # fmt: skip
+async def test_commands_and_heartbeats_only_from_the_configured_gcs_id(
+    agent: Agent, ports: PortBlock
+) -> None:
     a = agent
     assert a.link is not None and a.receiver is not None
     gcs_id = a.cfg.gcs_id
@@ -120,7 +127,9 @@ async def test_states_only_from_vehicles_of_the_swarm(agent: Agent, ports: PortB
     peer = await node(a, 3, ports.spare + 1)
     try:
         now = time.time()
-        stranger.send(VehicleState(9, now, (1.0, 1.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
+        stranger.send(
+            VehicleState(9, now, (1.0, 1.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr
+        )
         peer.send(VehicleState(3, now, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
         assert await wait_until(lambda: a.nbrs.latest(3) is not None)
         assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 1)

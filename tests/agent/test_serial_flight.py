@@ -18,8 +18,11 @@ from duss.launch import ProcessGroup
 from swarmlink import Command, CommandKind, VehicleState
 from tests.agent.driver import Flight, flight
 
-pytestmark = [pytest.mark.flight, pytest.mark.timeout(240),
-              pytest.mark.xdist_group("agent-flight-serial")]  # fmt: skip
+pytestmark = [
+    pytest.mark.flight,
+    pytest.mark.timeout(240),
+    pytest.mark.xdist_group("agent-flight-serial"),
+]
 
 
 def _e_f(st: dict[int, VehicleState], vids: tuple[int, ...]) -> float:
@@ -29,11 +32,14 @@ def _e_f(st: dict[int, VehicleState], vids: tuple[int, ...]) -> float:
     return float(np.sqrt((d**2).sum(axis=1).mean()))
 
 
-async def test_every_agent_flies_over_a_pty_serial_link(procs: ProcessGroup, ports,
-                                                        tmp_path: Path) -> None:  # fmt: skip
+async def test_every_agent_flies_over_a_pty_serial_link(
+    procs: ProcessGroup, ports, tmp_path: Path
+) -> None:
     async with flight(procs, ports, tmp_path, 3, serial=True) as f:
-        assert all(v.autopilot.startswith("serial:///dev/pts/") and v.autopilot.endswith(":921600")
-                   for v in f.cfg.vehicles), [v.autopilot for v in f.cfg.vehicles]
+        assert all(
+            v.autopilot.startswith("serial:///dev/pts/") and v.autopilot.endswith(":921600")
+            for v in f.cfg.vehicles
+        ), [v.autopilot for v in f.cfg.vehicles]
         await fly_line_goto_land(f)
         for c in f.agents.values():
             f.procs.stop(c)
@@ -54,6 +60,7 @@ async def fly_line_goto_land(f: Flight) -> None:
                 return False
             c = np.mean([st[v].position[:2] for v in vids], axis=0)
             return _e_f(st, vids) < 0.5 and math.hypot(c[0] - x, c[1] - y) < 1.0
+
         return pred
 
     await d.wait_for(formed_at(5.0, 0.0), 40, "line formed over serial")
@@ -62,6 +69,9 @@ async def fly_line_goto_land(f: Flight) -> None:
     await d.wait_for(formed_at(5.0, 20.0), 60, "formation at the goto point")
     acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
     assert all(a.status.value == "accepted" for a in acks.values()), acks
-    await d.wait_for(lambda st: all(not st[v].armed and st[v].agent_state == "landed"
-                                    for v in vids), 60, "landed and disarmed")  # fmt: skip
+    await d.wait_for(
+        lambda st: all(not st[v].armed and st[v].agent_state == "landed" for v in vids),
+        60,
+        "landed and disarmed",
+    )
     assert not f.crashed(), f.crashed()

@@ -20,7 +20,11 @@ from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
 from tests.agent.driver import PX4_MAIN_OFFBOARD, rig
 
-pytestmark = [pytest.mark.flight, pytest.mark.timeout(900), pytest.mark.xdist_group("agent-flight-3")]
+pytestmark = [
+    pytest.mark.flight,
+    pytest.mark.timeout(900),
+    pytest.mark.xdist_group("agent-flight-3"),
+]
 
 SORTIES = 3
 SORTIE = {
@@ -37,17 +41,30 @@ HOLD_BEFORE_ARMING = "Hold selected before arming"
 
 
 async def test_three_sorties_with_the_same_agents_and_autopilots(
-        procs: ProcessGroup, ports, tmp_path: Path, autopilot: str) -> None:  # fmt: skip
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
     mission = tmp_path / "sortie.yaml"
     mission.write_text(yaml.safe_dump(SORTIE, sort_keys=False))
     # A GCS id other than the default: the runner and the agents both take it from the YAML.
-    async with rig(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=4.0,
-                   gcs_id=200) as r:  # fmt: skip
+    async with rig(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=4.0, gcs_id=200) as r:
         for n in range(1, SORTIES + 1):
             t0 = time.monotonic()
-            runner = procs.start(f"mission-{n}", duss_command(
-                "mission", "run", str(mission), "--config", str(r.cfg_path), "--run-dir",
-                str(r.run_dir), "--epoch", repr(r.epoch), "--connect-timeout", "60"))  # fmt: skip
+            runner = procs.start(
+                f"mission-{n}",
+                duss_command(
+                    "mission",
+                    "run",
+                    str(mission),
+                    "--config",
+                    str(r.cfg_path),
+                    "--run-dir",
+                    str(r.run_dir),
+                    "--epoch",
+                    repr(r.epoch),
+                    "--connect-timeout",
+                    "60",
+                ),
+            )
             while runner.alive():
                 assert time.monotonic() - t0 < 300, f"sortie {n} unfinished:\n{runner.log_text()}"
                 broken = r.crashed()
@@ -58,8 +75,10 @@ async def test_three_sorties_with_the_same_agents_and_autopilots(
             print(f"\nsortie {n}: {time.monotonic() - t0:.1f} s from runner start to exit")
             # Down and disarmed, and (as PX4 does) back in OFFBOARD, which cannot arm as it is.
             deadline = time.monotonic() + 10
-            while not all(not r.mav.vehicles[v].armed
-                          and r.mav.vehicles[v].main_mode == PX4_MAIN_OFFBOARD for v in r.vids):
+            while not all(
+                not r.mav.vehicles[v].armed and r.mav.vehicles[v].main_mode == PX4_MAIN_OFFBOARD
+                for v in r.vids
+            ):
                 modes = {v: (r.mav.vehicles[v].main_mode, r.mav.vehicles[v].armed) for v in r.vids}
                 assert time.monotonic() < deadline, f"after sortie {n}: (main mode, armed) {modes}"
                 await asyncio.sleep(0.1)

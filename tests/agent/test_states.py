@@ -46,8 +46,12 @@ def test_full_flight_sequence_logs_every_transition() -> None:
     sm.observe(Observation(armed=False, in_air=False))
     assert sm.state == S.LANDED
     assert [(t.old, t.new) for t in seen] == [
-        (S.IDLE, S.ARMING), (S.ARMING, S.TAKING_OFF), (S.TAKING_OFF, S.HOVERING),
-        (S.HOVERING, S.FORMATION), (S.FORMATION, S.LANDING), (S.LANDING, S.LANDED),
+        (S.IDLE, S.ARMING),
+        (S.ARMING, S.TAKING_OFF),
+        (S.TAKING_OFF, S.HOVERING),
+        (S.HOVERING, S.FORMATION),
+        (S.FORMATION, S.LANDING),
+        (S.LANDING, S.LANDED),
     ]
     assert sm.command("takeoff").accepted  # landed -> fly again
 
@@ -177,8 +181,12 @@ def test_landing_by_the_autopilot_itself_is_followed() -> None:
 
 
 def test_restart_over_a_flying_vehicle_adopts_its_mode() -> None:
-    for mode, want in (("LAND", S.LANDING), ("RETURN_TO_LAUNCH", S.RETURNING),
-                       ("POSCTL", S.HOLD), ("OFFBOARD", S.HOLD)):  # fmt: skip
+    for mode, want in (
+        ("LAND", S.LANDING),
+        ("RETURN_TO_LAUNCH", S.RETURNING),
+        ("POSCTL", S.HOLD),
+        ("OFFBOARD", S.HOLD),
+    ):
         sm = FlightStateMachine()
         tr = sm.adopt(Observation(armed=True, in_air=True, flight_mode=mode))
         assert tr is not None and sm.state == want

@@ -45,9 +45,22 @@ NOW = 100.0
 def snap(**kw: object) -> Snapshot:
     """A healthy, flying, fresh snapshot at NOW; keywords change single fields."""
     base = Snapshot(
-        connected=True, lat=47.0, lon=8.0, alt_amsl=500.0, rel_alt=10.0, position_t=NOW,
-        vel_ned=(0.0, 0.0, 0.0), velocity_t=NOW, flight_mode="HOLD", armed=True, in_air=True,
-        landed_state="IN_AIR", battery=0.9, health_ok=True, armable=True, health_failing=(),
+        connected=True,
+        lat=47.0,
+        lon=8.0,
+        alt_amsl=500.0,
+        rel_alt=10.0,
+        position_t=NOW,
+        vel_ned=(0.0, 0.0, 0.0),
+        velocity_t=NOW,
+        flight_mode="HOLD",
+        armed=True,
+        in_air=True,
+        landed_state="IN_AIR",
+        battery=0.9,
+        health_ok=True,
+        armable=True,
+        health_failing=(),
         last_heard_t=NOW,
     )
     return dataclasses.replace(base, **kw)  # type: ignore[arg-type]
@@ -57,8 +70,13 @@ def adopted(**kw: object) -> Memory:
     return dataclasses.replace(Memory(started_t=0.0, adopted=True), **kw)  # type: ignore[arg-type]
 
 
-def look(state: FlightState, s: Snapshot, memory: Memory | None = None, now: float = NOW,
-         cfg: AgentConfig = CFG) -> Supervision:  # fmt: skip
+def look(
+    state: FlightState,
+    s: Snapshot,
+    memory: Memory | None = None,
+    now: float = NOW,
+    cfg: AgentConfig = CFG,
+) -> Supervision:
     return supervise(s, now, cfg, state, memory or adopted(), takeoff_alt=10.0)
 
 
@@ -104,12 +122,18 @@ def test_autopilot_never_heard_is_lost_but_only_airborne_states_act() -> None:
     assert out.memory.autopilot_lost and out.actions == ()
 
 
-@pytest.mark.parametrize("state, again", [
-    (S.HOLD, Action.HOLD), (S.LANDING, Action.LAND), (S.RETURNING, Action.RETURN),
-    (S.FORMATION, None),
-])  # fmt: skip
-def test_autopilot_back_reasserts_the_running_action(state: FlightState,
-                                                     again: Action | None) -> None:  # fmt: skip
+@pytest.mark.parametrize(
+    "state, again",
+    [
+        (S.HOLD, Action.HOLD),
+        (S.LANDING, Action.LAND),
+        (S.RETURNING, Action.RETURN),
+        (S.FORMATION, None),
+    ],
+)
+def test_autopilot_back_reasserts_the_running_action(
+    state: FlightState, again: Action | None
+) -> None:
     out = look(state, snap(), adopted(autopilot_lost=True))
     assert not out.memory.autopilot_lost
     assert out.actions[0] == Note("autopilot link back")
@@ -205,13 +229,17 @@ def test_gcs_loss_t1_holds_t2_lands_and_heartbeats_clear_it() -> None:
     wd = GcsLossWatchdog(CFG.gcs_loss_hold_s, CFG.gcs_loss_land_s, 0.0)
     assert gcs_loss(wd.escalation(CFG.gcs_loss_hold_s - 0.1), S.FORMATION, "") == ()
     assert gcs_loss(wd.escalation(CFG.gcs_loss_hold_s), S.FORMATION, "") == (
-        Failsafe("gcs_lost_hold", "hold"),)  # fmt: skip
+        Failsafe("gcs_lost_hold", "hold"),
+    )
     assert gcs_loss(wd.escalation(CFG.gcs_loss_hold_s + 1), S.HOLD, "gcs_lost_hold") == ()
     assert gcs_loss(wd.escalation(CFG.gcs_loss_land_s), S.HOLD, "gcs_lost_hold") == (
-        Failsafe("gcs_lost_land", "land"),)  # fmt: skip
+        Failsafe("gcs_lost_land", "land"),
+    )
     wd.heartbeat(CFG.gcs_loss_land_s + 1)
     assert gcs_loss(wd.escalation(CFG.gcs_loss_land_s + 1), S.LANDING, "gcs_lost_land") == (
-        ClearFailsafe(), Note("GCS heartbeats back"))  # fmt: skip
+        ClearFailsafe(),
+        Note("GCS heartbeats back"),
+    )
 
 
 def test_gcs_back_keeps_a_failsafe_that_is_not_its_own() -> None:

@@ -39,7 +39,11 @@ def test_geodetic_to_enu_equals_pymap3d() -> None:
     from agent.frames import WGS84
 
     rng = np.random.default_rng(3)
-    for lat0, lon0, alt0 in [(47.397742, 8.545594, 488.0), (-33.9, 151.2, 20.0), (0.0, -179.9, 0.0)]:
+    for lat0, lon0, alt0 in [
+        (47.397742, 8.545594, 488.0),
+        (-33.9, 151.2, 20.0),
+        (0.0, -179.9, 0.0),
+    ]:
         frame = SwarmFrame(lat0, lon0, alt0)
         for dlat, dlon, dalt in rng.uniform((-0.05, -0.05, -100.0), (0.05, 0.05, 3000.0), (200, 3)):
             lat, lon, alt = lat0 + dlat, lon0 + dlon, alt0 + dalt

@@ -10,9 +10,16 @@ import pytest
 from agent.velocity_bias import VelocityBiasObserver
 
 
-def fly(obs: VelocityBiasObserver, seconds: float, c: tuple[float, float],
-        v_of_t=lambda t: (0.0, 0.0), hz: float = 20.0, jitter: float = 0.0,
-        p0: tuple[float, float] = (0.0, 0.0), seed: int = 0) -> list[tuple[float, float]]:
+def fly(
+    obs: VelocityBiasObserver,
+    seconds: float,
+    c: tuple[float, float],
+    v_of_t=lambda t: (0.0, 0.0),
+    hz: float = 20.0,
+    jitter: float = 0.0,
+    p0: tuple[float, float] = (0.0, 0.0),
+    seed: int = 0,
+) -> list[tuple[float, float]]:
     """Feed samples of a vehicle whose position moves at v(t) + c; returns the bias history."""
     rng = np.random.default_rng(seed)
     t, x, y = 0.0, *p0
@@ -41,8 +48,9 @@ def test_a_constant_bias_is_found_within_a_few_time_constants() -> None:
 
 def test_consistent_telemetry_gives_no_bias_even_with_jittered_samples() -> None:
     obs = VelocityBiasObserver(2.0, 1.0)
-    hist = fly(obs, 30.0, (0.0, 0.0), v_of_t=lambda t: (2.0 * math.sin(0.7 * t), math.cos(t)),
-               jitter=0.01)
+    hist = fly(
+        obs, 30.0, (0.0, 0.0), v_of_t=lambda t: (2.0 * math.sin(0.7 * t), math.cos(t)), jitter=0.01
+    )
     assert max(math.hypot(*b) for b in hist) < 0.02
 
 

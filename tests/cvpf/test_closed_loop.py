@@ -25,8 +25,14 @@ from cvpf.pointmass import (
 P = CvpfParams()
 
 
-def fly(swarm: PointMassSwarm, shapes: list[str], each: float, params: CvpfParams = P,
-        spacing: float = 8.0, target: np.ndarray | None = None) -> list[RunResult]:
+def fly(
+    swarm: PointMassSwarm,
+    shapes: list[str],
+    each: float,
+    params: CvpfParams = P,
+    spacing: float = 8.0,
+    target: np.ndarray | None = None,
+) -> list[RunResult]:
     return fly_shapes(swarm, shapes, each, params, spacing, target)
 
 
@@ -43,11 +49,14 @@ def steady_error(r: RunResult, last: float = 5.0) -> tuple[float, float]:
     return ts, float(np.sqrt(np.mean(e[tail] ** 2)))
 
 
-@pytest.mark.parametrize(("n", "shapes", "each"), [
-    (3, ["line", "triangle"], 30.0),
-    (10, ["triangle", "line"], 40.0),
-    (50, ["triangle", "grid"], 50.0),
-])
+@pytest.mark.parametrize(
+    ("n", "shapes", "each"),
+    [
+        (3, ["line", "triangle"], 30.0),
+        (10, ["triangle", "line"], 40.0),
+        (50, ["triangle", "grid"], 50.0),
+    ],
+)
 def test_random_starts_reach_formation(n: int, shapes: list[str], each: float) -> None:
     swarm = PointMassSwarm(random_start(n, seed=n), delay=0.1)
     results = fly(swarm, shapes, each)

@@ -107,8 +107,9 @@ def test_formation_term_by_hand() -> None:
     # rel_p = [(2, 0), (0, 2)], rel_v = [(-1, 0), (0, 2)]; sum(rel_v + 0.1 rel_p) = (-0.8, 2.2)
     u = formation_term(own_p, own_v, own_o, nbr_p, nbr_v, nbr_o, P)
     np.testing.assert_allclose(u, 1.2 * np.array([-0.8, 2.2]) / 2)
-    summed = formation_term(own_p, own_v, own_o, nbr_p, nbr_v, nbr_o,
-                            P.with_overrides(normalise=False))
+    summed = formation_term(
+        own_p, own_v, own_o, nbr_p, nbr_v, nbr_o, P.with_overrides(normalise=False)
+    )
     np.testing.assert_allclose(summed, 1.2 * np.array([-0.8, 2.2]))
 
 
@@ -129,15 +130,48 @@ def test_target_velocity_switch() -> None:
 # ------------------------------------------------------------------ output stage
 def test_output_clip_and_rate_limit() -> None:
     z = np.zeros((0, 2))
-    r = vehicle_step(np.zeros(2), np.zeros(2), np.zeros(2), z, z, z, np.zeros(0),
-                     np.array([100.0, 0.0]), np.zeros(2), 0.05, P)
+    r = vehicle_step(
+        np.zeros(2),
+        np.zeros(2),
+        np.zeros(2),
+        z,
+        z,
+        z,
+        np.zeros(0),
+        np.array([100.0, 0.0]),
+        np.zeros(2),
+        0.05,
+        P,
+    )
     assert r.cmd.tolist() == pytest.approx([0.25, 0.0])  # a_max*dt from rest
-    r = vehicle_step(np.zeros(2), np.zeros(2), np.zeros(2), z, z, z, np.zeros(0),
-                     np.array([100.0, 0.0]), np.array([2.9, 0.0]), 0.05, P)
+    r = vehicle_step(
+        np.zeros(2),
+        np.zeros(2),
+        np.zeros(2),
+        z,
+        z,
+        z,
+        np.zeros(0),
+        np.array([100.0, 0.0]),
+        np.array([2.9, 0.0]),
+        0.05,
+        P,
+    )
     assert r.cmd.tolist() == pytest.approx([3.0, 0.0])  # clipped at v_limit
     slow = P.with_overrides(v_limit=2.0)
-    r = vehicle_step(np.zeros(2), np.zeros(2), np.zeros(2), z, z, z, np.zeros(0),
-                     np.array([100.0, 0.0]), np.array([2.9, 0.0]), 0.05, slow)
+    r = vehicle_step(
+        np.zeros(2),
+        np.zeros(2),
+        np.zeros(2),
+        z,
+        z,
+        z,
+        np.zeros(0),
+        np.array([100.0, 0.0]),
+        np.array([2.9, 0.0]),
+        0.05,
+        slow,
+    )
     assert r.cmd.tolist() == pytest.approx([2.0, 0.0])
     assert r.v_target.tolist() == pytest.approx([2.0, 0.0])
 
@@ -152,25 +186,67 @@ def test_delay_inputs_extrapolate_and_drop() -> None:
     assert r.neighbours == 1 and r.nbr_age_max == 0.5
     # extrapolated q = (10.5, 0) matches its offset: only the velocity consensus remains
     np.testing.assert_allclose(r.u_formation, [1.2 * 1.0, 0.0], atol=1e-7)
-    r2 = vehicle_step(own, own, own, nbr_p, nbr_v, nbr_o, age, None, own, 0.05,
-                      P.with_overrides(delay_aware=False))
+    r2 = vehicle_step(
+        own,
+        own,
+        own,
+        nbr_p,
+        nbr_v,
+        nbr_o,
+        age,
+        None,
+        own,
+        0.05,
+        P.with_overrides(delay_aware=False),
+    )
     np.testing.assert_allclose(r2.u_formation, [1.2 * (1.0 + 0.1 * -0.5), 0.0], atol=1e-7)
 
 
 def test_bad_inputs_are_refused() -> None:
     z = np.zeros((1, 2))
     with pytest.raises(CvpfInputError, match="nbr_v"):
-        vehicle_step(np.zeros(2), np.zeros(2), np.zeros(2), z, np.zeros((2, 2)), z, np.zeros(1),
-                     None, np.zeros(2), 0.05, P)
+        vehicle_step(
+            np.zeros(2),
+            np.zeros(2),
+            np.zeros(2),
+            z,
+            np.zeros((2, 2)),
+            z,
+            np.zeros(1),
+            None,
+            np.zeros(2),
+            0.05,
+            P,
+        )
     with pytest.raises(CvpfInputError, match="own_p"):
-        vehicle_step(np.array([np.nan, 0]), np.zeros(2), np.zeros(2), z, z, z, np.zeros(1),
-                     None, np.zeros(2), 0.05, P)
+        vehicle_step(
+            np.array([np.nan, 0]),
+            np.zeros(2),
+            np.zeros(2),
+            z,
+            z,
+            z,
+            np.zeros(1),
+            None,
+            np.zeros(2),
+            0.05,
+            P,
+        )
     with pytest.raises(CvpfInputError, match="dt"):
-        swarm_step(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), None, np.zeros((2, 2)),
-                   0.0, P)
+        swarm_step(
+            np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), None, np.zeros((2, 2)), 0.0, P
+        )
     with pytest.raises(CvpfInputError, match="v_limit"):
-        swarm_step(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), None, np.zeros((2, 2)),
-                   0.05, P, v_limit=np.array([3.0, 4.0]))
+        swarm_step(
+            np.zeros((2, 2)),
+            np.zeros((2, 2)),
+            np.zeros((2, 2)),
+            None,
+            np.zeros((2, 2)),
+            0.05,
+            P,
+            v_limit=np.array([3.0, 4.0]),
+        )
 
 
 # ------------------------------------------------------------------ properties
@@ -179,10 +255,16 @@ forms = st.sampled_from(["printed", "s1", "s1_tied", "s1_repulsive"])
 
 
 @settings(max_examples=100, deadline=None)
-@given(pi=arrays(float, 2, elements=coord), pj=arrays(float, 2, elements=coord),
-       oi=arrays(float, 2, elements=coord), oj=arrays(float, 2, elements=coord), form=forms)
-def test_pair_forces_antisymmetric(pi: np.ndarray, pj: np.ndarray, oi: np.ndarray,
-                                   oj: np.ndarray, form: str) -> None:
+@given(
+    pi=arrays(float, 2, elements=coord),
+    pj=arrays(float, 2, elements=coord),
+    oi=arrays(float, 2, elements=coord),
+    oj=arrays(float, 2, elements=coord),
+    form=forms,
+)
+def test_pair_forces_antisymmetric(
+    pi: np.ndarray, pj: np.ndarray, oi: np.ndarray, oj: np.ndarray, form: str
+) -> None:
     par = P.with_overrides(potential=form)
     fij = potential_force(pi, pj, par, oi, oj)
     fji = potential_force(pj, pi, par, oj, oi)
@@ -209,8 +291,14 @@ def _swarm_inputs(draw: st.DrawFn) -> tuple:
     form = draw(forms)
     normalise = draw(st.booleans())
     aware = draw(st.booleans())
-    return p, v, o, prev, tgt, P.with_overrides(potential=form, normalise=normalise,
-                                               delay_aware=aware)
+    return (
+        p,
+        v,
+        o,
+        prev,
+        tgt,
+        P.with_overrides(potential=form, normalise=normalise, delay_aware=aware),
+    )
 
 
 swarm_inputs = st.composite(_swarm_inputs)
@@ -227,8 +315,7 @@ def test_vehicle_step_equals_swarm_step_bitwise(data: tuple, delayed: bool, seed
         mv = v + rng.normal(0, 0.5, v.shape)
         age = rng.uniform(0, 2.0, (n, n))
         out = swarm_step(p, v, o, tgt, prev, 0.05, par, age, nbr_p=mp, nbr_v=mv)
-        out_kd = swarm_step(p, v, o, tgt, prev, 0.05, par, age, nbr_p=mp, nbr_v=mv,
-                            method="kdtree")
+        out_kd = swarm_step(p, v, o, tgt, prev, 0.05, par, age, nbr_p=mp, nbr_v=mv, method="kdtree")
     else:
         mp, mv, age = p, v, np.zeros((n, n))
         out = swarm_step(p, v, o, tgt, prev, 0.05, par)
@@ -238,8 +325,9 @@ def test_vehicle_step_equals_swarm_step_bitwise(data: tuple, delayed: bool, seed
         js = [j for j in range(n) if j != i]
         rng.shuffle(js)  # the agent's neighbour order does not matter
         own_p, own_v = (p[i], v[i]) if par.delay_aware else (mp[i], mv[i])
-        r = vehicle_step(own_p, own_v, o[i], mp[js], mv[js], o[js], age[i, js], tgt, prev[i],
-                         0.05, par)
+        r = vehicle_step(
+            own_p, own_v, o[i], mp[js], mv[js], o[js], age[i, js], tgt, prev[i], 0.05, par
+        )
         assert np.array_equal(r.cmd, out[i]), (i, r.cmd, out[i])
 
 
@@ -255,13 +343,31 @@ def test_speed_never_above_limit(data: tuple, vl: float) -> None:
 def test_heterogeneous_limits() -> None:
     n = 3
     p = np.array([[0.0, 0], [20, 0], [40, 0]])
-    out = swarm_step(p, np.zeros((n, 2)), np.zeros((n, 2)), np.array([500.0, 0]),
-                     np.full((n, 2), [2.9, 0.0]), 0.05, P, v_limit=np.array([3.0, 2.0, 1.0]),
-                     a_max=np.array([5.0, 5.0, 2.0]))
+    out = swarm_step(
+        p,
+        np.zeros((n, 2)),
+        np.zeros((n, 2)),
+        np.array([500.0, 0]),
+        np.full((n, 2), [2.9, 0.0]),
+        0.05,
+        P,
+        v_limit=np.array([3.0, 2.0, 1.0]),
+        a_max=np.array([5.0, 5.0, 2.0]),
+    )
     np.testing.assert_allclose(np.hypot(out[:, 0], out[:, 1]), [3.0, 2.0, 1.0])
-    single = vehicle_step(p[1], np.zeros(2), np.zeros(2), p[[0, 2]], np.zeros((2, 2)),
-                          np.zeros((2, 2)), np.zeros(2), np.array([500.0, 0]),
-                          np.array([2.9, 0.0]), 0.05, P.with_overrides(v_limit=2.0))
+    single = vehicle_step(
+        p[1],
+        np.zeros(2),
+        np.zeros(2),
+        p[[0, 2]],
+        np.zeros((2, 2)),
+        np.zeros((2, 2)),
+        np.zeros(2),
+        np.array([500.0, 0]),
+        np.array([2.9, 0.0]),
+        0.05,
+        P.with_overrides(v_limit=2.0),
+    )
     assert np.array_equal(single.cmd, out[1])
 
 
@@ -272,7 +378,8 @@ def test_uniform_age_vector_equals_matrix() -> None:
     off, prev = rng.uniform(-20, 20, (n, 2)), rng.normal(0, 1, (n, 2))
     mp, mv = p + rng.normal(0, 0.5, (n, 2)), v
     age = rng.uniform(0, 1, n)
-    full = swarm_step(p, v, off, None, prev, 0.05, P, np.broadcast_to(age, (n, n)), nbr_p=mp,
-                      nbr_v=mv)
+    full = swarm_step(
+        p, v, off, None, prev, 0.05, P, np.broadcast_to(age, (n, n)), nbr_p=mp, nbr_v=mv
+    )
     vec = swarm_step(p, v, off, None, prev, 0.05, P, age, nbr_p=mp, nbr_v=mv)
     assert np.array_equal(full, vec)

@@ -89,12 +89,16 @@ def test_shapes_by_hand() -> None:
     h = 8.0 * np.sqrt(3) / 2
     np.testing.assert_allclose(
         formation_offsets("triangle", 3, 8.0),
-        [[0, 2 * h / 3], [-4, -h / 3], [4, -h / 3]], atol=1e-12)
+        [[0, 2 * h / 3], [-4, -h / 3], [4, -h / 3]],
+        atol=1e-12,
+    )
     # heading 90 (east): a line abreast lies north-south, the column points east
-    np.testing.assert_allclose(formation_offsets("line", 2, 8.0, 90.0), [[0, 4], [0, -4]],
-                               atol=1e-12)
-    np.testing.assert_allclose(formation_offsets("column", 2, 8.0, 90.0), [[4, 0], [-4, 0]],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        formation_offsets("line", 2, 8.0, 90.0), [[0, 4], [0, -4]], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        formation_offsets("column", 2, 8.0, 90.0), [[4, 0], [-4, 0]], atol=1e-12
+    )
     # triangle of 6: rows of 1, 2, 3
     ys = np.round(formation_offsets("triangle", 6, 8.0)[:, 1], 6)
     assert [int((ys == y).sum()) for y in sorted(set(ys), reverse=True)] == [1, 2, 3]
@@ -134,8 +138,9 @@ def test_assignment_minimises_squared_travel() -> None:
         assert sorted(slot) == list(range(5))
         goal = off - off.mean(0) + pos.mean(0)
         cost = ((pos - goal[slot]) ** 2).sum()
-        best = min(((pos - goal[list(perm)]) ** 2).sum()
-                   for perm in itertools.permutations(range(5)))
+        best = min(
+            ((pos - goal[list(perm)]) ** 2).sum() for perm in itertools.permutations(range(5))
+        )
         assert cost == pytest.approx(best)
 
 

@@ -19,12 +19,24 @@ from tests.conftest import PortBlock, px4_bin
 PLOTS = ("trajectories.png", "velocities.png", "formation_error.png", "min_separation.png")
 
 
-def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str,
-          codes: tuple[int, ...] = (0,)) -> dict:
+def _demo(
+    procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str, codes: tuple[int, ...] = (0,)
+) -> dict:
     """Run the quick demo; its exit code must be one of `codes` (3: flown, targets missed)."""
-    child = procs.start("demo", duss_command(
-        "demo", "--quick", "--count", "3", "--port-base", str(ports.base),
-        "--run-dir", str(run_dir), *extra))  # fmt: skip
+    child = procs.start(
+        "demo",
+        duss_command(
+            "demo",
+            "--quick",
+            "--count",
+            "3",
+            "--port-base",
+            str(ports.base),
+            "--run-dir",
+            str(run_dir),
+            *extra,
+        ),
+    )
     try:
         code = child.popen.wait(timeout=420)
     except subprocess.TimeoutExpired:
@@ -32,8 +44,16 @@ def _demo(procs: ProcessGroup, ports: PortBlock, run_dir: Path, *extra: str,
     log = child.log_text()
     assert code in codes, f"duss demo exited {code}:\n{log[-4000:]}"
     assert "mission quick: OK" in log
-    for name in ("vehicle-1.csv", "vehicle-2.csv", "vehicle-3.csv", "report.md", "metrics.json",
-                 "conditions.json", "events.csv", *PLOTS):
+    for name in (
+        "vehicle-1.csv",
+        "vehicle-2.csv",
+        "vehicle-3.csv",
+        "report.md",
+        "metrics.json",
+        "conditions.json",
+        "events.csv",
+        *PLOTS,
+    ):
         path = run_dir / name
         assert path.exists() and path.stat().st_size > 0, f"{name} missing from the run dir"
     return json.loads((run_dir / "metrics.json").read_text())
@@ -46,8 +66,16 @@ def _headline(metrics: dict) -> dict:
     def walk(d: object) -> None:
         if isinstance(d, dict):
             for k, v in d.items():
-                if k in ("steady_formation_error_m", "min_separation_m", "collisions",
-                         "all_landed_disarmed") and k not in flat:
+                if (
+                    k
+                    in (
+                        "steady_formation_error_m",
+                        "min_separation_m",
+                        "collisions",
+                        "all_landed_disarmed",
+                    )
+                    and k not in flat
+                ):
                     flat[k] = v
                 walk(v)
 
@@ -57,7 +85,9 @@ def _headline(metrics: dict) -> dict:
 
 @pytest.mark.flight
 @pytest.mark.xdist_group("demo")
-def test_demo_meets_the_targets_clean(procs: ProcessGroup, ports: PortBlock, tmp_path: Path) -> None:
+def test_demo_meets_the_targets_clean(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     m = _headline(_demo(procs, ports, tmp_path / "run"))
     assert m["steady_formation_error_m"] <= 0.3
     assert m["min_separation_m"] >= 3.0
@@ -71,8 +101,9 @@ def test_demo_meets_the_targets_with_delay_and_loss(
     procs: ProcessGroup, ports: PortBlock, tmp_path: Path
 ) -> None:
     run_dir = tmp_path / "run"
-    m = _headline(_demo(procs, ports, run_dir, "--delay", "200-600ms", "--loss", "10%",
-                        "--seed", "3"))
+    m = _headline(
+        _demo(procs, ports, run_dir, "--delay", "200-600ms", "--loss", "10%", "--seed", "3")
+    )
     conditions = json.loads((run_dir / "conditions.json").read_text())
     assert conditions["link_delay"] == "200-600ms" and conditions["link_loss"] == "10%"
     assert m["steady_formation_error_m"] <= 1.0
@@ -84,8 +115,9 @@ def test_demo_meets_the_targets_with_delay_and_loss(
 @pytest.mark.flight
 @pytest.mark.multihost
 @pytest.mark.xdist_group("demo")
-def test_demo_over_zenoh_meets_the_same_targets(procs: ProcessGroup, ports: PortBlock,
-                                                tmp_path: Path) -> None:  # fmt: skip
+def test_demo_over_zenoh_meets_the_same_targets(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     from swarmlink import zenoh_available
 
     if not zenoh_available():
@@ -102,8 +134,9 @@ def test_demo_over_zenoh_meets_the_same_targets(procs: ProcessGroup, ports: Port
 
 @pytest.mark.flight
 @pytest.mark.xdist_group("demo")
-def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
-                                        tmp_path: Path) -> None:  # fmt: skip
+def test_demo_across_network_namespaces(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     from duss.netlab import lab_namespaces, unavailable_reason
 
     why = unavailable_reason()
@@ -126,8 +159,9 @@ def test_demo_across_network_namespaces(procs: ProcessGroup, ports: PortBlock,
 @pytest.mark.px4
 @pytest.mark.xdist_group("demo-px4")  # not queued behind the built-in demos (the longest chain)
 @pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
-def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports: PortBlock,
-                                                     tmp_path: Path) -> None:
+def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     """`duss demo --px4`: the same mission and targets on real PX4 SITL; PX4's own logs (one
     ULog per vehicle) stay in the run directory and are scored with the agents' logs."""
     binary = px4_bin()
@@ -148,8 +182,9 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
     assert px4["ulog_only"]["formation_logged"] is False
     assert px4["ulog_only"]["steady_formation_error_m"] is None
     mine = px4["ulog_with_slots"]
-    assert mine["steady_formation_error_m"] == pytest.approx(m["steady_formation_error_m"],
-                                                             abs=0.05)
+    assert mine["steady_formation_error_m"] == pytest.approx(
+        m["steady_formation_error_m"], abs=0.05
+    )
     assert mine["min_separation_m"] == pytest.approx(m["min_separation_m"], abs=0.3)
     assert mine["all_landed_disarmed"] is True
     assert "A ULog alone cannot give" in (run_dir / "report.md").read_text()
@@ -177,9 +212,12 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(procs: ProcessGroup, ports:
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:
     ports = [] if "--port-base" in args else ["--port-base", "59000"]
-    out = subprocess.run([sys.executable, "-m", "duss", "demo", *args, "--run-dir",
-                          str(tmp_path / "run"), *ports],
-                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "duss", "demo", *args, "--run-dir", str(tmp_path / "run"), *ports],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2, out.stdout + out.stderr
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and message in err[0], out.stderr
@@ -187,7 +225,11 @@ def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_
 
 
 def test_demo_refuses_more_vehicles_than_the_px4_port_layout_holds(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "duss", "demo", "--count", "41", "--run-dir",
-                          str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "duss", "demo", "--count", "41", "--run-dir", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "--port-base" in out.stderr, out.stderr
     assert not (tmp_path / "run").exists()

@@ -24,45 +24,107 @@ from swarmconfig import dump_swarm, sitl_swarm
 QUICK = Path(__file__).resolve().parents[2] / "configs" / "missions" / "quick.yaml"
 
 
-def _sim(ports: Any, origin: Any, first_id: int, count: int, bind: str, agents: list[str],
-         gcs: str) -> list[str]:  # fmt: skip
+def _sim(
+    ports: Any, origin: Any, first_id: int, count: int, bind: str, agents: list[str], gcs: str
+) -> list[str]:
     return duss_command(
-        "sitl", "--count", str(count), "--first-id", str(first_id), "--spacing", "5",
-        "--home", f"{origin.lat},{origin.lon},{origin.alt}",
-        "--api-remote-base", str(ports.api_remote), "--api-local-base", str(ports.api_local),
-        "--gcs-local-base", str(ports.gcs_local), "--gcs-port", str(ports.gcs_remote),
-        "--bind", bind, "--api-remote-host", ",".join(agents), "--gcs-remote-host", gcs,
-        "--status-interval", "0")
+        "sitl",
+        "--count",
+        str(count),
+        "--first-id",
+        str(first_id),
+        "--spacing",
+        "5",
+        "--home",
+        f"{origin.lat},{origin.lon},{origin.alt}",
+        "--api-remote-base",
+        str(ports.api_remote),
+        "--api-local-base",
+        str(ports.api_local),
+        "--gcs-local-base",
+        str(ports.gcs_local),
+        "--gcs-port",
+        str(ports.gcs_remote),
+        "--bind",
+        bind,
+        "--api-remote-host",
+        ",".join(agents),
+        "--gcs-remote-host",
+        gcs,
+        "--status-interval",
+        "0",
+    )
 
 
 @pytest.mark.flight
 @pytest.mark.multihost
 @pytest.mark.timeout(400)
 def test_mission_across_hosts_gcs_apart_from_agents(
-        netlab: Callable[..., Netlab], procs: ProcessGroup, ports: Any, tmp_path: Path) -> None:  # fmt: skip
+    netlab: Callable[..., Netlab], procs: ProcessGroup, ports: Any, tmp_path: Path
+) -> None:
     lab = netlab(3, sims=2)
     vids = (1, 2, 3)
-    cfg = sitl_swarm(3, api_remote_base=ports.api_remote, link_gcs_port=ports.link_gcs,
-                     link_vehicle_base=ports.link_vehicle, gcs_host=lab.gcs.address,
-                     vehicle_hosts=[lab.agent(v).address for v in vids])
+    cfg = sitl_swarm(
+        3,
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+        gcs_host=lab.gcs.address,
+        vehicle_hosts=[lab.agent(v).address for v in vids],
+    )
     assert cfg.gcs_addr[0] != "127.0.0.1" and len({v.link_host for v in cfg.vehicles}) == 3
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     sim2 = lab.hosts["sim2"]
     sims = [
-        procs.start("sitl-a", lab.sim.argv(_sim(ports, cfg.origin, 1, 2, lab.sim.address,
-                                               [lab.agent(1).address, lab.agent(2).address],
-                                               lab.gcs.address))),
-        procs.start("sitl-b", sim2.argv(_sim(ports, cfg.origin, 3, 1, sim2.address,
-                                             [lab.agent(3).address], lab.gcs.address))),
+        procs.start(
+            "sitl-a",
+            lab.sim.argv(
+                _sim(
+                    ports,
+                    cfg.origin,
+                    1,
+                    2,
+                    lab.sim.address,
+                    [lab.agent(1).address, lab.agent(2).address],
+                    lab.gcs.address,
+                )
+            ),
+        ),
+        procs.start(
+            "sitl-b",
+            sim2.argv(
+                _sim(ports, cfg.origin, 3, 1, sim2.address, [lab.agent(3).address], lab.gcs.address)
+            ),
+        ),
     ]
     epoch = time.time()
-    agents = start_agents(procs, cfg_path, run_dir, vids, epoch, connect_timeout=20.0,
-                          netns={v: lab.agent(v).netns for v in vids})
-    mission = procs.start("mission", lab.gcs.argv(duss_command(
-        "mission", "run", str(QUICK), "--config", str(cfg_path), "--run-dir", str(run_dir),
-        "--epoch", repr(epoch))))
+    agents = start_agents(
+        procs,
+        cfg_path,
+        run_dir,
+        vids,
+        epoch,
+        connect_timeout=20.0,
+        netns={v: lab.agent(v).netns for v in vids},
+    )
+    mission = procs.start(
+        "mission",
+        lab.gcs.argv(
+            duss_command(
+                "mission",
+                "run",
+                str(QUICK),
+                "--config",
+                str(cfg_path),
+                "--run-dir",
+                str(run_dir),
+                "--epoch",
+                repr(epoch),
+            )
+        ),
+    )
     deadline = time.monotonic() + 300
     while mission.alive() and time.monotonic() < deadline:
         broken = [c for c in (*sims, *agents.values()) if not c.alive()]
@@ -77,8 +139,10 @@ def test_mission_across_hosts_gcs_apart_from_agents(
     traffic = {role: lab.traffic(h) for role, h in lab.hosts.items()}
     assert all(sent > 200 and received > 200 for sent, received in traffic.values()), traffic
     m = report.score_run(run_dir)
-    print(f"\nnetns mission: e_F {m.steady_formation_error_m:.3f} m, d_min "
-          f"{m.min_separation_m:.2f} m, traffic (sent, received) {traffic}")
+    print(
+        f"\nnetns mission: e_F {m.steady_formation_error_m:.3f} m, d_min "
+        f"{m.min_separation_m:.2f} m, traffic (sent, received) {traffic}"
+    )
     assert m.vehicles == vids
     assert m.passed(), m.summary()
 

@@ -28,8 +28,16 @@ def _write(run: Path, vid: int, ts: np.ndarray, **cols: object) -> None:
 
 def test_columns_are_typed(tmp_path: Path) -> None:
     ts = np.arange(5) * 0.05
-    _write(tmp_path, 2, ts, x=ts * 2, armed=[True, True, False, True, True], mode="offboard",
-           neighbours="1;3", in_air=True)
+    _write(
+        tmp_path,
+        2,
+        ts,
+        x=ts * 2,
+        armed=[True, True, False, True, True],
+        mode="offboard",
+        neighbours="1;3",
+        in_air=True,
+    )
     f = read_flight(tmp_path)
     v = f[2]
     assert f.ids == (2,) and len(v) == 5
@@ -114,7 +122,9 @@ def test_resample_interpolates_inside_data_only(tmp_path: Path) -> None:
     assert np.isnan(x[1, ~inside2]).all()
     assert r.valid.tolist() == (~np.isnan(x)).tolist()
     form = r["formation"]
-    assert form[1, np.searchsorted(r.t, 1.2)] == "line" and form[1, np.searchsorted(r.t, 1.8)] == "tri"
+    assert (
+        form[1, np.searchsorted(r.t, 1.2)] == "line" and form[1, np.searchsorted(r.t, 1.8)] == "tri"
+    )
     assert f.events[0].kind == "formation" and f.span() == (0.0, float(t2[-1]))
     merged = f.merged()
     assert np.all(np.diff(merged["t"]) >= 0) and len(merged["t"]) == len(t1) + len(t2)

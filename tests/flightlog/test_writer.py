@@ -45,19 +45,33 @@ def test_header_is_required_then_standard_then_extras(tmp_path: Path) -> None:
     header = _rows(tmp_path / "v.csv")[0]
     assert tuple(header[: len(REQUIRED_COLUMNS)]) == REQUIRED_COLUMNS
     assert tuple(header[: len(STANDARD_COLUMNS)]) == STANDARD_COLUMNS
-    assert header[len(STANDARD_COLUMNS):] == ["rssi", "note"]
+    assert header[len(STANDARD_COLUMNS) :] == ["rssi", "note"]
 
 
 def test_missing_keys_are_empty_and_values_formatted(tmp_path: Path) -> None:
     p = tmp_path / "v.csv"
     with FlightLogWriter(p, vehicle=3) as w:
-        w.write({"t": 1.25, "armed": np.bool_(True), "x": np.float32(0.5), "neighbours": (1, 2),
-                 "formation": "tri,angle", "vz": float("nan"), "missed_deadlines": np.int64(4)})
+        w.write(
+            {
+                "t": 1.25,
+                "armed": np.bool_(True),
+                "x": np.float32(0.5),
+                "neighbours": (1, 2),
+                "formation": "tri,angle",
+                "vz": float("nan"),
+                "missed_deadlines": np.int64(4),
+            }
+        )
     header, row = _rows(p)
     cell = dict(zip(header, row, strict=True))
     assert cell["t"] == "1.25" and cell["vehicle"] == "3" and cell["armed"] == "1"
     assert cell["x"] == "0.5" and cell["neighbours"] == "1;2" and cell["formation"] == "tri,angle"
-    assert cell["vz"] == "" and cell["y"] == "" and cell["mode"] == "" and cell["missed_deadlines"] == "4"
+    assert (
+        cell["vz"] == ""
+        and cell["y"] == ""
+        and cell["mode"] == ""
+        and cell["missed_deadlines"] == "4"
+    )
 
 
 def test_format_value_cases() -> None:
@@ -129,7 +143,10 @@ def test_event_writer_appends_from_two_writers(tmp_path: Path) -> None:
     b.close()
     ev = read_events(p)
     assert [(e.t, e.vehicle, e.kind) for e in ev] == [
-        (1.0, None, "formation"), (2.0, 2, "state"), (3.0, "gcs", "command")]
+        (1.0, None, "formation"),
+        (2.0, 2, "state"),
+        (3.0, "gcs", "command"),
+    ]
     assert ev[0].detail == "line spacing=8, heading=0"
     assert _rows(p)[0] == ["t", "vehicle", "kind", "detail"]
 
@@ -151,8 +168,9 @@ CHILD = textwrap.dedent(
 
 def test_kill_9_loses_less_than_the_flush_interval(tmp_path: Path) -> None:
     p = tmp_path / "vehicle-1.csv"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(p)], stdout=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(p)], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert proc.stdout is not None
         reported = [float(proc.stdout.readline()) for _ in range(150)]  # >= 1.5 s of rows

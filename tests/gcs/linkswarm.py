@@ -45,8 +45,9 @@ class LinkVehicle:
         self.heartbeats: list[GcsHeartbeat] = []
         self.reject: dict[CommandKind, str] = {}
         self.seq = 0
-        self.state = VehicleState(vid, time.time(), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                  agent_state="idle", mode="HOLD")  # fmt: skip
+        self.state = VehicleState(
+            vid, time.time(), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), agent_state="idle", mode="HOLD"
+        )
         self.receiver = CommandReceiver(endpoint, self._handle, vehicle_id=vid)
         endpoint.subscribe(GcsHeartbeat, lambda hb, _s, _a: self.heartbeats.append(hb))
 
@@ -98,8 +99,14 @@ class LinkSwarm:
     def airborne(self, positions: dict[int, tuple[float, float]], **changes: object) -> None:
         """Every vehicle reports hovering at its position, 10 m up."""
         for vid, (x, y) in positions.items():
-            fields: dict[str, object] = dict(position=(x, y, 10.0), agent_state="hovering",
-                                             mode="HOLD", armed=True, in_air=True, battery=0.9)  # fmt: skip
+            fields: dict[str, object] = dict(
+                position=(x, y, 10.0),
+                agent_state="hovering",
+                mode="HOLD",
+                armed=True,
+                in_air=True,
+                battery=0.9,
+            )
             fields.update(changes)
             self.vehicles[vid].send_state(**fields)
 

@@ -75,15 +75,27 @@ class Stack:
             if broken:
                 raise AssertionError(f"stack broken while waiting for {pred_desc}: {broken}")
             time.sleep(0.2)
-        brief = {v: (r.get("state"), r.get("mode"), r.get("formation"), r.get("z"))
-                 for v, r in rows.items()}  # fmt: skip
-        raise AssertionError(f"timed out after {timeout:g} s waiting for {pred_desc}; "
-                             f"last logged (state, mode, formation, z): {brief}")  # fmt: skip
+        brief = {
+            v: (r.get("state"), r.get("mode"), r.get("formation"), r.get("z"))
+            for v, r in rows.items()
+        }
+        raise AssertionError(
+            f"timed out after {timeout:g} s waiting for {pred_desc}; "
+            f"last logged (state, mode, formation, z): {brief}"
+        )
 
 
-def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 3, *,
-                link: LinkConfig | None = None, name: str = "gcs-e2e",
-                agent: AgentConfig | None = None, px4: str | None = None) -> Stack:  # fmt: skip
+def start_stack(
+    procs: ProcessGroup,
+    ports: Ports,
+    tmp_path: Path,
+    count: int = 3,
+    *,
+    link: LinkConfig | None = None,
+    name: str = "gcs-e2e",
+    agent: AgentConfig | None = None,
+    px4: str | None = None,
+) -> Stack:
     """The stack on the built-in simulator, or on real PX4 SITL when `px4` names its binary."""
     cfg = sitl_swarm(
         count,
@@ -97,8 +109,9 @@ def start_stack(procs: ProcessGroup, ports: Ports, tmp_path: Path, count: int = 
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    sim = start_sim(procs, cfg, ports, spacing=5.0, px4=px4,
-                    work_dir=run_dir / "px4" if px4 else None)
+    sim = start_sim(
+        procs, cfg, ports, spacing=5.0, px4=px4, work_dir=run_dir / "px4" if px4 else None
+    )
     wait_sim_ready(sim)
     epoch = time.time()
     agents = start_agents(procs, cfg_path, run_dir, cfg.vehicle_ids, epoch)

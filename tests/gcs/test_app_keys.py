@@ -46,11 +46,12 @@ async def gcs(ports: object) -> AsyncIterator[Ctx]:
 
 
 def new_commands(swarm: LinkSwarm, before: dict[int, int], vid: int) -> list[Command]:
-    return swarm[vid].commands[before[vid]:]
+    return swarm[vid].commands[before[vid] :]
 
 
-async def press_for(ctx: Ctx, keys: tuple[str, ...], kind: CommandKind,
-                    vids: tuple[int, ...] = (1, 2, 3)) -> dict[int, Command]:  # fmt: skip
+async def press_for(
+    ctx: Ctx, keys: tuple[str, ...], kind: CommandKind, vids: tuple[int, ...] = (1, 2, 3)
+) -> dict[int, Command]:
     """Press keys; wait until each of `vids` executed a command of `kind`; return them.
 
     A `y` is the answer to a confirmation: it is pressed once the question is on screen. The
@@ -61,8 +62,10 @@ async def press_for(ctx: Ctx, keys: tuple[str, ...], kind: CommandKind,
     before = {v.vid: len(v.commands) for v in swarm.all()}
     for key in keys:
         if key == "y":
-            await wait_until(lambda: isinstance(app.screen, ConfirmDialog),
-                             what=f"the confirmation before 'y' in {keys}")  # fmt: skip
+            await wait_until(
+                lambda: isinstance(app.screen, ConfirmDialog),
+                what=f"the confirmation before 'y' in {keys}",
+            )
         await pilot.press(key)
 
     def got() -> bool:
@@ -80,8 +83,7 @@ async def sent_nothing(ctx: Ctx, kind: CommandKind) -> None:
     swarm = ctx[2]
     counts = {v.vid: v.kinds().count(kind) for v in swarm.all()}
     await press_for(ctx, ("h",), CommandKind.HOLD)
-    assert {v.vid: v.kinds().count(kind) for v in swarm.all()} == counts == dict.fromkeys(
-        counts, 0)
+    assert {v.vid: v.kinds().count(kind) for v in swarm.all()} == counts == dict.fromkeys(counts, 0)
 
 
 async def widget(app: GcsApp, selector: str, kind: type[T]) -> T:
@@ -131,12 +133,16 @@ def check_formation(cmd: Command, shape: str, spacing: float, heading: float) ->
     # slots minimise travel: the assignment is at least as good as every other permutation
     offs = formation_offsets(shape, 3, spacing, heading)
     pos = np.array([POSITIONS[v] for v in (1, 2, 3)])
-    cost = sum(float(np.sum((pos[i] - offs[cmd.slots[v]] - pos.mean(0)) ** 2))
-               for i, v in enumerate((1, 2, 3)))  # fmt: skip
+    cost = sum(
+        float(np.sum((pos[i] - offs[cmd.slots[v]] - pos.mean(0)) ** 2))
+        for i, v in enumerate((1, 2, 3))
+    )
     import itertools
 
-    best = min(sum(float(np.sum((pos[i] - offs[p[i]] - pos.mean(0)) ** 2)) for i in range(3))
-               for p in itertools.permutations(range(3)))  # fmt: skip
+    best = min(
+        sum(float(np.sum((pos[i] - offs[p[i]] - pos.mean(0)) ** 2)) for i in range(3))
+        for p in itertools.permutations(range(3))
+    )
     assert cost == pytest.approx(best)
 
 
@@ -178,8 +184,10 @@ async def test_goto_dialog_rejects_bad_input(gcs: Ctx) -> None:
     speed.focus()
     await wait_until(lambda: app.focused is speed, what="speed focused")
     await pilot.press("enter")
-    await wait_until(lambda: "not a number" in str(app.screen.query_one("#error").render()),
-                     what="the error shown")  # fmt: skip
+    await wait_until(
+        lambda: "not a number" in str(app.screen.query_one("#error").render()),
+        what="the error shown",
+    )
     assert isinstance(app.screen, GotoDialog)  # still open
     await pilot.press("escape")
     await wait_until(lambda: not isinstance(app.screen, ModalScreen), what="dialog closed")
@@ -220,8 +228,9 @@ async def test_params_editor_refuses_invalid_values(gcs: Ctx) -> None:
     await pilot.press("p")
     (await widget(app, "#p-v_limit", Input)).value = "-1"
     await pilot.press("ctrl+s")
-    await wait_until(lambda: "v_limit" in str(app.screen.query_one("#error").render()),
-                     what="the error shown")  # fmt: skip
+    await wait_until(
+        lambda: "v_limit" in str(app.screen.query_one("#error").render()), what="the error shown"
+    )
     await pilot.press("escape")
     await wait_until(lambda: not isinstance(app.screen, ModalScreen), what="editor closed")
     await sent_nothing(gcs, CommandKind.SET_PARAMS)
@@ -232,15 +241,19 @@ async def test_vehicle_selection_targets_later_commands(gcs: Ctx) -> None:
     await pilot.press("v")
     await wait_until(lambda: isinstance(app.focused, SelectionList), what="the vehicle list")
     await pilot.press("down", "space", "enter")  # tick vehicle 2 only
-    await wait_until(lambda: app.screen_stack[0].targets == (2,),  # type: ignore[attr-defined]
-                     what="commands to vehicle 2")  # fmt: skip
+    await wait_until(
+        lambda: app.screen_stack[0].targets == (2,),  # type: ignore[attr-defined]
+        what="commands to vehicle 2",
+    )
     cmds = await press_for(gcs, ("h",), CommandKind.HOLD, vids=(2,))
     assert cmds[2].targets == (2,)
     await pilot.press("v")
     await wait_until(lambda: isinstance(app.focused, SelectionList), what="the vehicle list")
     await pilot.press("a")  # back to all
-    await wait_until(lambda: app.screen_stack[0].targets == (),  # type: ignore[attr-defined]
-                     what="commands to all")  # fmt: skip
+    await wait_until(
+        lambda: app.screen_stack[0].targets == (),  # type: ignore[attr-defined]
+        what="commands to all",
+    )
     await press_for(gcs, ("h",), CommandKind.HOLD)
     # the HOLD to all is every vehicle's first, but vehicle 2's second: none went to 1 or 3 before
     assert [swarm[v].kinds().count(CommandKind.HOLD) for v in (1, 2, 3)] == [1, 2, 1]
@@ -265,8 +278,10 @@ async def test_rejection_reason_reaches_event_log_and_table(gcs: Ctx) -> None:
     swarm[2].reject[CommandKind.TAKEOFF] = "not idle: formation"
     await press_for(gcs, ("t", "y"), CommandKind.TAKEOFF)
     log = app.screen.query_one("#events").lines_text  # type: ignore[attr-defined]
-    await wait_until(lambda: any("rejected takeoff" in ln and "not idle" in ln for ln in log),
-                     what="rejection in the event log")  # fmt: skip
+    await wait_until(
+        lambda: any("rejected takeoff" in ln and "not idle" in ln for ln in log),
+        what="rejection in the event log",
+    )
     assert "not idle" in app.model.views()[1].last_ack
 
 
@@ -277,13 +292,19 @@ async def test_emergency_key_sends_land_all_without_confirmation(gcs: Ctx, key: 
     await pilot.press(key)
     panel = app.screen.query_one(LandAllPanel)
     assert panel.has_class("-active") and panel.phase == "sending"  # lit by the key handler
-    await wait_until(lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
-                     what="LAND_ALL at every vehicle")  # fmt: skip
+    await wait_until(
+        lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
+        what="LAND_ALL at every vehicle",
+    )
     cmds = [c for v in swarm.all() for c in v.commands if c.kind is CommandKind.LAND_ALL]
     assert all(c.targets == () for c in cmds)
-    await wait_until(lambda: app.model.land_all is not None
-                     and all(s is not None for s in app.model.land_all.values()),
-                     what="land-all acks in the model")  # fmt: skip
+    await wait_until(
+        lambda: (
+            app.model.land_all is not None
+            and all(s is not None for s in app.model.land_all.values())
+        ),
+        what="land-all acks in the model",
+    )
     await wait_until(lambda: "acked" in panel.text, what="acks on the panel")
 
 

@@ -37,11 +37,21 @@ async def test_table_map_and_summary_follow_the_link(ports: object) -> None:
             table = app.screen.query_one(SwarmTable)
             assert cell(table, 1, "link") == "NO DATA"
             for vid, x in ((1, 0.0), (2, 8.0), (3, 16.0)):
-                swarm[vid].send_state(position=(x, 5.0, 9.5), agent_state="formation",
-                                      mode="OFFBOARD", armed=True, in_air=True, battery=0.72,
-                                      formation="line", slot=vid - 1, offset=(x - 8.0, 0.0),
-                                      spacing=8.0, target=(8.0, 5.0), neighbours=(1, 2, 3),
-                                      params_version=3)  # fmt: skip
+                swarm[vid].send_state(
+                    position=(x, 5.0, 9.5),
+                    agent_state="formation",
+                    mode="OFFBOARD",
+                    armed=True,
+                    in_air=True,
+                    battery=0.72,
+                    formation="line",
+                    slot=vid - 1,
+                    offset=(x - 8.0, 0.0),
+                    spacing=8.0,
+                    target=(8.0, 5.0),
+                    neighbours=(1, 2, 3),
+                    params_version=3,
+                )
             await wait_until(lambda: cell(table, 3, "state") == "formation", what="table repaint")
             assert cell(table, 2, "mode") == "OFFBOARD"
             assert cell(table, 2, "batt") == "72%"

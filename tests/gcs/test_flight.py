@@ -39,8 +39,13 @@ class Tmux:
         self.captures: list[str] = []
 
     def _tmux(self, *args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(["tmux", "-L", self.socket, "-f", "/dev/null", *args],
-                              capture_output=True, text=True, timeout=20, check=check)  # fmt: skip
+        return subprocess.run(
+            ["tmux", "-L", self.socket, "-f", "/dev/null", *args],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=check,
+        )
 
     def start(self, argv: list[str]) -> None:
         cmd = shlex.join(argv) + "; echo GCS-EXITED $?; sleep 600"
@@ -51,11 +56,38 @@ class Tmux:
         # session starts at tmux's 80x24 default), no status line takes a row, and COLUMNS /
         # LINES are dropped from the environment (a tmux server started without a terminal,
         # as under pytest, puts COLUMNS=80 LINES=24 there, which the app would believe first).
-        self._tmux("set-option", "-g", "default-size", f"{w}x{h}", ";",
-                   "set-option", "-g", "status", "off", ";",
-                   "set-environment", "-gu", "COLUMNS", ";", "set-environment", "-gu", "LINES", ";",
-                   "new-session", "-d", "-s", "gcs", "-x", str(w), "-y", str(h), *env_args,
-                   "-c", str(ROOT), cmd)  # fmt: skip
+        self._tmux(
+            "set-option",
+            "-g",
+            "default-size",
+            f"{w}x{h}",
+            ";",
+            "set-option",
+            "-g",
+            "status",
+            "off",
+            ";",
+            "set-environment",
+            "-gu",
+            "COLUMNS",
+            ";",
+            "set-environment",
+            "-gu",
+            "LINES",
+            ";",
+            "new-session",
+            "-d",
+            "-s",
+            "gcs",
+            "-x",
+            str(w),
+            "-y",
+            str(h),
+            *env_args,
+            "-c",
+            str(ROOT),
+            cmd,
+        )
 
     def screen(self) -> str:
         text = self._tmux("capture-pane", "-p", "-t", "gcs").stdout
@@ -67,8 +99,9 @@ class Tmux:
             self._tmux("send-keys", "-t", "gcs", k)
             time.sleep(0.15)
 
-    def wait_for(self, what: str, cond: Callable[[str], bool], stack: Stack,
-                 timeout: float = 30.0) -> str:  # fmt: skip
+    def wait_for(
+        self, what: str, cond: Callable[[str], bool], stack: Stack, timeout: float = 30.0
+    ) -> str:
         end = time.monotonic() + timeout
         text = ""
         while time.monotonic() < end:
@@ -134,9 +167,17 @@ def test_tui_in_a_real_terminal_land_all_panel_lifecycle(
     with Tmux(sock, tmp_path, size=(100, 30)) as tmux:
         tmux.start(duss_command("gcs", "--config", str(stack.cfg_path)))
         # every vehicle reports, healthy, on the ground; the emergency key is on screen
-        tmux.wait_for("three healthy idle vehicles and the emergency key",
-                      lambda s: _all_rows(s, vids, "idle") and "idle !" not in s
-                      and "^e/F12 EMERGENCY LAND-ALL" in s and "q quit" in s, stack, 60)  # fmt: skip
+        tmux.wait_for(
+            "three healthy idle vehicles and the emergency key",
+            lambda s: (
+                _all_rows(s, vids, "idle")
+                and "idle !" not in s
+                and "^e/F12 EMERGENCY LAND-ALL" in s
+                and "q quit" in s
+            ),
+            stack,
+            60,
+        )
         screen = tmux.screen()
         assert max(len(ln) for ln in screen.splitlines()) == 100, f"not 100 wide:\n{screen}"
 
@@ -149,50 +190,88 @@ def test_tui_in_a_real_terminal_land_all_panel_lifecycle(
         tmux.keys("f")  # config formation is line: the next one is triangle
         tmux.wait_for("the formation confirmation", lambda s: "FORMATION triangle" in s, stack, 10)
         tmux.keys("y")
-        stack.wait_rows("triangle formation",
-                        lambda r: r["state"] == "formation" and r["formation"] == "triangle", 30)  # fmt: skip
+        stack.wait_rows(
+            "triangle formation",
+            lambda r: r["state"] == "formation" and r["formation"] == "triangle",
+            30,
+        )
         tmux.wait_for("triangle in the summary", lambda s: "formation triangle" in s, stack, 10)
 
         tmux.keys("F")  # the formation list is open when the emergency comes
         tmux.wait_for("the formation list", lambda s: "Select formation" in s, stack, 10)
         tmux.keys("C-e")  # EMERGENCY LAND-ALL, no confirmation, from inside the dialog
-        tmux.wait_for("the land-all panel, dialog closed",
-                      lambda s: ("EMERGENCY LAND-ALL " in s.replace("^e/F12 EMERGENCY LAND-ALL", "")
-                                 or "ALL VEHICLES LANDING" in s) and "Select formation" not in s,
-                      stack, 10)  # fmt: skip
-        rows = stack.wait_rows("every vehicle in Land",
-                               lambda r: r["mode"] == "LAND" or r["state"] in
-                               ("emergency_land", "landed"), 20)  # fmt: skip
+        tmux.wait_for(
+            "the land-all panel, dialog closed",
+            lambda s: (
+                (
+                    "EMERGENCY LAND-ALL " in s.replace("^e/F12 EMERGENCY LAND-ALL", "")
+                    or "ALL VEHICLES LANDING" in s
+                )
+                and "Select formation" not in s
+            ),
+            stack,
+            10,
+        )
+        rows = stack.wait_rows(
+            "every vehicle in Land",
+            lambda r: r["mode"] == "LAND" or r["state"] in ("emergency_land", "landed"),
+            20,
+        )
         assert all(r["state"] in ("emergency_land", "landed") for r in rows.values()), rows
-        stack.wait_rows("every vehicle landed and disarmed",
-                        lambda r: r["state"] == "landed" and r["armed"] == "0", 90)  # fmt: skip
+        stack.wait_rows(
+            "every vehicle landed and disarmed",
+            lambda r: r["state"] == "landed" and r["armed"] == "0",
+            90,
+        )
 
         # done: the time it took, the timer stopped, and the autopilot's mode shown as disarmed
-        done = tmux.wait_for("the done panel", lambda s: "LAND-ALL DONE" in s
-                             and LANDED_IN.search(s) is not None
-                             and _all_rows(s, vids, "landed"), stack, 15)  # fmt: skip
+        done = tmux.wait_for(
+            "the done panel",
+            lambda s: (
+                "LAND-ALL DONE" in s
+                and LANDED_IN.search(s) is not None
+                and _all_rows(s, vids, "landed")
+            ),
+            stack,
+            15,
+        )
         match = LANDED_IN.search(done)
         assert match is not None
         took = float(match.group(1))
         assert 3.0 < took < 90.0, done
-        tmux.stays(f"'all landed {match.group(1)} s' (a stopped timer)",
-                   lambda s: f"all landed {match.group(1)} s" in s, 2.5)
+        tmux.stays(
+            f"'all landed {match.group(1)} s' (a stopped timer)",
+            lambda s: f"all landed {match.group(1)} s" in s,
+            2.5,
+        )
         assert all("disarmed (" in r for r in _vehicle_rows(done, vids).values()), done
         assert "d dismiss" in done
 
         # a takeoff question names the stale panel; cancelled, the panel stays
         tmux.keys("t")
-        tmux.wait_for("the takeoff question naming the land-all",
-                      lambda s: "TAKEOFF ALL vehicles" in s and "LAND-ALL is still shown" in s,
-                      stack, 10)  # fmt: skip
+        tmux.wait_for(
+            "the takeoff question naming the land-all",
+            lambda s: "TAKEOFF ALL vehicles" in s and "LAND-ALL is still shown" in s,
+            stack,
+            10,
+        )
         tmux.keys("n")
         # (the event log keeps "cancelled: TAKEOFF ALL ...": the dialog's own lines must go)
-        tmux.wait_for("the question gone, the panel still there",
-                      lambda s: "still shown" not in s and "esc: cancel" not in s
-                      and "LAND-ALL DONE" in s, stack, 10)  # fmt: skip
+        tmux.wait_for(
+            "the question gone, the panel still there",
+            lambda s: "still shown" not in s and "esc: cancel" not in s and "LAND-ALL DONE" in s,
+            stack,
+            10,
+        )
         tmux.keys("d")  # dismissed: the panel and its key go
-        tmux.wait_for("the panel dismissed", lambda s: "LAND-ALL DONE" not in s
-                      and "d dismiss" not in s and _all_rows(s, vids, "landed"), stack, 10)  # fmt: skip
+        tmux.wait_for(
+            "the panel dismissed",
+            lambda s: (
+                "LAND-ALL DONE" not in s and "d dismiss" not in s and _all_rows(s, vids, "landed")
+            ),
+            stack,
+            10,
+        )
 
         tmux.keys("q")
         tmux.wait_for("the quit confirmation", lambda s: "Quit the GCS?" in s, stack, 10)
@@ -204,12 +283,24 @@ def test_mission_runner_flies_the_paper_structure(
     procs: ProcessGroup, ports: object, tmp_path: Path, autopilot: str
 ) -> None:
     """quick.yaml: paper.yaml's structure (take off, hover, line -> triangle -> line, goto, land)."""
-    stack = start_stack(procs, ports, tmp_path, 3, name="gcs-mission",
-                        px4=px4_bin() if autopilot == "px4" else None)
+    stack = start_stack(
+        procs, ports, tmp_path, 3, name="gcs-mission", px4=px4_bin() if autopilot == "px4" else None
+    )
     mission = ROOT / "configs" / "missions" / "quick.yaml"
-    runner = procs.start("mission", duss_command(
-        "mission", "run", str(mission), "--config", str(stack.cfg_path),
-        "--run-dir", str(stack.run_dir), "--epoch", repr(stack.epoch)))  # fmt: skip
+    runner = procs.start(
+        "mission",
+        duss_command(
+            "mission",
+            "run",
+            str(mission),
+            "--config",
+            str(stack.cfg_path),
+            "--run-dir",
+            str(stack.run_dir),
+            "--epoch",
+            repr(stack.epoch),
+        ),
+    )
     end = time.monotonic() + 240
     while runner.alive() and time.monotonic() < end:
         broken = stack.crashed()

@@ -56,17 +56,40 @@ def wait_exit(child: Child, stack: Stack, timeout: float) -> str:
 
 
 @pytest.mark.parametrize("policy", ["continue", "hold", "land_all", "abort"])
-def test_an_agent_killed_mid_mission(procs: ProcessGroup, ports: object, tmp_path: Path,
-                                     policy: str) -> None:  # fmt: skip
-    stack = start_stack(procs, ports, tmp_path, 3, name=f"lost-{policy}",  # type: ignore[arg-type]
-                        agent=tolerant_agent())  # fmt: skip
+def test_an_agent_killed_mid_mission(
+    procs: ProcessGroup, ports: object, tmp_path: Path, policy: str
+) -> None:
+    stack = start_stack(
+        procs,
+        ports,
+        tmp_path,
+        3,
+        name=f"lost-{policy}",  # type: ignore[arg-type]
+        agent=tolerant_agent(),
+    )
     hold_s = stack.cfg.agent.gcs_loss_hold_s
     mission = tmp_path / "lost.yaml"
-    mission.write_text(yaml.safe_dump({"name": "lost", "on_failure": "land",
-                                       "on_vehicle_lost": policy, "steps": STEPS}))  # fmt: skip
-    runner = procs.start("mission", duss_command(
-        "mission", "run", str(mission), "--config", str(stack.cfg_path), "--run-dir",
-        str(stack.run_dir), "--epoch", repr(stack.epoch), "--connect-timeout", "60"))  # fmt: skip
+    mission.write_text(
+        yaml.safe_dump(
+            {"name": "lost", "on_failure": "land", "on_vehicle_lost": policy, "steps": STEPS}
+        )
+    )
+    runner = procs.start(
+        "mission",
+        duss_command(
+            "mission",
+            "run",
+            str(mission),
+            "--config",
+            str(stack.cfg_path),
+            "--run-dir",
+            str(stack.run_dir),
+            "--epoch",
+            repr(stack.epoch),
+            "--connect-timeout",
+            "60",
+        ),
+    )
     wait_log(runner, "step 4/7 hover seconds=12 ...", stack, 150)
     stack.kill_agent(2)
     t_kill = time.monotonic()
@@ -81,15 +104,21 @@ def test_an_agent_killed_mid_mission(procs: ProcessGroup, ports: object, tmp_pat
         # The second formation went to the two survivors only, as a formation of two.
         events = read_events(stack.run_dir / "events.csv")
         for v in SURVIVORS:
-            assert any(str(e.vehicle) == str(v) and e.kind == "formation" and "spacing=6" in e.detail
-                       and "of 2 " in e.detail for e in events), v  # fmt: skip
+            assert any(
+                str(e.vehicle) == str(v)
+                and e.kind == "formation"
+                and "spacing=6" in e.detail
+                and "of 2 " in e.detail
+                for e in events
+            ), v
     elif policy == "hold":
         wait_log(runner, "(on_vehicle_lost: hold)", stack, 30)
         stack.wait_rows("the survivors holding", lambda r: r["state"] == "hold", 20)
         end = time.monotonic() + 2 * hold_s + 1.0  # long past the agents' GCS-loss T1
         while time.monotonic() < end:
-            rows = stack.wait_rows("hold without failsafe",
-                                   lambda r: r["state"] == "hold" and r["failsafe"] == "", 5)  # fmt: skip
+            rows = stack.wait_rows(
+                "hold without failsafe", lambda r: r["state"] == "hold" and r["failsafe"] == "", 5
+            )
             assert all(r["armed"] == "1" for r in rows.values()), rows
             assert runner.alive(), runner.log_text()
             time.sleep(0.5)
@@ -106,9 +135,15 @@ def test_an_agent_killed_mid_mission(procs: ProcessGroup, ports: object, tmp_pat
         assert expect[policy] in out
     assert "Traceback" not in out and "exception" not in out, out
     # The survivors are down and disarmed: the runner stayed until they were.
-    rows = stack.wait_rows("the survivors landed", lambda r: r["state"] == "landed"
-                           and r["armed"] == "0", 60 if policy == "hold" else 5)  # fmt: skip
+    rows = stack.wait_rows(
+        "the survivors landed",
+        lambda r: r["state"] == "landed" and r["armed"] == "0",
+        60 if policy == "hold" else 5,
+    )
     assert set(rows) == set(SURVIVORS)
-    failsafes = [e for e in read_events(stack.run_dir / "events.csv")
-                 if e.kind == "failsafe" and "gcs_lost" in e.detail]  # fmt: skip
+    failsafes = [
+        e
+        for e in read_events(stack.run_dir / "events.csv")
+        if e.kind == "failsafe" and "gcs_lost" in e.detail
+    ]
     assert failsafes == [], failsafes

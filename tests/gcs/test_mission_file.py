@@ -49,8 +49,12 @@ def test_quick_mission_has_the_paper_structure() -> None:
 
 
 def test_step_forms_and_defaults() -> None:
-    spec = parse_mission({"name": "x", "steps": ["land", {"hover": 3}, {"takeoff": None},
-                                                  {"goto": {"x": 1, "y": 2}}]})  # fmt: skip
+    spec = parse_mission(
+        {
+            "name": "x",
+            "steps": ["land", {"hover": 3}, {"takeoff": None}, {"goto": {"x": 1, "y": 2}}],
+        }
+    )
     land, hover, takeoff, goto = spec.steps
     assert land == LandStep() and hover.seconds == 3.0  # type: ignore[union-attr]
     assert takeoff == TakeoffStep(altitude=None)
@@ -58,8 +62,12 @@ def test_step_forms_and_defaults() -> None:
     assert spec.on_failure == "land"
     assert spec.on_vehicle_lost == "continue"  # the default: fly on without a lost vehicle
     for policy in ("continue", "hold", "land_all", "abort"):
-        assert parse_mission({"name": "x", "on_vehicle_lost": policy,
-                              "steps": ["land"]}).on_vehicle_lost == policy  # fmt: skip
+        assert (
+            parse_mission(
+                {"name": "x", "on_vehicle_lost": policy, "steps": ["land"]}
+            ).on_vehicle_lost
+            == policy
+        )
 
 
 @pytest.mark.parametrize(
@@ -68,15 +76,22 @@ def test_step_forms_and_defaults() -> None:
         ({"name": "x", "steps": []}, "steps: expected a non-empty list"),
         ({"name": "x", "steps": ["fly"]}, "steps[0]: unknown step 'fly'"),
         ({"name": "x", "steps": [{"set_formation": {"shap": "line"}}]}, "unknown key(s) shap"),
-        ({"name": "x", "steps": [{"set_formation": {"shape": "blob"}}]}, "unknown formation 'blob'"),
+        (
+            {"name": "x", "steps": [{"set_formation": {"shape": "blob"}}]},
+            "unknown formation 'blob'",
+        ),
         ({"name": "x", "steps": [{"goto": {"x": 1}}]}, "steps[0].goto: missing y"),
         ({"name": "x", "steps": [{"takeoff": {"altitude": -3}}]}, "altitude: must be > 0"),
         ({"name": "x", "steps": [{"hover": {"seconds": "long"}}]}, "expected a number"),
-        ({"name": "x", "steps": [{"wait_formed": {"hold_s": 70, "timeout_s": 60}}]},
-         "hold_s (70) must be shorter than timeout_s"),
+        (
+            {"name": "x", "steps": [{"wait_formed": {"hold_s": 70, "timeout_s": 60}}]},
+            "hold_s (70) must be shorter than timeout_s",
+        ),
         ({"name": "x", "on_failure": "panic", "steps": ["land"]}, "on_failure: must be one of"),
-        ({"name": "x", "on_vehicle_lost": "ignore", "steps": ["land"]},
-         "on_vehicle_lost: must be one of continue, hold, land_all, abort, got 'ignore'"),
+        (
+            {"name": "x", "on_vehicle_lost": "ignore", "steps": ["land"]},
+            "on_vehicle_lost: must be one of continue, hold, land_all, abort, got 'ignore'",
+        ),
         ({"name": "x", "on_vehicle_lost": ["hold"], "steps": ["land"]}, "on_vehicle_lost: must be"),
         ({"name": "x", "stepz": ["land"]}, "unknown key(s) stepz"),
         ({"name": "x", "steps": [{"land": {}, "hover": 2}]}, "a step is one of"),

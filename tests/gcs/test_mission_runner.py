@@ -40,8 +40,9 @@ async def test_rejected_takeoff_stops_with_the_reason_and_applies_on_failure(
     ports: object, tmp_path: Path
 ) -> None:
     cfg = swarm_config(ports)
-    spec = parse_mission({"name": "t", "on_failure": "land",
-                          "steps": [{"takeoff": {"altitude": 5}}, {"hover": 1}]})  # fmt: skip
+    spec = parse_mission(
+        {"name": "t", "on_failure": "land", "steps": [{"takeoff": {"altitude": 5}}, {"hover": 1}]}
+    )
     async with LinkSwarm(cfg) as swarm:
         swarm[2].reject[CommandKind.TAKEOFF] = "battery 12% below battery_low"
         swarm.stream()
@@ -59,8 +60,13 @@ async def test_rejected_takeoff_stops_with_the_reason_and_applies_on_failure(
 
 async def test_step_timeout(ports: object) -> None:
     cfg = swarm_config(ports)
-    spec = parse_mission({"name": "t", "on_failure": "none",
-                          "steps": [{"takeoff": {"altitude": 5, "timeout_s": 0.5}}]})  # fmt: skip
+    spec = parse_mission(
+        {
+            "name": "t",
+            "on_failure": "none",
+            "steps": [{"takeoff": {"altitude": 5, "timeout_s": 0.5}}],
+        }
+    )
     async with LinkSwarm(cfg) as swarm:
         swarm.stream()  # the vehicles ack but stay idle
         async with Mission.connect(cfg) as m:
@@ -119,10 +125,14 @@ async def test_cli_ctrl_c_sends_land_all_and_waits_for_acks(
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
-        child = procs.start("mission", duss_command("mission", "run", str(mission),
-                                                    "--config", str(cfg_path)))  # fmt: skip
-        await wait_until(lambda: all(v.heartbeats for v in swarm.all()), timeout=30,
-                         what="the mission runner's heartbeats")  # fmt: skip
+        child = procs.start(
+            "mission", duss_command("mission", "run", str(mission), "--config", str(cfg_path))
+        )
+        await wait_until(
+            lambda: all(v.heartbeats for v in swarm.all()),
+            timeout=30,
+            what="the mission runner's heartbeats",
+        )
         await wait_until(lambda: "hover" in child.log_text(), timeout=10, what="hover step")
         child.signal(signal.SIGINT)
         await wait_until(lambda: not child.alive(), timeout=15, what="runner exit")
@@ -134,17 +144,31 @@ async def test_cli_ctrl_c_sends_land_all_and_waits_for_acks(
 
 def test_cli_check_prints_the_steps() -> None:
     root = Path(__file__).resolve().parents[2]
-    out = subprocess.run([sys.executable, "-m", "duss", "mission", "check",
-                          str(root / "configs" / "missions" / "paper.yaml")],
-                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "duss",
+            "mission",
+            "check",
+            str(root / "configs" / "missions" / "paper.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     assert "mission paper:" in out.stdout and "set_formation shape=triangle" in out.stdout
 
 
 def test_cli_bad_mission_file_is_one_line_error(tmp_path: Path) -> None:
     bad = _mission_file(tmp_path, [{"goto": {"x": 1}}])
-    out = subprocess.run([sys.executable, "-m", "duss", "mission", "check", str(bad)],
-                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "duss", "mission", "check", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
     assert "steps[0].goto: missing y" in out.stderr and "Traceback" not in out.stderr
 
@@ -158,14 +182,27 @@ async def test_cli_failure_exits_1_with_plain_progress(
     async with LinkSwarm(cfg) as swarm:
         swarm[1].reject[CommandKind.TAKEOFF] = "not idle: hold"
         swarm.stream()
-        child = procs.start("mission", duss_command("mission", "run", str(mission), "--config",
-                                                    str(cfg_path), "--run-dir", str(tmp_path)))  # fmt: skip
+        child = procs.start(
+            "mission",
+            duss_command(
+                "mission",
+                "run",
+                str(mission),
+                "--config",
+                str(cfg_path),
+                "--run-dir",
+                str(tmp_path),
+            ),
+        )
         await wait_until(lambda: not child.alive(), timeout=40, what="runner exit")
     out = child.log_text()
     assert child.popen.returncode == 1, out
     assert "connect ...\n" in out  # not a TTY: one plain line per step event
     assert "step 1/1 takeoff altitude=5: FAILED" in out
-    assert "mission cli: FAILED at step 1 takeoff altitude=5: takeoff rejected (vehicle 1: not idle: hold)" in out
+    assert (
+        "mission cli: FAILED at step 1 takeoff altitude=5: takeoff rejected (vehicle 1: not idle: hold)"
+        in out
+    )
     assert (tmp_path / "events.csv").exists()
 
 
@@ -173,8 +210,13 @@ async def test_a_failure_the_agent_reports_ends_the_step_at_once(ports: object) 
     """A takeoff first accepted and then reported failed (the agent could not arm) does not
     wait out the step's timeout: the step fails with the agent's reason."""
     cfg = swarm_config(ports)
-    spec = parse_mission({"name": "t", "on_failure": "land",
-                          "steps": [{"takeoff": {"altitude": 5, "timeout_s": 60}}]})  # fmt: skip
+    spec = parse_mission(
+        {
+            "name": "t",
+            "on_failure": "land",
+            "steps": [{"takeoff": {"altitude": 5, "timeout_s": 60}}],
+        }
+    )
     reason = "takeoff ended in idle: takeoff failed: arm: COMMAND_DENIED"
     async with LinkSwarm(cfg) as swarm:
         swarm.stream()
@@ -192,16 +234,16 @@ async def test_a_failure_the_agent_reports_ends_the_step_at_once(ports: object) 
     assert all(CommandKind.LAND in v.kinds() for v in swarm.all())
 
 
-LOST_POLICY_STEPS = [{"hover": 8}, {"set_formation": {"shape": "line", "spacing": 6}},
-                     {"hover": 1}]  # fmt: skip
+LOST_POLICY_STEPS = [{"hover": 8}, {"set_formation": {"shape": "line", "spacing": 6}}, {"hover": 1}]
 
 
 @pytest.mark.parametrize("policy", ["continue", "hold", "land_all", "abort"])
 async def test_lost_vehicle_policy(ports: object, tmp_path: Path, policy: str) -> None:
     """Vehicle 2 goes silent during the first hover; each policy does what the file says."""
     cfg = swarm_config(ports)
-    spec = parse_mission({"name": "t", "on_failure": "land", "on_vehicle_lost": policy,
-                          "steps": LOST_POLICY_STEPS})  # fmt: skip
+    spec = parse_mission(
+        {"name": "t", "on_failure": "land", "on_vehicle_lost": policy, "steps": LOST_POLICY_STEPS}
+    )
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
@@ -229,8 +271,14 @@ async def test_lost_vehicle_policy(ports: object, tmp_path: Path, policy: str) -
     assert result.failed_step is not None and result.failed_step.index == 0
     assert result.reason.startswith("vehicle 2 silent for")
     sent = {"hold": CommandKind.HOLD, "land_all": CommandKind.LAND_ALL, "abort": CommandKind.LAND}
-    assert result.followup == {"hold": "on_vehicle_lost: hold", "abort": "on_failure: land",
-                               "land_all": "on_vehicle_lost: land_all"}[policy]  # fmt: skip
+    assert (
+        result.followup
+        == {
+            "hold": "on_vehicle_lost: hold",
+            "abort": "on_failure: land",
+            "land_all": "on_vehicle_lost: land_all",
+        }[policy]
+    )
     assert all(v.kinds() == [sent[policy]] for v in survivors), [v.kinds() for v in survivors]
 
 
@@ -244,24 +292,41 @@ async def test_cli_keeps_the_link_up_while_vehicles_fly(
     p = tmp_path / "m.yaml"
     import yaml
 
-    p.write_text(yaml.safe_dump({"name": "cli", "on_failure": "none", "on_vehicle_lost": "abort",
-                                 "steps": [{"hover": 60}]}))  # fmt: skip
+    p.write_text(
+        yaml.safe_dump(
+            {
+                "name": "cli",
+                "on_failure": "none",
+                "on_vehicle_lost": "abort",
+                "steps": [{"hover": 60}],
+            }
+        )
+    )
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
-        child = procs.start("mission", duss_command("mission", "run", str(p), "--config",
-                                                    str(cfg_path)))  # fmt: skip
+        child = procs.start(
+            "mission", duss_command("mission", "run", str(p), "--config", str(cfg_path))
+        )
         await wait_until(lambda: "hover" in child.log_text(), timeout=30, what="hover step")
         swarm.silent.add(2)
-        await wait_until(lambda: "keeping the swarm link up" in child.log_text(), timeout=15,
-                         what="the runner waiting for the vehicles")  # fmt: skip
-        assert "mission cli: FAILED at step 1 hover seconds=60: vehicle 2 silent for" in child.log_text()
+        await wait_until(
+            lambda: "keeping the swarm link up" in child.log_text(),
+            timeout=15,
+            what="the runner waiting for the vehicles",
+        )
+        assert (
+            "mission cli: FAILED at step 1 hover seconds=60: vehicle 2 silent for"
+            in child.log_text()
+        )
         assert "vehicle(s) 1, 3 still armed or in the air" in child.log_text()
         beats = len(swarm[1].heartbeats)
         gcs_loss_land = cfg.agent.gcs_loss_land_s
         await asyncio.sleep(3.0)  # the runner stays; its heartbeats go on
         assert child.alive() and len(swarm[1].heartbeats) >= beats + 3, gcs_loss_land
         for v in (1, 3):
-            swarm[v].send_state(agent_state="landed", armed=False, in_air=False, position=(0.0, 0.0, 0.0))
+            swarm[v].send_state(
+                agent_state="landed", armed=False, in_air=False, position=(0.0, 0.0, 0.0)
+            )
         await wait_until(lambda: not child.alive(), timeout=15, what="runner exit after landing")
     assert child.popen.returncode == 1, child.log_text()

@@ -19,8 +19,12 @@ class Clock:
         return self.t
 
 
-def state(vid: int, x: float, y: float, z: float = 10.0, seq: int = 1, **kw: object) -> VehicleState:
-    fields: dict[str, object] = dict(agent_state="formation", in_air=True, armed=True, mode="OFFBOARD")
+def state(
+    vid: int, x: float, y: float, z: float = 10.0, seq: int = 1, **kw: object
+) -> VehicleState:
+    fields: dict[str, object] = dict(
+        agent_state="formation", in_air=True, armed=True, mode="OFFBOARD"
+    )
     fields.update(kw)
     return VehicleState(vid, 0.0, (x, y, z), (0.0, 0.0, 0.0), seq=seq, **fields)  # type: ignore[arg-type]
 
@@ -36,8 +40,19 @@ def test_model_figures_from_states() -> None:
     offs = formation_offsets("line", 3, 8.0)
     for i, vid in enumerate((1, 2, 3)):
         o = offs[i]
-        m.update(state(vid, 50 + o[0], 20 + o[1], slot=i, offset=(float(o[0]), float(o[1])),
-                       formation="line", spacing=8.0, target=(50.0, 20.0), params_version=4))  # fmt: skip
+        m.update(
+            state(
+                vid,
+                50 + o[0],
+                20 + o[1],
+                slot=i,
+                offset=(float(o[0]), float(o[1])),
+                formation="line",
+                spacing=8.0,
+                target=(50.0, 20.0),
+                params_version=4,
+            )
+        )
     s = m.summary()
     assert s.formation == "line" and s.spacing == 8.0
     assert s.formation_error == pytest.approx(0.0, abs=1e-9)

@@ -32,8 +32,20 @@ from tests.gcs.test_model import state
 
 SIZES = [(80, 24), (100, 30), (200, 50)]
 IDS = (1, 2, 3)
-MAIN_KEYS = ("t takeoff", "l land", "h hold", "r return", "f next form", "F formation", "g goto",
-             "s spacing", "p params", "v select", "^k KILL", "q quit")  # fmt: skip
+MAIN_KEYS = (
+    "t takeoff",
+    "l land",
+    "h hold",
+    "r return",
+    "f next form",
+    "F formation",
+    "g goto",
+    "s spacing",
+    "p params",
+    "v select",
+    "^k KILL",
+    "q quit",
+)
 
 
 class Clock:
@@ -54,8 +66,9 @@ def report(app: GcsApp, seq: int, **kw: object) -> None:
         app.model.update(state(vid, 8.0 * vid, 0.0, seq=seq, **kw))
 
 
-async def until(pilot: Pilot[None], cond: Callable[[str], bool], what: str,
-                timeout: float = 15.0) -> str:  # fmt: skip
+async def until(
+    pilot: Pilot[None], cond: Callable[[str], bool], what: str, timeout: float = 15.0
+) -> str:
     """Repaint, let the app lay out and draw, read the screen; until `cond(screen text)` holds
     or `timeout` passes (then fail with `what` and the last screen)."""
     app = pilot.app
@@ -108,22 +121,33 @@ async def test_land_all_panel_sending_landing_landed_then_dismissed(size: tuple[
         assert panel.phase == "landing"
         clock.t += 14.5
         report(app, 3, agent_state="landed", mode="OFFBOARD", in_air=False, armed=False)
-        await until(pilot, lambda s: "LAND-ALL DONE" in s and "all landed 16.0 s" in s
-                    and "1:down" in s and "d dismiss" in bottom(s),
-                    "the done panel and its dismiss key")  # fmt: skip
+        await until(
+            pilot,
+            lambda s: (
+                "LAND-ALL DONE" in s
+                and "all landed 16.0 s" in s
+                and "1:down" in s
+                and "d dismiss" in bottom(s)
+            ),
+            "the done panel and its dismiss key",
+        )
         clock.t += 30.0  # the timer has stopped: the panel, repainted now, still says 16.0 s
         app.screen.repaint()  # type: ignore[attr-defined]
         assert panel.phase == "landed" and "all landed 16.0 s" in panel.text
         await pilot.press("d")  # done: dismissed without a question
-        await until(pilot, lambda s: "LAND-ALL DONE" not in s and "d dismiss" not in bottom(s),
-                    "the panel and its key gone")  # fmt: skip
+        await until(
+            pilot,
+            lambda s: "LAND-ALL DONE" not in s and "d dismiss" not in bottom(s),
+            "the panel and its key gone",
+        )
         assert panel.phase == "" and not panel.display
         assert not isinstance(app.screen, ConfirmDialog)
 
 
 @pytest.fixture(params=SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
-async def linked(request: pytest.FixtureRequest,
-                 ports: object) -> AsyncIterator[tuple[GcsApp, Pilot[None], LinkSwarm]]:  # fmt: skip
+async def linked(
+    request: pytest.FixtureRequest, ports: object
+) -> AsyncIterator[tuple[GcsApp, Pilot[None], LinkSwarm]]:
     cfg = swarm_config(ports)
     async with LinkSwarm(cfg) as swarm:
         app = GcsApp(cfg)
@@ -141,10 +165,17 @@ async def test_takeoff_under_a_land_all_panel_names_it_and_dismisses_it(
 ) -> None:
     app, pilot, swarm = linked
     await pilot.press("f12")
-    await wait_until(lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
-                     what="LAND_ALL at every vehicle")  # fmt: skip
-    swarm.airborne({vid: (8.0 * vid, 0.0) for vid in IDS}, agent_state="landed", mode="OFFBOARD",
-                   armed=False, in_air=False)  # fmt: skip
+    await wait_until(
+        lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
+        what="LAND_ALL at every vehicle",
+    )
+    swarm.airborne(
+        {vid: (8.0 * vid, 0.0) for vid in IDS},
+        agent_state="landed",
+        mode="OFFBOARD",
+        armed=False,
+        in_air=False,
+    )
     await until(pilot, lambda s: "LAND-ALL DONE" in s, "the done panel")
     await pilot.press("t")
     await wait_until(lambda: isinstance(app.screen, ConfirmDialog), what="takeoff question")
@@ -153,8 +184,10 @@ async def test_takeoff_under_a_land_all_panel_names_it_and_dismisses_it(
     assert "EMERGENCY LAND-ALL is still shown (done, all landed in" in dialog.detail
     assert "taking off dismisses it" in dialog.detail
     await pilot.press("y")
-    await wait_until(lambda: all(CommandKind.TAKEOFF in v.kinds() for v in swarm.all()),
-                     what="TAKEOFF at every vehicle")  # fmt: skip
+    await wait_until(
+        lambda: all(CommandKind.TAKEOFF in v.kinds() for v in swarm.all()),
+        what="TAKEOFF at every vehicle",
+    )
     assert app.screen.query_one(LandAllPanel).phase == ""
     assert app.model.land_all is None
 
@@ -163,7 +196,8 @@ async def test_takeoff_under_a_land_all_panel_names_it_and_dismisses_it(
 
 
 async def test_panel_lights_in_the_key_handler(
-    linked: tuple[GcsApp, Pilot[None], LinkSwarm], monkeypatch: pytest.MonkeyPatch,
+    linked: tuple[GcsApp, Pilot[None], LinkSwarm],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     app, pilot, swarm = linked
     main = app.screen_stack[0]
@@ -175,11 +209,16 @@ async def test_panel_lights_in_the_key_handler(
     panel = app.screen.query_one(LandAllPanel)
     assert panel.phase == "sending" and panel.has_class("-active")  # no wait: it is already lit
     assert "EMERGENCY LAND-ALL" in panel.text
-    await until(pilot, lambda s: "EMERGENCY LAND-ALL " in s.replace(EMERGENCY_LABEL, ""),
-                "the panel on screen")  # fmt: skip
+    await until(
+        pilot,
+        lambda s: "EMERGENCY LAND-ALL " in s.replace(EMERGENCY_LABEL, ""),
+        "the panel on screen",
+    )
     assert app.model.land_all is not None
-    await wait_until(lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
-                     what="LAND_ALL at every vehicle")  # fmt: skip
+    await wait_until(
+        lambda: all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all()),
+        what="LAND_ALL at every vehicle",
+    )
 
 
 # --- 2. the emergency key at every supported width, and below the minimum -------------------------
@@ -190,8 +229,13 @@ async def test_every_key_and_the_emergency_key_are_on_screen(size: tuple[int, in
     app = offline(Clock())
     async with app.run_test(size=size) as pilot:
         report(app, 1, agent_state="formation", mode="OFFBOARD")
-        await until(pilot, lambda s: all(k in bottom(s) for k in (EMERGENCY_LABEL, *MAIN_KEYS))
-                    and "< 80x24" not in s, "every key in the key bar, emergency first")  # fmt: skip
+        await until(
+            pilot,
+            lambda s: (
+                all(k in bottom(s) for k in (EMERGENCY_LABEL, *MAIN_KEYS)) and "< 80x24" not in s
+            ),
+            "every key in the key bar, emergency first",
+        )
         # every dialog keeps it visible (a tall dialog at 80x24 too)
         for key in ("t", "g", "p", "ctrl+k"):  # a question, the tall ones, one with an Input
             await pilot.press(key)
@@ -205,12 +249,23 @@ async def test_below_the_minimum_size_the_screen_says_so_and_keeps_the_emergency
     app = offline(Clock())
     async with app.run_test(size=(60, 20)) as pilot:
         report(app, 1, agent_state="formation", mode="OFFBOARD")
-        await until(pilot, lambda s: "terminal 60x20 < 80x24" in s and EMERGENCY_LABEL in s
-                    and "─ map " not in s and "─ events " not in s and has_row(s, 1),
-                    "the too-small notice, the table and the emergency key")  # fmt: skip
+        await until(
+            pilot,
+            lambda s: (
+                "terminal 60x20 < 80x24" in s
+                and EMERGENCY_LABEL in s
+                and "─ map " not in s
+                and "─ events " not in s
+                and has_row(s, 1)
+            ),
+            "the too-small notice, the table and the emergency key",
+        )
         await pilot.press("ctrl+e")
-        await until(pilot, lambda s: "EMERGENCY LAND-ALL " in s.replace(EMERGENCY_LABEL, ""),
-                    "the land-all panel")  # fmt: skip
+        await until(
+            pilot,
+            lambda s: "EMERGENCY LAND-ALL " in s.replace(EMERGENCY_LABEL, ""),
+            "the land-all panel",
+        )
         await pilot.resize_terminal(100, 30)
         await until(pilot, lambda s: "< 80x24" not in s and "─ map " in s, "the full screen back")
 
@@ -227,8 +282,9 @@ async def test_last_ack_is_whole_at_every_size(size: tuple[int, int]) -> None:
         for vid in (1, 2):
             app.model.record_ack(Ack(7, vid, AckStatus.ACCEPTED), label, short)
         reason = "not in formation: state hovering since the last takeoff"
-        app.model.record_ack(Ack(8, 3, AckStatus.REJECTED, reason), "goto 40,30 at 2 m/s",
-                             "goto 40,30")  # fmt: skip
+        app.model.record_ack(
+            Ack(8, 3, AckStatus.REJECTED, reason), "goto 40,30 at 2 m/s", "goto 40,30"
+        )
         full, compact = f"{label} accepted", f"{short} ok"
         rejected = f"goto 40,30 at 2 m/s rejected: {reason}"
         wide = size[0] >= 200
@@ -239,15 +295,32 @@ async def test_last_ack_is_whole_at_every_size(size: tuple[int, int]) -> None:
             one, two, three = (row(s, v) for v in IDS)
             if wide:  # the column takes the room: everything in full
                 return full in one and full in two and rejected in three
-            return (all(full in r or compact in r for r in (one, two))
-                    and "goto 40,30" in three and ("REJ" in three or "rejected" in three))
+            return (
+                all(full in r or compact in r for r in (one, two))
+                and "goto 40,30" in three
+                and ("REJ" in three or "rejected" in three)
+            )
 
         await until(pilot, whole, f"every ack whole at {size}")
 
 
 def test_plan_columns_drops_the_least_needed_and_gives_ack_the_rest() -> None:
-    widths = {"id": 2, "link": 9, "state": 14, "mode": 8, "arm": 3, "air": 3, "batt": 4,
-              "alt": 5, "pos": 13, "speed": 3, "nbrs": 5, "slot": 4, "err": 5, "ack": 8}  # fmt: skip
+    widths = {
+        "id": 2,
+        "link": 9,
+        "state": 14,
+        "mode": 8,
+        "arm": 3,
+        "air": 3,
+        "batt": 4,
+        "alt": 5,
+        "pos": 13,
+        "speed": 3,
+        "nbrs": 5,
+        "slot": 4,
+        "err": 5,
+        "ack": 8,
+    }
     order, ack = plan_columns(widths, 200)
     assert len(order) == 14 and ack == 200 - sum(w + 2 for k, w in widths.items() if k != "ack") - 2
     order, ack = plan_columns(widths, 80)
@@ -259,20 +332,28 @@ def test_plan_columns_drops_the_least_needed_and_gives_ack_the_rest() -> None:
 
 
 @pytest.mark.parametrize("size", SIZES)
-async def test_disarmed_on_the_ground_reads_disarmed_with_the_raw_mode(size: tuple[int, int]) -> None:
+async def test_disarmed_on_the_ground_reads_disarmed_with_the_raw_mode(
+    size: tuple[int, int],
+) -> None:
     app = offline(Clock())
     async with app.run_test(size=size) as pilot:
-        app.model.update(state(1, 0.0, 0.0, agent_state="landed", mode="OFFBOARD", armed=False,
-                               in_air=False))  # fmt: skip
+        app.model.update(
+            state(1, 0.0, 0.0, agent_state="landed", mode="OFFBOARD", armed=False, in_air=False)
+        )
         app.model.update(state(2, 8.0, 0.0, agent_state="formation", mode="OFFBOARD"))
         app.model.update(state(3, 16.0, 0.0, agent_state="landing", mode="LAND", in_air=False))
+
         def shown(s: str) -> bool:
             if not all(has_row(s, v) for v in IDS):
                 return False
             one, two, three = (row(s, v) for v in IDS)
-            return ("disarmed (OFFBOARD)" in one
-                    and "OFFBOARD" in two and "disarmed" not in two
-                    and "LAND" in three and "disarmed" not in three)  # armed on the ground
+            return (
+                "disarmed (OFFBOARD)" in one
+                and "OFFBOARD" in two
+                and "disarmed" not in two
+                and "LAND" in three
+                and "disarmed" not in three
+            )  # armed on the ground
 
         await until(pilot, shown, "disarmed (OFFBOARD) for vehicle 1 only")
 
@@ -312,13 +393,14 @@ def test_map_puts_vehicles_at_the_same_y_on_one_row_whatever_the_noise() -> None
         views = []
         for vid in IDS:
             y = rng.uniform(-0.05, 0.05)
-            s = VehicleState(vid, 0.0, (x0 + 8.0 * vid, y, 10.0), (0.0, 0.0, 0.0), seq=1,
-                             in_air=True, armed=True)  # fmt: skip
+            s = VehicleState(
+                vid, 0.0, (x0 + 8.0 * vid, y, 10.0), (0.0, 0.0, 0.0), seq=1, in_air=True, armed=True
+            )
             model = SwarmModel([vid], clock=lambda: 0.0)
             model.update(s, now=0.0)
             views.append(model.views(0.0)[0])
         text = render_map(MapData(tuple(views), (), None), width, height).plain.split("\n")
-        drawn = text[1:height - 1]  # between the header and the scale bar
+        drawn = text[1 : height - 1]  # between the header and the scale bar
         rows = {g: [r for r, line in enumerate(drawn) if g in line] for g in "123"}
         assert all(len(r) == 1 for r in rows.values()), (trial, rows, "\n".join(text))
         assert len({r[0] for r in rows.values()}) == 1, (trial, width, height, "\n".join(text))

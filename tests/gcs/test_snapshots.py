@@ -33,21 +33,40 @@ def fill(app: GcsApp) -> None:
     errs = ((0.3, -0.2), (0.0, 0.4), (-0.5, 0.1))
     for i, vid in enumerate((1, 2, 3)):
         o, e = offs[i], errs[i]
-        app.model.update(VehicleState(
-            vid, T, (30.0 + o[0] + e[0], 12.0 + o[1] + e[1], 10.0 + 0.1 * i), (1.2, 0.4, 0.0),
-            seq=100 + i, mode="OFFBOARD", armed=True, in_air=True, battery=0.81 - 0.05 * i,
-            agent_state="formation", formation="triangle", slot=i,
-            offset=(float(o[0]), float(o[1])), spacing=8.0, target=(30.0, 12.0),
-            params_version=2 if vid != 3 else 1, neighbours=tuple(v for v in (1, 2, 3) if v != vid),
-        ), now=T - 0.1 * i)  # fmt: skip
+        app.model.update(
+            VehicleState(
+                vid,
+                T,
+                (30.0 + o[0] + e[0], 12.0 + o[1] + e[1], 10.0 + 0.1 * i),
+                (1.2, 0.4, 0.0),
+                seq=100 + i,
+                mode="OFFBOARD",
+                armed=True,
+                in_air=True,
+                battery=0.81 - 0.05 * i,
+                agent_state="formation",
+                formation="triangle",
+                slot=i,
+                offset=(float(o[0]), float(o[1])),
+                spacing=8.0,
+                target=(30.0, 12.0),
+                params_version=2 if vid != 3 else 1,
+                neighbours=tuple(v for v in (1, 2, 3) if v != vid),
+            ),
+            now=T - 0.1 * i,
+        )
     app.log_event("cmd", "formation triangle 8 m 0 deg -> all")
     for vid in (1, 2, 3):
         app.log_event("ack", f"vehicle {vid} accepted formation triangle 8 m 0 deg")
-        app.model.record_ack(Ack(4, vid, AckStatus.ACCEPTED), "formation triangle 8 m 0 deg",
-                             "triangle 8m 0°")  # fmt: skip
+        app.model.record_ack(
+            Ack(4, vid, AckStatus.ACCEPTED), "formation triangle 8 m 0 deg", "triangle 8m 0°"
+        )
     app.log_event("reject", "vehicle 3 rejected CVPF params v2: zoom must be >= v_limit / a_max")
-    app.model.record_ack(Ack(5, 3, AckStatus.REJECTED, "zoom must be >= v_limit / a_max"),
-                         "CVPF params v2", "params v2")  # fmt: skip
+    app.model.record_ack(
+        Ack(5, 3, AckStatus.REJECTED, "zoom must be >= v_limit / a_max"),
+        "CVPF params v2",
+        "params v2",
+    )
 
 
 async def settle(pilot: Pilot[Any]) -> None:
@@ -79,9 +98,21 @@ async def prepare_land_all(pilot: Pilot[Any]) -> None:
     app.model.start_land_all(now=T)
     app.model.land_all_ack(1, AckStatus.ACCEPTED)
     app.model.land_all_ack(2, AckStatus.ACCEPTED)
-    app.model.update(VehicleState(1, T, (26.0, 14.0, 9.0), (0.0, 0.0, -0.7), seq=101,
-                                  mode="LAND", armed=True, in_air=True, battery=0.8,
-                                  agent_state="emergency_land"), now=T)  # fmt: skip
+    app.model.update(
+        VehicleState(
+            1,
+            T,
+            (26.0, 14.0, 9.0),
+            (0.0, 0.0, -0.7),
+            seq=101,
+            mode="LAND",
+            armed=True,
+            in_air=True,
+            battery=0.8,
+            agent_state="emergency_land",
+        ),
+        now=T,
+    )
     await settle(pilot)
 
 
@@ -93,9 +124,21 @@ async def prepare_land_all_done(pilot: Pilot[Any]) -> None:
     app.model.start_land_all(now=T - 16.0)
     for vid in (1, 2, 3):
         app.model.land_all_ack(vid, AckStatus.ACCEPTED)
-        app.model.update(VehicleState(vid, T, (20.0 + 8 * vid, 12.0, 0.0), (0.0, 0.0, 0.0),
-                                      seq=100 + vid, mode="OFFBOARD", armed=False, in_air=False,
-                                      battery=0.7, agent_state="landed"), now=T)  # fmt: skip
+        app.model.update(
+            VehicleState(
+                vid,
+                T,
+                (20.0 + 8 * vid, 12.0, 0.0),
+                (0.0, 0.0, 0.0),
+                seq=100 + vid,
+                mode="OFFBOARD",
+                armed=False,
+                in_air=False,
+                battery=0.7,
+                agent_state="landed",
+            ),
+            now=T,
+        )
     await settle(pilot)
 
 

@@ -96,9 +96,13 @@ _FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthC
 _SIGNER = Signer(dev_key("fuzz"), 1)
 
 _scalars = (
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats()
-    | st.text(max_size=12) | st.binary(max_size=8)
-)  # fmt: skip
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=12)
+    | st.binary(max_size=8)
+)
 _values = (
     _scalars
     | st.lists(_scalars, max_size=4).map(tuple)

@@ -51,8 +51,9 @@ class Vehicle:
         return AckStatus.ACCEPTED
 
 
-async def make_swarm(ports: PortBlock, n: int, impairment: Impairment | None = None
-                     ) -> tuple[LinkEndpoint, CommandSender, list[Vehicle]]:  # fmt: skip
+async def make_swarm(
+    ports: PortBlock, n: int, impairment: Impairment | None = None
+) -> tuple[LinkEndpoint, CommandSender, list[Vehicle]]:
     vehicles = []
     for i in range(n):
         ep = await LinkEndpoint.open(i + 1, (LOOPBACK, ports.link_vehicle + i), KEY, impairment)
@@ -89,8 +90,10 @@ async def test_command_to_all_and_to_some(swarm5) -> None:  # type: ignore[no-un
     assert all(a.status is AckStatus.ACCEPTED for a in acks.values())
     cid = sender.new_cmd_id()
     acks = await sender.send(Command.takeoff(cid, 500.0, targets=(2, 4)))
-    assert acks == {2: Ack(cid, 2, AckStatus.REJECTED, "altitude above the geofence"),
-                    4: Ack(cid, 4, AckStatus.REJECTED, "altitude above the geofence")}  # fmt: skip
+    assert acks == {
+        2: Ack(cid, 2, AckStatus.REJECTED, "altitude above the geofence"),
+        4: Ack(cid, 4, AckStatus.REJECTED, "altitude above the geofence"),
+    }
     assert [len(v.effects) for v in vehicles] == [1, 2, 1, 2, 1]
     with pytest.raises(LinkError, match="roster"):
         await sender.send(Command.simple(CommandKind.HOLD, sender.new_cmd_id(), targets=(9,)))
@@ -120,8 +123,10 @@ async def test_async_handler_and_later_done(ports: PortBlock) -> None:
         await release.wait()
         return AckStatus.ACCEPTED
 
-    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent, \
-            await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g:  # fmt: skip
+    async with (
+        await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent,
+        await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g,
+    ):
         rx = CommandReceiver(agent, handler)
         acks: list[Ack] = []
         g.subscribe(Ack, lambda a, s, addr: acks.append(a))
@@ -145,9 +150,11 @@ async def test_handler_errors_reject_and_unauthorised_senders(ports: PortBlock) 
     def handler(cmd: Command, sender: int) -> AckStatus:
         raise ValueError("no position fix")
 
-    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent, \
-            await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g, \
-            await LinkEndpoint.open(2, (LOOPBACK, ports.link_vehicle + 1), KEY) as peer:  # fmt: skip
+    async with (
+        await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent,
+        await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g,
+        await LinkEndpoint.open(2, (LOOPBACK, ports.link_vehicle + 1), KEY) as peer,
+    ):
         CommandReceiver(agent, handler, accept_from={GCS})
         acks = await CommandSender(g, {1: agent.address}).send(Command.simple(CommandKind.HOLD, 3))
         assert acks[1].status is AckStatus.REJECTED
@@ -179,8 +186,11 @@ async def test_every_command_takes_effect_exactly_once_through_a_bad_radio(
             if i % 4 == 0:
                 commands.append(Command.goto(cid, float(i), 0.0, speed=2.0))
             elif i % 4 == 1:
-                commands.append(Command.set_formation(cid, "line", 8.0, version=i,
-                                                      slots={v: v - 1 for v in range(1, 6)}))  # fmt: skip
+                commands.append(
+                    Command.set_formation(
+                        cid, "line", 8.0, version=i, slots={v: v - 1 for v in range(1, 6)}
+                    )
+                )
             elif i % 4 == 2:
                 commands.append(Command.simple(CommandKind.HOLD, cid, targets=(1, 3, 5)))
             else:

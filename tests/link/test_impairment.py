@@ -37,9 +37,16 @@ def test_parse_cli_strings() -> None:
 
 @pytest.mark.parametrize(
     ("fn", "arg"),
-    [(parse_delay, "600-200ms"), (parse_delay, "fast"), (parse_delay, "-5ms"),
-     (parse_loss, "150%"), (parse_loss, "lots"), (parse_loss, "ge:0.1"), (parse_loss, "ge:a,b")],
-)  # fmt: skip
+    [
+        (parse_delay, "600-200ms"),
+        (parse_delay, "fast"),
+        (parse_delay, "-5ms"),
+        (parse_loss, "150%"),
+        (parse_loss, "lots"),
+        (parse_loss, "ge:0.1"),
+        (parse_loss, "ge:a,b"),
+    ],
+)
 def test_bad_cli_strings_are_config_errors(fn: object, arg: str) -> None:
     with pytest.raises(ConfigError):
         fn(arg)  # type: ignore[operator]

@@ -25,15 +25,38 @@ from swarmlink import (
 
 def full_state(vid: int = 7) -> VehicleState:
     return VehicleState(
-        vehicle_id=vid, timestamp=1_765_000_000.25, position=(1.5, -2.0, 10.0),
-        velocity=(0.1, 0.2, -0.3), seq=42, mode="OFFBOARD", armed=True, in_air=True,
-        battery=0.76, health_ok=False, health=("gps", "mag"), agent_state="FORMATION",
-        formation="wedge", slot=3, offset=(-8.0, 4.0), formation_version=5, spacing=8.0,
-        target=(100.0, 50.0), params_version=2, mission_phase="transit", last_cmd_id=99,
-        failsafe="gcs_loss_hold", neighbours=(1, 2, 3, 4), link_sent=1000, link_received=950,
-        link_loss_pct=5.0, nbr_age_p50=0.31, nbr_age_p99=0.62, loop_p50_ms=50.0,
-        loop_p99_ms=61.5, missed_deadlines=2,
-    )  # fmt: skip
+        vehicle_id=vid,
+        timestamp=1_765_000_000.25,
+        position=(1.5, -2.0, 10.0),
+        velocity=(0.1, 0.2, -0.3),
+        seq=42,
+        mode="OFFBOARD",
+        armed=True,
+        in_air=True,
+        battery=0.76,
+        health_ok=False,
+        health=("gps", "mag"),
+        agent_state="FORMATION",
+        formation="wedge",
+        slot=3,
+        offset=(-8.0, 4.0),
+        formation_version=5,
+        spacing=8.0,
+        target=(100.0, 50.0),
+        params_version=2,
+        mission_phase="transit",
+        last_cmd_id=99,
+        failsafe="gcs_loss_hold",
+        neighbours=(1, 2, 3, 4),
+        link_sent=1000,
+        link_received=950,
+        link_loss_pct=5.0,
+        nbr_age_p50=0.31,
+        nbr_age_p99=0.62,
+        loop_p50_ms=50.0,
+        loop_p99_ms=61.5,
+        missed_deadlines=2,
+    )
 
 
 EVERY_MESSAGE = [
@@ -138,23 +161,43 @@ def test_messages_are_frozen_and_sequences_normalised() -> None:
 
 def test_set_formation_for_100_vehicles_fits_one_datagram() -> None:
     cmd = Command.set_formation(
-        2**62, "custom-wedge-with-a-long-name", 12.345678, 123.456789,
+        2**62,
+        "custom-wedge-with-a-long-name",
+        12.345678,
+        123.456789,
         slots={vid: 99 - i for i, vid in enumerate(range(60000, 60100))},
-        target=(-12345.678901, 98765.4321), version=2**31, targets=tuple(range(60000, 60100)),
+        target=(-12345.678901, 98765.4321),
+        version=2**31,
+        targets=tuple(range(60000, 60100)),
         issued_at=1_765_000_000.123456,
-    )  # fmt: skip
+    )
     datagram = Signer(dev_key("size"), 65535).seal(cmd)
     assert len(datagram) <= MAX_DATAGRAM, len(datagram)
 
 
 def test_largest_realistic_state_fits() -> None:
     st = VehicleState(
-        65535, 1.7e9, (1e4, 1e4, 1e3), (9.9, 9.9, 9.9), seq=2**40, mode="POSITION_CONTROL",
-        health=("gyrometer", "accelerometer", "magnetometer", "local_position", "global_position",
-                "home_position", "armable"),
-        agent_state="RETURNING_LOW_BATTERY", formation="custom-formation-name",
-        failsafe="battery_low_return", neighbours=tuple(range(1, 101)), mission_phase="survey-leg",
-    )  # fmt: skip
+        65535,
+        1.7e9,
+        (1e4, 1e4, 1e3),
+        (9.9, 9.9, 9.9),
+        seq=2**40,
+        mode="POSITION_CONTROL",
+        health=(
+            "gyrometer",
+            "accelerometer",
+            "magnetometer",
+            "local_position",
+            "global_position",
+            "home_position",
+            "armable",
+        ),
+        agent_state="RETURNING_LOW_BATTERY",
+        formation="custom-formation-name",
+        failsafe="battery_low_return",
+        neighbours=tuple(range(1, 101)),
+        mission_phase="survey-leg",
+    )
     assert len(Signer(dev_key("size"), 65535).seal(st)) <= MAX_DATAGRAM
 
 

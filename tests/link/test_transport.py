@@ -91,8 +91,12 @@ async def test_messages_reach_callbacks_and_subscribers(gcs, ports: PortBlock) -
 
 async def test_send_many_reaches_every_address(ports: PortBlock) -> None:
     inboxes = [Inbox() for _ in range(5)]
-    eps = [await LinkEndpoint.open(i + 1, (LOOPBACK, ports.link_vehicle + i), KEY,
-                                   on_message=inboxes[i]) for i in range(5)]  # fmt: skip
+    eps = [
+        await LinkEndpoint.open(
+            i + 1, (LOOPBACK, ports.link_vehicle + i), KEY, on_message=inboxes[i]
+        )
+        for i in range(5)
+    ]
     try:
         async with await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g:
             g.send_many(GcsHeartbeat(GCS, 1, time.time()), [e.address for e in eps])
@@ -131,8 +135,10 @@ async def test_every_attack_is_dropped_and_counted(gcs, raw, ports: PortBlock) -
     attack(good[:-3], DropReason.TRUNCATED)
     attack(good[:7], DropReason.TRUNCATED)
     attack(good + bytes(1200), DropReason.OVERSIZED)
-    attack(unsigned_frame(1, 999, time.time(), pack_list(to_list(state(1, now, 9)))),
-           DropReason.UNSIGNED)  # fmt: skip
+    attack(
+        unsigned_frame(1, 999, time.time(), pack_list(to_list(state(1, now, 9)))),
+        DropReason.UNSIGNED,
+    )
     attack(MAGIC + b"\x07" + good[3:], DropReason.BAD_VERSION)
     attack(b"GET / HTTP/1.1\r\n\r\n", DropReason.UNDECODABLE)
     insider = Signer(KEY, 2)  # holds the key, claims to be vehicle 3 in the body
@@ -151,18 +157,25 @@ async def test_sender_policy_drops_and_counts_other_key_holders(ports: PortBlock
     """An agent's policy: commands and heartbeats from the GCS id only, states from vehicles."""
     inbox = Inbox()
     allow = {Command: {GCS}, GcsHeartbeat: {GCS}, VehicleState: {2, 3}}
-    async with await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY, on_message=inbox,
-                                       allow=allow) as agent:  # fmt: skip
+    async with await LinkEndpoint.open(
+        1, (LOOPBACK, ports.link_vehicle), KEY, on_message=inbox, allow=allow
+    ) as agent:
         commands: list[Command] = []
         agent.subscribe(Command, lambda m, s, a: commands.append(m))
         gcs, other, peer, stranger = (Signer(KEY, n) for n in (GCS, 254, 2, 9))
         now = time.time()
-        bad = [other.seal(Command.simple(CommandKind.LAND, 7)),  # every node holds the key
-               other.seal(GcsHeartbeat(254, 1, now)),
-               peer.seal(Command.simple(CommandKind.HOLD, 8)),  # a vehicle is no GCS
-               stranger.seal(state(9, now, 1))]  # not a vehicle of this swarm
-        good = [gcs.seal(Command.simple(CommandKind.LAND, 9)), gcs.seal(GcsHeartbeat(GCS, 1, now)),
-                peer.seal(state(2, now, 1)), stranger.seal(Ack(3, 9, AckStatus.DONE))]
+        bad = [
+            other.seal(Command.simple(CommandKind.LAND, 7)),  # every node holds the key
+            other.seal(GcsHeartbeat(254, 1, now)),
+            peer.seal(Command.simple(CommandKind.HOLD, 8)),  # a vehicle is no GCS
+            stranger.seal(state(9, now, 1)),
+        ]  # not a vehicle of this swarm
+        good = [
+            gcs.seal(Command.simple(CommandKind.LAND, 9)),
+            gcs.seal(GcsHeartbeat(GCS, 1, now)),
+            peer.seal(state(2, now, 1)),
+            stranger.seal(Ack(3, 9, AckStatus.DONE)),
+        ]
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             for data in bad + good:
                 s.sendto(data, agent.address)
@@ -172,7 +185,11 @@ async def test_sender_policy_drops_and_counts_other_key_holders(ports: PortBlock
         assert [c.cmd_id for c in commands] == [9]  # typed listeners see nothing refused either
         assert agent.stats.drops[DropReason.UNAUTHORIZED] == len(bad) == agent.stats.dropped
         assert {sid: agent.stats.peers[sid].unauthorized for sid in (254, 2, 9, GCS)} == {
-            254: 2, 2: 1, 9: 1, GCS: 0}
+            254: 2,
+            2: 1,
+            9: 1,
+            GCS: 0,
+        }
         agent.allow_senders(Command, None)  # no policy for the type: every key holder again
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(other.seal(Command.simple(CommandKind.LAND, 10)), agent.address)
@@ -278,25 +295,46 @@ async def test_states_with_a_frozen_sample_time_still_get_through(gcs, raw) -> N
     assert inbox.msgs[1].failsafe == "gcs_loss" and ep.stats.dropped == 0
 
 
-async def test_state_digests_carry_what_a_peer_uses_and_drop_bad_fields(raw, ports: PortBlock) -> None:  # type: ignore[no-untyped-def]
+async def test_state_digests_carry_what_a_peer_uses_and_drop_bad_fields(
+    raw, ports: PortBlock
+) -> None:  # type: ignore[no-untyped-def]
     """An agent's endpoint decodes a neighbour's state lazily; every check still applies."""
     inbox = Inbox()
-    ep = await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY, on_message=inbox,
-                                 state_digests=True)  # fmt: skip
+    ep = await LinkEndpoint.open(
+        GCS, (LOOPBACK, ports.link_gcs), KEY, on_message=inbox, state_digests=True
+    )
     try:
         now = time.time()
         agent = Signer(KEY, 1)
-        full = VehicleState(1, now, (1.5, -2.0, 6.0), (0.5, 0.25, 0.0), seq=7, slot=3,
-                            offset=(8.0, -4.0), agent_state="formation", health=("gps",),
-                            link_sent=99, mission_phase="transit")  # fmt: skip
+        full = VehicleState(
+            1,
+            now,
+            (1.5, -2.0, 6.0),
+            (0.5, 0.25, 0.0),
+            seq=7,
+            slot=3,
+            offset=(8.0, -4.0),
+            agent_state="formation",
+            health=("gps",),
+            link_sent=99,
+            mission_phase="transit",
+        )
         raw(agent.seal(full))
         raw(agent.seal(GcsHeartbeat(1, 1, now)))  # other messages decode as before
         assert await until(lambda: len(inbox.items) == 2)
         d = inbox.msgs[0]
         assert isinstance(d, StateDigest)
-        assert (d.vehicle_id, d.timestamp, d.position, d.velocity, d.seq, d.slot, d.offset,
-                d.agent_state, d.health) == (1, now, (1.5, -2.0, 6.0), (0.5, 0.25, 0.0), 7, 3,
-                                             (8.0, -4.0), "formation", ("gps",))  # fmt: skip
+        assert (
+            d.vehicle_id,
+            d.timestamp,
+            d.position,
+            d.velocity,
+            d.seq,
+            d.slot,
+            d.offset,
+            d.agent_state,
+            d.health,
+        ) == (1, now, (1.5, -2.0, 6.0), (0.5, 0.25, 0.0), 7, 3, (8.0, -4.0), "formation", ("gps",))
         assert isinstance(inbox.msgs[1], GcsHeartbeat)
         assert ep.stats.peers[1].states == 1
         # A bad digest field drops the datagram; a bad field the digest never reads does not.

@@ -33,22 +33,25 @@ from swarmlink.zenoh_link import key_prefix
 from tests.conftest import PortBlock
 from tests.link.helpers import LOOPBACK, until
 
-pytestmark = pytest.mark.skipif(not zenoh_available(), reason="eclipse-zenoh not installed "
-                                "(pip install 'duss[zenoh]')")  # fmt: skip
+pytestmark = pytest.mark.skipif(
+    not zenoh_available(), reason="eclipse-zenoh not installed (pip install 'duss[zenoh]')"
+)
 
 KEY = dev_key("zenoh-test")
 GCS = 250
 SWARM = "zt"
 
 
-async def open_swarm(ports: PortBlock, n: int, impairment: Impairment | None = None,
-                     key: bytes | Any = KEY) -> tuple[LinkEndpoint, list[LinkEndpoint]]:  # fmt: skip
+async def open_swarm(
+    ports: PortBlock, n: int, impairment: Impairment | None = None, key: bytes | Any = KEY
+) -> tuple[LinkEndpoint, list[LinkEndpoint]]:
     nodes = {i + 1: (LOOPBACK, ports.link_vehicle + i) for i in range(n)}
     nodes[GCS] = (LOOPBACK, ports.link_gcs)
     eps = {}
     for nid in (*range(1, n + 1), GCS):
-        eps[nid] = await LinkEndpoint.open(nid, nodes[nid], key, impairment,
-                                           zenoh=ZenohCarrier(SWARM, nid, nodes))
+        eps[nid] = await LinkEndpoint.open(
+            nid, nodes[nid], key, impairment, zenoh=ZenohCarrier(SWARM, nid, nodes)
+        )
     return eps.pop(GCS), [eps[i] for i in range(1, n + 1)]
 
 
@@ -65,13 +68,17 @@ def test_keys_per_swarm_vehicle_and_kind() -> None:
     c = ZenohCarrier("lab-a", GCS, nodes)
     assert c.listen == ["tcp/127.0.0.1:3"] and c.connect == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]
     cmd = Command.simple(CommandKind.HOLD, 7)
-    assert c.keys_for(cmd, [nodes[2], ("zenoh", 1)]) == ["duss/lab-a/2/command",
-                                                         "duss/lab-a/1/command"]
+    assert c.keys_for(cmd, [nodes[2], ("zenoh", 1)]) == [
+        "duss/lab-a/2/command",
+        "duss/lab-a/1/command",
+    ]
     assert c.keys_for(GcsHeartbeat(GCS, 1, 0.0), [nodes[1], nodes[2]]) == [
-        f"duss/lab-a/{GCS}/heartbeat"]
+        f"duss/lab-a/{GCS}/heartbeat"
+    ]
     v = ZenohCarrier("lab-a", 2, nodes)
     assert v.keys_for(VehicleState(2, 0.0, (0, 0, 0), (0, 0, 0)), nodes.values()) == [
-        "duss/lab-a/2/state"]
+        "duss/lab-a/2/state"
+    ]
     client = ZenohCarrier("lab-a", 2, nodes, mode="client", connect=["tcp/127.0.0.1:7447"])
     assert client.listen == [] and client.connect == ["tcp/127.0.0.1:7447"]
     with pytest.raises(ConfigError, match="key chunk"):
@@ -90,8 +97,9 @@ async def test_states_commands_and_acks(swarm3: Any) -> None:
     async def report() -> None:
         while True:
             for v in vehicles:
-                v.send_many(VehicleState(v.sender_id, time.time(), (1, 2, 3), (0, 0, 0)),
-                            [gcs.address])
+                v.send_many(
+                    VehicleState(v.sender_id, time.time(), (1, 2, 3), (0, 0, 0)), [gcs.address]
+                )
             await asyncio.sleep(0.05)
 
     task = asyncio.create_task(report())
@@ -136,8 +144,9 @@ async def test_retries_through_the_impairment_shim(ports: PortBlock) -> None:
     gcs, vehicles = await open_swarm(ports, 3, radio)
     executed: dict[int, list[int]] = {v.sender_id: [] for v in vehicles}
     for v in vehicles:
-        CommandReceiver(v, lambda c, s, vid=v.sender_id: executed[vid].append(c.cmd_id),
-                        vehicle_id=v.sender_id)
+        CommandReceiver(
+            v, lambda c, s, vid=v.sender_id: executed[vid].append(c.cmd_id), vehicle_id=v.sender_id
+        )
     try:
         await asyncio.sleep(1.0)
         sender = CommandSender(gcs, {v.sender_id: v.address for v in vehicles})

@@ -36,9 +36,13 @@ GUST_SIGMA = 0.2
 SPACING = 8.0
 SHAPES = {
     "line": np.array([[-SPACING, 0.0], [0.0, 0.0], [SPACING, 0.0]]),
-    "triangle": np.array([[-SPACING / 2, -SPACING / (2 * np.sqrt(3))],
-                          [SPACING / 2, -SPACING / (2 * np.sqrt(3))],
-                          [0.0, SPACING / np.sqrt(3)]]),
+    "triangle": np.array(
+        [
+            [-SPACING / 2, -SPACING / (2 * np.sqrt(3))],
+            [SPACING / 2, -SPACING / (2 * np.sqrt(3))],
+            [0.0, SPACING / np.sqrt(3)],
+        ]
+    ),
 }
 # (time, command, argument)
 SCHEDULE = [
@@ -82,10 +86,12 @@ def simulate(out: Path) -> None:
     writers = [FlightLogWriter(vehicle_log_path(out, i + 1), vehicle=i + 1) for i in range(N)]
     events = EventLogWriter(out / "events.csv")
     for tc, kind, arg in SCHEDULE:
-        detail = {"takeoff": f"takeoff altitude={ALT:g}", "land": "land",
-                  "formation": f"set_formation {arg} spacing={SPACING:g} heading=0",
-                  "goto": f"goto x={arg[0]:g} y={arg[1]:g} speed={V_LIMIT:g}" if kind == "goto"
-                  else ""}[kind]
+        detail = {
+            "takeoff": f"takeoff altitude={ALT:g}",
+            "land": "land",
+            "formation": f"set_formation {arg} spacing={SPACING:g} heading=0",
+            "goto": f"goto x={arg[0]:g} y={arg[1]:g} speed={V_LIMIT:g}" if kind == "goto" else "",
+        }[kind]
         events.log(tc, "gcs", "formation" if kind == "formation" else "command", detail)
     for step in range(int(T_END / DT) + 1):
         t = step * DT
@@ -157,26 +163,42 @@ def simulate(out: Path) -> None:
             form = state[i] == "formation"
             o = SHAPES[shape[i]][i] if shape[i] else None
             row = {
-                "t": round(t, 3), "mode": {"idle": "hold", "taking_off": "takeoff",
-                                           "hovering": "hold", "formation": "offboard",
-                                           "landing": "land", "landed": "land"}[state[i]],
-                "armed": armed[i], "in_air": in_air[i], "state": state[i],
-                "x": round(noisy[0], 3), "y": round(noisy[1], 3), "z": round(noisy[2], 3),
-                "vx": round(v[i, 0], 3), "vy": round(v[i, 1], 3), "vz": round(v[i, 2], 3),
-                "cmd_vx": round(u[i, 0], 3), "cmd_vy": round(u[i, 1], 3),
+                "t": round(t, 3),
+                "mode": {
+                    "idle": "hold",
+                    "taking_off": "takeoff",
+                    "hovering": "hold",
+                    "formation": "offboard",
+                    "landing": "land",
+                    "landed": "land",
+                }[state[i]],
+                "armed": armed[i],
+                "in_air": in_air[i],
+                "state": state[i],
+                "x": round(noisy[0], 3),
+                "y": round(noisy[1], 3),
+                "z": round(noisy[2], 3),
+                "vx": round(v[i, 0], 3),
+                "vy": round(v[i, 1], 3),
+                "vz": round(v[i, 2], 3),
+                "cmd_vx": round(u[i, 0], 3),
+                "cmd_vy": round(u[i, 1], 3),
                 "cmd_vz": round(u[i, 2], 3),
                 "slot_x": round(float(o[0]), 3) if form and o is not None else None,
                 "slot_y": round(float(o[1]), 3) if form and o is not None else None,
                 "formation": shape[i] if form else "",
                 "spacing": SPACING if form else None,
-                "target_x": round(float(target[i][0]), 3) if form and target[i] is not None
+                "target_x": round(float(target[i][0]), 3)
+                if form and target[i] is not None
                 else None,
-                "target_y": round(float(target[i][1]), 3) if form and target[i] is not None
+                "target_y": round(float(target[i][1]), 3)
+                if form and target[i] is not None
                 else None,
                 "neighbours": [j + 1 for j in range(N) if j != i] if flying[i] else [],
                 "battery": round(1.0 - 0.004 * t, 3),
                 "loop_period": round(1.0 / LOG_RATE + rng.normal(0, 0.002), 4),
-                "missed_deadlines": 0, "nbr_age_max": round(rng.uniform(0.05, 0.35), 3),
+                "missed_deadlines": 0,
+                "nbr_age_max": round(rng.uniform(0.05, 0.35), 3),
             }
             writers[i].write(row)
     for w in writers:
@@ -193,9 +215,11 @@ def main(argv: list[str]) -> int:
     m = score_run(out)
     write_metrics_json(m, out / "metrics.json", source="tests/report/data/paper-3")
     size = sum(f.stat().st_size for f in out.iterdir())
-    print(f"wrote {out} ({size / 1024:.0f} KiB): steady e_F {m.steady_formation_error_m}, "
-          f"settling {m.settling_times_s}, d_min {m.min_separation_m}, "
-          f"target error {m.target_error_m}, landed {m.all_landed_disarmed}")
+    print(
+        f"wrote {out} ({size / 1024:.0f} KiB): steady e_F {m.steady_formation_error_m}, "
+        f"settling {m.settling_times_s}, d_min {m.min_separation_m}, "
+        f"target error {m.target_error_m}, landed {m.all_landed_disarmed}"
+    )
     return 0
 
 

@@ -37,9 +37,15 @@ from sitl.px4 import (
 )
 
 OUT = Path(__file__).parent / "data" / "px4-sih-hop"
-TOPICS = {"vehicle_local_position": 100, "vehicle_global_position": 100, "vehicle_status": 100,
-          "vehicle_land_detected": 100, "trajectory_setpoint": 100, "battery_status": 1000,
-          "sensor_gps": 1000}  # topic: interval in ms
+TOPICS = {
+    "vehicle_local_position": 100,
+    "vehicle_global_position": 100,
+    "vehicle_status": 100,
+    "vehicle_land_detected": 100,
+    "trajectory_setpoint": 100,
+    "battery_status": 1000,
+    "sensor_gps": 1000,
+}  # topic: interval in ms
 
 
 async def _fly(port: int) -> None:
@@ -72,15 +78,22 @@ async def _fly(port: int) -> None:
 def main(argv: list[str]) -> int:
     build = Px4Build.locate(os.environ["DUSS_PX4_BIN"])
     ports = Ports.block(int(argv[0]) if argv else 30000)
-    cfg = WorldConfig(count=1, api_remote_base=ports.api_remote, api_local_base=ports.api_local,
-                      gcs_local_base=ports.gcs_local, gcs_port=ports.gcs_remote, gcs_link=False)
+    cfg = WorldConfig(
+        count=1,
+        api_remote_base=ports.api_remote,
+        api_local_base=ports.api_local,
+        gcs_local_base=ports.gcs_local,
+        gcs_port=ports.gcs_remote,
+        gcs_link=False,
+    )
     with tempfile.TemporaryDirectory(prefix="duss-ulog-fixture-") as tmp:
         work = Path(tmp)
         bin_dir = prepare_work_dir(build, work)
         logging = work / "etc" / "logging"
         logging.mkdir(parents=True, exist_ok=True)
         (logging / "logger_topics.txt").write_text(
-            "".join(f"{name} {ms}\n" for name, ms in TOPICS.items()))
+            "".join(f"{name} {ms}\n" for name, ms in TOPICS.items())
+        )
         vehicles = plan_vehicles(cfg, work)
         instances = [start_instance(build, v, {}, bin_dir) for v in vehicles]
         stop = threading.Event()

@@ -17,10 +17,15 @@ from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
 Row = dict[str, Any]
 
 
-def write_flight(run: Path, ids: tuple[int, ...], t_end: float,
-                 row: Callable[[int, float], Row | None], rate: float = 20.0,
-                 events: tuple[tuple[float, str, str], ...] = (),
-                 extra_columns: tuple[str, ...] = ()) -> Path:
+def write_flight(
+    run: Path,
+    ids: tuple[int, ...],
+    t_end: float,
+    row: Callable[[int, float], Row | None],
+    rate: float = 20.0,
+    events: tuple[tuple[float, str, str], ...] = (),
+    extra_columns: tuple[str, ...] = (),
+) -> Path:
     """Log row(vid, t) for t = phase_i + k/rate up to t_end (None skips a tick)."""
     run.mkdir(parents=True, exist_ok=True)
     for n, vid in enumerate(ids):
@@ -40,13 +45,37 @@ def write_flight(run: Path, ids: tuple[int, ...], t_end: float,
 LINE3 = {1: (-8.0, 0.0), 2: (0.0, 0.0), 3: (8.0, 0.0)}
 
 
-def formation_row(px: float, py: float, slot: tuple[float, float], *, formation: str = "line",
-                  state: str = "formation", z: float = 10.0, armed: bool = True,
-                  in_air: bool = True, vx: float = 0.0, vy: float = 0.0,
-                  target: tuple[float, float] | None = None, spacing: float = 8.0) -> Row:
-    r: Row = {"x": px, "y": py, "z": z, "vx": vx, "vy": vy, "vz": 0.0,
-              "slot_x": slot[0], "slot_y": slot[1], "formation": formation, "state": state,
-              "armed": armed, "in_air": in_air, "mode": "offboard", "spacing": spacing}
+def formation_row(
+    px: float,
+    py: float,
+    slot: tuple[float, float],
+    *,
+    formation: str = "line",
+    state: str = "formation",
+    z: float = 10.0,
+    armed: bool = True,
+    in_air: bool = True,
+    vx: float = 0.0,
+    vy: float = 0.0,
+    target: tuple[float, float] | None = None,
+    spacing: float = 8.0,
+) -> Row:
+    r: Row = {
+        "x": px,
+        "y": py,
+        "z": z,
+        "vx": vx,
+        "vy": vy,
+        "vz": 0.0,
+        "slot_x": slot[0],
+        "slot_y": slot[1],
+        "formation": formation,
+        "state": state,
+        "armed": armed,
+        "in_air": in_air,
+        "mode": "offboard",
+        "spacing": spacing,
+    }
     if target is not None:
         r["target_x"], r["target_y"] = target
     return r

@@ -36,16 +36,20 @@ def _compare(a: Any, b: Any, path: str = "") -> list[str]:
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{path}: length {len(a)} != {len(b)}"]
-        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
-                for d in _compare(x, y, f"{path}[{i}]")]
+        return [
+            d
+            for i, (x, y) in enumerate(zip(a, b, strict=True))
+            for d in _compare(x, y, f"{path}[{i}]")
+        ]
     if isinstance(a, float) or isinstance(b, float):
         ok = a is not None and b is not None and abs(float(a) - float(b)) <= 1e-6
         return [] if ok else [f"{path}: {a} != {b}"]
     return [] if a == b else [f"{path}: {a!r} != {b!r}"]
 
 
-def test_report_reproduces_the_recorded_numbers(run_copy: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_report_reproduces_the_recorded_numbers(
+    run_copy: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main([str(run_copy)]) == 0
     assert "steady formation error" in capsys.readouterr().out
     new = json.loads((run_copy / "metrics.json").read_text())
@@ -57,8 +61,14 @@ def test_report_reproduces_the_recorded_numbers(run_copy: Path,
         data = (run_copy / name).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000
     md = (run_copy / "report.md").read_text()
-    for needle in ("## Conditions", "## Metrics", "## Formation phases", "trajectories.png",
-                   "point-mass swarm", "steady formation error"):
+    for needle in (
+        "## Conditions",
+        "## Metrics",
+        "## Formation phases",
+        "trajectories.png",
+        "point-mass swarm",
+        "steady formation error",
+    ):
         assert needle in md
 
 
@@ -105,8 +115,12 @@ def test_bad_input_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 def test_duss_report_command(run_copy: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "duss", "report", str(run_copy), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "duss", "report", str(run_copy), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert (out / "metrics.json").is_file() and "report written" in r.stdout
 
@@ -114,9 +128,13 @@ def test_duss_report_command(run_copy: Path, tmp_path: Path) -> None:
 def test_failsafes_listed_in_report(tmp_path: Path) -> None:
     from tests.report.synth import LINE3, formation_row, write_flight
 
-    run = write_flight(tmp_path / "run", (1, 2, 3), 8.0,
-                       lambda vid, t: formation_row(*LINE3[vid], LINE3[vid]),
-                       events=((3.0, "failsafe", "gcs_lost_hold after 3.0 s"),))
+    run = write_flight(
+        tmp_path / "run",
+        (1, 2, 3),
+        8.0,
+        lambda vid, t: formation_row(*LINE3[vid], LINE3[vid]),
+        events=((3.0, "failsafe", "gcs_lost_hold after 3.0 s"),),
+    )
     write_report(run)
     md = (run / "report.md").read_text()
     assert "## Failsafes" in md and "gcs_lost_hold after 3.0 s" in md
@@ -132,8 +150,12 @@ def test_report_reproduces_a_real_demo_run(tmp_path: Path) -> None:
     run = tmp_path / "run"
     shutil.copytree(SITL_RUN, run)
     (run / "metrics.json").unlink()
-    r = subprocess.run([sys.executable, "-m", "duss", "report", str(run)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "duss", "report", str(run)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     new = json.loads((run / "metrics.json").read_text())
     old = json.loads((SITL_RUN / "metrics.json").read_text())

@@ -69,13 +69,19 @@ def test_settling_time_after_exponential_decay(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         o = LINE3[vid]
         if t < t_cmd:  # hovering, not yet in formation
-            return formation_row(CENTRE[0] + o[0] + (a0 if vid == 1 else 0.0), CENTRE[1] + o[1],
-                                 o, state="hovering", formation="")
+            return formation_row(
+                CENTRE[0] + o[0] + (a0 if vid == 1 else 0.0),
+                CENTRE[1] + o[1],
+                o,
+                state="hovering",
+                formation="",
+            )
         a = a0 * math.exp(-(t - t_cmd) / tau) if vid == 1 else 0.0
         return formation_row(CENTRE[0] + o[0] + a, CENTRE[1] + o[1], o)
 
-    write_flight(tmp_path, IDS, 40.0, row,
-                 events=((t_cmd, "formation", "line spacing=8 heading=0"),))
+    write_flight(
+        tmp_path, IDS, 40.0, row, events=((t_cmd, "formation", "line spacing=8 heading=0"),)
+    )
     m = score_run(tmp_path)
     expected = tau * math.log(a0 * k / thr)  # e_F(t) = thr
     assert len(m.settling_times_s) == 1
@@ -94,8 +100,9 @@ def test_settling_requires_five_seconds_below(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         o = LINE3[vid]
         d = err(t) * (1.0 if vid == 1 else -1.0 if vid == 3 else 0.0)
-        return formation_row(CENTRE[0] + o[0] + d, CENTRE[1] + o[1], o,
-                             state="formation" if t >= 5.0 else "hovering")
+        return formation_row(
+            CENTRE[0] + o[0] + d, CENTRE[1] + o[1], o, state="formation" if t >= 5.0 else "hovering"
+        )
 
     write_flight(tmp_path, IDS, 40.0, row, events=((5.0, "formation", "line"),))
     m = score_run(tmp_path)
@@ -166,8 +173,16 @@ def test_ground_vehicles_do_not_count_for_separation(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         air = t >= 5.0
         z = 0.0 if not air else min(10.0, (t - 5.0) * 2.0) * (1.0 if vid == 1 else 1.5)
-        return formation_row(0.0 if vid == 1 else 2.0, 0.0, (0.0, 0.0), z=z, in_air=air,
-                             armed=air, state="taking_off" if air else "idle", formation="")
+        return formation_row(
+            0.0 if vid == 1 else 2.0,
+            0.0,
+            (0.0, 0.0),
+            z=z,
+            in_air=air,
+            armed=air,
+            state="taking_off" if air else "idle",
+            formation="",
+        )
 
     write_flight(tmp_path, (1, 2), 15.0, row)
     m = score_run(tmp_path)
@@ -267,8 +282,15 @@ def test_target_error_over_one_vehicle_set_when_landing_starts_unevenly(tmp_path
 def test_landed_and_disarmed_from_last_rows(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         down = t > 8.0 and vid != 3  # vehicle 3 still armed in the air at the end
-        return formation_row(vid * 10.0, 0.0, (0.0, 0.0), armed=not down, in_air=not down,
-                             z=0.0 if down else 10.0, state="landed" if down else "hold")
+        return formation_row(
+            vid * 10.0,
+            0.0,
+            (0.0, 0.0),
+            armed=not down,
+            in_air=not down,
+            z=0.0 if down else 10.0,
+            state="landed" if down else "hold",
+        )
 
     write_flight(tmp_path, IDS, 10.0, row)
     m = score_run(tmp_path)
@@ -295,8 +317,12 @@ def test_unaligned_logs_are_resampled(tmp_path: Path) -> None:
 def test_control_and_link_figures(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         r = formation_row(vid * 10.0, 0.0, (vid * 10.0, 0.0))
-        r.update(loop_period=0.05 if int(t * 20) % 10 else 0.08, missed_deadlines=int(t),
-                 nbr_age_max=0.1, neighbours="1;2;3")
+        r.update(
+            loop_period=0.05 if int(t * 20) % 10 else 0.08,
+            missed_deadlines=int(t),
+            nbr_age_max=0.1,
+            neighbours="1;2;3",
+        )
         return r
 
     write_flight(tmp_path, IDS, 10.0, row)
@@ -340,11 +366,17 @@ def test_rejected_commands_are_not_boundaries_or_gotos(tmp_path: Path) -> None:
         o = LINE3[vid]
         return formation_row(o[0], o[1], o, target=(0.0, 0.0) if t < 10 else (20.0, 0.0))
 
-    write_flight(tmp_path, IDS, 20.0, row, events=(
-        (5.0, "command", "set_formation id=4 rejected: not hovering"),
-        (5.0, "command", "goto id=5 rejected: not in formation"),
-        (10.0, "goto", "x=20 y=0 speed=3"),
-    ))
+    write_flight(
+        tmp_path,
+        IDS,
+        20.0,
+        row,
+        events=(
+            (5.0, "command", "set_formation id=4 rejected: not hovering"),
+            (5.0, "command", "goto id=5 rejected: not in formation"),
+            (10.0, "goto", "x=20 y=0 speed=3"),
+        ),
+    )
     m = score_run(tmp_path)
     assert len(m.phases) == 1 and m.phases[0].start_s == pytest.approx(0.0, abs=0.15)
     assert m.oscillation_freq_hz is None  # a perfect formation has no oscillation
@@ -360,15 +392,25 @@ def test_targets_and_summary(tmp_path: Path) -> None:
     def row(vid: int, t: float) -> dict:
         o = LINE3[vid]
         landed = t > 15.0
-        return formation_row(o[0] + err[vid][0], o[1], o, armed=not landed, in_air=not landed,
-                             state="landed" if landed else "formation")
+        return formation_row(
+            o[0] + err[vid][0],
+            o[1],
+            o,
+            armed=not landed,
+            in_air=not landed,
+            state="landed" if landed else "formation",
+        )
 
     write_flight(tmp_path, IDS, 16.0, row)
     m = score_run(tmp_path)
     assert m.passed() and m.failures() == [] and not m.impaired()
     assert "targets                 met" in m.summary()
     assert m.failures(max_steady_error_m=0.2) == ["steady formation error 0.245 m > 0.2 m"]
-    imp = dataclasses.replace(m, conditions={"link_delay": "200-600ms", "link_loss": "none"},
-                              steady_formation_error_m=0.8, collisions=1)
+    imp = dataclasses.replace(
+        m,
+        conditions={"link_delay": "200-600ms", "link_loss": "none"},
+        steady_formation_error_m=0.8,
+        collisions=1,
+    )
     assert imp.impaired() and imp.failures() == ["1 collision event(s)"]
     assert "MISSED" in imp.summary()

@@ -13,9 +13,20 @@ import struct
 from collections.abc import Sequence
 from pathlib import Path
 
-_PACK = {"uint64_t": "Q", "int64_t": "q", "uint32_t": "I", "int32_t": "i", "uint16_t": "H",
-         "int16_t": "h", "uint8_t": "B", "int8_t": "b", "float": "f", "double": "d",
-         "bool": "?", "char": "c"}
+_PACK = {
+    "uint64_t": "Q",
+    "int64_t": "q",
+    "uint32_t": "I",
+    "int32_t": "i",
+    "uint16_t": "H",
+    "int16_t": "h",
+    "uint8_t": "B",
+    "int8_t": "b",
+    "float": "f",
+    "double": "d",
+    "bool": "?",
+    "char": "c",
+}
 
 
 def _msg(kind: str, payload: bytes) -> bytes:

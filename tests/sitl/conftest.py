@@ -15,12 +15,21 @@ from tests.conftest import px4_bin
 
 def sim_args(ports: object, count: int, *extra: str) -> list[str]:
     return duss_command(
-        "sitl", "--count", str(count),
-        "--api-remote-base", str(ports.api_remote),  # type: ignore[attr-defined]
-        "--api-local-base", str(ports.api_local),  # type: ignore[attr-defined]
-        "--gcs-local-base", str(ports.gcs_local),  # type: ignore[attr-defined]
-        "--gcs-port", str(ports.gcs_remote),  # type: ignore[attr-defined]
-        "--status-interval", "2", *extra)
+        "sitl",
+        "--count",
+        str(count),
+        "--api-remote-base",
+        str(ports.api_remote),  # type: ignore[attr-defined]
+        "--api-local-base",
+        str(ports.api_local),  # type: ignore[attr-defined]
+        "--gcs-local-base",
+        str(ports.gcs_local),  # type: ignore[attr-defined]
+        "--gcs-port",
+        str(ports.gcs_remote),  # type: ignore[attr-defined]
+        "--status-interval",
+        "2",
+        *extra,
+    )
 
 
 def wait_ready(child: Child, timeout: float = 60.0) -> None:

@@ -8,8 +8,14 @@ from typing import Any
 
 from pymavlink import mavutil
 
-MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-              4: "FAILED", 5: "IN_PROGRESS"}
+MAV_RESULT = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+}
 
 
 class MavClient:
@@ -17,16 +23,24 @@ class MavClient:
 
     def __init__(self, port: int, source_system: int = 255, source_component: int = 190) -> None:
         self.conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{port}", source_system=source_system,
-            source_component=source_component, dialect="common")
+            f"udpin:127.0.0.1:{port}",
+            source_system=source_system,
+            source_component=source_component,
+            dialect="common",
+        )
         self.mav = self.conn.mav
         self.texts: list[str] = []
 
     def close(self) -> None:
         self.conn.close()
 
-    def recv(self, types: list[str] | str | None = None, timeout: float = 3.0,
-             sysid: int | None = None, cond: Any = None) -> Any:
+    def recv(
+        self,
+        types: list[str] | str | None = None,
+        timeout: float = 3.0,
+        sysid: int | None = None,
+        cond: Any = None,
+    ) -> Any:
         deadline = time.monotonic() + timeout
         want = [types] if isinstance(types, str) else types
         while time.monotonic() < deadline:
@@ -57,8 +71,7 @@ class MavClient:
         self.mav.command_long_send(sysid, target_component, cmd, 0, *p)
 
     def ack(self, cmd: int, timeout: float = 2.0, sysid: int | None = None) -> int | None:
-        m = self.recv("COMMAND_ACK", timeout=timeout, sysid=sysid,
-                      cond=lambda a: a.command == cmd)
+        m = self.recv("COMMAND_ACK", timeout=timeout, sysid=sysid, cond=lambda a: a.command == cmd)
         return None if m is None else int(m.result)
 
     def command_ack(self, sysid: int, cmd: int, *params: float) -> int | None:

@@ -26,11 +26,15 @@ def _frame(msg: Any, sysid: int = 245, compid: int = 190) -> bytes:
     return bytes(msg.pack(mav))
 
 
-def _setpoint(vals: tuple[float, ...], type_mask: int = 0x09C7, frame: int = 1,
-              target: int = 1) -> bytes:
+def _setpoint(
+    vals: tuple[float, ...], type_mask: int = 0x09C7, frame: int = 1, target: int = 1
+) -> bytes:
     x, y, z, vx, vy, vz, yaw = vals
-    return _frame(mavlink2.MAVLink_set_position_target_local_ned_message(
-        0, target, 1, frame, type_mask, x, y, z, vx, vy, vz, 0, 0, 0, yaw, 0))
+    return _frame(
+        mavlink2.MAVLink_set_position_target_local_ned_message(
+            0, target, 1, frame, type_mask, x, y, z, vx, vy, vz, 0, 0, 0, yaw, 0
+        )
+    )
 
 
 def _garbage() -> list[bytes]:
@@ -39,8 +43,17 @@ def _garbage() -> list[bytes]:
     unknown = bytearray(good)
     unknown[7:10] = (54321).to_bytes(3, "little")
     return [
-        b"", b"\xfd", b"\xfd\xff", os.urandom(300), b"\xfe" * 50, good[:-3], bad_crc,
-        bytes(unknown), b"\x00" * 1000, os.urandom(60000), good[:5] + os.urandom(40),
+        b"",
+        b"\xfd",
+        b"\xfd\xff",
+        os.urandom(300),
+        b"\xfe" * 50,
+        good[:-3],
+        bad_crc,
+        bytes(unknown),
+        b"\x00" * 1000,
+        os.urandom(60000),
+        good[:5] + os.urandom(40),
         b"\xfd\x09\x01\x00" + os.urandom(30),  # signed flag with no signature
     ]
 
@@ -50,8 +63,9 @@ def _garbage() -> list[bytes]:
 def test_decoder_never_raises(data: bytes) -> None:
     d = Decoder()
     assert isinstance(d.feed(data), list)
-    assert isinstance(d.feed(data + _frame(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))),
-                      list)
+    assert isinstance(
+        d.feed(data + _frame(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))), list
+    )
 
 
 def test_bad_crc_and_unknown_ids_are_counted_not_parsed() -> None:
@@ -70,16 +84,28 @@ def test_bad_crc_and_unknown_ids_are_counted_not_parsed() -> None:
 
 def test_in_process_world_rejects_nan_setpoints(ports: Any) -> None:
     """NaN/inf setpoints never refresh the offboard signal, so OFFBOARD stays unavailable."""
-    w = World(WorldConfig(count=2, api_remote_base=ports.api_remote, api_local_base=ports.api_local,
-                          gcs_local_base=ports.gcs_local, gcs_port=ports.gcs_remote))
+    w = World(
+        WorldConfig(
+            count=2,
+            api_remote_base=ports.api_remote,
+            api_local_base=ports.api_local,
+            gcs_local_base=ports.gcs_local,
+            gcs_port=ports.gcs_remote,
+        )
+    )
     try:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", ports.spare))
         dest = ("127.0.0.1", ports.api_local)
         for g in _garbage():
             s.sendto(g, dest)
-        for vals in [(math.nan,) * 7, (0, 0, 0, math.inf, 0, 0, 0), (0, 0, 0, 1, -math.inf, 0, 0),
-                     (0, 0, 0, 1e30, 0, 0, 0), (0, 0, 0, 0, 0, 0, math.nan)]:
+        for vals in [
+            (math.nan,) * 7,
+            (0, 0, 0, math.inf, 0, 0, 0),
+            (0, 0, 0, 1, -math.inf, 0, 0),
+            (0, 0, 0, 1e30, 0, 0, 0),
+            (0, 0, 0, 0, 0, 0, math.nan),
+        ]:
             s.sendto(_setpoint(vals), dest)
         s.sendto(_setpoint((0, 0, 0, 1, 0, 0, 0), frame=3), dest)  # unsupported frame
         s.sendto(_setpoint((0, 0, 0, 1, 0, 0, 0), target=2), dest)  # someone else's
@@ -114,8 +140,9 @@ def test_subprocess_survives_a_barrage(start_sim: Any, ports: Any) -> None:
             c.command(1, cmd, *([math.nan] * 7))
             c.command(1, cmd, *([math.inf] * 7))
             c.command(99, cmd, 1, 1, 1, 1, 1, 1, 1)
-        c.mav.command_int_send(1, 1, 6, 192, 0, 0, 1, math.nan, 0, math.inf, 2**31 - 1,
-                               -(2**31), math.nan)
+        c.mav.command_int_send(
+            1, 1, 6, 192, 0, 0, 1, math.nan, 0, math.inf, 2**31 - 1, -(2**31), math.nan
+        )
         c.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", math.nan, 9)
         c.mav.param_set_send(1, 1, b"\xff\xfe\x00", 1.0, 9)
         s.close()
@@ -142,8 +169,16 @@ def test_subprocess_survives_a_barrage(start_sim: Any, ports: Any) -> None:
 
 
 def test_encoder_payload_sizes_match_pymavlink() -> None:
-    for name in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS", "BATTERY_STATUS",
-                 "AUTOPILOT_VERSION", "HOME_POSITION", "GPS_RAW_INT"):
+    for name in (
+        "ATTITUDE",
+        "GLOBAL_POSITION_INT",
+        "SYS_STATUS",
+        "BATTERY_STATUS",
+        "AUTOPILOT_VERSION",
+        "HOME_POSITION",
+        "GPS_RAW_INT",
+    ):
         enc = encoder(name)
         assert enc.length == struct.calcsize(
-            getattr(mavlink2, f"MAVLink_{name.lower()}_message").unpacker.format)
+            getattr(mavlink2, f"MAVLink_{name.lower()}_message").unpacker.format
+        )

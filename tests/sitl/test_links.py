@@ -71,8 +71,9 @@ def test_serial_api_on_ptys_both_directions(world_factory: Any) -> None:
     assert all(isinstance(lk, SerialLink) for lk in links)
     paths = [lk.path for lk in links]  # type: ignore[attr-defined]
     assert all(p.startswith("/dev/pts/") for p in paths) and len(set(paths)) == 2
-    assert w.api_link_lines() == [f"vehicle {3 + k} API serial {paths[k]} 921600 baud"
-                                  for k in range(2)]
+    assert w.api_link_lines() == [
+        f"vehicle {3 + k} API serial {paths[k]} 921600 baud" for k in range(2)
+    ]
     for k, path in enumerate(paths):
         c = PtyClient(path)
         try:
@@ -112,8 +113,9 @@ def test_first_id_shifts_ids_ports_and_spawn(world_factory: Any, ports: Any) -> 
     rx.settimeout(5.0)
     try:
         whole = World(WorldConfig(count=6, gcs_link=False, serial_api=True))  # no ports taken
-        part = world_factory(count=2, first_id=5, api_remote_base=ports.api_remote,
-                             api_local_base=ports.api_local)
+        part = world_factory(
+            count=2, first_id=5, api_remote_base=ports.api_remote, api_local_base=ports.api_local
+        )
         whole.close()
         assert [v.sysid for v in part.vehicles] == [5, 6]
         assert part.vehicles[0].params["MAV_SYS_ID"] == 5
@@ -127,12 +129,15 @@ def test_first_id_shifts_ids_ports_and_spawn(world_factory: Any, ports: Any) -> 
         rx.close()
 
 
-@pytest.mark.parametrize("kw, words", [
-    ({"count": 3, "first_id": 249}, "system ids"),
-    ({"count": 2, "serial_api": True, "serial_devices": ("/dev/ttyUSB0",)}, "one per vehicle"),
-    ({"count": 1, "serial_api": True, "serial_baud": 12345}, "baud"),
-    ({"count": 3, "api_remote_hosts": ("10.0.0.1", "10.0.0.2")}, "one per vehicle"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        ({"count": 3, "first_id": 249}, "system ids"),
+        ({"count": 2, "serial_api": True, "serial_devices": ("/dev/ttyUSB0",)}, "one per vehicle"),
+        ({"count": 1, "serial_api": True, "serial_baud": 12345}, "baud"),
+        ({"count": 3, "api_remote_hosts": ("10.0.0.1", "10.0.0.2")}, "one per vehicle"),
+    ],
+)
 def test_link_options_are_checked(kw: dict[str, Any], words: str) -> None:
     with pytest.raises(ConfigError, match=words):
         WorldConfig(**kw).validate()

@@ -17,8 +17,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-pytestmark = [pytest.mark.flight, pytest.mark.xdist_group("sitl-flight"),
-              pytest.mark.timeout(150)]
+pytestmark = [pytest.mark.flight, pytest.mark.xdist_group("sitl-flight"), pytest.mark.timeout(150)]
 
 
 class Client:
@@ -41,8 +40,16 @@ class Client:
         return await asyncio.wait_for(_w(), timeout)
 
     async def wait_healthy(self) -> None:
-        await self.wait_for("health", lambda h: h.is_global_position_ok and h.is_home_position_ok
-                            and h.is_local_position_ok and h.is_armable, 15.0)
+        await self.wait_for(
+            "health",
+            lambda h: (
+                h.is_global_position_ok
+                and h.is_home_position_ok
+                and h.is_local_position_ok
+                and h.is_armable
+            ),
+            15.0,
+        )
 
     async def takeoff(self, alt: float) -> None:
         await self.action.set_takeoff_altitude(alt)
@@ -82,8 +89,10 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         await asyncio.sleep(2.5)
         end = (await c.telemetry.position_velocity_ned()).position
         dn, de = end.north_m - start.north_m, end.east_m - start.east_m
-        print(f"\n{autopilot} v{sysid}: offboard step moved dn {dn:.2f} de {de:.2f} m in "
-              f"{commanded:.2f} s")
+        print(
+            f"\n{autopilot} v{sysid}: offboard step moved dn {dn:.2f} de {de:.2f} m in "
+            f"{commanded:.2f} s"
+        )
         # PX4 v1.16 SIH: about 0.8 s of the step is lost to its velocity PI's response, and
         # the vehicle creeps at EKF2's velocity error c (0.1-0.35 m/s, any direction) while
         # holding any velocity, zero included (docs/cvpf.md, "Real PX4"): over the 5.5 s
@@ -103,11 +112,13 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         await c.wait_for("armed", lambda a: not a, 6.0)
 
 
-async def test_three_vehicles_offboard_flight_and_fallback(start_sim: Any, ports: Any,
-                                                          autopilot: str) -> None:
+async def test_three_vehicles_offboard_flight_and_fallback(
+    start_sim: Any, ports: Any, autopilot: str
+) -> None:
     start_sim(3, px4=autopilot == "px4")
-    await asyncio.gather(*(_offboard_then_fallback(ports.api_remote + i, i + 1, autopilot)
-                           for i in range(3)))
+    await asyncio.gather(
+        *(_offboard_then_fallback(ports.api_remote + i, i + 1, autopilot) for i in range(3))
+    )
 
 
 async def _goto_hold_rtl(port: int) -> None:
@@ -118,14 +129,20 @@ async def _goto_hold_rtl(port: int) -> None:
         await c.takeoff(3.0)
         await c.action.hold()
         # goto 6 m north, 4 m above home
-        lat, lon, _ = pymap3d.ned2geodetic(6.0, 0.0, 0.0, home.latitude_deg, home.longitude_deg,
-                                           home.absolute_altitude_m)
+        lat, lon, _ = pymap3d.ned2geodetic(
+            6.0, 0.0, 0.0, home.latitude_deg, home.longitude_deg, home.absolute_altitude_m
+        )
         await c.action.goto_location(lat, lon, home.absolute_altitude_m + 4.0, 0.0)
 
         def arrived(p: Any) -> bool:
-            n, e, d = pymap3d.geodetic2ned(p.latitude_deg, p.longitude_deg,
-                                           p.absolute_altitude_m, home.latitude_deg,
-                                           home.longitude_deg, home.absolute_altitude_m)
+            n, e, d = pymap3d.geodetic2ned(
+                p.latitude_deg,
+                p.longitude_deg,
+                p.absolute_altitude_m,
+                home.latitude_deg,
+                home.longitude_deg,
+                home.absolute_altitude_m,
+            )
             return math.hypot(n - 6.0, e) < 0.5 and abs(-d - 4.0) < 0.5
 
         await c.wait_for("position", arrived, 20.0)
@@ -165,5 +182,8 @@ async def _preflight_disarm(port: int) -> None:
 
 async def test_goto_hold_rtl_kill_and_auto_disarm(start_sim: Any, ports: Any) -> None:
     start_sim(3)
-    await asyncio.gather(_goto_hold_rtl(ports.api_remote), _kill(ports.api_remote + 1),
-                         _preflight_disarm(ports.api_remote + 2))
+    await asyncio.gather(
+        _goto_hold_rtl(ports.api_remote),
+        _kill(ports.api_remote + 1),
+        _preflight_disarm(ports.api_remote + 2),
+    )

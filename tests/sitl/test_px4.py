@@ -37,18 +37,24 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def px4_test(f: F) -> F:
     """Marks of a test that runs real PX4 (grouped: at most one such test flies per worker)."""
-    for mark in (pytest.mark.px4, pytest.mark.flight, pytest.mark.timeout(180),
-                 pytest.mark.xdist_group("px4-sitl"),
-                 pytest.mark.skipif(PX4_BIN is None, reason="DUSS_PX4_BIN is not set")):
+    for mark in (
+        pytest.mark.px4,
+        pytest.mark.flight,
+        pytest.mark.timeout(180),
+        pytest.mark.xdist_group("px4-sitl"),
+        pytest.mark.skipif(PX4_BIN is None, reason="DUSS_PX4_BIN is not set"),
+    ):
         f = mark(f)
     return f
 
 
-def _start(procs: ProcessGroup, ports: PortBlock, count: int, work: Path, *extra: str,
-           name: str = "px4") -> Child:
+def _start(
+    procs: ProcessGroup, ports: PortBlock, count: int, work: Path, *extra: str, name: str = "px4"
+) -> Child:
     assert PX4_BIN is not None
-    child = procs.start(name, sim_args(ports, count, "--px4", PX4_BIN, "--work-dir", str(work),
-                                       *extra))
+    child = procs.start(
+        name, sim_args(ports, count, "--px4", PX4_BIN, "--work-dir", str(work), *extra)
+    )
     wait_ready(child, timeout=60.0)
     return child
 
@@ -97,10 +103,25 @@ async def _fly(port: int, sysid: int, altitude: float = 3.0) -> float:
 
 
 def test_a_bad_px4_path_is_a_clear_error(tmp_path: Path) -> None:
-    for path, message in (("/nonexistent/px4", "not an executable PX4 binary"),
-                          (sys.executable, "not the bin/px4 of a PX4 SITL build")):
-        out = subprocess.run([sys.executable, "-m", "duss", "sitl", "--px4", path, "--work-dir",
-                              str(tmp_path / "w")], capture_output=True, text=True, timeout=60)
+    for path, message in (
+        ("/nonexistent/px4", "not an executable PX4 binary"),
+        (sys.executable, "not the bin/px4 of a PX4 SITL build"),
+    ):
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "duss",
+                "sitl",
+                "--px4",
+                path,
+                "--work-dir",
+                str(tmp_path / "w"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.returncode == 2, out.stdout + out.stderr
         err = out.stderr.strip().splitlines()
         assert len(err) == 1 and message in err[0], out.stderr
@@ -109,15 +130,20 @@ def test_a_bad_px4_path_is_a_clear_error(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("option", ["--wind=3,90", "--gps-noise=0.5", "--no-gps=0"])
 def test_builtin_only_options_are_refused_with_px4(tmp_path: Path, option: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "duss", "sitl", "--px4", "/nonexistent/px4",
-                          option], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "duss", "sitl", "--px4", "/nonexistent/px4", option],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "built-in simulator" in out.stderr, out.stderr
 
 
 @px4_test
 @pytest.mark.parametrize("gcs", [True, False], ids=["gcs-link", "no-gcs-link"])
 async def test_px4_opens_exactly_the_links_of_the_layout(
-        procs: ProcessGroup, ports: PortBlock, tmp_path: Path, gcs: bool) -> None:
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path, gcs: bool
+) -> None:
     assert PX4_BIN is not None
     build = Path(PX4_BIN).resolve().parent.parent
     before = {p: p.stat().st_mtime for p in build.rglob("*")}
@@ -142,12 +168,14 @@ async def test_px4_opens_exactly_the_links_of_the_layout(
         parsers = {p: mavlink2.MAVLink(None) for p in socks}
         homes: dict[int, tuple[float, float]] = {}
         deadline = time.monotonic() + 20.0
-        expect = {ports.api_remote: {(1, ports.api_local)},
-                  ports.api_remote + 1: {(2, ports.api_local + 1)},
-                  ports.gcs_remote: {(1, ports.gcs_local), (2, ports.gcs_local + 1)} if gcs
-                  else set()}
+        expect = {
+            ports.api_remote: {(1, ports.api_local)},
+            ports.api_remote + 1: {(2, ports.api_local + 1)},
+            ports.gcs_remote: {(1, ports.gcs_local), (2, ports.gcs_local + 1)} if gcs else set(),
+        }
         while time.monotonic() < deadline and (
-                any(not expect[p] <= seen[p] for p in socks) or len(homes) < 2):
+            any(not expect[p] <= seen[p] for p in socks) or len(homes) < 2
+        ):
             for port, s in socks.items():
                 while True:  # drain: PX4 streams hundreds of messages a second per link
                     try:
@@ -158,8 +186,7 @@ async def test_px4_opens_exactly_the_links_of_the_layout(
                         if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
                             seen[port].add((msg.get_srcSystem(), addr[1]))
                         if msg.get_type() == "HOME_POSITION" and port != ports.gcs_remote:
-                            homes[msg.get_srcSystem()] = (msg.latitude * 1e-7,
-                                                          msg.longitude * 1e-7)
+                            homes[msg.get_srcSystem()] = (msg.latitude * 1e-7, msg.longitude * 1e-7)
             await asyncio.sleep(0.005)
         assert seen == expect, seen
         assert set(homes) == {1, 2}, homes
@@ -183,7 +210,8 @@ async def test_px4_opens_exactly_the_links_of_the_layout(
 
 @px4_test
 async def test_two_px4_runs_at_once_on_different_port_blocks_both_fly(
-        procs: ProcessGroup, ports: PortBlock, tmp_path: Path) -> None:
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     other = free_block()
     assert other.base != ports.base
     a = _start(procs, ports, 1, tmp_path / "a", name="px4-a")
@@ -200,25 +228,31 @@ async def test_two_px4_runs_at_once_on_different_port_blocks_both_fly(
 
 
 @px4_test
-def test_a_dead_instance_is_reported_and_the_rest_reaped(procs: ProcessGroup, ports: PortBlock,
-                                                        tmp_path: Path) -> None:
+def test_a_dead_instance_is_reported_and_the_rest_reaped(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     child = _start(procs, ports, 2, tmp_path / "work", "--no-gcs-link")
     pids = _px4_processes(child)
     victim = next(p for p in pids if f"-i {ports.api_local + 1}" in " ".join(p.cmdline()))
     victim.kill()
     assert child.popen.wait(timeout=30) == 1, child.log_text()
-    assert (f"vehicle 2 (PX4 instance {ports.api_local + 1}) exited with code -9"
-            in child.log_text()), child.log_text()
+    assert (
+        f"vehicle 2 (PX4 instance {ports.api_local + 1}) exited with code -9" in child.log_text()
+    ), child.log_text()
     assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in pids)
 
 
 @px4_test
-def test_a_port_in_use_is_a_clear_error(procs: ProcessGroup, ports: PortBlock,
-                                        tmp_path: Path) -> None:
+def test_a_port_in_use_is_a_clear_error(
+    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
+) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", ports.gcs_local + 1))
-        out = subprocess.run(sim_args(ports, 2, "--px4", PX4_BIN, "--work-dir",
-                                      str(tmp_path / "w")),
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            sim_args(ports, 2, "--px4", PX4_BIN, "--work-dir", str(tmp_path / "w")),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert out.returncode == 1, out.stdout + out.stderr
     assert f"udp {ports.gcs_local + 1} is in use" in out.stderr, out.stderr

@@ -115,12 +115,14 @@ def test_param_list_complete_and_consistent(client: MavClient) -> None:
     echo = client.recv("PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
     assert echo.param_value == pytest.approx(4.0) and echo.param_type == 9
     client.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
-    assert client.recv("PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT"
-                       ).param_value == pytest.approx(4.0)
+    assert client.recv(
+        "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT"
+    ).param_value == pytest.approx(4.0)
     idx = [d.name for d in PARAM_DEFS].index("COM_OBL_RC_ACT")
     client.mav.param_request_read_send(1, 1, b"", idx)
-    assert client.recv("PARAM_VALUE", cond=lambda m: m.param_index == idx).param_id == \
-        "COM_OBL_RC_ACT"
+    assert (
+        client.recv("PARAM_VALUE", cond=lambda m: m.param_index == idx).param_id == "COM_OBL_RC_ACT"
+    )
     # INT32 set with the bytewise encoding
     wire = struct.unpack("<f", struct.pack("<i", 5))[0]
     client.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", wire, 6)
@@ -180,8 +182,10 @@ def test_message_intervals_and_requests(client: MavClient) -> None:
 
 def test_rejections_are_answered(client: MavClient) -> None:
     # standby (armable) once the estimate is valid: 3.0 s after start, as PX4 SITL (measured)
-    assert client.recv("HEARTBEAT", sysid=1, cond=lambda h: h.system_status == 3,
-                       timeout=8.0) is not None
+    assert (
+        client.recv("HEARTBEAT", sysid=1, cond=lambda h: h.system_status == 3, timeout=8.0)
+        is not None
+    )
     # unknown command, commands for another system, DO_REPOSITION without CHANGE_MODE
     assert client.command_ack(1, 31000) == UNSUPPORTED
     client.command(7, 400, 1)
@@ -194,8 +198,9 @@ def test_rejections_are_answered(client: MavClient) -> None:
     assert client.command_ack(1, 400, 1) == ACCEPTED
     assert client.command_ack(1, 22) == ACCEPTED
     assert client.wait_text("Using default takeoff altitude") is not None
-    alt = client.recv("GLOBAL_POSITION_INT", sysid=1, timeout=12.0,
-                      cond=lambda m: m.relative_alt > 1500)
+    alt = client.recv(
+        "GLOBAL_POSITION_INT", sysid=1, timeout=12.0, cond=lambda m: m.relative_alt > 1500
+    )
     assert alt is not None
     assert client.command_ack(1, 400, 0) == TEMP_REJECTED  # disarm in the air
     assert client.wait_text("Disarming denied") is not None

@@ -73,15 +73,18 @@ def test_params_bytewise_and_types() -> None:
     assert ps["MIS_TAKEOFF_ALT"] == 3.0
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"count": 41},  # 14540+40 reaches 14580
-    {"count": 0},
-    {"count": 2, "gcs_port": 14581},
-    {"count": 1, "layout": "ring"},
-    {"count": 1, "params": {"NOT_A_PARAM": 1.0}},
-    {"count": 2, "no_gps": (5,)},
-    {"count": 2, "api_remote_base": 65535, "api_local_base": 1000},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"count": 41},  # 14540+40 reaches 14580
+        {"count": 0},
+        {"count": 2, "gcs_port": 14581},
+        {"count": 1, "layout": "ring"},
+        {"count": 1, "params": {"NOT_A_PARAM": 1.0}},
+        {"count": 2, "no_gps": (5,)},
+        {"count": 2, "api_remote_base": 65535, "api_local_base": 1000},
+    ],
+)
 def test_config_errors(kwargs: dict[str, Any]) -> None:
     from duss.errors import ConfigError
 
@@ -102,8 +105,13 @@ def test_cli_bad_flags_give_one_line_errors(capsys: pytest.CaptureFixture[str]) 
 def test_port_in_use_is_a_link_error(ports: Any) -> None:
     from duss.errors import LinkError
 
-    cfg = WorldConfig(count=1, api_remote_base=ports.api_remote, api_local_base=ports.api_local,
-                      gcs_local_base=ports.gcs_local, gcs_port=ports.gcs_remote)
+    cfg = WorldConfig(
+        count=1,
+        api_remote_base=ports.api_remote,
+        api_local_base=ports.api_local,
+        gcs_local_base=ports.gcs_local,
+        gcs_port=ports.gcs_remote,
+    )
     w = World(cfg)
     try:
         with pytest.raises(LinkError, match="cannot bind"):
@@ -113,8 +121,15 @@ def test_port_in_use_is_a_link_error(ports: Any) -> None:
 
 
 def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
-    w = World(WorldConfig(count=3, api_remote_base=ports.api_remote,
-                          api_local_base=ports.api_local, gcs_link=False, ideal=True))
+    w = World(
+        WorldConfig(
+            count=3,
+            api_remote_base=ports.api_remote,
+            api_local_base=ports.api_local,
+            gcs_link=False,
+            ideal=True,
+        )
+    )
     try:
         for _ in range(350):  # the estimate is valid after 3.0 s, as on PX4 SITL (measured)
             w.tick()
@@ -123,8 +138,12 @@ def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
         w._batches.clear()
         w._geo = None
         d = Decoder()
-        for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
-                     "LOCAL_POSITION_NED"):
+        for name in (
+            "ATTITUDE",
+            "ATTITUDE_QUATERNION",
+            "GLOBAL_POSITION_INT",
+            "LOCAL_POSITION_NED",
+        ):
             for i in range(3):
                 payload = w._payload(name, i)
                 assert payload is not None
@@ -147,12 +166,17 @@ def test_local_frames_match_pymap3d() -> None:
     from sitl.geo import LocalFrames
 
     rng = np.random.default_rng(3)
-    origins = np.stack([rng.uniform(-80, 80, 50), rng.uniform(-179, 179, 50),
-                        rng.uniform(-100, 3000, 50)], axis=1)
+    origins = np.stack(
+        [rng.uniform(-80, 80, 50), rng.uniform(-179, 179, 50), rng.uniform(-100, 3000, 50)], axis=1
+    )
     ned = rng.normal(size=(50, 3)) * np.array([2000.0, 2000.0, 100.0])
     got = LocalFrames(origins).ned_to_geodetic(ned)
-    ref = np.stack(pymap3d.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], origins[:, 0],
-                                        origins[:, 1], origins[:, 2]), axis=1)
+    ref = np.stack(
+        pymap3d.ned2geodetic(
+            ned[:, 0], ned[:, 1], ned[:, 2], origins[:, 0], origins[:, 1], origins[:, 2]
+        ),
+        axis=1,
+    )
     assert np.abs(got[:, :2] - ref[:, :2]).max() < 1e-9  # degrees: under 0.1 mm
     assert np.abs(got[:, 2] - ref[:, 2]).max() < 1e-4
 
@@ -161,11 +185,14 @@ def test_fast_decoder_agrees_with_pymavlink() -> None:
     mav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     msgs = [
         mavlink2.MAVLink_set_position_target_local_ned_message(
-            123, 3, 1, 1, 0x09C7, 0, 0, 0, 1.5, -2.0, 0.25, 0, 0, 0, 0.5, 0),
+            123, 3, 1, 1, 0x09C7, 0, 0, 0, 1.5, -2.0, 0.25, 0, 0, 0, 0.5, 0
+        ),
         mavlink2.MAVLink_set_position_target_local_ned_message(  # truncated: trailing zeros
-            0, 0, 0, 0, 0, 1.0, 2.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0),
+            0, 0, 0, 0, 0, 1.0, 2.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink2.MAVLink_set_position_target_global_int_message(
-            9, 2, 1, 6, 0x09F8, 473977420, 85455940, 12.5, 0, 0, 0, 0, 0, 0, 1.0, 0),
+            9, 2, 1, 6, 0x09F8, 473977420, 85455940, 12.5, 0, 0, 0, 0, 0, 0, 1.0, 0
+        ),
         mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
     ]
     for msg in msgs:

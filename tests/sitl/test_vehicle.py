@@ -28,9 +28,17 @@ def make_world(ports: Any) -> Iterator[Callable[..., World]]:
     worlds: list[World] = []
 
     def _make(count: int = 1, **kw: Any) -> World:
-        w = World(WorldConfig(count=count, api_remote_base=ports.api_remote,
-                              api_local_base=ports.api_local, gcs_local_base=ports.gcs_local,
-                              gcs_port=ports.gcs_remote, gcs_link=False, **kw))
+        w = World(
+            WorldConfig(
+                count=count,
+                api_remote_base=ports.api_remote,
+                api_local_base=ports.api_local,
+                gcs_local_base=ports.gcs_local,
+                gcs_port=ports.gcs_remote,
+                gcs_link=False,
+                **kw,
+            )
+        )
         worlds.append(w)
         return w
 
@@ -39,8 +47,12 @@ def make_world(ports: Any) -> Iterator[Callable[..., World]]:
         w.close()
 
 
-def run(w: World, seconds: float, each: Callable[[], Any] | None = None,
-        until: Callable[[], bool] | None = None) -> float:
+def run(
+    w: World,
+    seconds: float,
+    each: Callable[[], Any] | None = None,
+    until: Callable[[], bool] | None = None,
+) -> float:
     """Tick for `seconds` of simulated time (or until `until()`); returns the time spent."""
     t0 = w.sim_time
     for _ in range(round(seconds / w.dt)):
@@ -72,8 +84,9 @@ def airborne(w: World, alt: float = 2.5) -> Any:
     return v
 
 
-def offboard(w: World, v: Any, sp: OffboardSetpoint, seconds: float,
-             each: Callable[[], Any] | None = None) -> None:
+def offboard(
+    w: World, v: Any, sp: OffboardSetpoint, seconds: float, each: Callable[[], Any] | None = None
+) -> None:
     """Stream `sp` at MAVSDK's 20 Hz for `seconds` (entering OFFBOARD first if needed)."""
     k = 0
 
@@ -156,7 +169,8 @@ def test_takeoff_parameters_take_effect(make_world: Callable[..., World]) -> Non
 
 
 def test_land_speeds_then_auto_disarm_after_com_disarm_land(
-        make_world: Callable[..., World]) -> None:  # fmt: skip
+    make_world: Callable[..., World],
+) -> None:
     """AUTO_LAND: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, MPC_LAND_SPEED below MPC_LAND_ALT2,
     MPC_LAND_CRWL below MPC_LAND_ALT3 (SIH's range sensor); PX4 lands from 12 m in ~20 s."""
     w = make_world(ideal=True)
@@ -168,8 +182,9 @@ def test_land_speeds_then_auto_disarm_after_com_disarm_land(
 
     def watch() -> None:
         h, vz = -float(w.phys.pos[0, 2]), float(w.phys.vel[0, 2])
-        band = "high" if h > 10.2 else "low" if 1.3 < h < 4.5 else "crawl" if 0.05 < h < 0.4 \
-            else None
+        band = (
+            "high" if h > 10.2 else "low" if 1.3 < h < 4.5 else "crawl" if 0.05 < h < 0.4 else None
+        )
         if band:
             speeds[band] = max(speeds[band], vz)
 
@@ -186,7 +201,8 @@ def test_land_speeds_then_auto_disarm_after_com_disarm_land(
 
 
 def test_disarm_after_an_offboard_flight_returns_to_offboard_where_arming_is_refused(
-        make_world: Callable[..., World]) -> None:  # fmt: skip
+    make_world: Callable[..., World],
+) -> None:
     """PX4's UserModeIntention: a disarm goes back to the last mode the user chose that allows
     arming (not Takeoff, not Land/Return); after Offboard -> Land that is OFFBOARD, where
     arming needs setpoints. Hold is then selectable on the ground and arms."""
@@ -227,10 +243,18 @@ def test_preflight_auto_disarm(make_world: Callable[..., World]) -> None:
     assert 9.9 <= t <= 10.1
 
 
-@pytest.mark.parametrize(("act", "fallback"), [(0, NavState.POSCTL), (5, NavState.AUTO_LOITER),
-                                               (4, NavState.AUTO_LAND), (3, NavState.AUTO_RTL)])
-def test_offboard_loss_fallback(make_world: Callable[..., World], act: int,
-                                fallback: NavState) -> None:
+@pytest.mark.parametrize(
+    ("act", "fallback"),
+    [
+        (0, NavState.POSCTL),
+        (5, NavState.AUTO_LOITER),
+        (4, NavState.AUTO_LAND),
+        (3, NavState.AUTO_RTL),
+    ],
+)
+def test_offboard_loss_fallback(
+    make_world: Callable[..., World], act: int, fallback: NavState
+) -> None:
     w = make_world()
     v = airborne(w, 5.0)
     v.params["COM_OBL_RC_ACT"] = act
@@ -285,15 +309,25 @@ def test_vertical_step_and_yaw_step(make_world: Callable[..., World]) -> None:
     v = airborne(w, 5.0)
     t0 = w.sim_time
     climb: list[tuple[float, float]] = []
-    offboard(w, v, vel_sp(0.0, 0.0, -2.0, 0.0), 3.0,
-             each=lambda: climb.append((w.sim_time - t0, -float(w.phys.vel[0, 2]))))
+    offboard(
+        w,
+        v,
+        vel_sp(0.0, 0.0, -2.0, 0.0),
+        3.0,
+        each=lambda: climb.append((w.sim_time - t0, -float(w.phys.vel[0, 2]))),
+    )
     t90 = next(t for t, vz in climb if vz >= 1.8)
     assert 0.6 <= t90 <= 1.2, t90  # from the setpoint change, incl. the 0.3 s before OFFBOARD
     offboard(w, v, vel_sp(0.0, 0.0, 0.0, 0.0), 3.0)
     t0 = w.sim_time
     yaw: list[tuple[float, float]] = []
-    offboard(w, v, vel_sp(0.0, 0.0, 0.0, math.radians(90.0)), 4.0,
-             each=lambda: yaw.append((w.sim_time - t0, math.degrees(float(w.phys.yaw[0])))))
+    offboard(
+        w,
+        v,
+        vel_sp(0.0, 0.0, 0.0, math.radians(90.0)),
+        4.0,
+        each=lambda: yaw.append((w.sim_time - t0, math.degrees(float(w.phys.yaw[0])))),
+    )
     t10 = next(t for t, y in yaw if y >= 9.0)
     t90 = next(t for t, y in yaw if y >= 81.0)
     assert 0.45 <= t90 - t10 <= 0.8, t90 - t10
@@ -374,8 +408,7 @@ def test_rtl_climbs_returns_lands_disarms(make_world: Callable[..., World]) -> N
 
 
 def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) -> None:
-    w = make_world(params={"SIM_BAT_DRAIN": 25.0, "SIM_BAT_MIN_PCT": 5.0,
-                           "COM_LOW_BAT_ACT": 2})
+    w = make_world(params={"SIM_BAT_DRAIN": 25.0, "SIM_BAT_MIN_PCT": 5.0, "COM_LOW_BAT_ACT": 2})
     v = airborne(w, 3.0)
     run(w, 25, until=lambda: v.nav_state == NavState.AUTO_LAND)
     assert v.nav_state == NavState.AUTO_LAND
@@ -460,24 +493,26 @@ def test_layout_and_homes_share_the_swarm_frame(make_world: Callable[..., World]
         assert (e, n) == pytest.approx(tuple(expect[v.index]), abs=1e-3)
         assert abs(u) < 1e-3
     assert layout_positions(3, "line", 5.0).tolist() == [[0, 0], [5, 0], [10, 0]]
-    assert layout_positions(5, "grid", 2.0).tolist() == [[0, 0], [2, 0], [4, 0], [0, 2],
-                                                         [2, 2]]
+    assert layout_positions(5, "grid", 2.0).tolist() == [[0, 0], [2, 0], [4, 0], [0, 2], [2, 2]]
 
 
-@pytest.mark.parametrize(("name", "value", "where"), [
-    ("MPC_ACC_HOR", 1.5, lambda ph: ph.task.acc_xy[0]),
-    ("MPC_ACC_UP_MAX", 2.5, lambda ph: ph.task.acc_up[0]),
-    ("MPC_ACC_DOWN_MAX", 1.7, lambda ph: ph.task.acc_dn[0]),
-    ("MPC_JERK_AUTO", 2.5, lambda ph: ph.task.jerk[0]),
-    ("MPC_XY_VEL_MAX", 7.0, lambda ph: ph.control.vmax_xy[0]),
-    ("MPC_Z_VEL_MAX_UP", 2.2, lambda ph: ph.control.z_vel_max_up[0]),
-    ("MPC_XY_CRUISE", 3.5, lambda ph: ph.task.cruise[0]),
-    ("MPC_TKO_SPEED", 1.1, lambda ph: ph.task.tko_speed[0]),
-    ("MPC_TKO_RAMP_T", 2.0, lambda ph: ph.takeoff.ramp_t[0]),
-])
+@pytest.mark.parametrize(
+    ("name", "value", "where"),
+    [
+        ("MPC_ACC_HOR", 1.5, lambda ph: ph.task.acc_xy[0]),
+        ("MPC_ACC_UP_MAX", 2.5, lambda ph: ph.task.acc_up[0]),
+        ("MPC_ACC_DOWN_MAX", 1.7, lambda ph: ph.task.acc_dn[0]),
+        ("MPC_JERK_AUTO", 2.5, lambda ph: ph.task.jerk[0]),
+        ("MPC_XY_VEL_MAX", 7.0, lambda ph: ph.control.vmax_xy[0]),
+        ("MPC_Z_VEL_MAX_UP", 2.2, lambda ph: ph.control.z_vel_max_up[0]),
+        ("MPC_XY_CRUISE", 3.5, lambda ph: ph.task.cruise[0]),
+        ("MPC_TKO_SPEED", 1.1, lambda ph: ph.task.tko_speed[0]),
+        ("MPC_TKO_RAMP_T", 2.0, lambda ph: ph.takeoff.ramp_t[0]),
+    ],
+)
 def test_position_control_parameters_take_effect_in_flight(
-        make_world: Callable[..., World], name: str, value: float,
-        where: Callable[[Any], float]) -> None:
+    make_world: Callable[..., World], name: str, value: float, where: Callable[[Any], float]
+) -> None:
     """A PARAM_SET (the parameter store) reaches the controller at the next tick, in the air."""
     w = make_world(ideal=True)
     v = airborne(w)
@@ -498,9 +533,12 @@ def test_land_speed_parameters_take_effect(make_world: Callable[..., World]) -> 
     v.params["MPC_Z_VEL_MAX_DN"] = 1.2
     assert v.land() == Result.ACCEPTED
     speeds: list[tuple[float, float]] = []
-    run(w, 40, each=lambda: speeds.append((-float(w.phys.pos[0, 2]),
-                                           float(w.phys.vel[0, 2]))),
-        until=lambda: v.landed)
+    run(
+        w,
+        40,
+        each=lambda: speeds.append((-float(w.phys.pos[0, 2]), float(w.phys.vel[0, 2]))),
+        until=lambda: v.landed,
+    )
     mid = [s for h, s in speeds if 5.0 < h < 5.5]  # 5.25 m: 0.31 of the way from ALT2 to ALT1
     low = [s for h, s in speeds if 1.5 < h < 3.5]
     assert mid and low

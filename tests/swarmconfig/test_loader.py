@@ -67,12 +67,17 @@ def test_per_vehicle_overrides_reach_cvpf() -> None:
     ("mutate", "message"),
     [
         (lambda r: r.update(colour="red"), "unknown key(s) colour"),
-        (lambda r: r.update(agent={"gcs_loss_hold_s": 3, "gcs_los_land_s": 1}), "agent: unknown key(s) gcs_los_land_s"),
+        (
+            lambda r: r.update(agent={"gcs_loss_hold_s": 3, "gcs_los_land_s": 1}),
+            "agent: unknown key(s) gcs_los_land_s",
+        ),
         (lambda r: r.update(agent={"gcs_loss_hold_s": -1}), "agent.gcs_loss_hold_s: must be > 0"),
         (lambda r: r.update(agent={"gcs_loss_hold_s": 10, "gcs_loss_land_s": 5}), "must be longer"),
         (lambda r: r.update(agent={"velocity_bias_bw": -2.0}), "agent.velocity_bias_bw: must be"),
-        (lambda r: r.update(agent={"velocity_bias_max": float("inf")}),
-         "agent.velocity_bias_max: must be"),
+        (
+            lambda r: r.update(agent={"velocity_bias_max": float("inf")}),
+            "agent.velocity_bias_max: must be",
+        ),
         (lambda r: r.update(kind="lab"), "kind: must be one of"),
         (lambda r: r["vehicles"].append(dict(r["vehicles"][0])), "duplicate vehicle ids"),
         (lambda r: r["vehicles"][0].update(autopilot="14540"), "is not a MAVSDK URL"),
