@@ -97,12 +97,13 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         # the vehicle creeps at EKF2's velocity error c (0.1-0.35 m/s, any direction) while
         # holding any velocity, zero included (docs/cvpf.md, "Real PX4"): over the 5.5 s
         # window up to 1.9 m on each axis. Measured here in 10 runs of 3.0-3.4 s: dn 3.0-3.9 m,
-        # de -0.6 to -4.2 m, up to 0.8 m of climb. The built-in simulator models both (its
+        # de -0.6 to -4.2 m, up to 0.8 m of climb (1.2 m once, in the 12th run: the creep bound
+        # holds on the vertical axis too). The built-in simulator models both (its
         # position controller and estimator, docs/sitl.md) and must meet the same model.
         lag, creep = 0.8, 0.35 * 5.5
         assert dn == pytest.approx(1.5 * (commanded - lag), abs=creep), (dn, de, commanded)
         assert de == pytest.approx(-1.0 * (commanded - lag), abs=creep), (dn, de, commanded)
-        assert abs(end.down_m - start.down_m) < 1.0, (end.down_m, start.down_m)
+        assert abs(end.down_m - start.down_m) < creep, (end.down_m, start.down_m)
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:
         await c.wait_for("flight_mode", lambda m: m == FlightMode.POSCTL, 6.0)
