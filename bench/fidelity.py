@@ -64,8 +64,9 @@ class Autopilot:
         return f"udpin://127.0.0.1:{self.ports.api_remote + i}"
 
 
-def start_sitl(group: ProcessGroup, ports: Ports, count: int, extra: list[str]) -> Autopilot:
-    argv = duss_command(
+def _sitl_argv(ports: Ports, count: int, extra: list[str]) -> list[str]:
+    """`duss sitl` on `ports` with the bench's homes; `extra` picks the backend and its options."""
+    return duss_command(
         "sitl",
         "--count",
         str(count),
@@ -85,41 +86,24 @@ def start_sitl(group: ProcessGroup, ports: Ports, count: int, extra: list[str]) 
         "0",
         *extra,
     )
+
+
+def _start(group: ProcessGroup, name: str, argv: list[str], ports: Ports, count: int) -> Autopilot:
     t0 = time.monotonic()
-    child = group.start("sitl", argv)
-    return Autopilot("sitl", ports, count, t0, lambda: group.stop(child))
+    child = group.start(name, argv)
+    return Autopilot(name, ports, count, t0, lambda: group.stop(child))
+
+
+def start_sitl(group: ProcessGroup, ports: Ports, count: int, extra: list[str]) -> Autopilot:
+    return _start(group, "sitl", _sitl_argv(ports, count, extra), ports, count)
 
 
 def start_px4(
     group: ProcessGroup, px4_bin: Path, ports: Ports, count: int, work: Path
 ) -> Autopilot:
     """Real PX4 SIH instances through `duss sitl --px4`, on the same port layout and homes."""
-    argv = duss_command(
-        "sitl",
-        "--px4",
-        str(px4_bin),
-        "--count",
-        str(count),
-        "--spacing",
-        "5",
-        "--home",
-        ",".join(map(str, HOME)),
-        "--api-remote-base",
-        str(ports.api_remote),
-        "--api-local-base",
-        str(ports.api_local),
-        "--gcs-local-base",
-        str(ports.gcs_local),
-        "--gcs-port",
-        str(ports.gcs_remote),
-        "--status-interval",
-        "0",
-        "--work-dir",
-        str(work / "px4"),
-    )
-    t0 = time.monotonic()
-    child = group.start("px4", argv)
-    return Autopilot("px4", ports, count, t0, lambda: group.stop(child))
+    extra = ["--px4", str(px4_bin), "--work-dir", str(work / "px4")]
+    return _start(group, "px4", _sitl_argv(ports, count, extra), ports, count)
 
 
 # ------------------------------------------------------------------------- the GCS monitor
