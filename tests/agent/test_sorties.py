@@ -1,5 +1,5 @@
-"""A day of sorties: the same running autopilots and agents fly takeoff, formation, land three
-times in a row, each sortie its own `duss mission run` (a new GCS process, as a field crew runs
+"""A day of sorties: the same running autopilots and agents fly takeoff, formation, land several
+times in a row (three on PX4, two on the built-in simulator), each sortie its own `duss mission run` (a new GCS process, as a field crew runs
 them). Real processes throughout; the same test flies real PX4 SITL with DUSS_PX4_BIN.
 
 After a landing the autopilot goes back to the mode it flew before Land: OFFBOARD, where it will
@@ -26,7 +26,9 @@ pytestmark = [
     pytest.mark.xdist_group("agent-flight-3"),
 ]
 
-SORTIES = 3
+# Three on PX4, the judge; two on the built-in simulator, enough to show what it must predict (the
+# second takeoff leaving OFFBOARD for Hold) within the suite's time budget.
+SORTIES = {"px4": 3, "sim": 2}
 SORTIE = {
     "name": "sortie",
     "on_failure": "land",
@@ -40,14 +42,15 @@ SORTIE = {
 HOLD_BEFORE_ARMING = "Hold selected before arming"
 
 
-async def test_three_sorties_with_the_same_agents_and_autopilots(
+async def test_sorties_in_a_row_with_the_same_agents_and_autopilots(
     procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
 ) -> None:
+    sorties = SORTIES[autopilot]
     mission = tmp_path / "sortie.yaml"
     mission.write_text(yaml.safe_dump(SORTIE, sort_keys=False))
     # A GCS id other than the default: the runner and the agents both take it from the YAML.
     async with rig(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=4.0, gcs_id=200) as r:
-        for n in range(1, SORTIES + 1):
+        for n in range(1, sorties + 1):
             t0 = time.monotonic()
             runner = procs.start(
                 f"mission-{n}",
@@ -87,7 +90,7 @@ async def test_three_sorties_with_the_same_agents_and_autopilots(
     events = read_events(r.run_dir / "events.csv")
     for v in r.vids:
         left = [e for e in events if str(e.vehicle) == str(v) and HOLD_BEFORE_ARMING in e.detail]
-        assert len(left) == SORTIES - 1, [e.detail for e in events if str(e.vehicle) == str(v)]
+        assert len(left) == sorties - 1, [e.detail for e in events if str(e.vehicle) == str(v)]
         assert all("OFFBOARD" in e.detail for e in left)
     gcs = [e for e in events if str(e.vehicle) == "gcs" and e.kind == "info"]
-    assert sum("mission sortie done" in e.detail for e in gcs) == SORTIES
+    assert sum("mission sortie done" in e.detail for e in gcs) == sorties

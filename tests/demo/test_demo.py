@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from duss.launch import ProcessGroup, duss_command
+from flightlog import read_events
 from tests.conftest import PortBlock, px4_bin
 
 PLOTS = ("trajectories.png", "velocities.png", "formation_error.png", "min_separation.png")
@@ -56,6 +57,12 @@ def _demo(
     ):
         path = run_dir / name
         assert path.exists() and path.stat().st_size > 0, f"{name} missing from the run dir"
+    # The runner (`duss mission run`) logged quick.yaml's formation changes in order, and its
+    # goto, for report/ to cut the phases by.
+    gcs = [e for e in read_events(run_dir / "events.csv") if str(e.vehicle) == "gcs"]
+    shapes = [e.detail.split()[0] for e in gcs if e.kind == "formation"]
+    assert shapes == ["shape=line", "shape=triangle", "shape=line"], shapes
+    assert any(e.kind == "goto" for e in gcs), [e.kind for e in gcs]
     return json.loads((run_dir / "metrics.json").read_text())
 
 
@@ -96,23 +103,6 @@ def test_demo_meets_the_targets_clean(
 
 
 @pytest.mark.flight
-@pytest.mark.xdist_group("demo")
-def test_demo_meets_the_targets_with_delay_and_loss(
-    procs: ProcessGroup, ports: PortBlock, tmp_path: Path
-) -> None:
-    run_dir = tmp_path / "run"
-    m = _headline(
-        _demo(procs, ports, run_dir, "--delay", "200-600ms", "--loss", "10%", "--seed", "3")
-    )
-    conditions = json.loads((run_dir / "conditions.json").read_text())
-    assert conditions["link_delay"] == "200-600ms" and conditions["link_loss"] == "10%"
-    assert m["steady_formation_error_m"] <= 1.0
-    assert m["min_separation_m"] >= 3.0
-    assert m["collisions"] == 0
-    assert m["all_landed_disarmed"] is True
-
-
-@pytest.mark.flight
 @pytest.mark.multihost
 @pytest.mark.xdist_group("demo")
 def test_demo_over_zenoh_meets_the_same_targets(
@@ -134,26 +124,32 @@ def test_demo_over_zenoh_meets_the_same_targets(
 
 @pytest.mark.flight
 @pytest.mark.xdist_group("demo")
-def test_demo_across_network_namespaces(
+def test_demo_across_network_namespaces_with_delay_and_loss(
     procs: ProcessGroup, ports: PortBlock, tmp_path: Path
 ) -> None:
+    """A field day in one run: every node on its own network host (when this machine can make
+    network namespaces; on loopback otherwise) and the paper's impaired link, 200-600 ms of delay
+    and 10 % loss. One flight for both: each alone is a full demo."""
     from duss.netlab import lab_namespaces, unavailable_reason
 
-    why = unavailable_reason()
-    if why is not None:
-        pytest.skip(f"network namespaces unavailable: {why}")
+    no_netns = unavailable_reason()
     run_dir = tmp_path / "run"
-    m = _headline(_demo(procs, ports, run_dir, "--netns"))
+    impaired = ("--delay", "200-600ms", "--loss", "10%", "--seed", "3")
+    m = _headline(_demo(procs, ports, run_dir, *impaired, *(() if no_netns else ("--netns",))))
+    conditions = json.loads((run_dir / "conditions.json").read_text())
+    assert conditions["link_delay"] == "200-600ms" and conditions["link_loss"] == "10%"
+    assert m["steady_formation_error_m"] <= 1.0
+    assert m["min_separation_m"] >= 3.0
+    assert m["collisions"] == 0
+    assert m["all_landed_disarmed"] is True
+    if no_netns:
+        pytest.skip(f"flown impaired on loopback; network namespaces unavailable: {no_netns}")
     hosts = json.loads((run_dir / "netlab.json").read_text())
     addrs = {h["address"] for h in hosts.values()}
     assert len(addrs) == 5 and "127.0.0.1" not in addrs  # gcs, sim, 3 agents
     swarm = (run_dir / "swarm.yaml").read_text()
     assert all(hosts[f"a{v}"]["address"] in swarm for v in (1, 2, 3))
     assert all(not lab_namespaces(h["netns"].rsplit("-", 1)[0]) for h in hosts.values())
-    assert m["steady_formation_error_m"] <= 0.3
-    assert m["min_separation_m"] >= 3.0
-    assert m["collisions"] == 0
-    assert m["all_landed_disarmed"] is True
 
 
 @pytest.mark.px4

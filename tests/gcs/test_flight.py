@@ -1,6 +1,7 @@
-"""End to end: the real `duss gcs` in a real terminal (tmux) and `duss mission run`, flying
-`duss sitl` + `duss agent` processes. Assertions come from the vehicles' own reports (their
-flight logs) and from the screen as the operator sees it.
+"""End to end: the real `duss gcs` in a real terminal (tmux), flying `duss sitl` + `duss agent`
+processes. Assertions come from the vehicles' own reports (their flight logs) and from the screen
+as the operator sees it. (`duss mission run` on quick.yaml flies in every `duss demo` test, on
+both autopilots: tests/demo.)
 
 These need the whole stack; when it is broken they fail with the broken process's log (they are
 never skipped, except the terminal test when tmux itself is not installed).
@@ -20,8 +21,6 @@ from pathlib import Path
 import pytest
 
 from duss.launch import ProcessGroup, duss_command
-from flightlog import read_events
-from tests.conftest import px4_bin
 from tests.gcs.stack import Stack, start_stack
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(300), pytest.mark.xdist_group("gcs-flight")]
@@ -277,44 +276,3 @@ def test_tui_in_a_real_terminal_land_all_panel_lifecycle(
         tmux.wait_for("the quit confirmation", lambda s: "Quit the GCS?" in s, stack, 10)
         tmux.keys("y")
         tmux.wait_for("a clean exit", lambda s: "GCS-EXITED 0" in s, stack, 15)
-
-
-def test_mission_runner_flies_the_paper_structure(
-    procs: ProcessGroup, ports: object, tmp_path: Path, autopilot: str
-) -> None:
-    """quick.yaml: paper.yaml's structure (take off, hover, line -> triangle -> line, goto, land)."""
-    stack = start_stack(
-        procs, ports, tmp_path, 3, name="gcs-mission", px4=px4_bin() if autopilot == "px4" else None
-    )
-    mission = ROOT / "configs" / "missions" / "quick.yaml"
-    runner = procs.start(
-        "mission",
-        duss_command(
-            "mission",
-            "run",
-            str(mission),
-            "--config",
-            str(stack.cfg_path),
-            "--run-dir",
-            str(stack.run_dir),
-            "--epoch",
-            repr(stack.epoch),
-        ),
-    )
-    end = time.monotonic() + 240
-    while runner.alive() and time.monotonic() < end:
-        broken = stack.crashed()
-        assert not broken, f"stack broken during the mission: {broken}\n{runner.log_text()}"
-        time.sleep(0.5)
-    out = runner.log_text()
-    assert not runner.alive(), f"mission did not finish in 240 s:\n{out}"
-    assert runner.popen.returncode == 0, out
-    assert "mission quick: OK" in out
-    # the vehicles say they are down
-    rows = stack.last_rows()
-    assert all(r["state"] == "landed" and r["armed"] == "0" for r in rows.values()), rows
-    # events.csv has the formation changes, in order, for report/ to cut phases
-    gcs_events = [e for e in read_events(stack.run_dir / "events.csv") if str(e.vehicle) == "gcs"]
-    shapes = [e.detail.split()[0] for e in gcs_events if e.kind == "formation"]
-    assert shapes == ["shape=line", "shape=triangle", "shape=line"]
-    assert any(e.kind == "goto" for e in gcs_events)

@@ -55,7 +55,10 @@ def wait_exit(child: Child, stack: Stack, timeout: float) -> str:
     return child.log_text()
 
 
-@pytest.mark.parametrize("policy", ["continue", "hold", "land_all", "abort"])
+# `abort` ends as `land_all` does (the survivors land, the runner waits for them), through
+# `on_failure: land`, which sends each survivor LAND instead of LAND_ALL: the runner's choice is
+# checked on the link (tests/gcs/test_mission_runner.py), agents landing on LAND in tests/agent.
+@pytest.mark.parametrize("policy", ["continue", "hold", "land_all"])
 def test_an_agent_killed_mid_mission(
     procs: ProcessGroup, ports: object, tmp_path: Path, policy: str
 ) -> None:
@@ -127,12 +130,11 @@ def test_an_agent_killed_mid_mission(
         out = wait_exit(runner, stack, 30)
         assert runner.popen.returncode == 130, out
         assert "vehicle 2: NO ACK (lost)" in out
-    else:  # land_all, abort (with on_failure: land): the survivors land, the runner waits
-        expect = {"land_all": "(on_vehicle_lost: land_all)", "abort": "(on_failure: land)"}
+    else:  # land_all: the survivors land, the runner waits
         out = wait_exit(runner, stack, 120)
         assert runner.popen.returncode == 1, out
         assert "mission lost: FAILED at step 4 hover seconds=12: vehicle 2 silent for" in out
-        assert expect[policy] in out
+        assert "(on_vehicle_lost: land_all)" in out
     assert "Traceback" not in out and "exception" not in out, out
     # The survivors are down and disarmed: the runner stayed until they were.
     rows = stack.wait_rows(

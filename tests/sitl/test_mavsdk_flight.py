@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections.abc import AsyncIterator, Callable
@@ -81,29 +82,53 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         await c.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await c.offboard.start()
         await c.wait_for("flight_mode", lambda m: m == FlightMode.OFFBOARD, 5.0)
+        samples: list[tuple[float, Any]] = []
+
+        async def record() -> None:
+            async for pv in c.telemetry.subscribe_position_velocity_ned():
+                samples.append((time.monotonic(), pv))
+
+        recorder = asyncio.create_task(record(), name=f"record-v{sysid}")
         t0 = time.monotonic()
         await c.offboard.set_velocity_ned(VelocityNedYaw(1.5, -1.0, 0.0, 0.0))
         await asyncio.sleep(3.0)
+        t1 = time.monotonic()
         await c.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-        commanded = time.monotonic() - t0  # about 3 s; more on a loaded machine
         await asyncio.sleep(2.5)
+        recorder.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await recorder
         end = (await c.telemetry.position_velocity_ned()).position
         dn, de = end.north_m - start.north_m, end.east_m - start.east_m
+        held = [pv.velocity for t, pv in samples if t0 + 1.5 <= t <= t1]
+        stopped = [pv.velocity for t, pv in samples if t >= t1 + 1.5]
+        assert len(held) >= 5 and len(stopped) >= 5, (len(held), len(stopped))
+        vn = sum(v.north_m_s for v in held) / len(held)
+        ve = sum(v.east_m_s for v in held) / len(held)
+        vd = sum(v.down_m_s for v in held) / len(held)
+        rest = max(math.hypot(v.north_m_s, v.east_m_s) for v in stopped)
         print(
             f"\n{autopilot} v{sysid}: offboard step moved dn {dn:.2f} de {de:.2f} m in "
-            f"{commanded:.2f} s"
+            f"{t1 - t0:.2f} s; velocity held ({vn:.2f}, {ve:.2f}, {vd:.2f}) m/s, at most "
+            f"{rest:.2f} m/s after the stop"
         )
-        # PX4 v1.16 SIH: about 0.8 s of the step is lost to its velocity PI's response, and
-        # the vehicle creeps at EKF2's velocity error c (0.1-0.35 m/s, any direction) while
-        # holding any velocity, zero included (docs/cvpf.md, "Real PX4"): over the 5.5 s
-        # window up to 1.9 m on each axis. Measured here in 10 runs of 3.0-3.4 s: dn 3.0-3.9 m,
-        # de -0.6 to -4.2 m, up to 0.8 m of climb (1.2 m once, in the 12th run: the creep bound
-        # holds on the vertical axis too). The built-in simulator models both (its
-        # position controller and estimator, docs/sitl.md) and must meet the same model.
-        lag, creep = 0.8, 0.35 * 5.5
-        assert dn == pytest.approx(1.5 * (commanded - lag), abs=creep), (dn, de, commanded)
-        assert de == pytest.approx(-1.0 * (commanded - lag), abs=creep), (dn, de, commanded)
-        assert abs(end.down_m - start.down_m) < creep, (end.down_m, start.down_m)
+        # The claim: the autopilot flies the commanded velocity in its own estimate (what
+        # telemetry reports). PX4 v1.16 SIH holds 75-80 % of this 1.8 m/s setpoint 1.5-3 s into
+        # the step (its velocity PI's integrator still catching up; measured in 12 vehicle runs:
+        # 1.07-1.19 north, -0.67 to -0.83 east), within 5 degrees of its direction. Where the vehicle ends up is
+        # that velocity plus the estimator's corrections: EKF2 creeps 0.1-0.37 m/s in any
+        # direction (docs/cvpf.md, "Real PX4"), 2 m over the 5.5 s window, so the displacement
+        # is only checked to go the commanded way. The built-in simulator models both (its
+        # position controller and estimator, docs/sitl.md; measured 1.15-1.16, -0.78 to -0.92)
+        # and must meet the same bounds.
+        speed, cmd = math.hypot(vn, ve), math.hypot(1.5, 1.0)
+        heading_err = math.degrees(abs(math.atan2(ve, vn) - math.atan2(-1.0, 1.5)))
+        assert 0.6 * cmd < speed < 1.05 * cmd and heading_err < 10.0, (vn, ve)
+        assert abs(vd) < 0.3, vd
+        assert rest < 0.5, rest
+        along = (1.5 * dn - 1.0 * de) / cmd
+        assert along > 0.5 * cmd * (t1 - t0 - 0.8), (dn, de, t1 - t0)
+        assert abs(end.down_m - start.down_m) < 2.0, (end.down_m, start.down_m)
     # The client is gone: setpoints stop, PX4 v1.16 falls back to Position (COM_OBL_RC_ACT 0)
     async with connect(port) as c:
         await c.wait_for("flight_mode", lambda m: m == FlightMode.POSCTL, 6.0)
