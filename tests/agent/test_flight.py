@@ -88,7 +88,7 @@ async def test_mission_line_goto_triangle_land(
         await f.take_off()
         await f.formation("line", 8.0, target=(5.0, 0.0))
         await d.wait_for(formed(vids, "line"), 30, "line formed")
-        await hold_for(f, 4.0, vids)
+        await hold_for(f, 6.0, vids)
         acks = await d.send(Command.goto(d.new_id(), 5.0, 25.0))
         assert all(a.status.value == "accepted" for a in acks.values()), acks
 
@@ -97,10 +97,10 @@ async def test_mission_line_goto_triangle_land(
             return math.hypot(c[0] - 5.0, c[1] - 25.0) < 0.5 and formed(vids, "line")(st)
 
         await d.wait_for(arrived, 60, "formation at the goto point")
-        await hold_for(f, 4.0, vids)
+        await hold_for(f, 6.0, vids)
         await f.formation("triangle", 8.0)
         await d.wait_for(formed(vids, "triangle"), 30, "triangle formed")
-        await hold_for(f, 4.0, vids)
+        await hold_for(f, 6.0, vids)
         acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
         assert all(a.status.value == "accepted" for a in acks.values()), acks
         await d.wait_for(

@@ -152,6 +152,7 @@ def test_demo_across_network_namespaces_with_delay_and_loss(
     assert all(not lab_namespaces(h["netns"].rsplit("-", 1)[0]) for h in hosts.values())
 
 
+@pytest.mark.flight
 @pytest.mark.px4
 @pytest.mark.xdist_group("demo-px4")  # not queued behind the built-in demos (the longest chain)
 @pytest.mark.skipif(px4_bin() is None, reason="DUSS_PX4_BIN not set (real PX4 SITL)")
