@@ -1,6 +1,7 @@
 """A day of sorties: the same running autopilots and agents fly takeoff, formation, land several
-times in a row (three on PX4, two on the built-in simulator), each sortie its own `duss mission run` (a new GCS process, as a field crew runs
-them). Real processes throughout; the same test flies real PX4 SITL with DUSS_PX4_BIN.
+times in a row (three on PX4, two on the built-in simulator), each sortie its own `duss mission
+run` (a new GCS process, as a field crew runs them). Real processes throughout; the same test
+flies real PX4 SITL with DUSS_PX4_BIN.
 
 After a landing the autopilot goes back to the mode it flew before Land: OFFBOARD, where it will
 not arm without setpoints (PX4's UserModeIntention). Each next takeoff therefore has to leave

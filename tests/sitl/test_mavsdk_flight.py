@@ -115,12 +115,12 @@ async def _offboard_then_fallback(port: int, sysid: int, autopilot: str) -> None
         # The claim: the autopilot flies the commanded velocity in its own estimate (what
         # telemetry reports). PX4 v1.16 SIH holds 75-80 % of this 1.8 m/s setpoint 1.5-3 s into
         # the step (its velocity PI's integrator still catching up; measured in 12 vehicle runs:
-        # 1.07-1.19 north, -0.67 to -0.83 east), within 5 degrees of its direction. Where the vehicle ends up is
-        # that velocity plus the estimator's corrections: EKF2 creeps 0.1-0.37 m/s in any
-        # direction (docs/cvpf.md, "Real PX4"), 2 m over the 5.5 s window, so the displacement
-        # is only checked to go the commanded way. The built-in simulator models both (its
-        # position controller and estimator, docs/sitl.md; measured 1.15-1.16, -0.78 to -0.92)
-        # and must meet the same bounds.
+        # 1.07-1.19 north, -0.67 to -0.83 east), within 5 degrees of its direction. Where the
+        # vehicle ends up is that velocity plus the estimator's corrections: EKF2 creeps
+        # 0.1-0.37 m/s in any direction (docs/cvpf.md, "Real PX4"), 2 m over the 5.5 s window
+        # (2.6 m once), so the displacement is only checked to go the commanded way. The
+        # built-in simulator models both (its position controller and estimator, docs/sitl.md;
+        # measured 1.15-1.16, -0.78 to -0.92) and must meet the same bounds.
         speed, cmd = math.hypot(vn, ve), math.hypot(1.5, 1.0)
         heading_err = math.degrees(abs(math.atan2(ve, vn) - math.atan2(-1.0, 1.5)))
         assert 0.6 * cmd < speed < 1.05 * cmd and heading_err < 10.0, (vn, ve)
