@@ -28,8 +28,16 @@ class MavClient:
             source_component=source_component,
             dialect="common",
         )
-        self.mav = self.conn.mav
         self.texts: list[str] = []
+
+    @property
+    def mav(self) -> Any:
+        """The connection's current encoder. pymavlink starts a connection on MAVLink 1 (unless
+        an earlier one in this process switched the whole process over) and replaces `conn.mav`
+        at the first MAVLink 2 byte it receives; an encoder kept from before that keeps sending
+        MAVLink 1, which drops every extension field (MISSION_REQUEST_LIST's mission_type).
+        """
+        return self.conn.mav
 
     def close(self) -> None:
         self.conn.close()
