@@ -38,11 +38,16 @@ from report.results import (
     RunMetrics,
     Series,
 )
+from report.timeline import (
+    airborne_mask,
+    consistent_set,
+    find_gotos,
+    formation_boundaries,
+    formation_mask,
+    index_runs,
+    majority,
+)
 
-BOUNDARY_MERGE_S = 2.0  # formation commands reach vehicles up to ~0.6 s apart: one boundary
-SLOT_JUMP_M = 0.5  # a centred slot moving more than this between two samples is a new formation
-GOTO_MIN_DISTANCE_M = 1.0  # a constant target counts as a goto if the formation had to move
-GOTO_MIN_DURATION_S = 1.0  # ... and was held long enough (not a blend of two commands)
 USED_COLUMNS = (
     "x",
     "y",
@@ -72,124 +77,6 @@ def _rms(a: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(a**2))) if len(a) else None
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Half-open index runs [a, b) where mask is True."""
-    m = np.concatenate([[False], mask.astype(bool), [False]])
-    d = np.diff(m.astype(int))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
-
-
-def _airborne(flight: Flight, rs: Any) -> np.ndarray:
-    """Per vehicle: in_air if logged, else armed if logged, else always (where data exists)."""
-    out = np.zeros_like(rs.valid)
-    for n, vid in enumerate(rs.ids):
-        log = flight[vid]
-        if log.has("in_air"):
-            a = rs["in_air"][n] > 0.5
-        elif log.has("armed"):
-            a = rs["armed"][n] > 0.5
-        else:
-            a = np.ones(len(rs.t), dtype=bool)
-        out[n] = a & rs.valid[n]
-    return out
-
-
-def _in_formation(
-    flight: Flight, rs: Any, airborne: np.ndarray, ox: np.ndarray, oy: np.ndarray
-) -> np.ndarray:
-    out = np.zeros_like(rs.valid)
-    for n, vid in enumerate(rs.ids):
-        log = flight[vid]
-        if log.has("state"):
-            st = np.array([str(s).strip().lower() for s in rs["state"][n]], dtype=object)
-            m = st == "formation"
-        else:
-            form = np.array([bool(str(s).strip()) for s in rs["formation"][n]])
-            m = form & airborne[n]
-        ok = np.isfinite(rs["x"][n]) & np.isfinite(rs["y"][n])
-        ok &= np.isfinite(ox[n]) & np.isfinite(oy[n])
-        out[n] = m & ok & rs.valid[n]
-    return out
-
-
-def _consistent(inf: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The vehicle set a phase or goto is scored over, and its samples among `idx`.
-
-    The set is the one in formation at most of the samples (ties: the larger set, then the
-    earlier); only the samples where exactly that set is in formation count. So a metric never
-    mixes vehicle sets: at a goto's end, a vehicle that already switched to landing would move
-    the centroid of the other two by its slot offset (2.3 m on a default demo run, issue 13).
-    Returns (members mask over vehicles, the kept sample indexes).
-    """
-    sets = inf[:, idx].T  # one row per sample
-    uniq, first, counts = np.unique(sets, axis=0, return_index=True, return_counts=True)
-    best = max(range(len(uniq)), key=lambda u: (counts[u], int(uniq[u].sum()), -first[u]))
-    members = uniq[best]
-    return members, idx[(sets == members).all(axis=1)]
-
-
-def _majority(values: np.ndarray, mask: np.ndarray) -> str:
-    vals = [str(v) for v, m in zip(values, mask, strict=True) if m and str(v)]
-    if not vals:
-        return ""
-    uniq, counts = np.unique(vals, return_counts=True)
-    return str(uniq[int(np.argmax(counts))])
-
-
-def _is_formation_event(kind: str, detail: str) -> bool:
-    d = detail.strip().lower()
-    return (
-        kind == "formation" or (kind == "command" and d.startswith(("set_formation", "formation")))
-    ) and "reject" not in d
-
-
-def _boundaries(
-    flight: Flight, rs: Any, inf: np.ndarray, ox_all: np.ndarray, oy_all: np.ndarray
-) -> list[float]:
-    """Times of formation commands: events.csv `formation` events, the start of formation
-    flight, and changes in shape, spacing or centred slot offsets seen in the logs."""
-    t = rs.t
-    times: list[float] = []
-    for e in flight.events:
-        if _is_formation_event(e.kind, e.detail):
-            times.append(e.t)
-    active = inf.sum(axis=0) >= 2
-    for a, _ in _runs(active):
-        times.append(float(t[a]))
-    spacing = rs["spacing"]
-    shape_sig = []
-    for k in range(len(t)):
-        m = inf[:, k]
-        sp = spacing[m, k]
-        sp = sp[np.isfinite(sp)]
-        shape_sig.append(
-            (
-                _majority(rs["formation"][:, k], m),
-                round(float(np.median(sp)), 1) if len(sp) else None,
-            )
-        )
-    ox, oy = ox_all, oy_all
-    for k in range(1, len(t)):
-        both = inf[:, k] & inf[:, k - 1]
-        if not (active[k] and active[k - 1]):
-            continue
-        if shape_sig[k] != shape_sig[k - 1]:
-            times.append(float(t[k]))
-            continue
-        if both.sum() >= 2:
-            c0 = np.stack(
-                [ox[both, k - 1] - ox[both, k - 1].mean(), oy[both, k - 1] - oy[both, k - 1].mean()]
-            )
-            c1 = np.stack([ox[both, k] - ox[both, k].mean(), oy[both, k] - oy[both, k].mean()])
-            if np.max(np.hypot(*(c1 - c0))) > SLOT_JUMP_M:
-                times.append(float(t[k]))
-    merged: list[float] = []
-    for x in sorted(times):
-        if not merged or x - merged[-1] > BOUNDARY_MERGE_S:
-            merged.append(x)
-    return merged
-
-
 def _edges(ox: np.ndarray, oy: np.ndarray) -> list[tuple[int, int, float]]:
     """Formation edges (i, j, d*) of one slot layout: pairs within EDGE_FACTOR x nearest."""
     n = len(ox)
@@ -203,83 +90,6 @@ def _edges(ox: np.ndarray, oy: np.ndarray) -> list[tuple[int, int, float]]:
         return []
     nearest = min(x[2] for x in pos)
     return [x for x in pos if x[2] <= EDGE_FACTOR * nearest + 1e-9]
-
-
-def _is_goto_event(kind: str, detail: str) -> bool:
-    d = detail.strip().lower()
-    return (kind == "goto" or (kind == "command" and d.startswith("goto"))) and "reject" not in d
-
-
-def _gotos(
-    flight: Flight,
-    t: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    inf: np.ndarray,
-    airborne: np.ndarray,
-    active: np.ndarray,
-    tx: np.ndarray,
-    ty: np.ndarray,
-) -> tuple[list[GotoResult], str]:
-    """Target error at the end of each goto.
-
-    The commanded target is the median of the in-formation vehicles' target columns; a goto is
-    a run of constant target held for at least GOTO_MIN_DURATION_S. Which runs are gotos: those
-    starting within 3 s after a goto command in events.csv when there are any; otherwise those
-    whose target moved more than GOTO_MIN_DISTANCE_M from the previous run's target (the first
-    run: from the centroid of the airborne vehicles). The error is |centroid - target| at the
-    run's last sample, the centroid over the run's vehicle set (_consistent: only samples where
-    that same set is in formation count, so one vehicle switching to landing first cannot move
-    the centroid).
-    """
-    tgt = np.full((2, len(t)), np.nan)
-    for kk in np.flatnonzero(active):
-        m = inf[:, kk] & np.isfinite(tx[:, kk]) & np.isfinite(ty[:, kk])
-        if m.any():
-            tgt[:, kk] = np.median(tx[m, kk]), np.median(ty[m, kk])
-    goto_events = [e.t for e in flight.events if _is_goto_event(e.kind, e.detail)]
-
-    def centroid(k: int, mask: np.ndarray) -> np.ndarray:
-        sel = mask[:, k] & np.isfinite(x[:, k]) & np.isfinite(y[:, k])
-        return np.array([x[sel, k].mean(), y[sel, k].mean()]) if sel.any() else np.full(2, np.nan)
-
-    runs: list[tuple[int, int]] = []
-    for a, b in _runs(np.isfinite(tgt[0])):
-        start = a
-        for k in range(a + 1, b + 1):
-            if k == b or np.hypot(*(tgt[:, k] - tgt[:, k - 1])) > 0.05:
-                if t[k - 1] - t[start] >= GOTO_MIN_DURATION_S:
-                    runs.append((start, k - 1))
-                start = k
-    out: list[GotoResult] = []
-    prev: np.ndarray | None = None
-    for ka, kb in runs:
-        here = tgt[:, kb]
-        if goto_events:
-            is_goto = any(ev - 0.5 <= t[ka] <= ev + 3.0 for ev in goto_events)
-        else:
-            ref = prev if prev is not None else centroid(ka, airborne)
-            is_goto = bool(np.hypot(*(here - ref)) > GOTO_MIN_DISTANCE_M)
-        prev = here
-        if not is_goto:
-            continue
-        members, kept = _consistent(inf, np.arange(ka, kb + 1))
-        ka, kb = int(kept[0]), int(kept[-1])
-        here = tgt[:, kb]
-        only = np.zeros_like(inf)
-        only[members] = True
-        c0, c1 = centroid(ka, only), centroid(kb, only)
-        out.append(
-            GotoResult(
-                start_s=float(t[ka]),
-                end_s=float(t[kb]),
-                target=(float(here[0]), float(here[1])),
-                start_distance_m=float(np.hypot(*(c0 - here))),
-                error_m=float(np.hypot(*(c1 - here))),
-            )
-        )
-    rule = "goto commands in events.csv" if goto_events else "target changes in the logs"
-    return out, rule
 
 
 @dataclass(frozen=True)
@@ -329,7 +139,7 @@ def _phase_metrics(
         in_phase = (t >= start - 1e-9) & (t < end - 1e-9) & active
         if not in_phase.any():
             continue
-        member_mask, idx = _consistent(inf, np.flatnonzero(in_phase))
+        member_mask, idx = consistent_set(inf, np.flatnonzero(in_phase))
         in_phase = np.zeros(len(t), dtype=bool)
         in_phase[idx] = True
         members = tuple(vid for n, vid in enumerate(ids) if member_mask[n])
@@ -364,7 +174,7 @@ def _phase_metrics(
                 dev = np.concatenate(devs)
                 edge_dev_all.append(dev)
                 edge_rms = _rms(dev)
-            runs = _runs(settled)
+            runs = index_runs(settled)
             a, b = max(runs, key=lambda r: r[1] - r[0])
             fa = dominant_frequency(e_f[a:b], hz)
             if fa is not None:
@@ -376,7 +186,7 @@ def _phase_metrics(
                 index=len(phases),
                 start_s=float(start),
                 end_s=float(t[idx[-1]]),
-                formation=_majority(rs["formation"][:, idx].ravel(), inf[:, idx].ravel()),
+                formation=majority(rs["formation"][:, idx].ravel(), inf[:, idx].ravel()),
                 spacing_m=_f(np.median(sp)) if len(sp) else None,
                 vehicles=members,
                 diameter_m=d_med,
@@ -416,7 +226,7 @@ def _separation(g: _Grid, r_coll: float, notes: list[str]) -> _Separation:
             d_p1 = float(np.percentile(per_t[np.isfinite(per_t)], 1))
         for p, (i, j) in enumerate(pairs):
             close = considered[p] & (dist[p] <= r_coll)
-            for a, b in _runs(close):
+            for a, b in index_runs(close):
                 collisions.append(
                     CollisionEvent(
                         t_s=float(t[a]),
@@ -433,7 +243,7 @@ def _separation(g: _Grid, r_coll: float, notes: list[str]) -> _Separation:
 
 def _goto_results(flight: Flight, g: _Grid, notes: list[str]) -> list[GotoResult]:
     """Gotos: runs of a constant commanded target while in formation."""
-    gotos, goto_rule = _gotos(
+    gotos, goto_rule = find_gotos(
         flight, g.t, g.x, g.y, g.inf, g.airborne, g.active, g.rs["target_x"], g.rs["target_y"]
     )
     if gotos:
@@ -533,12 +343,12 @@ def compute(
     notes.append(f"formation offsets o_i from the {ocols[0]}/{ocols[1]} columns")
     x, y, z = rs["x"], rs["y"], rs["z"]
     ox, oy = rs[ocols[0]], rs[ocols[1]]
-    airborne = _airborne(flight, rs)
-    inf = _in_formation(flight, rs, airborne, ox, oy)
+    airborne = airborne_mask(flight, rs)
+    inf = formation_mask(flight, rs, airborne, ox, oy)
     e_f, e_rot = formation_error(x, y, ox, oy, inf)
     e_v = velocity_consensus_error(rs["vx"], rs["vy"], inf)
     diam = formation_diameter(ox, oy, inf)
-    bounds = _boundaries(flight, rs, inf, ox, oy)
+    bounds = formation_boundaries(flight, rs, inf, ox, oy)
     active = inf.sum(axis=0) >= 2
     if not active.any():
         notes.append("no samples with two or more vehicles in formation: formation metrics n/a")
