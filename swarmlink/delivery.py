@@ -372,16 +372,7 @@ class CommandReceiver:
         try:
             result = self.handler(cmd, sender)
         except Exception as exc:
-            log.exception("command handler failed on %s %d", cmd.kind.name, cmd.cmd_id)
-            self._finish(
-                rec,
-                Ack(
-                    cmd.cmd_id,
-                    self.vehicle_id,
-                    AckStatus.REJECTED,
-                    f"error: {type(exc).__name__}: {exc}",
-                ),
-            )
+            self._handler_failed(cmd, rec, exc)
             return
         if inspect.isawaitable(result):
             task = asyncio.ensure_future(self._await(cmd, rec, result))
@@ -394,18 +385,15 @@ class CommandReceiver:
         try:
             result = await aw
         except Exception as exc:
-            log.exception("command handler failed on %s %d", cmd.kind.name, cmd.cmd_id)
-            self._finish(
-                rec,
-                Ack(
-                    cmd.cmd_id,
-                    self.vehicle_id,
-                    AckStatus.REJECTED,
-                    f"error: {type(exc).__name__}: {exc}",
-                ),
-            )
+            self._handler_failed(cmd, rec, exc)
             return
         self._finish(rec, _to_ack(result, cmd, self.vehicle_id))
+
+    def _handler_failed(self, cmd: Command, rec: _Record, exc: Exception) -> None:
+        """A handler that raised rejects its command: the sender hears why, the agent flies on."""
+        log.exception("command handler failed on %s %d", cmd.kind.name, cmd.cmd_id)
+        reason = f"error: {type(exc).__name__}: {exc}"
+        self._finish(rec, Ack(cmd.cmd_id, self.vehicle_id, AckStatus.REJECTED, reason))
 
     def _finish(self, rec: _Record, ack: Ack) -> None:
         rec.ack = ack

@@ -166,6 +166,20 @@ async def test_handler_errors_reject_and_unauthorised_senders(ports: PortBlock) 
         assert acks[1].status is AckStatus.REJECTED and "may not command" in acks[1].reason
 
 
+async def test_async_handler_errors_reject(ports: PortBlock) -> None:
+    async def handler(cmd: Command, sender: int) -> AckStatus:
+        await asyncio.sleep(0)
+        raise RuntimeError("autopilot gone")
+
+    async with (
+        await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY) as agent,
+        await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g,
+    ):
+        CommandReceiver(agent, handler, accept_from={GCS})
+        acks = await CommandSender(g, {1: agent.address}).send(Command.simple(CommandKind.LAND, 7))
+        assert acks[1] == Ack(7, 1, AckStatus.REJECTED, "error: RuntimeError: autopilot gone")
+
+
 async def test_unacked_command_gives_up_at_deadline(ports: PortBlock) -> None:
     async with await LinkEndpoint.open(GCS, (LOOPBACK, ports.link_gcs), KEY) as g:
         sender = CommandSender(g, {1: (LOOPBACK, ports.link_vehicle)})  # nobody listens there
