@@ -254,16 +254,20 @@ def _parse_bool(s: str, where: str) -> bool:
         raise FlightLogError(f"{where}: not a boolean: {s!r}") from None
 
 
+def _read_text(p: Path) -> str:
+    try:
+        return p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise FlightLogError(f"{p}: cannot read: {e.strerror}") from None
+
+
 def read_vehicle_csv(
     path: str | os.PathLike[str], warnings: list[str] | None = None, strict: bool = True
 ) -> VehicleLog:
     """Parse one vehicle CSV; `strict` requires every column of docs/metrics.md."""
     p = Path(path)
     warns = warnings if warnings is not None else []
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise FlightLogError(f"{p}: cannot read: {e.strerror}") from None
+    text = _read_text(p)
     rows = _split_complete(text, p, warns)
     if not rows:
         raise FlightLogError(f"{p}: empty file, no header row")
@@ -339,10 +343,7 @@ def read_events(path: str | os.PathLike[str], warnings: list[str] | None = None)
     """Parse an events CSV (t, vehicle, kind, detail); header lines anywhere are skipped."""
     p = Path(path)
     warns = warnings if warnings is not None else []
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise FlightLogError(f"{p}: cannot read: {e.strerror}") from None
+    text = _read_text(p)
     out: list[Event] = []
     for ln, r in enumerate(_split_complete(text, p, warns), start=1):
         if not r or tuple(c.strip() for c in r) == EVENT_COLUMNS:
