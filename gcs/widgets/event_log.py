@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from rich.table import Table
 from rich.text import Text
+from textual.events import Resize
 from textual.widgets import RichLog
 
 LEVEL_STYLE = {
@@ -59,3 +60,11 @@ class EventLog(RichLog):
         stamp = (self._clock() if at is None else at) - self._t0
         self.lines_text.append(f"{level} {message}")
         self.write(event_line(stamp, level, message))
+
+    def on_resize(self, event: Resize) -> None:
+        """Stay on the newest line when the pane changes height: the land-all panel opening
+        takes three rows from the log, which would otherwise hide the latest events (the
+        ones the operator needs then) below the fold until the next line arrives. (Textual
+        also runs RichLog's own handler: handlers are called along the class hierarchy.)"""
+        if self.auto_scroll:
+            self.scroll_end(animate=False, immediate=False, x_axis=False)

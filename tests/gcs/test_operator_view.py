@@ -380,6 +380,30 @@ async def test_wrapped_event_lines_start_under_the_message(size: tuple[int, int]
             assert t[:indent].strip() == "" and t[indent] != " ", texts
 
 
+@pytest.mark.parametrize("size", SIZES)
+async def test_newest_event_stays_in_view_when_the_land_all_panel_opens(
+    size: tuple[int, int],
+) -> None:
+    """The panel takes rows from the event log; the log must stay on its newest line (before
+    the fix it kept its old offset, and the latest events sat below the fold)."""
+    app = offline(Clock())
+    async with app.run_test(size=size):
+        log = app.screen.query_one(EventLog)
+        for k in range(40):
+            app.log_event("ack", f"vehicle {k % 3 + 1} accepted event {k}")
+        await wait_until(lambda: len(log.lines) >= 40 and log.is_vertical_scroll_end, what="log")
+        assert log.max_scroll_y > 0, "the log must overflow for this test to mean anything"
+        height = log.scrollable_content_region.height
+        app.model.start_land_all(now=1000.0)
+        app.screen.repaint()  # type: ignore[attr-defined]
+        panel = app.screen.query_one(LandAllPanel)
+        await wait_until(lambda: panel.has_class("-active"), what="the land-all panel")
+        await wait_until(
+            lambda: log.scrollable_content_region.height < height, what="the log to shrink"
+        )
+        await wait_until(lambda: log.is_vertical_scroll_end, what="the newest line in view")
+
+
 # --- issue 13: the map's rows are stable ----------------------------------------------------------
 
 

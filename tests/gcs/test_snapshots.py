@@ -15,7 +15,7 @@ from textual.pilot import Pilot
 
 from cvpf import formation_offsets
 from gcs.app import GcsApp
-from gcs.widgets import SwarmTable
+from gcs.widgets import EventLog, SwarmTable
 from swarmconfig import sitl_swarm
 from swarmlink import Ack, AckStatus, VehicleState
 
@@ -69,18 +69,28 @@ def fill(app: GcsApp) -> None:
     )
 
 
+def log_at_end(log: EventLog) -> bool:
+    """Every line written is laid out and the newest is in view (RichLog scrolls to the end
+    only after the next refresh: a snapshot taken before it shows older lines)."""
+    return (not log.lines_text or bool(log.lines)) and log.is_vertical_scroll_end
+
+
 async def settle(pilot: Pilot[Any]) -> None:
     """Repaint until the table's column plan stops changing (it depends on the laid-out
-    width, known only after a layout pass), so the snapshot is of the settled screen."""
+    width, known only after a layout pass) and the event log shows its newest line, so the
+    snapshot is of the settled screen."""
     app = pilot.app
     table = app.screen_stack[0].query_one(SwarmTable)
-    for _ in range(20):
+    log = app.screen_stack[0].query_one(EventLog)
+    for _ in range(50):
         plan = table.plan
         app.screen_stack[0].repaint()  # type: ignore[attr-defined]
         await pilot.pause()
-        if table.plan == plan:
+        if table.plan == plan and log_at_end(log):
             return
-    raise AssertionError(f"the table's layout never settled: {table.plan}")
+    raise AssertionError(
+        f"the screen never settled: table {table.plan}, event log at end {log_at_end(log)}"
+    )
 
 
 async def prepare(pilot: Pilot[Any]) -> None:
