@@ -194,6 +194,11 @@ class Vehicle:
     def in_air(self) -> bool:
         return not self.landed
 
+    @property
+    def home_alt(self) -> float:
+        """Home altitude AMSL (m); the spawn point's until a home is set."""
+        return self.home.alt if self.home is not None else self.origin[2]
+
     def can_arm(self, mode: NavState | None = None) -> str | None:
         """None if arming is allowed in `mode` (default: the current one), else the reason."""
         mode = self.nav_state if mode is None else mode

@@ -2,8 +2,9 @@
 
 One thread runs everything at `rate_hz` in real time: drain incoming datagrams (epoll over all
 sockets, once per tick, so a command waits at most one tick), step every commander, step the
-vectorised physics, then send each link's due telemetry as one datagram per link. A slow or absent client
-only loses datagrams; it never stalls the loop.
+vectorised physics, then send each link's due telemetry as one datagram per link. A slow or
+absent client only loses datagrams; it never stalls the loop. What a message does is
+sitl/mavlink_receiver.py's business, what the telemetry says sitl/mavlink_streams.py's.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ import select
 import threading
 import time
 import traceback
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,84 +24,24 @@ from duss.errors import ConfigError
 from duss.ports import PX4_PORTS
 from sitl.estimator import FIX_AFTER_S
 from sitl.geo import LocalFrames
-from sitl.link import BAUD_RATES, ONBOARD_RATES, STREAMS, Link, SerialLink
+from sitl.link import BAUD_RATES, STREAMS, Link, SerialLink
+from sitl.mavlink_receiver import MavlinkReceiver
+from sitl.mavlink_streams import (
+    COMPID,
+    MavlinkStreams,
+    send_param,
+    send_payload,
+    statustext_payload,
+)
 from sitl.mavwire import encoder
-from sitl.modes import LandedState, NavState, base_mode, custom_mode, nav_state_from_set_mode
-from sitl.params import PARAM_DEFS, ParamStore, encode_value
-from sitl.physics import PX4_SIH_ESTIMATOR, Physics, quaternion
-from sitl.vehicle import OffboardSetpoint, Result, Severity, Vehicle
+from sitl.modes import LandedState
+from sitl.params import ParamStore
+from sitl.physics import PX4_SIH_ESTIMATOR, Physics
+from sitl.vehicle import Vehicle
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 MAX_CATCH_UP_S = 0.25
-COMPID = 1
-MAV_TYPE_QUADROTOR = 2
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_GCS = 6
-FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0 official
-CAPABILITIES = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 128 | 2048 | 8192 | 16384 | 32768
-
-# SYS_STATUS sensor bits
-_GYRO, _ACCEL, _MAG, _BARO, _GPS = 1, 2, 4, 8, 32
-_MOTORS, _AHRS, _BATTERY, _PREARM, _EXT = 1 << 15, 1 << 21, 1 << 25, 1 << 28, 1 << 31
-_SENSORS_BASE = _GYRO | _ACCEL | _MAG | _BARO | _MOTORS | _AHRS | _BATTERY
-
-_MSG_IDS = {encoder(n).msgid: n for n in ONBOARD_RATES}
 _STREAM_ENCODERS = [encoder(name) for name in STREAMS]
-_VECTOR: dict[str, np.dtype] = {
-    "ATTITUDE": np.dtype(
-        [
-            ("t", "<u4"),
-            ("roll", "<f4"),
-            ("pitch", "<f4"),
-            ("yaw", "<f4"),
-            ("rs", "<f4"),
-            ("ps", "<f4"),
-            ("ys", "<f4"),
-        ]
-    ),
-    "ATTITUDE_QUATERNION": np.dtype(
-        [
-            ("t", "<u4"),
-            ("q", "<f4", (4,)),
-            ("rs", "<f4"),
-            ("ps", "<f4"),
-            ("ys", "<f4"),
-            ("off", "<f4", (4,)),
-        ]
-    ),
-    "LOCAL_POSITION_NED": np.dtype([("t", "<u4"), ("p", "<f4", (3,)), ("v", "<f4", (3,))]),
-    "GLOBAL_POSITION_INT": np.dtype(
-        [
-            ("t", "<u4"),
-            ("lat", "<i4"),
-            ("lon", "<i4"),
-            ("alt", "<i4"),
-            ("rel", "<i4"),
-            ("v", "<i2", (3,)),
-            ("hdg", "<u2"),
-        ]
-    ),
-}
-
-# MAV_CMD numbers
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_DO_CHANGE_SPEED = 178
-CMD_DO_SET_HOME = 179
-CMD_DO_FLIGHTTERMINATION = 185
-CMD_DO_REPOSITION = 192
-CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_HOME_POSITION = 410
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_PROTOCOL_VERSION = 519
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-_SP_BITS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 1024, 2048)  # x y z vx vy vz ax ay az yaw yawrate
-_TARGET_ZERO_OK = {CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_PROTOCOL_VERSION}
 
 
 def layout_positions(count: int, layout: str = "line", spacing: float = 5.0) -> np.ndarray:
@@ -338,12 +278,8 @@ class World:
         self._sim_run = 0.0
         self._max_behind = max(1, round(MAX_CATCH_UP_S / self.dt))
         self.errors = 0
-        self._payload_cache: dict[tuple[str, int], bytes | None] = {}
-        self._batches: dict[str, list[bytes | None]] = {}
-        self._geo: np.ndarray | None = None
-        self._geo_pos: np.ndarray | None = None
-        self._geo_last = np.zeros((n, 3))
-        self._av_payloads: dict[int, bytes] = {}
+        self.streams = MavlinkStreams(self.phys, self.vehicles, self.frames, self.clock)
+        self.receiver = MavlinkReceiver(self.vehicles, self._links_of, self.streams, self.clock)
 
     # --------------------------------------------------------------- clock
     def clock(self) -> float:
@@ -439,9 +375,7 @@ class World:
         self.phys.step(dt)
         self.sim_time += dt
         self.ticks += 1
-        self._payload_cache.clear()
-        self._batches.clear()
-        self._geo = None
+        self.streams.new_tick()
         self._send_telemetry(self.sim_time)
 
     def _send_telemetry(self, now: float) -> None:
@@ -454,7 +388,7 @@ class World:
             nxt = nd[rows, cols] + ivs
             nd[rows, cols] = np.where(nxt > now, nxt, now + ivs)
             links, lv, sysids = self._all_links, self._link_vehicle, self._sysids
-            payload = self._payload
+            payload = self.streams.payload
             encs = _STREAM_ENCODERS
             for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
                 i = lv[r]
@@ -469,7 +403,7 @@ class World:
             if lk.param_queue:
                 v = self.vehicles[self._link_vehicle[r]]
                 for idx in lk.param_queue[:8]:
-                    self._send_param(v, lk, idx)
+                    send_param(v, lk, idx)
                 del lk.param_queue[:8]
             if flush and lk._out:
                 lk.flush()
@@ -491,654 +425,21 @@ class World:
                 for m in msgs:
                     try:
                         with self.lock:
-                            self._handle(i, lk, m)
+                            self.receiver.handle(i, lk, m)
                     except Exception:
                         self.errors += 1
                         traceback.print_exc()
             if lk._out:
                 lk.flush()
 
-    # ------------------------------------------------------------- messages
-    def _handle(self, i: int, lk: Link, m: Any) -> None:
-        v = self.vehicles[i]
-        src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
-        if src_sys == v.sysid and src_comp == COMPID:
-            return  # our own message looped back
-        t = m.get_type()
-        if t == "HEARTBEAT":
-            if m.type == MAV_TYPE_GCS:
-                v.gcs_heartbeat()
-        elif t == "COMMAND_LONG":
-            self._command(
-                v,
-                lk,
-                src_sys,
-                src_comp,
-                m.command,
-                m.target_system,
-                m.target_component,
-                [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
-                frame=None,
-            )
-        elif t == "COMMAND_INT":
-            p5 = m.x / 1e7 if m.frame in (0, 3, 5, 6, 10, 11) else float(m.x)
-            p6 = m.y / 1e7 if m.frame in (0, 3, 5, 6, 10, 11) else float(m.y)
-            if m.x == 0x7FFFFFFF:
-                p5 = math.nan
-            if m.y == 0x7FFFFFFF:
-                p6 = math.nan
-            self._command(
-                v,
-                lk,
-                src_sys,
-                src_comp,
-                m.command,
-                m.target_system,
-                m.target_component,
-                [m.param1, m.param2, m.param3, m.param4, p5, p6, m.z],
-                frame=m.frame,
-            )
-        elif t == "SET_POSITION_TARGET_LOCAL_NED":
-            self._setpoint_local(v, lk, m)
-        elif t == "SET_POSITION_TARGET_GLOBAL_INT":
-            self._setpoint_global(v, lk, m)
-        elif t == "PARAM_REQUEST_LIST":
-            if self._for_me(v, m.target_system, m.target_component):
-                lk.param_queue = list(range(len(PARAM_DEFS)))
-        elif t == "PARAM_REQUEST_READ":
-            if self._for_me(v, m.target_system, m.target_component):
-                idx = m.param_index
-                if idx < 0:
-                    idx = ParamStore.index(_param_name(m.param_id))
-                if 0 <= idx < len(PARAM_DEFS):
-                    self._send_param(v, lk, idx)
-                else:
-                    v.text(Severity.WARNING, f"[pm] unknown param: {_param_name(m.param_id)}")
-        elif t == "PARAM_SET":
-            if self._for_me(v, m.target_system, m.target_component):
-                name = _param_name(m.param_id)
-                err = v.params.set_wire(name, m.param_value, m.param_type)
-                if err is not None:
-                    v.text(Severity.ERROR, f"[pm] {err}")
-                idx = ParamStore.index(name)
-                if idx >= 0:
-                    for other in self._links_of[i]:
-                        self._send_param(v, other, idx)
-        elif t == "MISSION_REQUEST_LIST":
-            if self._for_me(v, m.target_system, m.target_component):
-                lk.queue(
-                    encoder("MISSION_COUNT").frame(
-                        lk.next_seq(),
-                        v.sysid,
-                        COMPID,
-                        0,
-                        src_sys,
-                        src_comp,
-                        getattr(m, "mission_type", 0) or 0,
-                    )
-                )
-        elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM"):
-            if self._for_me(v, m.target_system, m.target_component):
-                v.text(Severity.ERROR, "Mission upload is not supported by the simulator")
-                lk.queue(
-                    encoder("MISSION_ACK").frame(
-                        lk.next_seq(),
-                        v.sysid,
-                        COMPID,
-                        src_sys,
-                        src_comp,
-                        3,
-                        getattr(m, "mission_type", 0) or 0,
-                    )
-                )
-        elif t == "MISSION_CLEAR_ALL":
-            if self._for_me(v, m.target_system, m.target_component):
-                lk.queue(
-                    encoder("MISSION_ACK").frame(
-                        lk.next_seq(),
-                        v.sysid,
-                        COMPID,
-                        src_sys,
-                        src_comp,
-                        0,
-                        getattr(m, "mission_type", 0) or 0,
-                    )
-                )
-        elif t == "TIMESYNC" and m.tc1 == 0:  # answer time sync requests as PX4 does
-            now_ns = int(time.monotonic() * 1e9)
-            lk.queue(encoder("TIMESYNC").frame(lk.next_seq(), v.sysid, COMPID, now_ns, m.ts1))
-
-    @staticmethod
-    def _for_me(v: Vehicle, tsys: int, tcomp: int) -> bool:
-        return tsys in (0, v.sysid) and tcomp in (0, COMPID)
-
-    def _ack(
-        self, v: Vehicle, lk: Link, command: int, result: int, src_sys: int, src_comp: int
-    ) -> None:
-        lk.queue(
-            encoder("COMMAND_ACK").frame(
-                lk.next_seq(), v.sysid, COMPID, command, int(result), 0, 0, src_sys, src_comp
-            )
-        )
-
-    def _command(
-        self,
-        v: Vehicle,
-        lk: Link,
-        src_sys: int,
-        src_comp: int,
-        cmd: int,
-        tsys: int,
-        tcomp: int,
-        p: list[float],
-        frame: int | None,
-    ) -> None:
-        target_ok = tsys == v.sysid and tcomp in (0, COMPID)
-        if cmd in _TARGET_ZERO_OK and tsys == 0:
-            target_ok = True
-        if not target_ok:
-            self._ack(v, lk, cmd, Result.FAILED, src_sys, src_comp)
-            return
-        res = self._dispatch(v, lk, cmd, p, frame, src_sys, src_comp)
-        if res is not None:
-            self._ack(v, lk, cmd, res, src_sys, src_comp)
-
-    def _dispatch(
-        self,
-        v: Vehicle,
-        lk: Link,
-        cmd: int,
-        p: list[float],
-        frame: int | None,
-        src_sys: int,
-        src_comp: int,
-    ) -> Result | None:
-        fin = math.isfinite
-        if cmd == CMD_COMPONENT_ARM_DISARM:
-            if not fin(p[0]):
-                return Result.DENIED
-            arm = round(p[0])
-            forced = fin(p[1]) and round(p[1]) == 21196
-            if arm == 1:
-                return v.arm(forced)
-            if arm == 0:
-                return v.disarm(forced)
-            v.text(Severity.ERROR, "Unsupported ARM_DISARM param")
-            return Result.DENIED
-        if cmd == CMD_NAV_TAKEOFF:
-            return v.takeoff(p[6], p[4], p[5])
-        if cmd == CMD_NAV_LAND:
-            return v.land()
-        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
-            return v.rtl()
-        if cmd == CMD_DO_SET_MODE:
-            if not (fin(p[0]) and fin(p[1])):
-                return Result.DENIED
-            target = nav_state_from_set_mode(int(p[0]), int(p[1]), int(p[2]) if fin(p[2]) else 0)
-            # PX4's MAVLink receiver acks at once; the commander's verdict follows.
-            self._ack(v, lk, cmd, Result.ACCEPTED, src_sys, src_comp)
-            if target is None or target == NavState.AUTO_MISSION:
-                v.text(Severity.CRITICAL, "Switching to this mode is currently not available")
-                return Result.TEMPORARILY_REJECTED
-            if target == NavState.AUTO_TAKEOFF:
-                return v.takeoff(math.nan, math.nan, math.nan)
-            if target == NavState.AUTO_LAND:
-                return v.land()
-            if target == NavState.AUTO_RTL:
-                return v.rtl()
-            return v.set_mode(target)
-        if cmd == CMD_DO_REPOSITION:
-            if not fin(p[1]) or int(p[1]) != 1 or p[1] != 1.0:
-                return Result.UNSUPPORTED
-            alt = p[6]
-            if frame in (6, 11) and fin(alt):  # relative altitude frames
-                alt = alt + (v.home.alt if v.home is not None else v.origin[2])
-            return v.do_reposition(p[4], p[5], alt, p[3], p[0])
-        if cmd == CMD_DO_CHANGE_SPEED:
-            if not fin(p[0]):
-                return Result.DENIED
-            return v.change_speed(int(p[0]), p[1])
-        if cmd == CMD_DO_FLIGHTTERMINATION:
-            if not fin(p[0]):
-                return Result.DENIED
-            return v.terminate() if p[0] > 0.5 else Result.ACCEPTED
-        if cmd == CMD_DO_SET_HOME:
-            return v.set_home(fin(p[0]) and round(p[0]) == 1, p[4], p[5], p[6])
-        if cmd == CMD_PREFLIGHT_REBOOT_SHUTDOWN:
-            if not fin(p[0]) or round(p[0]) == 0:
-                return Result.ACCEPTED
-            if v.armed:
-                return Result.DENIED
-            if round(p[0]) in (1, 2):
-                self._ack(v, lk, cmd, Result.ACCEPTED, src_sys, src_comp)
-                v.reset()
-                return None
-            return Result.DENIED
-        if cmd == CMD_SET_MESSAGE_INTERVAL:
-            if not (fin(p[0]) and fin(p[1])):
-                return Result.FAILED
-            name = _MSG_IDS.get(int(p[0]))
-            if name is None or name == "HEARTBEAT":
-                return Result.FAILED
-            lk.set_interval(name, p[1], self.sim_time)
-            return Result.ACCEPTED
-        if cmd == CMD_GET_MESSAGE_INTERVAL:
-            name = _MSG_IDS.get(int(p[0])) if fin(p[0]) else None
-            if name is None:
-                return Result.FAILED
-            iv = lk.interval(name)
-            us = -1 if math.isinf(iv) else round(iv * 1e6)
-            lk.queue(
-                encoder("MESSAGE_INTERVAL").frame(lk.next_seq(), v.sysid, COMPID, us, int(p[0]))
-            )
-            return Result.ACCEPTED
-        if cmd in (CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            if cmd == CMD_GET_HOME_POSITION:
-                msgid = 242
-            elif cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                msgid = 148
-            else:
-                if not fin(p[0]):
-                    return Result.FAILED
-                msgid = int(p[0])
-            return Result.ACCEPTED if self._send_requested(v, lk, msgid) else Result.FAILED
-        return Result.UNSUPPORTED
-
-    def _send_requested(self, v: Vehicle, lk: Link, msgid: int) -> bool:
-        if msgid == 148:
-            lk.queue(
-                encoder("AUTOPILOT_VERSION").frame_payload(
-                    lk.next_seq(), v.sysid, COMPID, self._autopilot_version(v)
-                )
-            )
-            return True
-        name = _MSG_IDS.get(msgid)
-        if name is None:
-            return False
-        payload = self._payload(name, v.index)
-        if payload is None:
-            return False
-        lk.queue(encoder(name).frame_payload(lk.next_seq(), v.sysid, COMPID, payload))
-        return True
-
-    def _setpoint_local(self, v: Vehicle, lk: Link, m: Any) -> None:
-        if not self._for_me(v, m.target_system, m.target_component):
-            return
-        if not v.params["MAV_FWDEXTSP"]:
-            return
-        frame = m.coordinate_frame
-        if frame not in (1, 8):
-            self._reject_setpoint(v, f"coordinate frame {frame} unsupported")
-            return
-        tm = m.type_mask
-        pos = (m.x, m.y, m.z)
-        vel = (m.vx, m.vy, m.vz)
-        acc = (m.afx, m.afy, m.afz)
-        if frame == 8:  # BODY_NED: rotate velocity/acceleration by the current yaw
-            yaw = float(v.phys.yaw[v.index])
-            c, s = math.cos(yaw), math.sin(yaw)
-            vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
-            acc = (c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2])
-            tm |= 7  # position is ignored in body frame
-        self._apply_setpoint(v, tm, pos, vel, acc, m.yaw, m.yaw_rate)
-
-    def _setpoint_global(self, v: Vehicle, lk: Link, m: Any) -> None:
-        if not self._for_me(v, m.target_system, m.target_component):
-            return
-        frame = m.coordinate_frame
-        if frame not in (5, 6, 11):
-            self._reject_setpoint(v, f"coordinate frame {frame} unsupported")
-            return
-        tm = m.type_mask
-        if tm & 7 != 7:
-            alt = m.alt
-            if frame in (6, 11):
-                alt = alt + (v.home.alt if v.home is not None else v.origin[2])
-            if not all(math.isfinite(x) for x in (alt,)):
-                self._reject_setpoint(v, "non-finite setpoint")
-                return
-            n, e, d = pymap3d.geodetic2ned(m.lat_int / 1e7, m.lon_int / 1e7, alt, *v.origin)
-            pos = (float(n), float(e), float(d))
-        else:
-            pos = (0.0, 0.0, 0.0)
-        self._apply_setpoint(
-            v, tm, pos, (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate
-        )
-
-    def _apply_setpoint(
-        self,
-        v: Vehicle,
-        tm: int,
-        pos: Sequence[float],
-        vel: Sequence[float],
-        acc: Sequence[float],
-        yaw: float,
-        yaw_rate: float,
-    ) -> None:
-        nan = math.nan
-        if tm & 512 and (tm & 448) != 448:
-            self._reject_setpoint(v, "force setpoints are not supported")
-            return
-        if (tm & 0xDFF) == 0xDFF:
-            return  # nothing controlled: PX4 publishes no offboard_control_mode
-        vals = (*pos, *vel, *acc, yaw, yaw_rate)
-        out = [nan] * 11
-        finite = math.isfinite
-        for k, bit in enumerate(_SP_BITS):
-            if not tm & bit:
-                x = float(vals[k])
-                if not finite(x):
-                    self._reject_setpoint(v, "setpoint with NaN/inf values rejected")
-                    return
-                if k < 9 and abs(x) > 1e6:
-                    self._reject_setpoint(v, "setpoint out of range rejected")
-                    return
-                out[k] = x
-        v.offboard_setpoint(
-            OffboardSetpoint(
-                (out[0], out[1], out[2]),
-                (out[3], out[4], out[5]),
-                (out[6], out[7], out[8]),
-                out[9],
-                out[10],
-            )
-        )
-
-    def _reject_setpoint(self, v: Vehicle, why: str) -> None:
-        now = self.sim_time
-        if now - v.last_reject_text >= 5.0:
-            v.last_reject_text = now
-            v.text(Severity.WARNING, f"Offboard: {why}")
-
     # ------------------------------------------------------------ telemetry
     def _statustext(self, sysid: int, severity: int, text: str) -> None:
+        """A vehicle's STATUSTEXT, on every link of that vehicle."""
         if not hasattr(self, "_links_of"):  # a vehicle talking while the world is being built
             return
-        raw = text.encode("utf-8")[:50]
-        payload = encoder("STATUSTEXT").payload.pack(severity, raw, 0, 0)
+        payload = statustext_payload(severity, text)
         for lk in self._links_of[self._index_of[sysid]]:
-            lk.queue(encoder("STATUSTEXT").frame_payload(lk.next_seq(), sysid, COMPID, payload))
-
-    def _send_param(self, v: Vehicle, lk: Link, idx: int) -> None:
-        d = PARAM_DEFS[idx]
-        value = v.params.values[idx]
-        lk.queue(
-            encoder("PARAM_VALUE").frame(
-                lk.next_seq(),
-                v.sysid,
-                COMPID,
-                encode_value(value, d.type),
-                len(PARAM_DEFS),
-                idx,
-                d.name.encode(),
-                int(d.type),
-            )
-        )
-
-    def _geodetic(self) -> np.ndarray:
-        """(N, 3) lat, lon, alt of the reported positions; recomputed only when they moved."""
-        if self._geo is None:
-            p = self.phys.reported_pos()
-            if self._geo_pos is not None and np.array_equal(p, self._geo_pos):
-                self._geo = self._geo_last
-            else:
-                self._geo = self._geo_last = self.frames.ned_to_geodetic(p)
-                self._geo_pos = p.copy()
-        return self._geo
-
-    def _payload(self, name: str, i: int) -> bytes | None:
-        """This tick's payload of a message for vehicle i (shared by its links); None = none."""
-        if name in _VECTOR:
-            batch = self._batches.get(name)
-            if batch is None:
-                batch = self._batches[name] = self._build_batch(name)
-            return batch[i]
-        key = (name, i)
-        cache = self._payload_cache
-        if key in cache:
-            return cache[key]
-        payload = cache[key] = self._build(name, i)
-        return payload
-
-    def _build_batch(self, name: str) -> list[bytes | None]:
-        """The hot high-rate messages, packed for all vehicles at once with numpy."""
-        ph = self.phys
-        n = ph.n
-        arr = np.zeros(n, dtype=_VECTOR[name])
-        arr["t"] = int(self.sim_time * 1000) & 0xFFFFFFFF
-        if name == "ATTITUDE":
-            arr["roll"], arr["pitch"], arr["yaw"] = ph.roll, ph.pitch, ph.yaw
-            arr["rs"], arr["ps"], arr["ys"] = ph.rollspeed, ph.pitchspeed, ph.yawspeed
-        elif name == "ATTITUDE_QUATERNION":
-            q = quaternion(ph.roll, ph.pitch, ph.yaw)
-            arr["q"] = q
-            arr["rs"], arr["ps"], arr["ys"] = ph.rollspeed, ph.pitchspeed, ph.yawspeed
-        elif name == "LOCAL_POSITION_NED":
-            arr["p"] = ph.reported_pos()
-            arr["v"] = ph.est_vel
-        elif name == "GLOBAL_POSITION_INT":
-            g = self._geodetic()
-            home_alt = np.array(
-                [v.home.alt if v.home is not None else v.origin[2] for v in self.vehicles]
-            )
-            arr["lat"] = np.round(g[:, 0] * 1e7)
-            arr["lon"] = np.round(g[:, 1] * 1e7)
-            arr["alt"] = np.round(g[:, 2] * 1000)
-            arr["rel"] = np.round((g[:, 2] - home_alt) * 1000)
-            arr["v"] = np.clip(np.round(ph.est_vel * 100), -32768, 32767)
-            arr["hdg"] = np.round(np.degrees(ph.yaw) * 100) % 36000
-        buf = arr.tobytes()
-        size = arr.itemsize
-        out: list[bytes | None] = [buf[k * size : (k + 1) * size] for k in range(n)]
-        if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
-            for k, v in enumerate(self.vehicles):
-                if not v.gps_ok:
-                    out[k] = None
-        return out
-
-    def _build(self, name: str, i: int) -> bytes | None:
-        v = self.vehicles[i]
-        ph = self.phys
-        enc = encoder(name).payload
-        if name == "HEARTBEAT":
-            st = v.nav_state
-            return enc.pack(
-                custom_mode(st),
-                MAV_TYPE_QUADROTOR,
-                MAV_AUTOPILOT_PX4,
-                base_mode(st, v.armed),
-                v.system_status,
-                3,
-            )
-        if name == "SYS_STATUS":
-            present = _SENSORS_BASE | _GPS | _PREARM | _EXT
-            health = _SENSORS_BASE | _EXT
-            if v.gps_ok:
-                health |= _GPS
-            if v.can_arm() is None:
-                health |= _PREARM
-            volt, cur, rem = self._battery_electrics(v)
-            return enc.pack(
-                present,
-                present,
-                health,
-                250,
-                round(volt * 1000),
-                round(cur * 100),
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                round(rem * 100),
-                0,
-                0,
-                0,
-            )
-        if name == "EXTENDED_SYS_STATE":
-            return enc.pack(0, int(v.landed_state))
-        if name == "GPS_RAW_INT":
-            if v.gps_ok:
-                g = self._geodetic()[i]
-                vel = ph.est_vel[i]
-                gs = math.hypot(vel[0], vel[1])
-                cog = (
-                    round(math.degrees(math.atan2(vel[1], vel[0])) * 100) % 36000
-                    if gs > 0.1
-                    else 65535
-                )
-                return enc.pack(
-                    round(self.sim_time * 1e6),
-                    round(g[0] * 1e7),
-                    round(g[1] * 1e7),
-                    round(g[2] * 1000),
-                    70,
-                    110,
-                    min(round(gs * 100), 65534),
-                    cog,
-                    3,
-                    12,
-                    round(g[2] * 1000) + 47000,
-                    700,
-                    1100,
-                    200,
-                    0,
-                    0,
-                )
-            return enc.pack(
-                round(self.sim_time * 1e6),
-                0,
-                0,
-                0,
-                65535,
-                65535,
-                65535,
-                65535,
-                1,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        if name == "HOME_POSITION":
-            h = v.home
-            if h is None:
-                return None
-            return enc.pack(
-                round(h.lat * 1e7),
-                round(h.lon * 1e7),
-                round(h.alt * 1000),
-                h.ned[0],
-                h.ned[1],
-                h.ned[2],
-                1.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                round(self.sim_time * 1e6),
-            )
-        if name == "BATTERY_STATUS":
-            volt, cur, rem = self._battery_electrics(v)
-            cells = max(1, int(v.params["BAT1_N_CELLS"]))
-            cell_mv = round(volt * 1000 / cells)
-            voltages = [cell_mv] * min(cells, 10) + [65535] * (10 - min(cells, 10))
-            charge = 1 + v.battery_warned
-            return enc.pack(
-                round(v.consumed_mah),
-                -1,
-                32767,
-                *voltages,
-                round(cur * 100),
-                0,
-                1,
-                1,
-                round(rem * 100),
-                0,
-                charge,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        if name == "VFR_HUD":
-            vel = ph.est_vel[i]
-            g = self._geodetic()[i] if v.gps_ok else (0.0, 0.0, v.origin[2] - ph.est_pos[i, 2])
-            hdg = round(math.degrees(ph.yaw[i])) % 360
-            thr = (
-                0
-                if not ph.thrust_on[i]
-                else min(100, round(float(np.linalg.norm(ph.thr_sp[i])) * 100))
-            )
-            gs = math.hypot(vel[0], vel[1])
-            return enc.pack(gs, gs, g[2], -vel[2], hdg, thr)
-        if name == "SYSTEM_TIME":
-            return enc.pack(round(time.time() * 1e6), int(self.sim_time * 1000) & 0xFFFFFFFF)
-        if name == "ALTITUDE":
-            amsl = v.origin[2] - ph.est_pos[i, 2]
-            local = -ph.est_pos[i, 2]
-            rel = amsl - (v.home.alt if v.home is not None else v.origin[2])
-            return enc.pack(round(self.sim_time * 1e6), amsl, amsl, local, rel, math.nan, -1.0)
-        if name == "HIL_STATE_QUATERNION":  # the simulator's ground truth, as PX4 SIH sends it
-            g = self.frames.ned_to_geodetic(ph.pos[i : i + 1])[0]
-            q = quaternion(ph.roll[i : i + 1], ph.pitch[i : i + 1], ph.yaw[i : i + 1])[0]
-            vel = np.clip(np.round(ph.vel[i] * 100), -32768, 32767).astype(int)
-            acc = ph.acc[i] - np.array([0.0, 0.0, 9.80665])
-            mg = np.clip(np.round(acc / 9.80665 * 1000), -32768, 32767).astype(int)
-            speed = min(65535, round(float(np.linalg.norm(ph.vel[i])) * 100))
-            return enc.pack(
-                round(self.sim_time * 1e6),
-                *q.tolist(),
-                float(ph.rollspeed[i]),
-                float(ph.pitchspeed[i]),
-                float(ph.yawspeed[i]),
-                round(g[0] * 1e7),
-                round(g[1] * 1e7),
-                round(g[2] * 1000),
-                *vel.tolist(),
-                speed,
-                speed,
-                *mg.tolist(),
-            )
-        return None
-
-    def _battery_electrics(self, v: Vehicle) -> tuple[float, float, float]:
-        cells = max(1, int(v.params["BAT1_N_CELLS"]))
-        volt = cells * (3.6 + 0.6 * v.battery)
-        cur = 10.0 if v.armed else 0.5
-        return volt, cur, v.battery
-
-    def _autopilot_version(self, v: Vehicle) -> bytes:
-        got = self._av_payloads.get(v.sysid)
-        if got is None:
-            uid = 0x5349544C00000000 + v.sysid - 1
-            git = list(b"d055sitl")
-            uid2 = [0] * 18
-            uid2[0] = v.sysid - 1
-            got = encoder("AUTOPILOT_VERSION").payload.pack(
-                CAPABILITIES,
-                uid,
-                FLIGHT_SW_VERSION,
-                FLIGHT_SW_VERSION,
-                0,
-                0,
-                0,
-                0,
-                *git,
-                *([0] * 8),
-                *([0] * 8),
-                *uid2,
-            )
-            self._av_payloads[v.sysid] = got
-        return got
+            send_payload(lk, sysid, "STATUSTEXT", payload)
 
     # --------------------------------------------------------------- status
     def status_lines(self) -> list[str]:
@@ -1155,9 +456,3 @@ class World:
                 f"alt{-p[2]:6.1f} bat{v.battery * 100:4.0f}% api<-{peer}"
             )
         return lines
-
-
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0]

@@ -135,8 +135,7 @@ def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
             w.tick()
         w.phys.vel[1] = w.phys.est_vel[1] = (1.25, -2.5, 0.5)
         w.phys.roll[2], w.phys.yaw[2] = 0.1, -1.0
-        w._batches.clear()
-        w._geo = None
+        w.streams.new_tick()
         d = Decoder()
         for name in (
             "ATTITUDE",
@@ -145,7 +144,7 @@ def test_vectorised_payloads_decode_to_the_state(ports: Any) -> None:
             "LOCAL_POSITION_NED",
         ):
             for i in range(3):
-                payload = w._payload(name, i)
+                payload = w.streams.payload(name, i)
                 assert payload is not None
                 (m,) = d.feed(encoder(name).frame_payload(0, i + 1, 1, payload))
                 assert m.get_type() == name
