@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from sitl import battery
 from sitl.geo import LocalFrames
 from sitl.link import ONBOARD_RATES, Link
 from sitl.mavwire import encoder
@@ -100,14 +101,6 @@ def send_param(v: Vehicle, lk: Link, idx: int) -> None:
 def statustext_payload(severity: int, text: str) -> bytes:
     """STATUSTEXT of one message (PX4 cuts it at 50 bytes, no chunking)."""
     return encoder("STATUSTEXT").payload.pack(severity, text.encode("utf-8")[:50], 0, 0)
-
-
-def battery_electrics(v: Vehicle) -> tuple[float, float, float]:
-    """Voltage (V), current (A) and remaining fraction as the battery messages report them."""
-    cells = max(1, int(v.params["BAT1_N_CELLS"]))
-    volt = cells * (3.6 + 0.6 * v.battery)
-    cur = 10.0 if v.armed else 0.5
-    return volt, cur, v.battery
 
 
 def autopilot_version(sysid: int) -> bytes:
@@ -257,7 +250,7 @@ class MavlinkStreams:
             health |= _GPS
         if v.can_arm() is None:
             health |= _PREARM
-        volt, cur, rem = battery_electrics(v)
+        volt, cur, rem = battery.electrics(v.battery, v.params, v.armed)
         return encoder("SYS_STATUS").payload.pack(
             present,
             present,
@@ -330,8 +323,8 @@ class MavlinkStreams:
         )
 
     def _battery_status(self, v: Vehicle) -> bytes:
-        volt, cur, rem = battery_electrics(v)
-        cells = max(1, int(v.params["BAT1_N_CELLS"]))
+        volt, cur, rem = battery.electrics(v.battery, v.params, v.armed)
+        cells = battery.cells(v.params)
         cell_mv = round(volt * 1000 / cells)
         voltages = [cell_mv] * min(cells, 10) + [65535] * (10 - min(cells, 10))
         charge = 1 + v.battery_warned

@@ -1,10 +1,12 @@
-"""One simulated PX4 vehicle: commander (arming, modes, failsafes), navigator, land detector.
+"""One simulated PX4 vehicle's commander: arming, modes, failsafe handling, land detector events.
 
 The logic is one explicit state machine with PX4's names so that a PX4 reader recognises it:
 `user_mode` is commander's user intention, `nav_state` what actually runs (the intention, or a
 failsafe fallback while a failsafe condition holds), `landed_state` comes from the land detector.
-Setpoints are written into the shared vectorised Physics arrays at this vehicle's index.
-Behaviour follows PX4 v1.16 (docs/sitl.md lists the differences).
+Which failsafe does what is sitl/failsafe.py, the battery sitl/battery.py; where the vehicle flies
+in each nav state is the navigator's (sitl/navigator.py), which writes the shared vectorised
+Physics arrays at this vehicle's index. Behaviour follows PX4 v1.16 (docs/sitl.md lists the
+differences).
 """
 
 from __future__ import annotations
@@ -14,11 +16,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
-import numpy as np
 import pymap3d
 
+from sitl import battery, failsafe
 from sitl.estimator import FIX_AFTER_S
-from sitl.modes import MODE_NAMES, LandedState, NavState
+from sitl.failsafe import Action, Kill
+from sitl.modes import MANUAL_INPUT_STATES, MODE_NAMES, LandedState, NavState
+from sitl.navigator import Navigator, OffboardSetpoint, RtlPhase
 from sitl.params import ParamStore
 from sitl.physics import Physics
 
@@ -47,29 +51,8 @@ class Result(IntEnum):
     IN_PROGRESS = 5
 
 
-class RtlPhase(IntEnum):
-    CLIMB = 0
-    RETURN = 1
-    DESCEND = 2
-    LOITER = 3
-    LAND = 4
-
-
-# COM_OBL_RC_ACT -> fallback nav state (failsafe.cpp fromOffboardLossActParam)
-_OBL_FALLBACK = {
-    0: NavState.POSCTL,
-    1: NavState.ALTCTL,
-    2: NavState.STAB,
-    3: NavState.AUTO_RTL,
-    4: NavState.AUTO_LAND,
-    5: NavState.AUTO_LOITER,
-}
-# NAV_DLL_ACT / NAV_RCL_ACT style actions -> nav state
-_DLL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 # modes that need manual control (sticks); in SITL without RC PX4 descends in them
-_NEEDS_RC = frozenset(
-    {NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, NavState.STAB, NavState.ACRO}
-)
+_NEEDS_RC = MANUAL_INPUT_STATES
 # modes PX4 never arms in (mode_requirements.cpp: mode_req_prevent_arming)
 _PREVENTS_ARMING = frozenset(
     {NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.DESCEND, NavState.TERMINATION}
@@ -86,19 +69,8 @@ class Home:
     ned: tuple[float, float, float]  # in this vehicle's local frame
 
 
-@dataclass
-class OffboardSetpoint:
-    """Latest SET_POSITION_TARGET_* content in local NED, NaN = not controlled."""
-
-    pos: tuple[float, float, float]
-    vel: tuple[float, float, float]
-    acc: tuple[float, float, float]
-    yaw: float
-    yawrate: float
-
-
 class Vehicle:
-    """Commander + navigator + land detector of vehicle `index` (MAVLink system id index+1)."""
+    """The commander of vehicle `index` (MAVLink system id index+1) and its navigator."""
 
     def __init__(
         self,
@@ -120,6 +92,7 @@ class Vehicle:
         self.has_gps = has_gps
         self.boot_s = boot_s
         self.statustext_sink: Callable[[int, int, str], None] = lambda sysid, sev, text: None
+        self.nav = Navigator(index, phys, params, origin, lambda t: self.text(Severity.INFO, t))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -147,21 +120,6 @@ class Vehicle:
         self.landed_state = LandedState.ON_GROUND
         self.last_offboard_sp: OffboardSetpoint | None = None
         self.last_offboard_time = -math.inf
-        self.takeoff_target_z = 0.0
-        self.takeoff_xy = (0.0, 0.0)
-        self.takeoff_start = 0.0
-        self.hold_pos = (math.nan, math.nan, math.nan)
-        self.hold_yaw = math.nan
-        self.reposition: tuple[float, float, float] | None = None
-        self.reposition_yaw = math.nan
-        self.cruise_override: float | None = None
-        self.up_override: float | None = None
-        self.down_override: float | None = None
-        self.rtl_phase = RtlPhase.CLIMB
-        self.rtl_alt_z = 0.0
-        self.rtl_start_xy = (0.0, 0.0)
-        self.rtl_loiter_since = 0.0
-        self.land_xy = (0.0, 0.0)
         self.gcs_last_heartbeat = -math.inf
         self.gcs_seen = False
         self.gcs_lost = False
@@ -170,8 +128,6 @@ class Vehicle:
         self.consumed_mah = 0.0
         self.geofence_breached = False
         self.last_reject_text = -math.inf
-        self._limits_key: tuple[object, ...] = ()
-        self._set_key: tuple[object, ...] = ()
         i = self.index
         ph = self.phys
         if not hasattr(self, "_booted"):
@@ -180,8 +136,7 @@ class Vehicle:
         ph.reset_vehicle(i)
         ph.armed[i] = False
         ph.land_detector.set_landed(i)
-        self._task_active = False
-        self._apply_setpoint()
+        self.nav.reset()
 
     def text(self, severity: Severity, text: str) -> None:
         self.statustext_sink(self.sysid, int(severity), text)
@@ -264,7 +219,7 @@ class Vehicle:
         self.text(Severity.INFO, reason)
         self.user_mode = self.mode_after_disarm  # UserModeIntention::onDisarm
         self.failsafe = None
-        self.reposition = None
+        self.nav.reposition = None
         self._update_nav_state()
 
     def set_mode(self, target: NavState) -> Result:
@@ -300,7 +255,7 @@ class Vehicle:
             self.mode_after_disarm = mode
         self.user_mode = mode
         if mode != NavState.AUTO_LOITER:
-            self.reposition = None
+            self.nav.reposition = None
         self._update_nav_state(force_entry=True)
 
     def takeoff(self, alt_amsl: float, lat: float, lon: float) -> Result:
@@ -324,9 +279,9 @@ class Vehicle:
         if math.isfinite(lat) and math.isfinite(lon):
             n, e, _ = pymap3d.geodetic2ned(lat, lon, self.origin[2], *self.origin)
             xy = (float(n), float(e))
-        self.takeoff_target_z = target_z
-        self.takeoff_xy = xy
-        self.takeoff_start = math.inf  # set when the climb actually starts
+        self.nav.takeoff_target_z = target_z
+        self.nav.takeoff_xy = xy
+        self.nav.takeoff_start = math.inf  # set when the climb actually starts
         self._enter_user_mode(NavState.AUTO_TAKEOFF)
         return Result.ACCEPTED
 
@@ -356,30 +311,16 @@ class Vehicle:
             n, e = float(nn), float(ee)
         z = -(alt_amsl - self.origin[2]) if math.isfinite(alt_amsl) else float(cur[2])
         if math.isfinite(speed) and speed > 0:
-            self.cruise_override = speed
+            self.nav.cruise_override = speed
         r = self.set_mode(NavState.AUTO_LOITER)
         if r == Result.ACCEPTED and self.in_air:
-            self.reposition = (n, e, min(z, 0.0))
-            self.reposition_yaw = math.radians(yaw) if math.isfinite(yaw) else math.nan
+            self.nav.reposition = (n, e, min(z, 0.0))
+            self.nav.reposition_yaw = math.radians(yaw) if math.isfinite(yaw) else math.nan
         return r
 
     def change_speed(self, speed_type: int, speed: float) -> Result:
-        if not math.isfinite(speed):
-            return Result.DENIED
-        if speed_type in (0, 1):
-            if speed == -1:
-                self.cruise_override = None
-            elif speed > 0:
-                self.cruise_override = speed
-        elif speed_type == 2:
-            self.up_override = None if speed == -1 else (speed if speed > 0 else self.up_override)
-        elif speed_type == 3:
-            self.down_override = (
-                None if speed == -1 else (speed if speed > 0 else self.down_override)
-            )
-        else:
-            return Result.DENIED
-        return Result.ACCEPTED
+        """DO_CHANGE_SPEED: the navigator's cruise, climb or descent speed."""
+        return Result.ACCEPTED if self.nav.change_speed(speed_type, speed) else Result.DENIED
 
     def terminate(self) -> Result:
         if not self.armed:
@@ -430,81 +371,24 @@ class Vehicle:
         lat, lon, alt = pymap3d.ned2geodetic(n, e, d, *self.origin)
         self.home = Home(float(lat), float(lon), float(alt), (n, e, d))
 
-    def _stopping_point(self) -> tuple[float, float, float]:
-        """Navigator::calculate_breaking_stop: ahead along the course by the braking distance."""
-        i = self.index
-        p = self.phys.est_pos[i]
-        v = self.phys.est_vel[i]
-        a = max(self.params["MPC_ACC_HOR"], 0.5)
-        j = max(self.params["MPC_JERK_AUTO"], 0.5)
-        sp = float(np.hypot(v[0], v[1]))
-        dist = sp * (sp / (2.0 * a) + 0.6 * j / j)  # computeBrakingDistanceFromVelocity
-        k = dist / sp if sp > 1e-3 else 0.0
-        return (float(p[0] + v[0] * k), float(p[1] + v[1] * k), min(float(p[2]), 0.0))
-
     def _update_nav_state(self, force_entry: bool = False) -> None:
         """nav_state = user intention, unless a failsafe overrides it."""
         new = self.user_mode
         if self.terminated:
             new = NavState.TERMINATION
         elif self.failsafe == "offboard_lost":
-            new = _OBL_FALLBACK.get(int(self.params["COM_OBL_RC_ACT"]), NavState.POSCTL)
+            new = failsafe.offboard_fallback(self.params)
         if new != self.nav_state or force_entry:
             old = self.nav_state
             self.nav_state = new
             self._on_nav_entry(old)
 
     def _on_nav_entry(self, old: NavState) -> None:
-        now = self.clock()
-        self.mode_entry_time = now
-        st = self.nav_state
-        self.hold_yaw = float(self.phys.yaw[self.index])
-        if st == NavState.AUTO_LOITER:
-            if self.reposition is None:
-                self.hold_pos = self._stopping_point()
-        elif st == NavState.AUTO_LAND:
-            sp = self._stopping_point()
-            self.land_xy = (sp[0], sp[1])
-        elif st == NavState.AUTO_RTL:
-            self._rtl_start()
-        elif st in _NEEDS_RC or st == NavState.DESCEND:
-            sp = self._stopping_point()
-            self.land_xy = (sp[0], sp[1])
+        self.mode_entry_time = self.clock()
+        self.nav.enter(self.nav_state, self.landed, self._home_ned())
 
-    def _rtl_start(self) -> None:
-        i = self.index
-        p = self.phys.est_pos[i]
-        home = self.home.ned if self.home is not None else (0.0, 0.0, 0.0)
-        self.land_xy = (home[0], home[1])
-        if self.landed:
-            self.rtl_phase = RtlPhase.LAND
-            return
-        prm = self.params
-        dist = math.hypot(float(p[0]) - home[0], float(p[1]) - home[1])
-        cur_alt = home[2] - float(p[2])  # height above home
-        acc_rad = prm["NAV_ACC_RAD"]
-        max_ret = prm["RTL_RETURN_ALT"]
-        cone = prm["RTL_CONE_ANG"]
-        if cone > 0:  # navigator/rtl.cpp computeReturnAltitude (rotary wing)
-            ret = max_ret
-            if dist <= acc_rad:
-                ret = 2.0 * dist
-            else:
-                if dist <= prm["RTL_MIN_DIST"]:
-                    half = math.radians(min(max(cone, 1.0), 89.0))
-                    ret = min(dist / math.tan(half), ret)
-                ret = max(ret, 2.0 * acc_rad)
-            ret = min(max(ret, cur_alt), max_ret) if cur_alt <= max_ret else cur_alt
-        else:
-            ret = max(cur_alt, max_ret)
-        self.rtl_alt_z = home[2] - ret
-        self.rtl_start_xy = (float(p[0]), float(p[1]))
-        self.rtl_phase = RtlPhase.CLIMB
-        self.text(
-            Severity.INFO,
-            f"RTL: start return at {round(self.origin[2] - self.rtl_alt_z)} m "
-            f"({round(ret)} m above destination)",
-        )
+    def _home_ned(self) -> tuple[float, float, float] | None:
+        return self.home.ned if self.home is not None else None
 
     # ---------------------------------------------------------------- tick
     def update(self, dt: float) -> None:
@@ -540,7 +424,12 @@ class Vehicle:
             if self.failsafe is not None:
                 self.failsafe = None
                 self._update_nav_state()
-        self._navigate(now, spooled)
+        st = self.nav_state
+        sp = self.last_offboard_sp
+        if self.nav.step(st, now, self.armed, self.landed, self._home_ned(), sp):
+            self.user_mode = NavState.AUTO_LOITER  # takeoff done: Hold
+            self.nav_state = NavState.AUTO_LOITER
+            self.mode_entry_time = now
 
     def _land_detector(self, now: float) -> None:
         """The physics' land detector verdict (Physics._land_detector) and its events."""
@@ -564,7 +453,7 @@ class Vehicle:
         elif (
             st == NavState.AUTO_LAND
             or st == NavState.DESCEND
-            or (st == NavState.AUTO_RTL and self.rtl_phase == RtlPhase.LAND)
+            or (st == NavState.AUTO_RTL and self.nav.rtl_phase == RtlPhase.LAND)
         ):
             self.landed_state = LandedState.LANDING
         else:
@@ -591,13 +480,11 @@ class Vehicle:
             and now - self.last_offboard_time > p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S
         )
         if lost and self.failsafe is None:
-            act = int(p["COM_OBL_RC_ACT"])
             self.text(Severity.CRITICAL, "Failsafe activated: no offboard signal")
-            if act == 6:
-                self.terminate()
-            elif act == 7:
-                self._do_disarm("Disarmed by failsafe")
-                return
+            kill = failsafe.offboard_loss_kill(p)
+            if kill is not None:
+                if self._react(kill):
+                    return
             else:
                 self.failsafe = "offboard_lost"
                 self._update_nav_state()
@@ -610,63 +497,43 @@ class Vehicle:
         if self.gcs_seen and not self.gcs_lost and not self._gcs_connected():
             self.gcs_lost = True
             self.text(Severity.WARNING, "Connection to ground station lost")
-            act = int(p["NAV_DLL_ACT"])
-            if act in _DLL_ACTION and self.nav_state not in (NavState.AUTO_LAND,):
-                self._enter_user_mode(_DLL_ACTION[act])
-            elif act == 5:
-                self.terminate()
-            elif act == 6:
-                self._do_disarm("Disarmed by failsafe")
+            act = failsafe.data_link_loss_action(p)
+            landing = isinstance(act, NavState) and self.nav_state == NavState.AUTO_LAND
+            if not landing and self._react(act):
                 return
         # geofence
-        gh, gv = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
-        if (gh > 0 or gv > 0) and self.home is not None:
-            pos = self.phys.est_pos[self.index]
-            h = self.home.ned
-            breach = (gh > 0 and math.hypot(pos[0] - h[0], pos[1] - h[1]) > gh) or (
-                gv > 0 and h[2] - pos[2] > gv
-            )
+        if failsafe.geofence_enabled(p) and self.home is not None:
+            breach = failsafe.geofence_breached(self.phys.est_pos[self.index], self.home.ned, p)
             if breach and not self.geofence_breached:
                 self.geofence_breached = True
                 self.text(Severity.CRITICAL, "Geofence breached")
-                act = int(p["GF_ACTION"])
-                mode = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}.get(
-                    act
-                )
-                if mode is not None:
-                    self._enter_user_mode(mode)
-                elif act == 4:
-                    self.terminate()
+                self._react(failsafe.geofence_action(p))
             elif not breach:
                 self.geofence_breached = False
 
+    def _react(self, action: Action) -> bool:
+        """Carry a failsafe action out; True if it disarmed the vehicle."""
+        if action is Kill.TERMINATE:
+            self.terminate()
+        elif action is Kill.DISARM:
+            self._do_disarm("Disarmed by failsafe")
+            return True
+        elif action is not None:
+            self._enter_user_mode(action)
+        return False
+
     def _battery(self, dt: float) -> None:
         p = self.params
-        floor = p["SIM_BAT_MIN_PCT"] / 100.0
-        self.battery = max(floor, self.battery - dt / max(p["SIM_BAT_DRAIN"], 1e-3))
-        self.consumed_mah += 10.0 * dt / 3.6  # 10 A hover current
-        lvl = 0
-        if self.battery < p["BAT_EMERGEN_THR"]:
-            lvl = 3
-        elif self.battery < p["BAT_CRIT_THR"]:
-            lvl = 2
-        elif self.battery < p["BAT_LOW_THR"]:
-            lvl = 1
+        self.battery = battery.drained(self.battery, dt, p)
+        self.consumed_mah += battery.consumed_mah(dt)
+        lvl = battery.warning_level(self.battery, p)
         if lvl > self.battery_warned:
             self.battery_warned = lvl
-            texts = {
-                1: "Low battery level! Return advised",
-                2: "Critical battery level!",
-                3: "Emergency battery level! Land now!",
-            }
-            self.text(Severity.WARNING if lvl == 1 else Severity.CRITICAL, texts[lvl])
-            act = int(p["COM_LOW_BAT_ACT"])
-            if act == 2 and lvl >= 2 and self.in_air:
-                self._enter_user_mode(NavState.AUTO_LAND)
-            elif act == 3 and lvl == 2 and self.in_air:
-                self._enter_user_mode(NavState.AUTO_RTL)
-            elif act == 3 and lvl == 3 and self.in_air:
-                self._enter_user_mode(NavState.AUTO_LAND)
+            severity = Severity.WARNING if lvl == 1 else Severity.CRITICAL
+            self.text(severity, battery.WARNING_TEXTS[lvl])
+            mode = failsafe.battery_action(lvl, p)
+            if mode is not None and self.in_air:
+                self._enter_user_mode(mode)
 
     @property
     def system_status(self) -> int:
@@ -676,194 +543,3 @@ class Vehicle:
         if self.armed:
             return 5 if self.failsafe is not None or self.nav_state in _NEEDS_RC else 4
         return 3 if self.can_arm() is None else 0
-
-    # ----------------------------------------------------------- navigator
-    def _limits(self, auto: bool) -> None:
-        """Controller gains and limits from the parameters (mc_pos_control, FlightTaskAuto)."""
-        i, p, ph = self.index, self.params, self.phys
-        key = (auto, p.version, self.cruise_override, self.up_override, self.down_override)
-        if key == self._limits_key:
-            return  # unchanged since the last tick
-        self._limits_key = key
-        ph.control.configure(i, p, auto)
-        ph.task.configure(i, p, self.cruise_override, self.up_override, self.down_override)
-        ph.takeoff.ramp_t[i] = p["MPC_TKO_RAMP_T"]
-        ph.land_detector.configure(i, p)
-        ph.yawrate_auto[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
-        ph.yaw_p[i] = p["MC_YAW_P"]
-        ph.yawrate_max[i] = math.radians(p["MC_YAWRATE_MAX"])
-
-    def _set(
-        self,
-        pos: tuple[float, float, float] = (math.nan,) * 3,
-        vel: tuple[float, float, float] = (math.nan,) * 3,
-        acc: tuple[float, float, float] = (math.nan,) * 3,
-        yaw: float = math.nan,
-        yawrate: float = math.nan,
-        idle: bool = False,
-    ) -> None:
-        """A trajectory setpoint straight to the position controller (offboard, descend)."""
-        key = (pos, vel, acc, yaw, yawrate, idle)
-        i, ph = self.index, self.phys
-        ph.auto[i] = False
-        self._task_active = False
-        if key == self._set_key:  # identical objects compare equal, NaN included
-            return
-        self._set_key = key
-        ph.sp_pos[i] = pos
-        ph.sp_vel[i] = vel
-        ph.sp_acc[i] = acc
-        ph.sp_yaw[i] = yaw
-        ph.sp_yawrate[i] = yawrate
-        ph.idle[i] = idle
-
-    def _goto(
-        self,
-        target: tuple[float, float, float],
-        yaw: float = math.nan,
-        ff_vz: float = 0.0,
-        takeoff: bool = False,
-    ) -> None:
-        """FlightTaskAuto toward `target` (NaN z: descend at ff_vz), smoothed in physics."""
-        i, ph = self.index, self.phys
-        if not self._task_active:
-            ph.start_task(i, on_ground=self.landed)
-            self._task_active = True
-            self._set_key = ()
-        ph.auto[i] = True
-        ph.idle[i] = False
-        ph.target[i] = target
-        ph.ff_vz[i] = ff_vz
-        ph.takeoff_task[i] = takeoff
-        ph.sp_yaw[i] = yaw
-        ph.sp_yawrate[i] = math.nan
-
-    def _apply_setpoint(self) -> None:
-        self._set(idle=True)  # on the ground or motors off: no thrust
-
-    def _height(self) -> float:
-        """Height above the ground under the vehicle (SIH's range sensor: the truth)."""
-        return -float(self.phys.pos[self.index, 2])
-
-    def _land_speed(self) -> float:
-        """FlightTaskAuto::_prepareLandSetpoints: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, down to
-        MPC_LAND_SPEED at MPC_LAND_ALT2, MPC_LAND_CRWL below MPC_LAND_ALT3 (range sensor)."""
-        p = self.params
-        h = self._height()
-        a1, a2 = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]), p["MPC_LAND_ALT2"]
-        v_slow = min(p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"])
-        v_fast = self.down_override or p["MPC_Z_VEL_MAX_DN"]
-        if h <= p["MPC_LAND_ALT3"]:
-            return p["MPC_LAND_CRWL"]
-        if h >= a1:
-            return v_fast
-        if h <= a2 or a1 <= a2:
-            return v_slow
-        return v_slow + (v_fast - v_slow) * (h - a2) / (a1 - a2)
-
-    def _heading_to(self, target: tuple[float, float] | tuple[float, float, float]) -> float:
-        """MPC_YAW_MODE 0: face the target while farther than NAV_ACC_RAD, else keep yaw."""
-        i, ph = self.index, self.phys
-        dn = target[0] - float(ph.est_pos[i, 0])
-        de = target[1] - float(ph.est_pos[i, 1])
-        if math.hypot(dn, de) > max(self.params["NAV_ACC_RAD"], 2.0):
-            self.hold_yaw = math.atan2(de, dn)
-        return self.hold_yaw
-
-    def _navigate(self, now: float, spooled: bool) -> None:
-        st = self.nav_state
-        i, ph = self.index, self.phys
-        if not self.armed or st == NavState.TERMINATION:
-            self._apply_setpoint()
-            return
-        if st == NavState.OFFBOARD:
-            self._limits(auto=False)
-            sp = self.last_offboard_sp
-            if sp is None:
-                self._set(vel=(0.0, 0.0, 0.0))
-            else:
-                self._set(sp.pos, sp.vel, sp.acc, sp.yaw, sp.yawrate)
-            return
-        if st == NavState.DESCEND or st in _NEEDS_RC:
-            # FlightTaskDescend (no RC in SITL): descend at MPC_LAND_SPEED, no position hold
-            self._limits(auto=False)
-            if self.landed:
-                self._apply_setpoint()
-            else:
-                self._set(vel=(0.0, 0.0, self.params["MPC_LAND_SPEED"]), yaw=self.hold_yaw)
-            return
-        self._limits(auto=True)
-        if st == NavState.AUTO_TAKEOFF:
-            target = (self.takeoff_xy[0], self.takeoff_xy[1], self.takeoff_target_z)
-            self._goto(
-                target, yaw=self.hold_yaw, takeoff=self._height() < self.params["MPC_LAND_ALT1"]
-            )
-            if float(ph.est_pos[i, 2]) <= self.takeoff_target_z + self.params["NAV_MC_ALT_RAD"]:
-                self.hold_pos = target
-                self.user_mode = NavState.AUTO_LOITER
-                self.nav_state = NavState.AUTO_LOITER
-                self.mode_entry_time = now
-            return
-        if st == NavState.AUTO_LOITER:
-            if self.landed:
-                self._apply_setpoint()
-            elif self.reposition is not None:
-                yaw = self.reposition_yaw
-                if math.isnan(yaw):
-                    yaw = self._heading_to(self.reposition)
-                self._goto(self.reposition, yaw=yaw)
-            else:
-                self._goto(self.hold_pos, yaw=self.hold_yaw)
-            return
-        if st == NavState.AUTO_LAND:
-            if self.landed:
-                self._apply_setpoint()
-                return
-            self._goto(
-                (self.land_xy[0], self.land_xy[1], math.nan),
-                yaw=self.hold_yaw,
-                ff_vz=self._land_speed(),
-            )
-            return
-        if st == NavState.AUTO_RTL:
-            self._rtl(now)
-            return
-        self._goto(self._stopping_point(), yaw=self.hold_yaw)
-
-    def _rtl(self, now: float) -> None:
-        """RTL (rotary wing): climb, return at cruise speed facing home, descend, land."""
-        i, ph, p = self.index, self.phys, self.params
-        home = self.home.ned if self.home is not None else (0.0, 0.0, 0.0)
-        pos = ph.est_pos[i]
-        if self.rtl_phase == RtlPhase.CLIMB:
-            self._goto(
-                (self.rtl_start_xy[0], self.rtl_start_xy[1], self.rtl_alt_z), yaw=self.hold_yaw
-            )
-            if float(pos[2]) <= self.rtl_alt_z + p["NAV_MC_ALT_RAD"]:
-                self.rtl_phase = RtlPhase.RETURN
-        if self.rtl_phase == RtlPhase.RETURN:
-            target = (home[0], home[1], self.rtl_alt_z)
-            self._goto(target, yaw=self._heading_to(target))
-            if math.hypot(home[0] - float(pos[0]), home[1] - float(pos[1])) < p["NAV_ACC_RAD"]:
-                delay = p["RTL_LAND_DELAY"]
-                self.rtl_phase = RtlPhase.LAND if delay == 0 else RtlPhase.DESCEND
-                self.text(Severity.INFO, "RTL: land at destination")
-        if self.rtl_phase == RtlPhase.DESCEND:
-            z = max(self.rtl_alt_z, home[2] - p["RTL_DESCEND_ALT"])
-            self._goto((home[0], home[1], z), yaw=self.hold_yaw)
-            if float(pos[2]) >= z - p["NAV_MC_ALT_RAD"]:
-                self.rtl_phase = RtlPhase.LOITER
-                self.rtl_loiter_since = now
-        if self.rtl_phase == RtlPhase.LOITER:
-            z = max(self.rtl_alt_z, home[2] - p["RTL_DESCEND_ALT"])
-            self._goto((home[0], home[1], z), yaw=self.hold_yaw)
-            delay = p["RTL_LAND_DELAY"]
-            if delay >= 0 and now - self.rtl_loiter_since >= delay:
-                self.rtl_phase = RtlPhase.LAND
-        if self.rtl_phase == RtlPhase.LAND:
-            if self.landed:
-                self._apply_setpoint()
-            else:
-                self._goto(
-                    (home[0], home[1], math.nan), yaw=self.hold_yaw, ff_vz=self._land_speed()
-                )

@@ -221,9 +221,7 @@ class World:
                     api = SerialLink(
                         f"vehicle {f + i} API",
                         onboard=True,
-                        intervals=self._iv[row],
-                        next_due=self._nd[row],
-                        rate_cap_hz=cfg.rate_cap_hz,
+                        **self._schedule(row),
                         baud=cfg.serial_baud,
                         device=cfg.serial_devices[i] if cfg.serial_devices else None,
                     )
@@ -231,9 +229,7 @@ class World:
                     api = Link(
                         f"vehicle {f + i} API",
                         onboard=True,
-                        intervals=self._iv[row],
-                        next_due=self._nd[row],
-                        rate_cap_hz=cfg.rate_cap_hz,
+                        **self._schedule(row),
                         bind=(cfg.bind, cfg.api_local_base + f + i),
                         default_remote=(cfg.api_remote_host(i), cfg.api_remote_base + f + i),
                     )
@@ -245,9 +241,7 @@ class World:
                     gcs = Link(
                         f"vehicle {f + i} GCS",
                         onboard=False,
-                        intervals=self._iv[row],
-                        next_due=self._nd[row],
-                        rate_cap_hz=cfg.rate_cap_hz,
+                        **self._schedule(row),
                         bind=(cfg.bind, cfg.gcs_local_base + f + i),
                         default_remote=(cfg.gcs_remote_host, cfg.gcs_port),
                     )
@@ -280,6 +274,14 @@ class World:
         self.errors = 0
         self.streams = MavlinkStreams(self.phys, self.vehicles, self.frames, self.clock)
         self.receiver = MavlinkReceiver(self.vehicles, self._links_of, self.streams, self.clock)
+
+    def _schedule(self, row: int) -> dict[str, Any]:
+        """A link's stream schedule: its rows of the world's interval and due tables."""
+        return {
+            "intervals": self._iv[row],
+            "next_due": self._nd[row],
+            "rate_cap_hz": self.config.rate_cap_hz,
+        }
 
     # --------------------------------------------------------------- clock
     def clock(self) -> float:

@@ -435,7 +435,7 @@ def test_data_link_loss_action(make_world: Callable[..., World]) -> None:
 def test_wind_is_rejected_by_position_hold(make_world: Callable[..., World]) -> None:
     w = make_world(wind=(6.0, 90.0, 0.0), ideal=True)
     v = airborne(w, 3.0)
-    hold = v.hold_pos
+    hold = v.nav.hold_pos
     run(w, 15)
     err = math.hypot(w.phys.pos[0, 0] - hold[0], w.phys.pos[0, 1] - hold[1])
     assert err < 0.5
