@@ -155,6 +155,20 @@ class Link:
         self._out.append(frame)
         self._out_len += len(frame)
 
+    def queue_many(self, frames: list[bytes]) -> None:
+        """queue() of each frame in turn (the same datagrams), in one call."""
+        out = self._out
+        n = self._out_len
+        for frame in frames:
+            size = len(frame)
+            if n + size > MAX_DATAGRAM:
+                self._out_len = n
+                self.flush()  # clears `out` in place
+                n = 0
+            out.append(frame)
+            n += size
+        self._out_len = n
+
     def next_seq(self) -> int:
         s = self.seq
         self.seq = (s + 1) & 0xFF

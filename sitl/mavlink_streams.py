@@ -1,8 +1,9 @@
 """Outgoing MAVLink: the telemetry streams' payloads and the replies' frames (PX4's mavlink streams).
 
 A stream's payload is built once per tick and shared by every link of its vehicle (PX4 builds
-one per link; the bytes are the same). The four high-rate messages are packed for all vehicles
-at once with numpy; the rest are built per vehicle on first use in a tick.
+one per link; the bytes are the same). The four high-rate messages are packed and framed for all
+due links at once with numpy (`VectorFramer`); the rest are built per vehicle on first use in a
+tick and framed one by one.
 """
 
 from __future__ import annotations
@@ -10,14 +11,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sitl import battery
 from sitl.geo import LocalFrames
-from sitl.link import ONBOARD_RATES, Link
-from sitl.mavwire import encoder
+from sitl.link import ONBOARD_RATES, STREAMS, Link
+from sitl.mavwire import encoder, vector_framer
 from sitl.modes import base_mode, custom_mode
 from sitl.params import PARAM_DEFS, encode_value
 from sitl.physics import Physics, quaternion
@@ -70,6 +72,15 @@ _VECTOR: dict[str, np.dtype] = {
         ]
     ),
 }
+
+
+@dataclass
+class _Batch:
+    """One tick's payloads of a vectorised message for every vehicle."""
+
+    payloads: np.ndarray  # (n, length) uint8
+    valid: np.ndarray  # (n,) bool: False = the vehicle sends none (no position fix)
+    crc: np.ndarray | None = None  # (n,) the payloads' part of the frame CRC, when needed
 
 
 def send(lk: Link, sysid: int, name: str, *fields: Any) -> None:
@@ -140,11 +151,12 @@ class MavlinkStreams:
         self.frames = frames
         self.clock = clock
         self._payload_cache: dict[tuple[str, int], bytes | None] = {}
-        self._batches: dict[str, list[bytes | None]] = {}
+        self._batches: dict[str, _Batch] = {}
         self._geo: np.ndarray | None = None
         self._geo_pos: np.ndarray | None = None
         self._geo_last = np.zeros((phys.n, 3))
         self._av_payloads: dict[int, bytes] = {}
+        self._sysids = np.array([v.sysid for v in vehicles], np.uint8)
         self._builders: dict[str, Callable[[Vehicle], bytes | None]] = {
             "HEARTBEAT": self._heartbeat,
             "SYS_STATUS": self._sys_status,
@@ -167,10 +179,8 @@ class MavlinkStreams:
     def payload(self, name: str, i: int) -> bytes | None:
         """This tick's payload of a message for vehicle i (shared by its links); None = none."""
         if name in _VECTOR:
-            batch = self._batches.get(name)
-            if batch is None:
-                batch = self._batches[name] = self._build_batch(name)
-            return batch[i]
+            batch = self._batch(name)
+            return batch.payloads[i].tobytes() if batch.valid[i] else None
         key = (name, i)
         cache = self._payload_cache
         if key in cache:
@@ -178,6 +188,59 @@ class MavlinkStreams:
         builder = self._builders.get(name)
         payload = cache[key] = None if builder is None else builder(self.vehicles[i])
         return payload
+
+    def due_frames(
+        self, rows: np.ndarray, cols: np.ndarray, vehicle: np.ndarray, seq0: np.ndarray
+    ) -> tuple[np.ndarray, list[bytes], np.ndarray]:
+        """The frames of the due (link row, stream column) pairs, in the pairs' (row-major) order.
+
+        vehicle: (m,) each pair's vehicle index; seq0: each link's next sequence number. A pair
+        whose vehicle sends nothing (no position fix, no home yet) has no frame and uses no
+        sequence number. Returns the link row of each frame, the frames, and every link's next
+        sequence number after them.
+        """
+        m = len(rows)
+        out: list[bytes | None] = [None] * m
+        valid = np.zeros(m, bool)
+        vectors: list[tuple[str, np.ndarray]] = []
+        singles: list[tuple[int, str, bytes]] = []
+        for c in np.unique(cols).tolist():
+            name = STREAMS[c]
+            sel = np.flatnonzero(cols == c)
+            if name in _VECTOR:
+                valid[sel] = self._batch(name).valid[vehicle[sel]]
+                vectors.append((name, sel))
+                continue
+            for j in sel.tolist():
+                data = self.payload(name, int(vehicle[j]))
+                if data is not None:
+                    valid[j] = True
+                    singles.append((j, name, data))
+        # sequence numbers: consecutive per link over the frames that exist, in pair order
+        before = np.cumsum(valid) - valid
+        first = np.ones(m, bool)
+        first[1:] = rows[1:] != rows[:-1]
+        start = np.maximum.accumulate(np.where(first, np.arange(m), 0))
+        seq = (seq0[rows] + before - before[start]) & 0xFF
+        seq1 = (seq0 + np.bincount(rows[valid], minlength=len(seq0))) & 0xFF
+        sysids = self._sysids[vehicle]
+        for name, sel in vectors:
+            sel = sel[valid[sel]]
+            if not len(sel):
+                continue
+            batch = self._batch(name)
+            framer = vector_framer(name, COMPID)
+            if batch.crc is None:
+                batch.crc = framer.payload_crc(batch.payloads)
+            veh = vehicle[sel]
+            buf = framer.frames(seq[sel], sysids[sel], batch.payloads[veh], batch.crc[veh])
+            size = framer.size
+            for k, j in enumerate(sel.tolist()):
+                out[j] = buf[k * size : (k + 1) * size]
+        for j, name, data in singles:
+            out[j] = encoder(name).frame_payload(int(seq[j]), int(sysids[j]), COMPID, data)
+        frames = [f for f in out if f is not None]
+        return rows[valid], frames, seq1
 
     def autopilot_version(self, sysid: int) -> bytes:
         """AUTOPILOT_VERSION payload of a vehicle (it never changes: built once)."""
@@ -197,7 +260,13 @@ class MavlinkStreams:
                 self._geo_pos = p.copy()
         return self._geo
 
-    def _build_batch(self, name: str) -> list[bytes | None]:
+    def _batch(self, name: str) -> _Batch:
+        batch = self._batches.get(name)
+        if batch is None:
+            batch = self._batches[name] = self._build_batch(name)
+        return batch
+
+    def _build_batch(self, name: str) -> _Batch:
         """The hot high-rate messages, packed for all vehicles at once with numpy."""
         ph = self.phys
         n = ph.n
@@ -222,14 +291,12 @@ class MavlinkStreams:
             arr["rel"] = np.round((g[:, 2] - home_alt) * 1000)
             arr["v"] = np.clip(np.round(ph.est_vel * 100), -32768, 32767)
             arr["hdg"] = np.round(np.degrees(ph.yaw) * 100) % 36000
-        buf = arr.tobytes()
-        size = arr.itemsize
-        out: list[bytes | None] = [buf[k * size : (k + 1) * size] for k in range(n)]
+        payloads = arr.view(np.uint8).reshape(n, arr.itemsize)
         if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
-            for k, v in enumerate(self.vehicles):
-                if not v.gps_ok:
-                    out[k] = None
-        return out
+            valid = np.fromiter((v.gps_ok for v in self.vehicles), bool, n)
+        else:
+            valid = np.ones(n, bool)
+        return _Batch(payloads, valid)
 
     # -------------------------------------------------- one message per vehicle
     def _heartbeat(self, v: Vehicle) -> bytes:

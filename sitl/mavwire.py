@@ -5,8 +5,8 @@ pymavlink's `pack` computes the X.25 CRC byte by byte in Python, which dominates
 precompiled `struct.Struct` per message and computes the CRC in C: CRC-16/MCRF4XX (MAVLink's
 X.25) is the bit-reflection of CRC-16/CCITT-FALSE, so `binascii.crc_hqx` on bit-reversed bytes,
 bit-reversed back, gives the same checksum. Frames are not payload-truncated (valid MAVLink 2;
-every parser zero-fills). Decoding uses pymavlink's parser (CRC checked) behind a wrapper that
-never raises.
+every parser zero-fills). `VectorFramer` makes the same frames for many rows at once with numpy.
+Decoding uses pymavlink's parser (CRC checked) behind a wrapper that never raises.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 _REV = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
@@ -82,6 +83,77 @@ def encoder(name: str) -> Encoder:
         cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
         enc = _ENCODERS[name] = Encoder(cls)
     return enc
+
+
+class VectorFramer:
+    """Frames of one message type for many (seq, sysid, payload) rows at once, with numpy.
+
+    The frame's CRC (X.25 over the header after the magic byte, the payload and CRC_EXTRA) is
+    affine in the frame's bytes: it is the CRC of the all-zero frame XOR one table entry per byte
+    that varies (seq, sysid, every payload byte). The tables are built from `Encoder`'s own
+    frames, so the bytes are the ones `Encoder.frame_payload` makes.
+    """
+
+    def __init__(self, name: str, compid: int) -> None:
+        enc = encoder(name)
+        n = self.length = enc.length
+        self.size = 10 + n + 2
+        zero = bytes(n)
+        f0 = enc.frame_payload(0, 0, compid, zero)
+        self._header = np.frombuffer(f0[:10], np.uint8)
+        self._c0 = int.from_bytes(f0[-2:], "little")
+
+        def delta(seq: int, sysid: int, payload: bytes) -> int:
+            crc = int.from_bytes(enc.frame_payload(seq, sysid, compid, payload)[-2:], "little")
+            return crc ^ self._c0
+
+        def table(bit_deltas: list[int]) -> np.ndarray:
+            t = np.zeros(256, np.uint16)
+            values = np.arange(256)
+            for j, d in enumerate(bit_deltas):
+                t[(values >> j) & 1 == 1] ^= d
+            return t
+
+        self._seq = table([delta(1 << j, 0, zero) for j in range(8)])
+        self._sysid = table([delta(0, 1 << j, zero) for j in range(8)])
+        self._payload = np.stack(
+            [
+                table(
+                    [delta(0, 0, bytes(k) + bytes([1 << j]) + bytes(n - k - 1)) for j in range(8)]
+                )
+                for k in range(n)
+            ]
+        )
+        self._cols = np.arange(n)
+
+    def payload_crc(self, payloads: np.ndarray) -> np.ndarray:
+        """(m,) the payload bytes' part of the CRC of each row of (m, length) uint8."""
+        return np.bitwise_xor.reduce(self._payload[self._cols, payloads], axis=1)
+
+    def frames(
+        self, seq: np.ndarray, sysid: np.ndarray, payloads: np.ndarray, payload_crc: np.ndarray
+    ) -> bytes:
+        """m frames back to back (each `size` bytes); seq, sysid (m,) in 0..255."""
+        out = np.empty((len(seq), self.size), np.uint8)
+        out[:, :10] = self._header
+        out[:, 4] = seq
+        out[:, 5] = sysid
+        out[:, 10 : 10 + self.length] = payloads
+        crc = self._c0 ^ self._seq[seq] ^ self._sysid[sysid] ^ payload_crc
+        out[:, -2] = crc & 0xFF
+        out[:, -1] = crc >> 8
+        return out.tobytes()
+
+
+_FRAMERS: dict[tuple[str, int], VectorFramer] = {}
+
+
+def vector_framer(name: str, compid: int) -> VectorFramer:
+    """The cached VectorFramer of a message sent by component `compid`."""
+    got = _FRAMERS.get((name, compid))
+    if got is None:
+        got = _FRAMERS[(name, compid)] = VectorFramer(name, compid)
+    return got
 
 
 class FastMessage:

@@ -27,13 +27,11 @@ from sitl.geo import LocalFrames
 from sitl.link import BAUD_RATES, STREAMS, Link, SerialLink
 from sitl.mavlink_receiver import MavlinkReceiver
 from sitl.mavlink_streams import (
-    COMPID,
     MavlinkStreams,
     send_param,
     send_payload,
     statustext_payload,
 )
-from sitl.mavwire import encoder
 from sitl.modes import LandedState
 from sitl.params import ParamStore
 from sitl.physics import PX4_SIH_ESTIMATOR, Physics
@@ -41,7 +39,6 @@ from sitl.vehicle import Vehicle
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 MAX_CATCH_UP_S = 0.25
-_STREAM_ENCODERS = [encoder(name) for name in STREAMS]
 
 
 def layout_positions(count: int, layout: str = "line", spacing: float = 5.0) -> np.ndarray:
@@ -252,7 +249,7 @@ class World:
             self.close()
             raise
         self._nd[np.isinf(self._iv)] = np.inf
-        self._sysids = [v.sysid for v in self.vehicles]
+        self._link_vehicle_arr = np.array(self._link_vehicle, np.int64)
         self._index_of = {v.sysid: i for i, v in enumerate(self.vehicles)}
         self._links_of = [
             [self.api_links[i]] + ([self.gcs_links[i]] if cfg.gcs_link else []) for i in range(n)
@@ -389,17 +386,19 @@ class World:
             ivs = iv[rows, cols]
             nxt = nd[rows, cols] + ivs
             nd[rows, cols] = np.where(nxt > now, nxt, now + ivs)
-            links, lv, sysids = self._all_links, self._link_vehicle, self._sysids
-            payload = self.streams.payload
-            encs = _STREAM_ENCODERS
-            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-                i = lv[r]
-                data = payload(STREAMS[c], i)
-                if data is not None:
-                    lk = links[r]
-                    seq = lk.seq
-                    lk.seq = (seq + 1) & 0xFF
-                    lk.queue(encs[c].frame_payload(seq, sysids[i], COMPID, data))
+            links = self._all_links
+            seq0 = np.fromiter((lk.seq for lk in links), np.int64, len(links))
+            fr_rows, frames, seq1 = self.streams.due_frames(
+                rows, cols, self._link_vehicle_arr[rows], seq0
+            )
+            if frames:  # each link's frames are consecutive: one queue call per link
+                cut = np.flatnonzero(fr_rows[1:] != fr_rows[:-1]) + 1
+                starts = [0, *cut.tolist()]
+                ends = [*cut.tolist(), len(frames)]
+                for r, a, b in zip(fr_rows[starts].tolist(), starts, ends, strict=True):
+                    links[r].queue_many(frames[a:b])
+            for lk, seq in zip(links, seq1.tolist(), strict=True):
+                lk.seq = seq
         flush = self.ticks % self.config.flush_ticks == 0
         for r, lk in enumerate(self._all_links):
             if lk.param_queue:

@@ -207,3 +207,21 @@ def test_fast_decoder_agrees_with_pymavlink() -> None:
         bad = frame[:-1] + bytes([frame[-1] ^ 1])
         assert d.feed(bad) == [] and d.bad_frames == 1
         assert [m.get_type() for m in d.feed(frame + frame)] == [msg.get_type()] * 2  # slow path
+
+
+def test_vector_framer_makes_the_encoders_frames() -> None:
+    """The numpy framing of the high-rate streams is byte for byte Encoder.frame_payload."""
+    from sitl.mavwire import vector_framer
+
+    rng = np.random.default_rng(5)
+    for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        framer = vector_framer(name, 1)
+        m = 300
+        seq = rng.integers(0, 256, m)
+        sysid = rng.integers(1, 251, m)
+        payloads = rng.integers(0, 256, (m, framer.length), dtype=np.uint8)
+        buf = framer.frames(seq, sysid, payloads, framer.payload_crc(payloads))
+        size = framer.size
+        for k in range(m):
+            want = encoder(name).frame_payload(int(seq[k]), int(sysid[k]), 1, payloads[k].tobytes())
+            assert buf[k * size : (k + 1) * size] == want
