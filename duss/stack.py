@@ -132,10 +132,9 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
 
 def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:
     """Validate the simulator's options here (ConfigError), before any process starts."""
-    from sitl.cli import build_parser, validated_config
+    from sitl import Px4Build, build_parser, validated_config
 
     argv = sim_argv(cfg, ports, **kwargs)  # type: ignore[arg-type]
-    from sitl.px4 import Px4Build
 
     args = build_parser().parse_args(argv[argv.index("sitl") + 1 :])
     validated_config(args)
