@@ -4,7 +4,7 @@ See docs/cvpf.md for the derivation of the working potential, the erratum of the
 the delay analysis. `cvpf.pointmass` holds a point-mass swarm for closed-loop checks.
 """
 
-from cvpf.errors import CvpfError
+from cvpf.errors import CvpfError, CvpfInputError
 from cvpf.formations import FORMATIONS, FormationError, assign_slots, formation_offsets
 from cvpf.geometry import (
     SETTLE_FLOOR_M,
@@ -19,18 +19,10 @@ from cvpf.geometry import (
     settled_from,
     settling_threshold,
 )
-from cvpf.law import (
-    CvpfInputError,
-    StepResult,
-    formation_term,
-    neighbour_pairs,
-    pair_potential,
-    potential_force,
-    swarm_step,
-    target_velocity,
-    vehicle_step,
-)
+from cvpf.law import StepResult, formation_term, swarm_step, target_velocity, vehicle_step
+from cvpf.neighbours import neighbour_pairs
 from cvpf.params import POTENTIAL_FORMS, R_COLL_M, CvpfParamError, CvpfParams
+from cvpf.potential import pair_potential, potential_force
 
 __all__ = [
     "FORMATIONS",

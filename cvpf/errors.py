@@ -9,3 +9,7 @@ ConfigError, the GCS: CommandError) or catch CvpfError by name.
 
 class CvpfError(ValueError):
     """Base of every error cvpf raises on purpose."""
+
+
+class CvpfInputError(CvpfError):
+    """Arrays passed to the law have the wrong shape or are not finite."""
