@@ -39,8 +39,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from duss.launch import ProcessGroup, duss_command  # noqa: E402
-from duss.stack import Ports  # noqa: E402
+from duss.launch import ProcessGroup  # noqa: E402
+from duss.stack import Ports, sitl_argv  # noqa: E402
 
 HOME = (47.397742, 8.545594, 488.0)
 TAKEOFF_ALT = 5.0
@@ -66,26 +66,7 @@ class Autopilot:
 
 def _sitl_argv(ports: Ports, count: int, extra: list[str]) -> list[str]:
     """`duss sitl` on `ports` with the bench's homes; `extra` picks the backend and its options."""
-    return duss_command(
-        "sitl",
-        "--count",
-        str(count),
-        "--spacing",
-        "5",
-        "--home",
-        ",".join(map(str, HOME)),
-        "--api-remote-base",
-        str(ports.api_remote),
-        "--api-local-base",
-        str(ports.api_local),
-        "--gcs-local-base",
-        str(ports.gcs_local),
-        "--gcs-port",
-        str(ports.gcs_remote),
-        "--status-interval",
-        "0",
-        *extra,
-    )
+    return sitl_argv(ports, count, home=HOME, spacing=5, options=["--status-interval", "0", *extra])
 
 
 def _start(group: ProcessGroup, name: str, argv: list[str], ports: Ports, count: int) -> Autopilot:
@@ -599,7 +580,7 @@ def formation_hold(
     kind: str, px4_bin: Path | None, ports: Ports, work: Path, hold_s: float
 ) -> dict[str, float]:
     """3 vehicles, 3 agents (CVPF), the headless mission runner; e_F from the agents' logs."""
-    from duss.stack import first_exited, start_agents
+    from duss.stack import first_exited, mission_argv, start_agents, swarm_ports
     from swarmconfig import FormationConfig, dump_swarm, sitl_swarm
 
     run_dir = work / f"formation-{kind}"
@@ -607,9 +588,7 @@ def formation_hold(
     cfg = sitl_swarm(
         3,
         name="fidelity-3",
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         formation=FormationConfig(shape="line", spacing=8.0),
     )
     cfg_path = dump_swarm(cfg, run_dir / "swarm.yaml")
@@ -627,20 +606,7 @@ def formation_hold(
                 group, cfg_path, run_dir, cfg.vehicle_ids, epoch, connect_timeout=60
             ).values()
         )
-        runner = group.start(
-            "mission",
-            duss_command(
-                "mission",
-                "run",
-                str(mission),
-                "--config",
-                str(cfg_path),
-                "--run-dir",
-                str(run_dir),
-                "--epoch",
-                repr(epoch),
-            ),
-        )
+        runner = group.start("mission", mission_argv(mission, cfg_path, run_dir, epoch))
         progress(f"formation ({kind}): 3 vehicles, agents and mission runner started")
         deadline = time.monotonic() + 420
         last = time.monotonic()

@@ -33,7 +33,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cvpf import CvpfParams
 from duss.launch import ProcessGroup
-from duss.stack import DEFAULT_HOST_SIZE, Ports, start_agents, start_sim
+from duss.stack import (
+    Ports,
+    add_agent_host_options,
+    add_port_block_option,
+    agent_host_options,
+    start_agents,
+    start_sim,
+    swarm_ports,
+)
 from gcs import SwarmClient
 from swarmconfig import AgentConfig, LinkConfig, dump_swarm, sitl_swarm
 from swarmlink import VehicleState
@@ -133,9 +141,7 @@ async def run_config(
     cfg = sitl_swarm(
         count,
         name=f"bench-landall-{count}",
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         link=link,
         altitude=ALTITUDE,
         agent=AgentConfig(log_dir=str(tmp)),
@@ -224,18 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="trials per config (0: 5 for N<=10, 2 for N<=50, 1 above)",
     )
-    ap.add_argument(
-        "--host-size",
-        type=int,
-        default=DEFAULT_HOST_SIZE,
-        help=f"vehicles per agent host process; 1: a process per vehicle "
-        f"(default {DEFAULT_HOST_SIZE})",
-    )
-    ap.add_argument(
-        "--shared-mavsdk",
-        action="store_true",
-        help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
-    )
+    add_agent_host_options(ap)
     ap.add_argument(
         "--comm-range",
         type=float,
@@ -243,12 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         help="cvpf comm_range R, m (default 50): states go at full rate to the peers "
         "within R only (agent/fanout.py)",
     )
-    ap.add_argument(
-        "--port-base",
-        type=int,
-        default=PORT_BASE,
-        help=f"first loopback port of the private block (default {PORT_BASE})",
-    )
+    add_port_block_option(ap, PORT_BASE)
     args = ap.parse_args(argv)
     PORT_BASE = args.port_base
     results: list[Result] = []
@@ -274,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
                         log_root,
                         args.host_size,
                         args.comm_range,
-                        ("--shared-mavsdk",) if args.shared_mavsdk else (),
+                        agent_host_options(args),
                     )
                 )
             results.append(res)

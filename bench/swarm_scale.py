@@ -38,11 +38,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import (
-    DEFAULT_HOST_SIZE,
     Ports,
+    add_agent_host_options,
+    add_port_block_option,
+    agent_host_options,
     first_exited,
     start_agents,
     start_sim,
+    swarm_ports,
     unique_children,
 )
 from flightlog import read_flight
@@ -184,9 +187,7 @@ async def _fly(
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
     cfg = sitl_swarm(
         count,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         altitude=ALTITUDE,
         formation=FormationConfig(shape="grid", spacing=SPACING),
         cvpf=CvpfParams().with_overrides(comm_range=comm_range) if comm_range else None,
@@ -284,24 +285,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
-    ap.add_argument(
-        "--host-size",
-        type=int,
-        default=DEFAULT_HOST_SIZE,
-        help=f"vehicles per agent host process; 1: a process per vehicle "
-        f"(default {DEFAULT_HOST_SIZE})",
-    )
+    add_agent_host_options(ap)
     ap.add_argument(
         "--comm-range",
         type=float,
         default=None,
         help="cvpf comm_range R, m (default the parameter set's, 50 m): a vehicle's "
         "states go at full rate to the peers within 1.2 R only",
-    )
-    ap.add_argument(
-        "--shared-mavsdk",
-        action="store_true",
-        help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
     )
     ap.add_argument(
         "--keep",
@@ -315,12 +305,7 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="py-spy every agent process during the window, stacks into this dir",
     )
-    ap.add_argument(
-        "--port-base",
-        type=int,
-        default=PORT_BASE,
-        help=f"first loopback port of the private block (default {PORT_BASE})",
-    )
+    add_port_block_option(ap, PORT_BASE)
     args = ap.parse_args(argv)
     PORT_BASE = args.port_base
     rows: list[Row] = []
@@ -342,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.host_size,
                     args.profile,
                     args.comm_range,
-                    ("--shared-mavsdk",) if args.shared_mavsdk else (),
+                    agent_host_options(args),
                 )
             )
             rows.append(row)

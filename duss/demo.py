@@ -25,9 +25,11 @@ from duss.stack import (
     Ports,
     check_sim,
     first_exited,
+    mission_argv,
     netns_sim_options,
     start_agents,
     start_sim,
+    swarm_ports,
     unique_children,
     wait_sim_ready,
 )
@@ -221,9 +223,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = sitl_swarm(
         args.count,
         name=f"demo-{args.count}",
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         formation=FormationConfig(shape="line", spacing=args.formation_spacing),
         link=link,
         gcs_host=lab.gcs.address if lab is not None else "127.0.0.1",
@@ -356,20 +356,7 @@ def _start_mission_foreground(
     """The mission runner's progress goes straight to the user's terminal."""
     import subprocess
 
-    argv = in_netns(
-        netns,
-        duss_command(
-            "mission",
-            "run",
-            str(mission),
-            "--config",
-            str(cfg_path),
-            "--run-dir",
-            str(run_dir),
-            "--epoch",
-            repr(epoch),
-        ),
-    )
+    argv = in_netns(netns, mission_argv(mission, cfg_path, run_dir, epoch))
     popen = subprocess.Popen(argv, start_new_session=True, stdin=subprocess.DEVNULL)
     child = Child("mission", popen, None)
     group.children.append(child)

@@ -7,14 +7,65 @@ ProcessGroup so that they are reaped however the caller exits.
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TypedDict
 
 from duss.errors import DussError
 from duss.launch import Child, ProcessGroup, duss_command, in_netns
 from duss.ports import Ports
 from swarmconfig import SwarmConfig
+
+
+class SwarmPorts(TypedDict):
+    """`sitl_swarm`'s port arguments (see `swarm_ports`)."""
+
+    api_remote_base: int
+    link_gcs_port: int
+    link_vehicle_base: int
+
+
+def swarm_ports(ports: Ports) -> SwarmPorts:
+    """The swarm config's ports in the block `ports`: `sitl_swarm(n, **swarm_ports(ports))`
+    puts the autopilot links and the swarm links where `sitl_argv(ports, ...)` serves them."""
+    return SwarmPorts(
+        api_remote_base=ports.api_remote,
+        link_gcs_port=ports.link_gcs,
+        link_vehicle_base=ports.link_vehicle,
+    )
+
+
+def sitl_argv(
+    ports: Ports,
+    count: int,
+    *,
+    home: Sequence[float] | None = None,
+    spacing: float | None = None,
+    first_id: int | None = None,
+    options: Sequence[str] = (),
+) -> list[str]:
+    """`duss sitl` for `count` vehicles (ids from `first_id`) on the port block `ports`, homes
+    laid out `spacing` m apart from `home` (lat, lon, alt); `options` follow as given."""
+    argv = ["sitl", "--count", str(count)]
+    if first_id is not None:
+        argv += ["--first-id", str(first_id)]
+    if spacing is not None:
+        argv += ["--spacing", str(spacing)]
+    if home is not None:
+        argv += ["--home", ",".join(map(str, home))]
+    argv += [
+        "--api-remote-base",
+        str(ports.api_remote),
+        "--api-local-base",
+        str(ports.api_local),
+        "--gcs-local-base",
+        str(ports.gcs_local),
+        "--gcs-port",
+        str(ports.gcs_remote),
+    ]
+    return duss_command(*argv, *options)
 
 
 def sim_argv(
@@ -36,36 +87,37 @@ def sim_argv(
     directory's `px4/`); without it `duss sitl --px4` makes a temporary one.
     """
     o = cfg.origin
-    argv = [
-        "sitl",
-        "--count",
-        str(len(cfg.vehicles)),
-        "--layout",
-        layout,
-        "--spacing",
-        str(spacing),
-        "--home",
-        f"{o.lat},{o.lon},{o.alt}",
-        "--api-remote-base",
-        str(ports.api_remote),
-        "--api-local-base",
-        str(ports.api_local),
-        "--gcs-local-base",
-        str(ports.gcs_local),
-        "--gcs-port",
-        str(ports.gcs_remote),
-    ]
+    options = ["--layout", layout]
     if wind:
-        argv.append(f"--wind={wind}")  # "=" so that a value starting with "-" stays a value
+        options.append(f"--wind={wind}")  # "=" so that a value starting with "-" stays a value
     if gps_noise:
-        argv.append(f"--gps-noise={gps_noise}")
+        options.append(f"--gps-noise={gps_noise}")
     if px4 is not None:
-        argv += ["--px4", str(px4)]
+        options += ["--px4", str(px4)]
         if work_dir is not None:
-            argv += ["--work-dir", str(work_dir)]
+            options += ["--work-dir", str(work_dir)]
     if status_interval is not None:
-        argv += ["--status-interval", str(status_interval)]
-    return duss_command(*argv, *extra)
+        options += ["--status-interval", str(status_interval)]
+    home = (o.lat, o.lon, o.alt)
+    n = len(cfg.vehicles)
+    return sitl_argv(ports, n, home=home, spacing=spacing, options=[*options, *extra])
+
+
+def mission_argv(
+    mission: Path,
+    cfg_path: Path,
+    run_dir: Path | None = None,
+    epoch: float | None = None,
+    options: Sequence[str] = (),
+) -> list[str]:
+    """`duss mission run` of the mission file on the swarm of `cfg_path`, logging into
+    `run_dir` with the stack's `epoch` (the agents' clock origin) when given."""
+    argv = ["mission", "run", str(mission), "--config", str(cfg_path)]
+    if run_dir is not None:
+        argv += ["--run-dir", str(run_dir)]
+    if epoch is not None:
+        argv += ["--epoch", repr(epoch)]
+    return duss_command(*argv, *options)
 
 
 def agent_argv(
@@ -128,6 +180,39 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
         groups.append(ids[i : i + size])
         i += size
     return groups
+
+
+def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
+    """--host-size and --shared-mavsdk: how a benchmark groups its agents into processes
+    (read back with `agent_host_options`)."""
+    ap.add_argument(
+        "--host-size",
+        type=int,
+        default=DEFAULT_HOST_SIZE,
+        help=f"vehicles per agent host process; 1: a process per vehicle "
+        f"(default {DEFAULT_HOST_SIZE})",
+    )
+    ap.add_argument(
+        "--shared-mavsdk",
+        action="store_true",
+        help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
+    )
+
+
+def agent_host_options(args: argparse.Namespace) -> tuple[str, ...]:
+    """The `duss agent` host options (`start_agents(host_options=...)`) that the options of
+    `add_agent_host_options` ask for."""
+    return ("--shared-mavsdk",) if args.shared_mavsdk else ()
+
+
+def add_port_block_option(ap: argparse.ArgumentParser, default: int) -> None:
+    """--port-base: the first loopback port of a benchmark's private block (`Ports.block`)."""
+    ap.add_argument(
+        "--port-base",
+        type=int,
+        default=default,
+        help=f"first loopback port of the private block (default {default})",
+    )
 
 
 def check_sim(cfg: SwarmConfig, ports: Ports, **kwargs: object) -> None:

@@ -20,7 +20,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import start_agents, start_sim, wait_sim_ready
+from duss.stack import start_agents, start_sim, swarm_ports, wait_sim_ready
 from swarmconfig import (
     AgentConfig,
     LinkConfig,
@@ -336,9 +336,7 @@ async def rig(
     """
     cfg = sitl_swarm(
         count,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         altitude=altitude,
         agent=agent or tolerant_agent(),
         cvpf=cvpf,

@@ -10,15 +10,14 @@ import pytest
 import yaml
 
 from duss.launch import ProcessGroup, duss_command
+from duss.stack import swarm_ports
 from swarmconfig import dump_swarm, sitl_swarm
 
 
 def _config(tmp_path: Path, ports: Any, edit: Any = None) -> Path:
     cfg = sitl_swarm(
         2,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
     )
     path = dump_swarm(cfg, tmp_path / "swarm.yaml")
     doc = yaml.safe_load(path.read_text())

@@ -25,7 +25,7 @@ from agent.fault_hooks import LoopFreeze
 from agent.host import AgentHost, parse_ids
 from duss.errors import ConfigError
 from duss.launch import ProcessGroup
-from duss.stack import host_groups, id_spec, start_sim, wait_sim_ready
+from duss.stack import host_groups, id_spec, start_sim, swarm_ports, wait_sim_ready
 from swarmconfig import sitl_swarm
 from swarmlink import Command, VehicleState
 from tests.agent.driver import Driver, tolerant_agent
@@ -115,9 +115,7 @@ async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_
     agent_cfg = tolerant_agent(loop_stall_s=0.6, autopilot_timeout_s=2.0)
     cfg = sitl_swarm(
         n,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         altitude=5.0,
         agent=agent_cfg,
     )

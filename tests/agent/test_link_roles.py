@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from agent import Agent, Autopilot, swarm_key
+from duss.stack import swarm_ports
 from swarmconfig import sitl_swarm
 from swarmlink import (
     Ack,
@@ -45,9 +46,7 @@ async def agent(
     kw = {} if request.param is None else {"gcs_id": request.param}
     cfg = sitl_swarm(
         3,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         **kw,
     )
     ap = Autopilot(cfg.vehicle(1).autopilot)

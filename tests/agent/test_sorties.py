@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from duss.launch import ProcessGroup, duss_command
+from duss.launch import ProcessGroup
+from duss.stack import mission_argv
 from flightlog import read_events
 from tests.agent.driver import PX4_MAIN_OFFBOARD, rig
 
@@ -55,19 +56,7 @@ async def test_sorties_in_a_row_with_the_same_agents_and_autopilots(
             t0 = time.monotonic()
             runner = procs.start(
                 f"mission-{n}",
-                duss_command(
-                    "mission",
-                    "run",
-                    str(mission),
-                    "--config",
-                    str(r.cfg_path),
-                    "--run-dir",
-                    str(r.run_dir),
-                    "--epoch",
-                    repr(r.epoch),
-                    "--connect-timeout",
-                    "60",
-                ),
+                mission_argv(mission, r.cfg_path, r.run_dir, r.epoch, ["--connect-timeout", "60"]),
             )
             while runner.alive():
                 assert time.monotonic() - t0 < 300, f"sortie {n} unfinished:\n{runner.log_text()}"

@@ -16,9 +16,9 @@ from typing import Any
 import pytest
 
 import report
-from duss.launch import ProcessGroup, duss_command
+from duss.launch import ProcessGroup
 from duss.netlab import Netlab, lab_namespaces
-from duss.stack import start_agents
+from duss.stack import mission_argv, sitl_argv, start_agents, swarm_ports
 from swarmconfig import dump_swarm, sitl_swarm
 
 QUICK = Path(__file__).resolve().parents[2] / "configs" / "missions" / "quick.yaml"
@@ -27,33 +27,10 @@ QUICK = Path(__file__).resolve().parents[2] / "configs" / "missions" / "quick.ya
 def _sim(
     ports: Any, origin: Any, first_id: int, count: int, bind: str, agents: list[str], gcs: str
 ) -> list[str]:
-    return duss_command(
-        "sitl",
-        "--count",
-        str(count),
-        "--first-id",
-        str(first_id),
-        "--spacing",
-        "5",
-        "--home",
-        f"{origin.lat},{origin.lon},{origin.alt}",
-        "--api-remote-base",
-        str(ports.api_remote),
-        "--api-local-base",
-        str(ports.api_local),
-        "--gcs-local-base",
-        str(ports.gcs_local),
-        "--gcs-port",
-        str(ports.gcs_remote),
-        "--bind",
-        bind,
-        "--api-remote-host",
-        ",".join(agents),
-        "--gcs-remote-host",
-        gcs,
-        "--status-interval",
-        "0",
-    )
+    hosts = ["--bind", bind, "--api-remote-host", ",".join(agents), "--gcs-remote-host", gcs]
+    home = (origin.lat, origin.lon, origin.alt)
+    options = [*hosts, "--status-interval", "0"]
+    return sitl_argv(ports, count, home=home, spacing=5, first_id=first_id, options=options)
 
 
 @pytest.mark.flight
@@ -66,9 +43,7 @@ def test_mission_across_hosts_gcs_apart_from_agents(
     vids = (1, 2, 3)
     cfg = sitl_swarm(
         3,
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         gcs_host=lab.gcs.address,
         vehicle_hosts=[lab.agent(v).address for v in vids],
     )
@@ -111,19 +86,7 @@ def test_mission_across_hosts_gcs_apart_from_agents(
     )
     mission = procs.start(
         "mission",
-        lab.gcs.argv(
-            duss_command(
-                "mission",
-                "run",
-                str(QUICK),
-                "--config",
-                str(cfg_path),
-                "--run-dir",
-                str(run_dir),
-                "--epoch",
-                repr(epoch),
-            )
-        ),
+        lab.gcs.argv(mission_argv(QUICK, cfg_path, run_dir, epoch)),
     )
     deadline = time.monotonic() + 300
     while mission.alive() and time.monotonic() < deadline:

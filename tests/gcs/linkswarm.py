@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
+from duss.stack import swarm_ports
 from swarmconfig import SwarmConfig, sitl_swarm
 from swarmlink import (
     AckStatus,
@@ -30,9 +31,7 @@ def swarm_config(ports: object, count: int = 3) -> SwarmConfig:
     return sitl_swarm(
         count,
         name=f"gcs-test-{count}",
-        api_remote_base=ports.api_remote,  # type: ignore[attr-defined]
-        link_gcs_port=ports.link_gcs,  # type: ignore[attr-defined]
-        link_vehicle_base=ports.link_vehicle,  # type: ignore[attr-defined]
+        **swarm_ports(ports),  # type: ignore[arg-type]
     )
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from duss.launch import Child, ProcessGroup
-from duss.stack import Ports, start_agents, start_sim, wait_sim_ready
+from duss.stack import Ports, start_agents, start_sim, swarm_ports, wait_sim_ready
 from swarmconfig import AgentConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
 
 
@@ -100,9 +100,7 @@ def start_stack(
     cfg = sitl_swarm(
         count,
         name=f"{name}-{count}",
-        api_remote_base=ports.api_remote,
-        link_gcs_port=ports.link_gcs,
-        link_vehicle_base=ports.link_vehicle,
+        **swarm_ports(ports),
         link=link,
         agent=agent,
     )

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from duss.launch import Child, ProcessGroup, duss_command
+from duss.launch import Child, ProcessGroup
+from duss.stack import mission_argv
 from flightlog import read_events
 from tests.agent.driver import tolerant_agent
 from tests.gcs.stack import Stack, start_stack
@@ -79,18 +80,8 @@ def test_an_agent_killed_mid_mission(
     )
     runner = procs.start(
         "mission",
-        duss_command(
-            "mission",
-            "run",
-            str(mission),
-            "--config",
-            str(stack.cfg_path),
-            "--run-dir",
-            str(stack.run_dir),
-            "--epoch",
-            repr(stack.epoch),
-            "--connect-timeout",
-            "60",
+        mission_argv(
+            mission, stack.cfg_path, stack.run_dir, stack.epoch, ["--connect-timeout", "60"]
         ),
     )
     wait_log(runner, "step 4/7 hover seconds=12 ...", stack, 150)

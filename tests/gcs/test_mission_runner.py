@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from duss.launch import ProcessGroup, duss_command
+from duss.launch import ProcessGroup
+from duss.stack import mission_argv
 from flightlog import read_events
 from gcs import Mission, parse_mission
 from swarmconfig import dump_swarm
@@ -125,9 +126,7 @@ async def test_cli_ctrl_c_sends_land_all_and_waits_for_acks(
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
-        child = procs.start(
-            "mission", duss_command("mission", "run", str(mission), "--config", str(cfg_path))
-        )
+        child = procs.start("mission", mission_argv(mission, cfg_path))
         await wait_until(
             lambda: all(v.heartbeats for v in swarm.all()),
             timeout=30,
@@ -182,18 +181,7 @@ async def test_cli_failure_exits_1_with_plain_progress(
     async with LinkSwarm(cfg) as swarm:
         swarm[1].reject[CommandKind.TAKEOFF] = "not idle: hold"
         swarm.stream()
-        child = procs.start(
-            "mission",
-            duss_command(
-                "mission",
-                "run",
-                str(mission),
-                "--config",
-                str(cfg_path),
-                "--run-dir",
-                str(tmp_path),
-            ),
-        )
+        child = procs.start("mission", mission_argv(mission, cfg_path, tmp_path))
         await wait_until(lambda: not child.alive(), timeout=40, what="runner exit")
     out = child.log_text()
     assert child.popen.returncode == 1, out
@@ -305,9 +293,7 @@ async def test_cli_keeps_the_link_up_while_vehicles_fly(
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
-        child = procs.start(
-            "mission", duss_command("mission", "run", str(p), "--config", str(cfg_path))
-        )
+        child = procs.start("mission", mission_argv(p, cfg_path))
         await wait_until(lambda: "hover" in child.log_text(), timeout=30, what="hover step")
         swarm.silent.add(2)
         await wait_until(

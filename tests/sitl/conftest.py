@@ -8,28 +8,13 @@ from pathlib import Path
 import pytest
 
 from duss.errors import DussError
-from duss.launch import Child, ProcessGroup, duss_command
-from duss.stack import wait_sim_ready
+from duss.launch import Child, ProcessGroup
+from duss.stack import sitl_argv, wait_sim_ready
 from tests.conftest import px4_bin
 
 
 def sim_args(ports: object, count: int, *extra: str) -> list[str]:
-    return duss_command(
-        "sitl",
-        "--count",
-        str(count),
-        "--api-remote-base",
-        str(ports.api_remote),  # type: ignore[attr-defined]
-        "--api-local-base",
-        str(ports.api_local),  # type: ignore[attr-defined]
-        "--gcs-local-base",
-        str(ports.gcs_local),  # type: ignore[attr-defined]
-        "--gcs-port",
-        str(ports.gcs_remote),  # type: ignore[attr-defined]
-        "--status-interval",
-        "2",
-        *extra,
-    )
+    return sitl_argv(ports, count, options=["--status-interval", "2", *extra])  # type: ignore[arg-type]
 
 
 def wait_ready(child: Child, timeout: float = 60.0) -> None:
