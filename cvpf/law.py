@@ -143,8 +143,8 @@ class _Arith(Generic[_Num]):
     clip_norm: Callable[[_Num, _Num, _Num], tuple[_Num, _Num]]
     target_xy: Callable[[_Num, _Num, _Num, float], tuple[_Num, _Num]]
     sqrt: Callable[[_Num], _Num]
-    at_most_one: Callable[[_Num], _Num]  # min(x, 1)
-    at_least_one: Callable[[_Num], _Num]  # a count k, or 1 where k is 0
+    minimum: Callable[[_Num, float], _Num]
+    maximum: Callable[[_Num, float], _Num]
     zero: Callable[[_Num], _Num]  # 0 shaped like the argument
 
 
@@ -152,16 +152,16 @@ _ARRAYS: _Arith[FloatArray] = _Arith(
     _clip_norm,
     _target_xy,
     np.sqrt,
-    lambda x: np.minimum(x, 1.0),
-    lambda k: np.where(k > 0.0, k, 1.0),
+    np.minimum,
+    np.maximum,
     np.zeros_like,
 )
 _FLOATS: _Arith[float] = _Arith(
     _clip_norm_s,
     _target_xy_s,
     math.sqrt,
-    lambda x: min(x, 1.0),
-    lambda k: k if k > 0.0 else 1.0,
+    min,
+    max,
     lambda _: 0.0,
 )
 
@@ -181,12 +181,13 @@ def _finish(
 ) -> tuple[_Num, ...]:
     """Per-vehicle tail: fixed-point neighbour sums (4: potential x, y, formation x, y) and the
     neighbour count k to (cmd, v_target, u_formation, u_potential) as 8 x or y components."""
+    clip = ar.clip_norm
     fx, fy, cx, cy = sums[0] * QINV, sums[1] * QINV, sums[2] * QINV, sums[3] * QINV
     if params.normalise:
-        kk = ar.at_least_one(k)
+        kk = ar.maximum(k, 1.0)  # k is a count: 1 where there are no neighbours
         cx, cy = cx / kk, cy / kk
     ufx, ufy = params.k_velocity * cx, params.k_velocity * cy
-    uax, uay = ar.clip_norm(fx, fy, a_max)
+    uax, uay = clip(fx, fy, a_max)
     (own_x, own_y), (ox, oy), (prev_x, prev_y) = own, offset, prev
     if target is None:
         vtx, vty = ar.zero(own_x), ar.zero(own_y)
@@ -197,11 +198,11 @@ def _finish(
     z = params.zoom
     # Collision avoidance has priority: the goal-seeking part fades out as the (clipped)
     # repulsion nears a_max, so a full repulsion can never be cancelled by the formation pull.
-    nx, ny = ar.clip_norm(vtx + z * ufx, vty + z * ufy, v_limit)
-    keep = 1.0 - ar.at_most_one(ar.sqrt(uax * uax + uay * uay) / a_max)
-    rx, ry = ar.clip_norm(keep * nx + z * uax, keep * ny + z * uay, v_limit)
-    sx, sy = ar.clip_norm(rx - prev_x, ry - prev_y, a_max * dt)
-    cmdx, cmdy = ar.clip_norm(prev_x + sx, prev_y + sy, v_limit)
+    nx, ny = clip(vtx + z * ufx, vty + z * ufy, v_limit)
+    keep = 1.0 - ar.minimum(ar.sqrt(uax * uax + uay * uay) / a_max, 1.0)
+    rx, ry = clip(keep * nx + z * uax, keep * ny + z * uay, v_limit)
+    sx, sy = clip(rx - prev_x, ry - prev_y, a_max * dt)
+    cmdx, cmdy = clip(prev_x + sx, prev_y + sy, v_limit)
     return cmdx, cmdy, vtx, vty, ufx, ufy, uax, uay
 
 
