@@ -6,11 +6,12 @@ ENU/NED/geodetic conversion), the neighbour table, the watchdogs and the control
 (controller). agent.autopilot is the thin MAVSDK adapter. Field set-up: docs/field-deployment.md.
 """
 
-from agent.autopilot import Autopilot, Snapshot
+from agent.autopilot import Autopilot
 from agent.controller import ControlOutput, FormationPlan, FormationPlanError, control_step
 from agent.daemon import Agent, swarm_key
 from agent.frames import SwarmFrame, enu_to_ned, ned_to_enu
 from agent.neighbours import NeighbourSet, NeighbourState, NeighbourTable
+from agent.snapshot import Snapshot
 from agent.states import Action, Decision, FlightState, FlightStateMachine, Observation, Transition
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
 

@@ -18,10 +18,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration
@@ -31,6 +29,8 @@ from mavsdk.plugins.action import Action, ActionError, ActionResult
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry, TelemetryResult
 
+from agent.mavsdk_hub import HUB_RESCAN_S, MavsdkHub
+from agent.snapshot import Snapshot
 from duss.errors import AutopilotError
 
 #: How long one action may take before we give up on it (MAVSDK itself times out at ~2 s).
@@ -43,8 +43,6 @@ ACKED_MODE_S = 1.5
 #: OFFBOARD without setpoints, in Land/Return (they prevent arming) and in the stick modes
 #: without RC (docs/sitl.md, land detector and arming).
 ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
-#: How often an autopilot waiting on a shared MavsdkHub looks at the known systems again.
-HUB_RESCAN_S = 1.0
 #: How often a wait for a mode confirmation looks at the newest heartbeat.
 MODE_POLL_S = 0.05
 
@@ -72,99 +70,6 @@ _HEALTH_FIELDS = (
     "is_global_position_ok",
     "is_home_position_ok",
 )
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """The newest autopilot telemetry at one instant (geodetic, NED: converted by the caller).
-
-    `position_t` / `velocity_t` are time.monotonic() of the newest sample, NaN if none yet.
-    """
-
-    connected: bool
-    lat: float
-    lon: float
-    alt_amsl: float
-    rel_alt: float
-    position_t: float
-    vel_ned: tuple[float, float, float]
-    velocity_t: float
-    flight_mode: str
-    armed: bool
-    in_air: bool
-    landed_state: str
-    battery: float  # remaining fraction 0..1, -1 unknown
-    health_ok: bool
-    armable: bool
-    health_failing: tuple[str, ...]
-    last_heard_t: float  # time.monotonic() of the newest message of any kind we track
-
-
-class MavsdkHub:
-    """One MAVSDK instance serving many autopilots, each on its own connection (agent host).
-
-    A MAVSDK instance costs an I/O thread, a callback thread and timers; one per vehicle is
-    the field deployment (one process, one autopilot), but 100 of them in one host process
-    contend for the GIL with 100 callback threads. Here every vehicle's link is a connection
-    of the same instance and each Autopilot takes the system with its MAVLink system id
-    (MAVSDK routes a targeted message only to the connection that system was heard on).
-    Autopilots sharing a hub must have distinct system ids.
-    """
-
-    def __init__(self) -> None:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        self.mavsdk = Mavsdk(cfg)
-        self._lock = threading.Lock()
-        self._waiting: dict[int, Callable[[Any], None]] = {}
-        self._taken: set[int] = set()
-        self._sub = self.mavsdk.subscribe_on_new_system(lambda _ud: self._scan())
-
-    def add_connection(self, url: str) -> Any:
-        """Open one more connection (a handle for `remove_connection`)."""
-        return self.mavsdk.add_any_connection_with_handle(url)
-
-    def remove_connection(self, handle: Any) -> None:
-        with contextlib.suppress(Exception):
-            self.mavsdk.remove_connection(handle)
-
-    def wait_system(self, sysid: int, found: Callable[[Any], None]) -> None:
-        """Call `found(system)` (from MAVSDK's thread, or now) once system `sysid` is known."""
-        with self._lock:
-            self._waiting[sysid] = found
-        self._scan()
-
-    def cancel(self, sysid: int) -> None:
-        with self._lock:
-            self._waiting.pop(sysid, None)
-
-    def release(self, sysid: int) -> None:
-        with self._lock:
-            self._taken.discard(sysid)
-
-    def rescan(self) -> None:
-        """Look at the known systems again (one may have shown its autopilot since)."""
-        self._scan()
-
-    def _scan(self) -> None:
-        with self._lock:
-            if not self._waiting:
-                return
-            ready = []
-            for system in self.mavsdk.get_systems():
-                sid = system.get_system_id()
-                cb = self._waiting.pop(sid, None)
-                if cb is not None and system.has_autopilot() and sid not in self._taken:
-                    self._taken.add(sid)
-                    ready.append((cb, system))
-                elif cb is not None:
-                    self._waiting[sid] = cb
-        for cb, system in ready:
-            cb(system)
-
-    def close(self) -> None:
-        """Release the instance (after every Autopilot on it closed)."""
-        self.mavsdk.unsubscribe_on_new_system(self._sub)
-        self.mavsdk.destroy()
 
 
 class Autopilot:

@@ -10,7 +10,7 @@ loop, failsafes, watchdogs), its swarm-link endpoint (own socket, own signer and
 the vehicles still only talk over the link, nothing is shared in memory), its autopilot
 connection (a MAVSDK instance of its own) and its logs. What is shared: the event loop, the
 interpreter and the loop-stall watchdog thread; optionally one MAVSDK instance for every
-vehicle (agent.autopilot.MavsdkHub, `--shared-mavsdk`).
+vehicle (agent.mavsdk_hub.MavsdkHub, `--shared-mavsdk`).
 
 Failure isolation: each vehicle runs in a task of its own. An agent whose start fails (its
 autopilot does not answer, its port is busy) is reported and left out; one whose run raises is
@@ -33,8 +33,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agent.autopilot import Autopilot, MavsdkHub
+from agent.autopilot import Autopilot
 from agent.daemon import Agent, swarm_key
+from agent.mavsdk_hub import MavsdkHub
 from duss.errors import ConfigError, DussError
 from flightlog import vehicle_log_path
 from swarmconfig import SwarmConfig

@@ -12,10 +12,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from agent.autopilot import Snapshot
 from agent.commands import Motion
 from agent.controller import FormationPlan
 from agent.neighbours import NeighbourSet
+from agent.snapshot import Snapshot
 from agent.states import FlightState
 from swarmlink import LinkStats, VehicleState
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from agent.autopilot import Snapshot
+from agent.snapshot import Snapshot
 from agent.states import AIRBORNE_STATES, Action, FlightState, FlightStateMachine, Observation
 from agent.watchdog import GcsLossLevel
 from swarmconfig import AgentConfig

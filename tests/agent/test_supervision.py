@@ -13,7 +13,7 @@ import math
 
 import pytest
 
-from agent.autopilot import Snapshot
+from agent.snapshot import Snapshot
 from agent.states import Action, FlightState, FlightStateMachine
 from agent.supervision import (
     ADOPT_WAIT_S,
