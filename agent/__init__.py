@@ -1,9 +1,11 @@
 """The per-vehicle agent: flies CVPF formations on a PX4-family autopilot through MAVSDK offboard.
 
 `duss agent --config CFG --id N` (agent.cli) runs `Agent` (agent.daemon); the parts it is built
-from are pure and tested alone: the flight state machine (states), frames (the one place of
-ENU/NED/geodetic conversion), the neighbour table, the watchdogs and the control tick
-(controller). agent.autopilot is the thin MAVSDK adapter. Field set-up: docs/field-deployment.md.
+from are pure and tested alone: the flight state machine (states), command decisions
+(commands), failsafes (supervision), frames (the one place of ENU/NED/geodetic conversion), the
+neighbour table, the watchdogs and the control tick (tick, controller). agent.executor carries
+the decisions out; agent.autopilot is the thin MAVSDK adapter (agent.mavsdk_hub: one instance
+for an agent host's vehicles). Field set-up: docs/field-deployment.md.
 """
 
 from agent.autopilot import Autopilot

@@ -15,17 +15,20 @@ weakens a running action: hold < return < land < emergency land < killed); this 
 - battery below battery_low while airborne: battery_action (once per sortie);
 - GCS silent for T1: hold, for T2: land (airborne only; recovery clears the failsafe);
 - control loop stalled (or a tick failed) while in formation: hold.
+`RefusedNotes` says which nodes the link refused datagrams from (no failsafe: a note).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
 from agent.snapshot import Snapshot
 from agent.states import AIRBORNE_STATES, Action, FlightState, FlightStateMachine, Observation
 from agent.watchdog import GcsLossLevel
 from swarmconfig import AgentConfig
+from swarmlink import DropReason, LinkStats
 
 #: LAND_ALL: re-send Land this often while the autopilot is not in Land and still flying.
 LAND_REASSERT_S = 1.0
@@ -241,3 +244,42 @@ def loop_stall() -> tuple[SupervisionAction, ...]:
     """A stalled control loop (seen by the watchdog thread while `stall_watched`) or a failed
     tick in formation: hold."""
     return (Failsafe("loop_stall", "hold"),)
+
+
+#: How often at most the agent notes datagrams refused from unauthorized nodes in its events.
+REFUSED_NOTE_S = 10.0
+
+
+class RefusedNotes:
+    """Which nodes the link refused datagrams from (e.g. commands from a non-GCS id), as an
+    info event at most every REFUSED_NOTE_S, naming only the nodes refused since the last."""
+
+    def __init__(self, gcs_ids: Iterable[int]) -> None:
+        self.gcs_ids = frozenset(gcs_ids)
+        self._noted: dict[int, int] = {}  # sender -> unauthorized count already noted
+        self._t = -math.inf
+        self._total = 0
+
+    def note(self, now: float, stats: LinkStats) -> str | None:
+        """The event detail to log at monotonic time `now`, None when there is nothing new."""
+        if now - self._t < REFUSED_NOTE_S:
+            return None
+        total = stats.drops[DropReason.UNAUTHORIZED]
+        if total == self._total:  # nothing new refused: no need to look at every peer
+            return None
+        self._total = total
+        new = {
+            sid: p.unauthorized
+            for sid, p in stats.peers.items()
+            if p.unauthorized > self._noted.get(sid, 0)
+        }
+        if not new:
+            return None
+        self._t = now
+        self._noted.update(new)
+        parts = ", ".join(f"node {sid}: {n}" for sid, n in sorted(new.items()))
+        return (
+            f"refused datagrams from nodes that may not send them (total so "
+            f"far {parts}); commands are taken from GCS id(s) "
+            f"{','.join(map(str, sorted(self.gcs_ids)))} only"
+        )

@@ -389,7 +389,7 @@ def replay(
     velocity loop whose positions also move at c(t) ((T, n, 2) on the grid t: the part of the
     motion the velocity estimate misses), and the minimum pair distance. Neighbour states are
     broadcast at msg_hz and arrive nbr_delay s later (extrapolated by the law). With `observer`
-    (rad/s) the agent's velocity-bias observer runs as in agent/daemon.py."""
+    (rad/s) the agent's velocity-bias observer runs as in agent/tick.py."""
     from agent.velocity_bias import VelocityBiasObserver
     from cvpf import swarm_step
 

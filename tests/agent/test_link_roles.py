@@ -102,18 +102,19 @@ async def test_commands_and_heartbeats_only_from_the_configured_gcs_id(
         impostor.send(Command.kill(8, "KILL-DISARM-IN-AIR"), target)
         assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 22)
         await asyncio.sleep(0.3)  # any answer would be back by now
-        assert a.receiver.executed == 0 and a.last_cmd_id == 0
+        assert a.receiver.executed == 0 and a.linkstate.last_cmd_id == 0
         assert impostor.acks == [] and vehicle.acks == []
-        assert a.gcs_wd.heartbeats == 0  # the GCS-loss watchdog was never reset ...
-        assert a.gcs_wd.silent_for(time.monotonic()) >= time.monotonic() - t0  # ... still counting
+        wd = a.linkstate.gcs_wd
+        assert wd.heartbeats == 0  # the GCS-loss watchdog was never reset ...
+        assert wd.silent_for(time.monotonic()) >= time.monotonic() - t0  # ... still counting
         peers = a.link.stats.peers
         assert (peers[impostor_id].unauthorized, peers[2].unauthorized) == (12, 10)
         # The configured GCS is heard: its heartbeat resets the watchdog, its command runs.
         gcs.send(GcsHeartbeat(gcs_id, 1, time.time()), target)
-        assert await wait_until(lambda: a.gcs_wd.heartbeats == 1)
+        assert await wait_until(lambda: wd.heartbeats == 1)
         gcs.send(Command.simple(CommandKind.LAND_ALL, 9), target)
         assert await wait_until(lambda: len(gcs.acks) == 1)
-        assert a.receiver.executed == 1 and a.last_cmd_id == 9
+        assert a.receiver.executed == 1 and a.linkstate.last_cmd_id == 9
         assert a.link.stats.drops[DropReason.UNAUTHORIZED] == 22
     finally:
         for ep in (impostor, vehicle, gcs):
@@ -131,9 +132,9 @@ async def test_states_only_from_vehicles_of_the_swarm(agent: Agent, ports: PortB
             VehicleState(9, now, (1.0, 1.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr
         )
         peer.send(VehicleState(3, now, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
-        assert await wait_until(lambda: a.nbrs.latest(3) is not None)
+        assert await wait_until(lambda: a.linkstate.nbrs.latest(3) is not None)
         assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 1)
-        assert a.nbrs.latest(9) is None and a.link.stats.peers[9].unauthorized == 1
+        assert a.linkstate.nbrs.latest(9) is None and a.link.stats.peers[9].unauthorized == 1
     finally:
         stranger.close()
         peer.close()

@@ -19,6 +19,7 @@ from agent.supervision import (
     ADOPT_WAIT_S,
     LAND_REASSERT_S,
     OFFBOARD_CONFIRM_S,
+    REFUSED_NOTE_S,
     ClearFailsafe,
     Failsafe,
     LandNow,
@@ -26,6 +27,7 @@ from agent.supervision import (
     Note,
     Observe,
     Reassert,
+    RefusedNotes,
     Supervision,
     SupervisionAction,
     gcs_loss,
@@ -36,6 +38,8 @@ from agent.supervision import (
 )
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog
 from swarmconfig import AgentConfig
+from swarmlink import DropReason, LinkStats
+from tests.agent.snapshots import flying
 
 S = FlightState
 CFG = AgentConfig()  # T1 3 s, T2 15 s, autopilot 3 s, position 1 s, battery 0.20 -> return
@@ -44,26 +48,7 @@ NOW = 100.0
 
 def snap(**kw: object) -> Snapshot:
     """A healthy, flying, fresh snapshot at NOW; keywords change single fields."""
-    base = Snapshot(
-        connected=True,
-        lat=47.0,
-        lon=8.0,
-        alt_amsl=500.0,
-        rel_alt=10.0,
-        position_t=NOW,
-        vel_ned=(0.0, 0.0, 0.0),
-        velocity_t=NOW,
-        flight_mode="HOLD",
-        armed=True,
-        in_air=True,
-        landed_state="IN_AIR",
-        battery=0.9,
-        health_ok=True,
-        armable=True,
-        health_failing=(),
-        last_heard_t=NOW,
-    )
-    return dataclasses.replace(base, **kw)  # type: ignore[arg-type]
+    return flying(NOW, **kw)
 
 
 def adopted(**kw: object) -> Memory:
@@ -300,3 +285,38 @@ def test_failsafes_judge_the_state_after_the_observation() -> None:
     sm = FlightStateMachine(S.LANDING)
     carry_out(sm, out.actions)
     assert sm.state == S.LANDED
+
+
+# ------------------------------------------------------------------------ refused datagrams
+def refused(stats: LinkStats, sender: int, n: int) -> None:
+    """The link refused `n` more datagrams from `sender` (as LinkEndpoint counts them)."""
+    stats.drops[DropReason.UNAUTHORIZED] += n
+    stats.peer(sender).unauthorized += n
+
+
+def test_refused_nodes_are_named_at_most_every_period_and_only_when_new() -> None:
+    notes = RefusedNotes({255, 200})
+    stats = LinkStats()
+    assert notes.note(NOW, stats) is None  # nothing refused yet
+    refused(stats, 9, 3)
+    refused(stats, 2, 1)
+    first = notes.note(NOW, stats)
+    assert first is not None
+    assert "node 2: 1, node 9: 3" in first and "GCS id(s) 200,255 only" in first
+    refused(stats, 9, 2)
+    assert notes.note(NOW + REFUSED_NOTE_S - 0.01, stats) is None  # too soon after the last
+    later = notes.note(NOW + REFUSED_NOTE_S, stats)
+    assert later is not None and "node 9: 5" in later and "node 2" not in later  # only the new
+    assert notes.note(NOW + 3 * REFUSED_NOTE_S, stats) is None  # nothing new since
+
+
+def test_refused_counts_without_a_new_node_count_name_nobody() -> None:
+    """Unauthorized drops with no peer count above the noted one (e.g. a peer entry reset)
+    give no note, and they do not hold back the next real one."""
+    notes = RefusedNotes({255})
+    stats = LinkStats()
+    stats.drops[DropReason.UNAUTHORIZED] += 4  # counted, but no peer has a new count
+    assert notes.note(NOW, stats) is None
+    refused(stats, 7, 1)
+    out = notes.note(NOW + 0.1, stats)
+    assert out is not None and "node 7: 1" in out
