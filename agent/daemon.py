@@ -214,6 +214,8 @@ class Agent:
             zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
+        self.executor.receiver = self.receiver  # takeoff DONE / REJECTED acks
+        self.executor.loop = self._loop  # the loop-stall thread posts its report here
 
     def open_logs(self) -> Path:
         """Create the flight log and join the run's events.csv; returns the log path."""

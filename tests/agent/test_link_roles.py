@@ -4,21 +4,24 @@ from the swarm's vehicles only. Every node holds the swarm key, so these frames 
 
 A real Agent with its real swarm-link endpoint on loopback; its autopilot is never connected
 (nothing here needs one: an idle agent rejects motion commands, which still shows they ran).
+The last tests show the executor (agent/executor.py) reaches the link and the event loop.
 """
 
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 
-from agent import Agent, Autopilot, swarm_key
+from agent import Agent, Autopilot, Observation, swarm_key
 from swarmconfig import sitl_swarm
 from swarmlink import (
     Ack,
+    AckStatus,
     Command,
     CommandKind,
     DropReason,
@@ -138,3 +141,37 @@ async def test_states_only_from_vehicles_of_the_swarm(agent: Agent, ports: PortB
     finally:
         stranger.close()
         peer.close()
+
+
+# -------------------------------------- the executor's ends: the command link and the event loop
+async def test_a_takeoff_command_is_answered_again_when_the_takeoff_ends(
+    agent: Agent, ports: PortBlock
+) -> None:
+    """The takeoff's second ack (DONE hovering, REJECTED otherwise) leaves over the command
+    link: an agent started over a flying vehicle ends a pending takeoff in HOLD."""
+    a = agent
+    gcs_id = a.cfg.gcs_id
+    gcs = await node(a, gcs_id, ports.link_gcs)
+    try:
+        gcs.send(Command.simple(CommandKind.HOLD, 5), a.vcfg.link_addr)  # idle: rejected
+        assert await wait_until(lambda: len(gcs.acks) >= 1)
+        assert gcs.acks[0].status is AckStatus.REJECTED
+        a.fs.takeoff_cmd = (5, gcs_id)  # as an accepted takeoff leaves it
+        a.sm.adopt(Observation(armed=True, in_air=True, flight_mode="HOLD"))
+        assert await wait_until(lambda: any(k.reason.startswith("takeoff ended") for k in gcs.acks))
+        late = [k for k in gcs.acks if k.reason.startswith("takeoff ended")]
+        assert late[0].cmd_id == 5 and late[0].status is AckStatus.REJECTED
+        assert "takeoff ended in hold" in late[0].reason and a.fs.takeoff_cmd is None
+    finally:
+        gcs.close()
+
+
+async def test_a_stall_seen_by_the_watchdog_thread_reaches_the_event_loop(agent: Agent) -> None:
+    """The loop-stall watchdog calls from its own thread; the failsafe is applied on the loop
+    (no autopilot here: the Hold fails and is reported, the failsafe is still the stall)."""
+    a = agent
+    assert a.fs.reason == ""
+    t = threading.Thread(target=a.executor.on_loop_stall, args=(0.7,))
+    t.start()
+    t.join(5.0)
+    assert await wait_until(lambda: a.fs.reason == "loop_stall")
