@@ -12,14 +12,15 @@ Tasks (named, so a stuck one shows up by name in a dump):
                nodes with no business sending them; the loop-stall watchdog is a thread
                (`loop-watchdog`) so it also catches a blocked event loop.
 - `flightlog`  flushes the CSV at 2 Hz even when the loop is stalled.
-Link receive is callbacks (LinkEndpoint -> CommandReceiver / neighbour table / heartbeats).
-The parts this module wires and runs: the decisions are pure (agent/commands.py,
+Link receive is callbacks (LinkEndpoint -> CommandReceiver / agent/link_state.py). The
+endpoint takes commands and GCS heartbeats only from the configured GCS id(s) and states only
+from the other vehicles of the swarm: every node holds the swarm key, so the node id is what
+says who may command (anything else is dropped and counted as `unauthorized`).
+
+This module wires the parts and runs the tasks. The decisions are pure (agent/commands.py,
 agent/supervision.py, agent/states.py, the control tick agent/tick.py with the law of
-agent/controller.py, what goes out agent/outbound.py) and agent/executor.py carries them out
-on the autopilot. The endpoint takes commands and GCS heartbeats only
-from the configured GCS id(s) and states only from the other vehicles of the swarm: every node
-holds the swarm key, so the node id is what says who may command (anything else is dropped and
-counted as `unauthorized`).
+agent/controller.py, what goes out agent/outbound.py); agent/executor.py carries them out on
+the autopilot.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ import logging
 import math
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,16 +38,16 @@ from agent import supervision as sv
 from agent.autopilot import Autopilot
 from agent.commands import Motion
 from agent.executor import Executor, FailsafeState
-from agent.fanout import FanoutPlanner
 from agent.fault_hooks import LoopFreeze
 from agent.frames import SwarmFrame, enu_to_ned
-from agent.neighbours import NeighbourSet, NeighbourState, NeighbourTable
-from agent.outbound import EXTRA_COLUMNS, NO_POSITION, Own, log_row, vehicle_state
+from agent.link_state import LinkState
+from agent.neighbours import NeighbourSet
+from agent.outbound import EXTRA_COLUMNS, Own, log_row, vehicle_state
 from agent.snapshot import Snapshot
 from agent.states import FlightState, FlightStateMachine, Transition
 from agent.tick import ControlState, formation_tick, own_from
 from agent.velocity_bias import VelocityBiasObserver
-from agent.watchdog import GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
+from agent.watchdog import LoopStallWatchdog, WatchdogThread
 from duss.errors import AutopilotError
 from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
 from swarmconfig import SwarmConfig
@@ -57,7 +57,6 @@ from swarmlink import (
     CommandReceiver,
     GcsHeartbeat,
     LinkEndpoint,
-    StateDigest,
     SwarmKey,
     VehicleState,
     carrier_for,
@@ -71,40 +70,6 @@ log = logging.getLogger("duss.agent")
 def swarm_key(cfg: SwarmConfig) -> SwarmKey:
     """The config's swarm key (field: key file required; sitl: dev key from the name)."""
     return load_key(cfg.key_file, cfg.kind, dev_name=cfg.name)
-
-
-@dataclass
-class LinkState:
-    """The swarm link's side of the agent: the neighbours heard, the GCS heartbeats' watchdog,
-    which peers get our state (agent/fanout.py), refused nodes, the last command and state."""
-
-    nbrs: NeighbourTable
-    gcs_wd: GcsLossWatchdog
-    roster: dict[int, tuple[str, int]]  # the other vehicles' link addresses
-    fanout: FanoutPlanner
-    refused: sv.RefusedNotes
-    last_cmd_id: int = 0
-    state_seq: int = 0
-
-    @classmethod
-    def build(cls, cfg: SwarmConfig, vid: int, params_comm_range: float, now: float) -> LinkState:
-        roster = {v: addr for v, addr in cfg.roster().items() if v != vid}
-        # Peers get our state at the full rate within their comm range, the others by time to
-        # contact at the swarm's top closing speed (agent/fanout.py).
-        fanout = FanoutPlanner(
-            roster,
-            params_comm_range,
-            closing_speed=2.0 * max(cfg.cvpf_for(v).v_limit for v in cfg.vehicle_ids),
-            state_period_s=1.0 / cfg.link.state_rate_hz,
-        )
-        a = cfg.agent
-        return cls(
-            NeighbourTable(vid, a.neighbour_timeout_s),
-            GcsLossWatchdog(a.gcs_loss_hold_s, a.gcs_loss_land_s, now),
-            roster,
-            fanout,
-            sv.RefusedNotes(cfg.gcs_ids),
-        )
 
 
 class Agent:
@@ -325,25 +290,7 @@ class Agent:
 
     # ------------------------------------------------------------------------------ link rx
     def _on_message(self, msg: Any, sender: int, addr: tuple[str, int]) -> None:
-        if isinstance(msg, StateDigest):  # a peer's state, decoded lazily (swarmlink codec)
-            if NO_POSITION in msg.health:  # the link takes states from the other vehicles only
-                return
-            self.linkstate.fanout.heard(sender, msg.position[0], msg.position[1])
-            self.linkstate.nbrs.update(
-                NeighbourState(
-                    vid=sender,
-                    t=msg.timestamp,
-                    x=msg.position[0],
-                    y=msg.position[1],
-                    z=msg.position[2],
-                    vx=msg.velocity[0],
-                    vy=msg.velocity[1],
-                    offset=msg.offset if msg.slot >= 0 else None,
-                    state=msg.agent_state,
-                )
-            )
-        elif isinstance(msg, GcsHeartbeat):  # from a GCS id: the link drops every other one
-            self.linkstate.gcs_wd.heartbeat(time.monotonic())
+        self.linkstate.heard(msg, sender, time.monotonic())
 
     # ------------------------------------------------------------------------------ commands
     def _execute(self, cmd: Command, sender: int) -> tuple[AckStatus, str]:
@@ -351,8 +298,7 @@ class Agent:
 
         Only a GCS id gets here (the link's sender policy), so a command also proves the GCS alive.
         """
-        self.linkstate.gcs_wd.heartbeat(time.monotonic())
-        self.linkstate.last_cmd_id = cmd.cmd_id
+        self.linkstate.command_heard(cmd.cmd_id, time.monotonic())
         return self.executor.command(cmd, sender)
 
     # ------------------------------------------------------------------------------ tasks
