@@ -4,22 +4,25 @@ from the swarm's vehicles only. Every node holds the swarm key, so these frames 
 
 A real Agent with its real swarm-link endpoint on loopback; its autopilot is never connected
 (nothing here needs one: an idle agent rejects motion commands, which still shows they ran).
+The last tests show the executor (agent/executor.py) reaches the link and the event loop.
 """
 
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 
-from agent import Agent, Autopilot, swarm_key
+from agent import Agent, Autopilot, Observation, swarm_key
 from duss.stack import swarm_ports
 from swarmconfig import sitl_swarm
 from swarmlink import (
     Ack,
+    AckStatus,
     Command,
     CommandKind,
     DropReason,
@@ -101,18 +104,19 @@ async def test_commands_and_heartbeats_only_from_the_configured_gcs_id(
         impostor.send(Command.kill(8, "KILL-DISARM-IN-AIR"), target)
         assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 22)
         await asyncio.sleep(0.3)  # any answer would be back by now
-        assert a.receiver.executed == 0 and a.last_cmd_id == 0
+        assert a.receiver.executed == 0 and a.linkstate.last_cmd_id == 0
         assert impostor.acks == [] and vehicle.acks == []
-        assert a.gcs_wd.heartbeats == 0  # the GCS-loss watchdog was never reset ...
-        assert a.gcs_wd.silent_for(time.monotonic()) >= time.monotonic() - t0  # ... still counting
+        wd = a.linkstate.gcs_wd
+        assert wd.heartbeats == 0  # the GCS-loss watchdog was never reset ...
+        assert wd.silent_for(time.monotonic()) >= time.monotonic() - t0  # ... still counting
         peers = a.link.stats.peers
         assert (peers[impostor_id].unauthorized, peers[2].unauthorized) == (12, 10)
         # The configured GCS is heard: its heartbeat resets the watchdog, its command runs.
         gcs.send(GcsHeartbeat(gcs_id, 1, time.time()), target)
-        assert await wait_until(lambda: a.gcs_wd.heartbeats == 1)
+        assert await wait_until(lambda: wd.heartbeats == 1)
         gcs.send(Command.simple(CommandKind.LAND_ALL, 9), target)
         assert await wait_until(lambda: len(gcs.acks) == 1)
-        assert a.receiver.executed == 1 and a.last_cmd_id == 9
+        assert a.receiver.executed == 1 and a.linkstate.last_cmd_id == 9
         assert a.link.stats.drops[DropReason.UNAUTHORIZED] == 22
     finally:
         for ep in (impostor, vehicle, gcs):
@@ -130,9 +134,43 @@ async def test_states_only_from_vehicles_of_the_swarm(agent: Agent, ports: PortB
             VehicleState(9, now, (1.0, 1.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr
         )
         peer.send(VehicleState(3, now, (8.0, 0.0, 10.0), (0.0, 0.0, 0.0), seq=1), a.vcfg.link_addr)
-        assert await wait_until(lambda: a.nbrs.latest(3) is not None)
+        assert await wait_until(lambda: a.linkstate.nbrs.latest(3) is not None)
         assert await wait_until(lambda: a.link.stats.drops[DropReason.UNAUTHORIZED] == 1)
-        assert a.nbrs.latest(9) is None and a.link.stats.peers[9].unauthorized == 1
+        assert a.linkstate.nbrs.latest(9) is None and a.link.stats.peers[9].unauthorized == 1
     finally:
         stranger.close()
         peer.close()
+
+
+# -------------------------------------- the executor's ends: the command link and the event loop
+async def test_a_takeoff_command_is_answered_again_when_the_takeoff_ends(
+    agent: Agent, ports: PortBlock
+) -> None:
+    """The takeoff's second ack (DONE hovering, REJECTED otherwise) leaves over the command
+    link: an agent started over a flying vehicle ends a pending takeoff in HOLD."""
+    a = agent
+    gcs_id = a.cfg.gcs_id
+    gcs = await node(a, gcs_id, ports.link_gcs)
+    try:
+        gcs.send(Command.simple(CommandKind.HOLD, 5), a.vcfg.link_addr)  # idle: rejected
+        assert await wait_until(lambda: len(gcs.acks) >= 1)
+        assert gcs.acks[0].status is AckStatus.REJECTED
+        a.fs.takeoff_cmd = (5, gcs_id)  # as an accepted takeoff leaves it
+        a.sm.adopt(Observation(armed=True, in_air=True, flight_mode="HOLD"))
+        assert await wait_until(lambda: any(k.reason.startswith("takeoff ended") for k in gcs.acks))
+        late = [k for k in gcs.acks if k.reason.startswith("takeoff ended")]
+        assert late[0].cmd_id == 5 and late[0].status is AckStatus.REJECTED
+        assert "takeoff ended in hold" in late[0].reason and a.fs.takeoff_cmd is None
+    finally:
+        gcs.close()
+
+
+async def test_a_stall_seen_by_the_watchdog_thread_reaches_the_event_loop(agent: Agent) -> None:
+    """The loop-stall watchdog calls from its own thread; the failsafe is applied on the loop
+    (no autopilot here: the Hold fails and is reported, the failsafe is still the stall)."""
+    a = agent
+    assert a.fs.reason == ""
+    t = threading.Thread(target=a.executor.on_loop_stall, args=(0.7,))
+    t.start()
+    t.join(5.0)
+    assert await wait_until(lambda: a.fs.reason == "loop_stall")
