@@ -481,12 +481,12 @@ class Vehicle:
         )
         if lost and self.failsafe is None:
             self.text(Severity.CRITICAL, "Failsafe activated: no offboard signal")
+            self.failsafe = "offboard_lost"  # once: a terminated vehicle stays armed
             kill = failsafe.offboard_loss_kill(p)
             if kill is not None:
                 if self._react(kill):
                     return
             else:
-                self.failsafe = "offboard_lost"
                 self._update_nav_state()
         elif self.failsafe == "offboard_lost" and not lost:
             if self.user_mode == NavState.OFFBOARD and self._offboard_signal_ok():

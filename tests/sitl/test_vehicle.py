@@ -276,6 +276,21 @@ def test_offboard_loss_fallback(
         assert 9.0 <= t + 1.0 <= 22.0, t  # PX4: landed 11-19 s, disarmed 14-21 s after loss
 
 
+def test_offboard_loss_terminate_acts_and_says_so_once(make_world: Callable[..., World]) -> None:
+    """COM_OBL_RC_ACT 6: one termination and one message each, not one per tick (the vehicle
+    stays armed while it falls, so the loss kept re-triggering before)."""
+    w = make_world()
+    v = airborne(w, 5.0)
+    texts: list[str] = []
+    v.statustext_sink = lambda _sysid, _sev, text: texts.append(text)
+    v.params["COM_OBL_RC_ACT"] = 6
+    offboard(w, v, vel_sp(0.0, 0.0, 0.0), 1.0)
+    run(w, 3.0)
+    assert v.terminated and v.nav_state == NavState.TERMINATION
+    assert texts.count("Failsafe activated: no offboard signal") == 1, texts[:5]
+    assert texts.count("Flight termination active") == 1, texts[:5]
+
+
 def test_offboard_velocity_step_response(make_world: Callable[..., World]) -> None:
     """PX4 v1.16 applies no smoothing to offboard velocity setpoints: its PI (MPC_XY_VEL_P_ACC
     1.8, MPC_XY_VEL_I_ACC 0.4) against SIH's drag (1/s) reaches ~1.5 m/s of a 2 m/s step in
