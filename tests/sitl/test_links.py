@@ -92,17 +92,21 @@ def test_serial_link_is_paced_at_the_baud_rate(world_factory: Any) -> None:
     # and the excess is dropped whole at the transmit buffer instead of queueing without end.
     fast = world_factory(count=1, serial_api=True)
     slow = world_factory(count=1, serial_api=True, serial_baud=57600)
+    # ATTITUDE per simulated second: a loaded machine slows the simulator's loop, and the
+    # count per wall second with it (26 in 2 s once, against 118 on the slow link later).
     att, drops = [], []
     for w in (fast, slow):
         c = PtyClient(w.api_links[0].path)  # type: ignore[attr-defined]
         try:
             c.messages(0.5)  # what queued while nobody read the port
-            before = w.api_links[0].stats.tx_errors
+            before, t0 = w.api_links[0].stats.tx_errors, w.sim_time
             got = c.messages(2.0)
             drops.append(w.api_links[0].stats.tx_errors - before)
+            sim_s = w.sim_time - t0
         finally:
             c.close()
-        att.append(sum(m.get_type() == "ATTITUDE" for m in got))
+        assert sim_s > 0.2, f"the simulator barely ran ({sim_s:.2f} s in 2 s)"
+        att.append(sum(m.get_type() == "ATTITUDE" for m in got) / sim_s)
     assert drops[0] == 0 and drops[1] > 0, drops
     assert 0 < att[1] < 0.8 * att[0], att
 
