@@ -115,7 +115,10 @@ def checked_vehicle_inputs(args: VehicleArgs) -> VehicleArgs:
     """Full conversion and validation of `vehicle_step` input, in the documented order (own
     state and prev_cmd, target, neighbours, ages, dt); same order out as in."""
     own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age, target, prev_cmd, dt = args
-    own = np.array((own_p, own_v, own_offset, prev_cmd), dtype=float)
+    try:
+        own = np.array((own_p, own_v, own_offset, prev_cmd), dtype=float)
+    except (TypeError, ValueError):  # ragged, e.g. a (3,) position: numpy's own message
+        own = np.empty(0)
     if own.shape != (4, 2) or not np.isfinite(own).all():
         raise CvpfInputError(
             "own_p, own_v, own_offset and prev_cmd must be finite (2,) vectors, got "

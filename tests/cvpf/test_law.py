@@ -232,6 +232,9 @@ def test_bad_inputs_are_refused() -> None:
             0.05,
             P,
         )
+    ragged = np.zeros(3)  # a 3-D position handed to the planar law: numpy's ValueError before
+    with pytest.raises(CvpfInputError, match="own_p"):
+        vehicle_step(ragged, *[np.zeros(2)] * 2, z, z, z, np.zeros(1), None, np.zeros(2), 0.05, P)
     with pytest.raises(CvpfInputError, match="dt"):
         swarm_step(
             np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), None, np.zeros((2, 2)), 0.0, P
