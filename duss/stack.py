@@ -37,6 +37,26 @@ def swarm_ports(ports: Ports) -> SwarmPorts:
     )
 
 
+class WorldPorts(TypedDict):
+    """An in-process `sitl.WorldConfig`'s port arguments (see `world_ports`)."""
+
+    api_remote_base: int
+    api_local_base: int
+    gcs_local_base: int
+    gcs_port: int
+
+
+def world_ports(ports: Ports) -> WorldPorts:
+    """An in-process simulator's ports in the block `ports`, where `sitl_argv(ports, ...)`
+    puts a simulator process's: `WorldConfig(count=n, **world_ports(ports))`."""
+    return WorldPorts(
+        api_remote_base=ports.api_remote,
+        api_local_base=ports.api_local,
+        gcs_local_base=ports.gcs_local,
+        gcs_port=ports.gcs_remote,
+    )
+
+
 def sitl_argv(
     ports: Ports,
     count: int,

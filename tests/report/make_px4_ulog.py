@@ -24,7 +24,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from duss.stack import Ports
+from duss.stack import Ports, world_ports
 from sitl import WorldConfig
 from sitl.px4 import (
     Px4Build,
@@ -80,10 +80,7 @@ def main(argv: list[str]) -> int:
     ports = Ports.block(int(argv[0]) if argv else 30000)
     cfg = WorldConfig(
         count=1,
-        api_remote_base=ports.api_remote,
-        api_local_base=ports.api_local,
-        gcs_local_base=ports.gcs_local,
-        gcs_port=ports.gcs_remote,
+        **world_ports(ports),
         gcs_link=False,
     )
     with tempfile.TemporaryDirectory(prefix="duss-ulog-fixture-") as tmp:

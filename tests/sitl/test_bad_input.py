@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
+from duss.stack import world_ports
 from sitl import World, WorldConfig
 from sitl.mavwire import Decoder, encoder
 from tests.sitl.mavclient import MavClient
@@ -87,10 +88,7 @@ def test_in_process_world_rejects_nan_setpoints(ports: Any) -> None:
     w = World(
         WorldConfig(
             count=2,
-            api_remote_base=ports.api_remote,
-            api_local_base=ports.api_local,
-            gcs_local_base=ports.gcs_local,
-            gcs_port=ports.gcs_remote,
+            **world_ports(ports),
         )
     )
     try:

@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.cli import main as duss_main
+from duss.stack import world_ports
 from sitl import PARAM_DEFS, NavState, ParamStore, ParamType, World, WorldConfig, base_mode
 from sitl import custom_mode as cm
 from sitl.mavwire import Decoder, encoder, x25crc
@@ -107,10 +108,7 @@ def test_port_in_use_is_a_link_error(ports: Any) -> None:
 
     cfg = WorldConfig(
         count=1,
-        api_remote_base=ports.api_remote,
-        api_local_base=ports.api_local,
-        gcs_local_base=ports.gcs_local,
-        gcs_port=ports.gcs_remote,
+        **world_ports(ports),
     )
     w = World(cfg)
     try:

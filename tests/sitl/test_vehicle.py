@@ -17,6 +17,7 @@ import numpy as np
 import pymap3d
 import pytest
 
+from duss.stack import world_ports
 from sitl import LandedState, NavState, World, WorldConfig, layout_positions
 from sitl.vehicle import OffboardSetpoint, Result
 
@@ -31,10 +32,7 @@ def make_world(ports: Any) -> Iterator[Callable[..., World]]:
         w = World(
             WorldConfig(
                 count=count,
-                api_remote_base=ports.api_remote,
-                api_local_base=ports.api_local,
-                gcs_local_base=ports.gcs_local,
-                gcs_port=ports.gcs_remote,
+                **world_ports(ports),
                 gcs_link=False,
                 **kw,
             )
