@@ -15,6 +15,7 @@ import pytest
 
 from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
+from tests.cli import duss_refuses
 from tests.conftest import PortBlock, px4_bin
 
 PLOTS = ("trajectories.png", "velocities.png", "formation_error.png", "min_separation.png")
@@ -209,15 +210,7 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(
 )
 def test_demo_bad_options_fail_before_flying(args: list[str], message: str, tmp_path: Path) -> None:
     ports = [] if "--port-base" in args else ["--port-base", "59000"]
-    out = subprocess.run(
-        [sys.executable, "-m", "duss", "demo", *args, "--run-dir", str(tmp_path / "run"), *ports],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 2, out.stdout + out.stderr
-    err = out.stderr.strip().splitlines()
-    assert len(err) == 1 and message in err[0], out.stderr
+    duss_refuses(["demo", *args, "--run-dir", str(tmp_path / "run"), *ports], message)
     assert not (tmp_path / "run").exists()
 
 

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from duss.launch import Child, ProcessGroup
 from sitl.world import DEFAULT_HOME
+from tests.cli import duss_refuses
 from tests.conftest import PortBlock, free_block, px4_bin
 from tests.sitl.conftest import sim_args, wait_ready
 
@@ -107,24 +108,7 @@ def test_a_bad_px4_path_is_a_clear_error(tmp_path: Path) -> None:
         ("/nonexistent/px4", "not an executable PX4 binary"),
         (sys.executable, "not the bin/px4 of a PX4 SITL build"),
     ):
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "duss",
-                "sitl",
-                "--px4",
-                path,
-                "--work-dir",
-                str(tmp_path / "w"),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert out.returncode == 2, out.stdout + out.stderr
-        err = out.stderr.strip().splitlines()
-        assert len(err) == 1 and message in err[0], out.stderr
+        duss_refuses(["sitl", "--px4", path, "--work-dir", str(tmp_path / "w")], message)
     assert not (tmp_path / "w").exists()
 
 
