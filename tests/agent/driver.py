@@ -32,6 +32,7 @@ from swarmconfig import (
 from swarmlink import (
     Ack,
     Command,
+    CommandKind,
     CommandSender,
     GcsHeartbeat,
     LinkEndpoint,
@@ -290,6 +291,17 @@ class Flight(Rig):
         )
         assert all(a.status.value == "accepted" for a in acks.values()), acks
         return acks
+
+    async def land(self, timeout: float = 60.0) -> None:
+        """LAND every vehicle; returns when all are landed and disarmed."""
+        d = self.driver
+        acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
+        assert all(a.status.value == "accepted" for a in acks.values()), acks
+        await d.wait_for(
+            lambda st: all(not st[v].armed and st[v].agent_state == "landed" for v in self.vids),
+            timeout,
+            "landed and disarmed",
+        )
 
 
 def tolerant_agent(**changes: Any) -> AgentConfig:

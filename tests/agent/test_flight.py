@@ -101,13 +101,7 @@ async def test_mission_line_goto_triangle_land(
         await f.formation("triangle", 8.0)
         await d.wait_for(formed(vids, "triangle"), 30, "triangle formed")
         await hold_for(f, 6.0, vids)
-        acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
-        assert all(a.status.value == "accepted" for a in acks.values()), acks
-        await d.wait_for(
-            lambda st: all(not st[v].armed and st[v].agent_state == "landed" for v in vids),
-            60,
-            "landed and disarmed",
-        )
+        await f.land()
         stop_agents(f)
     m = report.score_run(f.run_dir)
     print(

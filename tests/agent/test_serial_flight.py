@@ -15,7 +15,7 @@ import pytest
 
 import report
 from duss.launch import ProcessGroup
-from swarmlink import Command, CommandKind, VehicleState
+from swarmlink import Command, VehicleState
 from tests.agent.driver import Flight, flight
 
 pytestmark = [
@@ -67,11 +67,5 @@ async def fly_line_goto_land(f: Flight) -> None:
     acks = await d.send(Command.goto(d.new_id(), 5.0, 20.0))
     assert all(a.status.value == "accepted" for a in acks.values()), acks
     await d.wait_for(formed_at(5.0, 20.0), 60, "formation at the goto point")
-    acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
-    assert all(a.status.value == "accepted" for a in acks.values()), acks
-    await d.wait_for(
-        lambda st: all(not st[v].armed and st[v].agent_state == "landed" for v in vids),
-        60,
-        "landed and disarmed",
-    )
+    await f.land()
     assert not f.crashed(), f.crashed()
