@@ -75,16 +75,8 @@ def sitl_argv(
         argv += ["--spacing", str(spacing)]
     if home is not None:
         argv += ["--home", ",".join(map(str, home))]
-    argv += [
-        "--api-remote-base",
-        str(ports.api_remote),
-        "--api-local-base",
-        str(ports.api_local),
-        "--gcs-local-base",
-        str(ports.gcs_local),
-        "--gcs-port",
-        str(ports.gcs_remote),
-    ]
+    for name, port in world_ports(ports).items():  # the flag of each WorldConfig field
+        argv += [f"--{name.replace('_', '-')}", str(port)]
     return duss_command(*argv, *options)
 
 
