@@ -15,6 +15,10 @@ import numpy as np
 # bench/fidelity.py: PX4 v1.16 SIH sends GLOBAL_POSITION_INT 3.4-3.9 s after `duss sitl --px4`
 # is launched (3 runs), and `duss sitl` is up (first HEARTBEAT) 0.8-1.2 s after it is launched.
 FIX_AFTER_S = 3.0
+# ... and the commander's arming checks pass only after that: PX4 v1.16 SIH's SYS_STATUS
+# pre-arm bit (and HEARTBEAT standby) came 1.7 s after its first GLOBAL_POSITION_INT in each of
+# three boots measured on the GCS link (SYS_STATUS asked for at 10 Hz).
+PREFLIGHT_SETTLE_S = 1.7
 
 
 class EstimatorModel:
@@ -24,8 +28,11 @@ class EstimatorModel:
     ep = est - true position, ev = est - true velocity, w the coloured error the filter integrates
     (Gauss-Markov, drive_sigma m/s^2, drive_tau s: SIH's IMU noise EKF2 under-models), n the slow
     drift of the GNSS/baro measurement (drift_sigma m, drift_tau s), d what the accelerometer
-    misses (the stop at touchdown, a fraction touchdown_unseen of it). c = dp_est/dt - v_est =
-    -k2 (ep - n) is what the velocity estimate misses of the motion.
+    misses (the stop at touchdown, a fraction touchdown_unseen of it). On top, the reported
+    velocity carries a fast error of its own (Gauss-Markov, vel_noise_sigma m/s, vel_noise_tau
+    s) that the position does not integrate: EKF2's velocity jitters at 0.2-5 Hz, its position
+    much less. c = dp_est/dt - v_est = -k2 (ep - n) - that fast error is what the velocity
+    estimate misses of the motion.
     """
 
     def __init__(
@@ -37,20 +44,28 @@ class EstimatorModel:
         drift_sigma: tuple[float, float, float],
         drift_tau: tuple[float, float, float],
         touchdown_unseen: float = 1.0,
+        vel_noise_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        vel_noise_tau: float = 0.3,
     ) -> None:
         self.k1, self.k2 = np.array(k1), np.array(k2)
         self.drive_sigma, self.drive_tau = np.array(drive_sigma), np.array(drive_tau)
         self.drift_sigma, self.drift_tau = np.array(drift_sigma), np.array(drift_tau)
         self.touchdown_unseen = touchdown_unseen
+        self.vel_noise_sigma, self.vel_noise_tau = np.array(vel_noise_sigma), vel_noise_tau
 
 
 PX4_SIH_ESTIMATOR = EstimatorModel(
     k1=(0.67, 0.67, 0.13),
     k2=(1.22, 1.22, 0.33),
-    drive_sigma=(0.11, 0.17, 0.095),
+    drive_sigma=(0.1265, 0.1955, 0.095),
     drive_tau=(2.24, 2.24, 0.45),
     drift_sigma=(0.06, 0.06, 0.12),
     drift_tau=(60.0, 60.0, 60.0),
+    vel_noise_sigma=(0.02, 0.02, 0.0),
+    vel_noise_tau=0.1,
+    # PX4's height estimate sinks 0.3-0.5 m below the ground after a touchdown and its vz
+    # decays in ~2 s; all of the impact unseen sank ours 1 m and held vz for 4-5 s
+    touchdown_unseen=0.5,
 )
 
 
@@ -62,10 +77,13 @@ class Estimator:
     def __init__(self, n: int, rng: np.random.Generator, model: EstimatorModel | None) -> None:
         self.n, self.rng, self.model = n, rng, model
         z3 = lambda: np.zeros((n, 3))  # noqa: E731
-        self.ep, self.ev, self.drive, self.drift = z3(), z3(), z3(), z3()
+        self.ep, self.ev, self.drive, self.drift, self.vnoise = z3(), z3(), z3(), z3(), z3()
         if model is not None:  # the measurement drift has been going on since before boot
             self.drift = model.drift_sigma * rng.standard_normal((n, 3))
         self.est_pos, self.est_vel = z3(), z3()
+        # d(est_pos)/dt: EKF2's vertical position derivative (z_deriv), which the position
+        # controller flies on when it commands a vertical speed (position_control.py)
+        self.pos_deriv = z3()
 
     def touchdown(self, v_impact: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray:
         """The impulse of a touchdown the estimate does not see, as an acceleration (N, 3):
@@ -86,8 +104,9 @@ class Estimator:
         if em is None:
             self.est_pos = pos.copy()
             self.est_vel = vel.copy()
+            self.pos_deriv = self.est_vel
             return
-        xi = self.rng.standard_normal((2, self.n, 3))
+        xi = self.rng.standard_normal((3, self.n, 3))
         a = np.exp(-dt / em.drive_tau)
         self.drive = a * self.drive + em.drive_sigma * np.sqrt(1.0 - a * a) * xi[0]
         a = np.exp(-dt / em.drift_tau)
@@ -95,6 +114,13 @@ class Estimator:
         r = self.ep - self.drift
         push = self.drive if unseen is None else self.drive + unseen
         self.ev += (push - em.k1 * r) * dt
-        self.ep += (self.ev - em.k2 * r) * dt
+        dep = self.ev - em.k2 * r
+        self.ep += dep * dt
         self.est_pos = pos + self.ep
-        self.est_vel = vel + self.ev
+        self.pos_deriv = vel + dep
+        if em.vel_noise_sigma.any():
+            a = np.exp(-dt / em.vel_noise_tau)
+            self.vnoise = a * self.vnoise + em.vel_noise_sigma * np.sqrt(1.0 - a * a) * xi[2]
+            self.est_vel = vel + self.ev + self.vnoise
+        else:
+            self.est_vel = vel + self.ev

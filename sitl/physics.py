@@ -171,6 +171,7 @@ class Physics:
             self.sp_acc,
             self.est_pos,
             self.est_vel,
+            self.estimator.pos_deriv[:, 2],
             self.takeoff,
             flying,
             no_thrust,

@@ -99,6 +99,7 @@ class PositionControl:
         self.kv = np.tile([1.8, 1.8, 4.0], (n, 1))
         self.ki = np.tile([0.4, 0.4, 2.0], (n, 1))
         self.kd = np.tile([0.2, 0.2, 0.0], (n, 1))
+        self.land_speed = np.full(n, 0.7)  # MPC_LAND_SPEED (the z_deriv blend below)
 
     def configure(self, i: int, p: ParamLookup, auto: bool) -> None:
         """Gains and limits of vehicle i from its parameters; `auto`: FlightTaskAuto's wider
@@ -117,6 +118,7 @@ class PositionControl:
         self.kv[i] = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"])
         self.ki[i] = (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"])
         self.kd[i] = (p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"])
+        self.land_speed[i] = min(p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"])
 
     def reset(self, i: int) -> None:
         for a in (self.integ, self.thr_sp, self.acc_sp, self._veld):
@@ -131,6 +133,7 @@ class PositionControl:
         sp_acc: np.ndarray,
         est_pos: np.ndarray,
         est_vel: np.ndarray,
+        z_deriv: np.ndarray,
         takeoff: Takeoff,
         flying: np.ndarray,
         no_thrust: np.ndarray,
@@ -138,9 +141,11 @@ class PositionControl:
     ) -> np.ndarray:
         """One control cycle; returns the thrust setpoint (N, 3), normalised, NED.
 
-        flying: takeoff done (the MPC_THR_MIN floor and the air tilt limit apply); no_thrust:
-        vehicles asked for zero thrust (on the ground, idle); motors: spooled up."""
+        z_deriv (N,): the derivative of the height estimate; flying: takeoff done (the
+        MPC_THR_MIN floor and the air tilt limit apply); no_thrust: vehicles asked for zero
+        thrust (on the ground, idle); motors: spooled up."""
         n = self.n
+        est_vel = self._vertical_state(sp_pos[:, 2], sp_vel[:, 2], est_vel, z_deriv)
         # vertical limits: the takeoff ramp raises the upward limit from -g/MPC_Z_VEL_P_ACC
         up = takeoff.up_limit(np.minimum(self.vmax_up, self.z_vel_max_up), self.kv[:, 2])
         up = np.minimum(up, self.z_vel_max_up)
@@ -203,6 +208,21 @@ class PositionControl:
         xy_free = np.isnan(vsp[:, 0]) | np.isnan(vsp[:, 1])
         self.integ[xy_free, :2] = 0.0
         return thr
+
+    def _vertical_state(
+        self, sp_z: np.ndarray, sp_vz: np.ndarray, est_vel: np.ndarray, z_deriv: np.ndarray
+    ) -> np.ndarray:
+        """mc_pos_control: a vertical speed demanded with the height uncontrolled is flown on
+        the height's derivative ("it has less bias" than EKF2's vz), blended in over
+        0..MPC_LAND_SPEED so that it starts without a step."""
+        with np.errstate(invalid="ignore"):
+            use = np.isnan(sp_z) & np.isfinite(sp_vz) & (np.abs(sp_vz) > 1e-6)
+        if not use.any():
+            return est_vel
+        w = np.where(use, np.minimum(np.abs(np.nan_to_num(sp_vz)) / self.land_speed, 1.0), 0.0)
+        vel = est_vel.copy()
+        vel[:, 2] = w * z_deriv + (1.0 - w) * est_vel[:, 2]
+        return vel
 
     def learn_hover(self, dt: float, airborne: np.ndarray, acc_z: np.ndarray) -> None:
         """Hover thrust estimator: the vertical thrust that would hold altitude, while flying."""

@@ -19,7 +19,7 @@ from enum import IntEnum
 import pymap3d
 
 from sitl import battery, failsafe
-from sitl.estimator import FIX_AFTER_S
+from sitl.estimator import FIX_AFTER_S, PREFLIGHT_SETTLE_S
 from sitl.failsafe import Action, Kill
 from sitl.modes import MANUAL_INPUT_STATES, MODE_NAMES, LandedState, NavState
 from sitl.navigator import Navigator, OffboardSetpoint, RtlPhase
@@ -101,6 +101,7 @@ class Vehicle:
         now = self.clock()
         self.boot_time = now
         self.gps_ok = False
+        self.gps_ok_since = math.inf
         self.home: Home | None = None
         self.armed = False
         self.arm_time = 0.0
@@ -162,6 +163,8 @@ class Vehicle:
             return "Arming denied: flight termination active, reboot required"
         if mode in _PREVENTS_ARMING:  # PX4 says why in an event; its STATUSTEXT is generic
             return "Arming denied: Resolve system health failures first"
+        if self.has_gps and self.clock() - self.gps_ok_since < PREFLIGHT_SETTLE_S:
+            return "Arming denied: Resolve system health failures first"  # checks settling
         if mode in (
             NavState.AUTO_LOITER,
             NavState.AUTO_TAKEOFF,
@@ -363,7 +366,9 @@ class Vehicle:
         return (self.clock() - self.gcs_last_heartbeat) <= self.params["COM_DL_LOSS_T"]
 
     def _ground_alt_amsl(self) -> float:
-        return self.origin[2]
+        """What MIS_TAKEOFF_ALT is counted from: PX4's home altitude, i.e. the estimate where
+        the vehicle armed (not the true ground: the estimate may read a few dm off)."""
+        return self.home.alt if self.home is not None else self.origin[2]
 
     def _set_home_here(self) -> None:
         i = self.index
@@ -408,6 +413,7 @@ class Vehicle:
         p = self.params
         if not self.gps_ok and self.has_gps and now - self.boot_time >= self.boot_s:
             self.gps_ok = True
+            self.gps_ok_since = now
             if self.home is None:
                 self._set_home_here()
         # motors

@@ -223,3 +223,42 @@ def test_vector_framer_makes_the_encoders_frames() -> None:
         for k in range(m):
             want = encoder(name).frame_payload(int(seq[k]), int(sysid[k]), 1, payloads[k].tobytes())
             assert buf[k * size : (k + 1) * size] == want
+
+
+def test_a_vertical_speed_is_flown_on_the_height_derivative() -> None:
+    """mc_pos_control: with the height uncontrolled, a demanded vertical speed is tracked on
+    the derivative of the height estimate (EKF2's z_deriv), blended in over 0..MPC_LAND_SPEED;
+    with the height controlled, or no vertical speed demanded, on EKF2's vz."""
+    from sitl.position_control import TKO_FLIGHT, PositionControl, Takeoff
+
+    n = 4
+    pc, tko = PositionControl(n), Takeoff(n)
+    tko.state[:] = TKO_FLIGHT
+    nan = math.nan
+    # 0: climb 2 m/s, height free; 1: the same with the height controlled; 2: hold vz = 0;
+    # 3: descend at half MPC_LAND_SPEED (0.35 of 0.7 m/s): half z_deriv, half vz
+    sp_pos = np.array([[nan, nan, nan], [nan, nan, -5.0], [nan, nan, nan], [nan, nan, nan]])
+    sp_vel = np.array([[0, 0, -2.0], [0, 0, -2.0], [0, 0, 0.0], [0, 0, 0.35]])
+    est_pos = np.array([[0, 0, -5.0]] * n)
+    est_vel = np.array([[0, 0, -2.3], [0, 0, -2.3], [0, 0, -0.3], [0, 0, 0.55]])
+    z_deriv = np.array([-2.0, -2.0, 0.0, 0.15])
+    air = np.ones(n, dtype=bool)
+    pc.update(
+        0.01,
+        sp_pos,
+        sp_vel,
+        np.full((n, 3), nan),
+        est_pos,
+        est_vel,
+        z_deriv,
+        tko,
+        air,
+        ~air,
+        air,
+    )
+    # the vertical velocity error each vehicle's PID saw, from its acceleration demand
+    err = pc.acc_sp[:, 2] / pc.kv[:, 2]
+    assert err[0] == pytest.approx(0.0, abs=1e-9)  # z_deriv = setpoint
+    assert err[1] == pytest.approx(-2.0 + 0.0 - -2.3, abs=1e-9)  # on vz (no P term: at sp)
+    assert err[2] == pytest.approx(0.3, abs=1e-9)  # no speed demanded: on vz
+    assert err[3] == pytest.approx(0.35 - (0.5 * 0.15 + 0.5 * 0.55), abs=1e-9)

@@ -16,9 +16,11 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
+from scipy.signal import welch
 
 from duss.stack import world_ports
 from sitl import LandedState, NavState, World, WorldConfig, layout_positions
+from sitl.estimator import EstimatorModel
 from sitl.vehicle import OffboardSetpoint, Result
 
 NAN3 = (math.nan, math.nan, math.nan)
@@ -67,8 +69,13 @@ def vel_sp(n: float, e: float, d: float, yaw: float = math.nan) -> OffboardSetpo
 
 
 def boot(w: World) -> float:
-    """Until every vehicle's estimate is valid: 3.0 s from start, as PX4 SITL (measured)."""
-    return run(w, 10.0, until=lambda: all(v.gps_ok for v in w.vehicles if v.has_gps))
+    """Until every vehicle can arm: its estimate is valid 3.0 s from start and the arming
+    checks pass 1.7 s later, as on PX4 SITL (measured)."""
+    return run(
+        w,
+        10.0,
+        until=lambda: all(v.gps_ok and v.can_arm() is None for v in w.vehicles if v.has_gps),
+    )
 
 
 def airborne(w: World, alt: float = 2.5) -> Any:
@@ -107,11 +114,17 @@ def test_boot_takes_the_estimators_time(make_world: Callable[..., World]) -> Non
     v = w.vehicles[0]
     run(w, 2.9)
     assert not v.gps_ok and v.can_arm() is not None
-    t = 2.9 + boot(w)
+    t = 2.9 + run(w, 10.0, until=lambda: v.gps_ok)
     # PX4 v1.16 SITL: GLOBAL_POSITION_INT 3.4-3.9 s after its launcher starts (bench/fidelity.py),
     # our simulator is up ~1 s after its own: the estimate is valid 3.0 s after start
     assert 2.9 <= t <= 3.1
-    assert v.home is not None and v.can_arm() is None
+    assert v.home is not None
+    # PX4's arming checks pass 1.7 s after its first global position (SYS_STATUS pre-arm bit)
+    assert v.can_arm() == "Arming denied: Resolve system health failures first"
+    assert v.arm(False) != Result.ACCEPTED
+    t += run(w, 10.0, until=lambda: v.can_arm() is None)
+    assert 4.6 <= t <= 4.8, t
+    assert v.arm(False) == Result.ACCEPTED
 
 
 def test_takeoff_spoolup_ramp_climb_and_landed_states(make_world: Callable[..., World]) -> None:
@@ -147,6 +160,40 @@ def test_takeoff_spoolup_ramp_climb_and_landed_states(make_world: Callable[..., 
     assert v.nav_state == NavState.AUTO_LOITER
     assert states == [LandedState.ON_GROUND, LandedState.TAKEOFF, LandedState.IN_AIR]
     assert abs(-w.phys.pos[0, 2] - 5.0) < 0.15
+
+
+def test_takeoff_altitude_counts_from_where_the_estimate_armed(
+    make_world: Callable[..., World],
+) -> None:
+    """PX4 counts MIS_TAKEOFF_ALT from home, which arming sets from the estimate: a vehicle
+    whose height estimate reads 0.4 m high on the ground climbs 5 m in the estimate (and 5 m
+    truly, the error being steady), as PX4 SIH's estimate climbs 5.1-5.2 m after a 5 m
+    takeoff; counted from the true ground it would stop 0.4 m short and miss 95 % of it."""
+    w = make_world()
+    est = w.phys.estimator
+    still = EstimatorModel(
+        k1=(0.67, 0.67, 0.13),
+        k2=(1.22, 1.22, 0.33),
+        drive_sigma=(0.0, 0.0, 0.0),
+        drive_tau=(1.0, 1.0, 1.0),
+        drift_sigma=(0.0, 0.0, 0.0),
+        drift_tau=(1e9, 1e9, 1e9),
+    )
+    est.model = still
+    est.ep[:], est.ev[:], est.drive[:] = 0.0, 0.0, 0.0
+    est.drift[0] = (0.0, 0.0, -0.4)  # the baro/GNSS height reads 0.4 m high, steadily
+    est.ep[0] = (0.0, 0.0, -0.4)
+    v = w.vehicles[0]
+    boot(w)
+    z_armed = float(w.phys.est_pos[0, 2])
+    assert abs(z_armed + 0.4) < 0.01
+    v.params["MIS_TAKEOFF_ALT"] = 5.0
+    assert v.arm(False) == Result.ACCEPTED
+    v.takeoff(math.nan, math.nan, math.nan)
+    run(w, 30, until=lambda: v.nav_state == NavState.AUTO_LOITER)
+    run(w, 10)
+    assert abs(z_armed - float(w.phys.est_pos[0, 2]) - 5.0) < 0.1
+    assert abs(-float(w.phys.pos[0, 2]) - 5.0) < 0.1
 
 
 def test_takeoff_parameters_take_effect(make_world: Callable[..., World]) -> None:
@@ -467,13 +514,14 @@ def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> 
         v.takeoff(math.nan, math.nan, math.nan)
     run(w, 20)
     ph = w.phys
-    ep, ev, epz = [], [], []
+    ep, ev, epz, vel_est = [], [], [], []
     for _ in range(round(120 / w.dt)):
         w.tick()
         if w.ticks % 5 == 0:
             ep.append(ph.est_pos[:, :2] - ph.pos[:, :2])
             ev.append(ph.est_vel[:, :2] - ph.vel[:, :2])
             epz.append(ph.est_pos[:, 2] - ph.pos[:, 2])
+            vel_est.append(ph.est_vel[:, :2].copy())
     e = np.array(ep)
     pos_rms = np.sqrt(((e - e.mean(0)) ** 2).sum(2).mean())
     vel = np.array(ev)
@@ -486,6 +534,12 @@ def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> 
     assert 0.2 <= vel_rms <= 0.45, vel_rms
     assert 0.2 <= c_rms <= 0.45, c_rms
     assert 0.15 <= alt_rms <= 0.45, alt_rms
+    # the reported velocity's jitter at 0.5-5 Hz (PX4 SIH hovering: 0.04 m/s; here ~0.03,
+    # 0.015 without the estimator's own velocity jitter)
+    f, psd = welch(np.array(vel_est) - np.mean(vel_est, axis=0), fs=20.0, nperseg=400, axis=0)
+    band = (f >= 0.5) & (f < 5.0)
+    jitter = np.sqrt(psd[band].sum(axis=(0, 2)) * (f[1] - f[0])).mean()
+    assert 0.022 <= jitter <= 0.05, jitter
 
 
 def test_ideal_reports_the_truth(make_world: Callable[..., World]) -> None:
