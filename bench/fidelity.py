@@ -350,8 +350,21 @@ async def _hold_for(system: Any, seconds: float) -> None:
     await asyncio.sleep(seconds)
 
 
-async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight) -> None:
-    """The scripted flight of vehicle 0 (system id 1 on sitl, 61 on PX4 by hand)."""
+#: The velocity steps of the scripted flight: (name, axis, NED vector, seconds on, seconds after)
+VELOCITY_STEPS: list[tuple[str, str, tuple[float, float, float], float, float]] = [
+    ("N2", "n", (2.0, 0.0, 0.0), 5.0, 4.0),
+    ("N5", "n", (5.0, 0.0, 0.0), 6.0, 6.0),
+    ("U2", "u", (0.0, 0.0, -2.0), 3.0, 4.0),
+    ("U5", "u", (0.0, 0.0, -5.0), 3.0, 4.0),
+]
+
+
+async def single_flight(
+    ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight, wait_s: float = 0.0
+) -> None:
+    """The scripted flight of vehicle 0, `wait_s` after the vehicle is ready: PX4 SIH draws
+    its sensor noise from rand() never seeded, the same sequence at every boot, so only
+    flying at another time after boot shows another draw of its estimator's error."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 
@@ -359,6 +372,7 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
     async with mavsdk_client(ap.api_url()) as system:
         await asyncio.wait_for(_healthy(system), 60)
         fl.ev["ready"] = time.monotonic()
+        await asyncio.sleep(wait_s)
         await _takeoff(system, mon, sid, fl, "")
         fl.ev["hover_start"] = time.monotonic()
         await asyncio.sleep(hover_s)
@@ -375,14 +389,7 @@ async def single_flight(ap: Autopilot, mon: Monitor, hover_s: float, fl: Flight)
             await asyncio.sleep(5.0)
             fl.yaw_steps.append((a, b, t, time.monotonic()))
             progress(f"yaw step {a:.0f} -> {b:.0f} done")
-        # velocity steps: (name, axis, NED vector, seconds on, seconds after)
-        plan = [
-            ("N2", "n", (2.0, 0.0, 0.0), 5.0, 4.0),
-            ("N5", "n", (5.0, 0.0, 0.0), 6.0, 6.0),
-            ("U2", "u", (0.0, 0.0, -2.0), 3.0, 4.0),
-            ("U5", "u", (0.0, 0.0, -5.0), 3.0, 4.0),
-        ]
-        for name, axis, vec, on_s, after_s in plan:
+        for name, axis, vec, on_s, after_s in VELOCITY_STEPS:
             t_cmd = time.monotonic()
             await off.set_velocity_ned(VelocityNedYaw(*vec, 0.0))
             await asyncio.sleep(on_s)
@@ -577,7 +584,7 @@ steps:
 
 
 def formation_hold(
-    kind: str, px4_bin: Path | None, ports: Ports, work: Path, hold_s: float
+    kind: str, px4_bin: Path | None, ports: Ports, work: Path, hold_s: float, extra: list[str]
 ) -> dict[str, float]:
     """3 vehicles, 3 agents (CVPF), the headless mission runner; e_F from the agents' logs."""
     from duss.stack import first_exited, mission_argv, start_agents, swarm_ports
@@ -597,7 +604,7 @@ def formation_hold(
     epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
         if kind == "sitl":
-            ap = start_sitl(group, ports, 3, [])
+            ap = start_sitl(group, ports, 3, extra)
         else:
             assert px4_bin is not None
             ap = start_px4(group, px4_bin, ports, 3, run_dir)
@@ -714,24 +721,31 @@ ROWS: list[tuple[str, str]] = [
 TOLERANCE = {"formation_steady_eF_m": 0.30}
 
 
-def judge(key: str, ours: float, px4: list[float]) -> str:
-    """ok: within 10 % (30 % for e_F) of the PX4 mean, or inside PX4's own min..max spread."""
-    if not px4 or not math.isfinite(ours):
+def judge(key: str, ours: list[float], px4: list[float]) -> str:
+    """ok: sitl/'s mean within 10 % (30 % for e_F) of PX4's mean; where a row's run-to-run
+    spread is wider than that, inside it: sitl/'s mean inside PX4's min..max ("PX4 spread"),
+    or PX4's mean inside the min..max of at least three sitl/ runs, each its own draw of the
+    estimator's error ("sitl spread"). PX4 SIH never seeds its noise: every boot replays the
+    same draw, so PX4's spread is only that of flying at other times after boot
+    (--stagger-s), and a row driven by the estimator's error needs sitl/'s draws too."""
+    if not px4 or not ours:
         return "-"
-    mean = float(np.mean(px4))
+    mine, mean = float(np.mean(ours)), float(np.mean(px4))
     tol = TOLERANCE.get(key, 0.10)
-    if abs(ours - mean) <= tol * abs(mean):
+    if abs(mine - mean) <= tol * abs(mean):
         return "ok (10 %)" if tol == 0.10 else f"ok ({tol * 100:.0f} %)"
-    lo, hi = min(px4), max(px4)
-    if len(px4) > 1 and lo <= ours <= hi:
-        return "ok (spread)"
+    if len(px4) > 1 and min(px4) <= mine <= max(px4):
+        return "ok (PX4 spread)"
+    if len(ours) >= 3 and min(ours) <= mean <= max(ours):
+        return "ok (sitl spread)"
     return "MISS"
 
 
 def table(ours: list[dict[str, float]], px4: list[dict[str, float]]) -> str:
     lines = [
-        "| row | sitl/ | PX4 v1.16 SIH (mean) | PX4 min..max | ratio | verdict |",
-        "|---|---:|---:|---:|---:|---|",
+        "| row | sitl/ (mean) | sitl/ min..max | PX4 v1.16 SIH (mean) | PX4 min..max | ratio "
+        "| verdict |",
+        "|---|---:|---:|---:|---:|---:|---|",
     ]
     for key, label in ROWS:
         o = [r[key] for r in ours if key in r and math.isfinite(r[key])]
@@ -740,16 +754,24 @@ def table(ours: list[dict[str, float]], px4: list[dict[str, float]]) -> str:
             continue
         ov = float(np.mean(o)) if o else math.nan
         pv = float(np.mean(p)) if p else math.nan
-        spread = f"{min(p):.2f}..{max(p):.2f}" if len(p) > 1 else "-"
+        o_spread = f"{min(o):.2f}..{max(o):.2f}" if len(o) > 1 else "-"
+        p_spread = f"{min(p):.2f}..{max(p):.2f}" if len(p) > 1 else "-"
         ratio = f"{ov / pv:.2f}" if p and o and abs(pv) > 1e-9 else "-"
         lines.append(
-            f"| {label} | {ov:.2f} | {pv:.2f} | {spread} | {ratio} | {judge(key, ov, p)} |"
+            f"| {label} | {ov:.2f} | {o_spread} | {pv:.2f} | {p_spread} | {ratio} "
+            f"| {judge(key, o, p)} |"
         )
     return "\n".join(lines)
 
 
 def run_single(
-    kind: str, px4_bin: Path | None, ports: Ports, work: Path, hover_s: float, extra: list[str]
+    kind: str,
+    px4_bin: Path | None,
+    ports: Ports,
+    work: Path,
+    hover_s: float,
+    extra: list[str],
+    wait_s: float = 0.0,
 ) -> tuple[dict[str, float], dict[str, Any]]:
     with ProcessGroup(log_dir=work / "processes") as group:
         if kind == "sitl":
@@ -762,7 +784,7 @@ def run_single(
         with Monitor(ports.gcs_remote, sysids) as mon:
             fl = Flight()
             try:
-                asyncio.run(single_flight(ap, mon, hover_s, fl))
+                asyncio.run(single_flight(ap, mon, hover_s, fl, wait_s))
             finally:
                 raw = {
                     "events": fl.ev,
@@ -793,8 +815,8 @@ def reanalyse(work: Path) -> dict[str, list[dict[str, float]]]:
 
     results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
     for kind in ("sitl", "px4"):
-        k = 0
-        while (work / f"{kind}-{k}").exists() or (work / f"{kind}-{k}-formation").exists():
+        found = {d.name.removesuffix("-formation") for d in work.glob(f"{kind}-*")}
+        for k in sorted(int(n.split("-")[1]) for n in found if n.split("-")[1].isdigit()):
             res: dict[str, float] = {}
             raw_path = work / f"{kind}-{k}" / "raw.json"
             if raw_path.exists():
@@ -811,7 +833,6 @@ def reanalyse(work: Path) -> dict[str, list[dict[str, float]]]:
                 with contextlib.suppress(Exception):
                     res.update(_formation_metrics(fdir))
             results[kind].append(res)
-            k += 1
     return results
 
 
@@ -827,6 +848,14 @@ def main() -> int:
         help="first port of a private block of 400 (sitl) + 400 (PX4)",
     )
     ap.add_argument("--hover-s", type=float, default=60.0)
+    ap.add_argument(
+        "--stagger-s",
+        type=float,
+        default=30.0,
+        help="run k of a backend waits k times this long after boot before it takes off: "
+        "PX4 SIH repeats the same sensor noise at every boot, so runs at the same time after "
+        "boot would see the same draw of its estimator's error",
+    )
     ap.add_argument("--formation-hold-s", type=float, default=60.0)
     ap.add_argument("--skip-single", action="store_true")
     ap.add_argument("--skip-formation", action="store_true")
@@ -879,14 +908,16 @@ def main() -> int:
             progress(f"{kind} run {k + 1} starts")
             ports = Ports.block(a.port_base + (400 if kind == "px4" else 0))
             res: dict[str, float] = {}
+            while (work / f"{kind}-{k}").exists() or (work / f"{kind}-{k}-formation").exists():
+                k += 100  # a --save directory used again: add, never overwrite
+            # each sitl/ run its own draw of the estimator's error (PX4's differ run to run)
+            sim = extra if "--seed" in extra else [*extra, "--seed", str(k)]
             if not a.skip_single:
                 wd = work / f"{kind}-{k}"
-                while wd.exists():  # a --save directory used again: add, never overwrite
-                    k += 100
-                    wd = work / f"{kind}-{k}"
                 wd.mkdir()
                 t = time.monotonic()
-                m, _ = run_single(kind, a.px4, ports, wd, a.hover_s, extra)
+                wait = (k % 100) * a.stagger_s
+                m, _ = run_single(kind, a.px4, ports, wd, a.hover_s, sim, wait)
                 res.update(m)
                 print(
                     f"{kind} run {k + 1}: single-vehicle flight in {time.monotonic() - t:.0f} s",
@@ -895,7 +926,7 @@ def main() -> int:
             if not a.skip_formation:
                 wd = work / f"{kind}-{k}-formation"
                 wd.mkdir()
-                res.update(formation_hold(kind, a.px4, ports, wd, a.formation_hold_s))
+                res.update(formation_hold(kind, a.px4, ports, wd, a.formation_hold_s, sim))
                 print(
                     f"{kind} run {k + 1}: formation e_F {res.get('formation_steady_eF_m')}",
                     flush=True,
