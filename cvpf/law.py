@@ -20,7 +20,8 @@ are (and `swarm_step` then also takes each vehicle's own state from its own dela
 with normalise=False that is the paper's "all delayed, summed" behaviour.
 
 The parts live next door: neighbour search (eq. 1) in cvpf.neighbours, the potential (eqs. 5-7)
-in cvpf.potential, the per-pair kernel in cvpf.pairs, input checks in cvpf.inputs.
+in cvpf.potential, the per-pair kernel in cvpf.pairs (and its twin on Python floats for
+one vehicle's few neighbours, cvpf.pairs_small), input checks in cvpf.inputs.
 
 Bit-for-bit agreement of `vehicle_step` and `swarm_step`: both compute every per-pair term with
 the same elementwise operations (`pairs.pair_terms`) and the same per-vehicle tail (`_finish`,
@@ -52,6 +53,7 @@ from cvpf.inputs import (
 )
 from cvpf.neighbours import candidate_pairs, directed_candidates, search_method
 from cvpf.pairs import QINV, pair_consts, pair_terms, separations, stack_rows
+from cvpf.pairs_small import SMALL_MAX, neighbour_sums
 from cvpf.params import CvpfParams
 
 FloatArray = NDArray[np.float64]
@@ -226,9 +228,13 @@ def vehicle_step(
     # A tick is ~40 tiny array operations, so per-call overhead is the cost: well-formed float64
     # input skips the conversions and is checked for finiteness once, on the packed block;
     # anything else (or a failed check) goes through the full validation, same arithmetic.
+    # Few neighbours (an agent's usual tick) take the same arithmetic on Python floats
+    # (cvpf.pairs_small), which gives up where it could differ from the array kernel.
     args = (own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age, target, prev_cmd, dt)
     if plain_vehicle_input(args):
-        res = _vehicle_core(args, params, check=True)
+        res = _vehicle_small(args, params) if len(nbr_p) <= SMALL_MAX else None
+        if res is None:
+            res = _vehicle_core(args, params, check=True)
         if res is not None:
             return res
     res = _vehicle_core(checked_vehicle_inputs(args), params, check=False)
@@ -270,8 +276,48 @@ def _vehicle_core(args: VehicleArgs, params: CvpfParams, check: bool) -> StepRes
         g, de, age = g[:, keep], de[keep], nbr_age[keep]
         age_max = float(np.maximum.reduce(age)) if k else 0.0
     sums = np.add.reduce(pair_terms(g, de, params, c), axis=1).tolist()
+    return _vehicle_result((px, py), (ox, oy), tg, sums, k, (prx, pry), dt, params, age_max)
+
+
+def _vehicle_small(args: VehicleArgs, params: CvpfParams) -> StepResult | None:
+    """`_vehicle_core(args, params, check=True)` on Python floats (cvpf.pairs_small): the
+    same bits, or None where it cannot promise them (the caller then takes the array path)."""
+    own_p, own_v, own_offset, nbr_p, nbr_v, nbr_offset, nbr_age, target, prev_cmd, dt = args
+    own = [*own_v.tolist(), *own_offset.tolist(), *own_p.tolist()]
+    prx, pry = prev_cmd.tolist()
+    tg = None if target is None else target.tolist()
+    if not math.isfinite(prx + pry + (0.0 if tg is None else tg[0] + tg[1])):
+        return None
+    got = neighbour_sums(
+        own,
+        nbr_v.tolist(),
+        nbr_offset.tolist(),
+        nbr_p.tolist(),
+        nbr_age.tolist(),
+        params,
+        pair_consts(params),
+    )
+    if got is None:
+        return None
+    sums, k, age_max = got
+    _, _, ox, oy, px, py = own
+    return _vehicle_result((px, py), (ox, oy), tg, sums, k, (prx, pry), dt, params, age_max)
+
+
+def _vehicle_result(
+    own: tuple[float, float],
+    offset: tuple[float, float],
+    target: list[float] | None,
+    sums: list[float],
+    k: int,
+    prev: tuple[float, float],
+    dt: float,
+    params: CvpfParams,
+    age_max: float,
+) -> StepResult:
+    """The shared tail on Python floats, as a StepResult."""
     vl, am = params.v_limit, params.a_max
-    r = _finish(_FLOATS, (px, py), (ox, oy), tg, sums, float(k), (prx, pry), dt, vl, am, params)
+    r = _finish(_FLOATS, own, offset, target, sums, float(k), prev, dt, vl, am, params)
     return StepResult(
         cmd=np.array(r[0:2]),
         v_target=np.array(r[2:4]),
