@@ -24,10 +24,15 @@ class PeerStats:
     @property
     def loss_pct(self) -> float:
         """Percentage of this peer's states (by their seq) that never arrived."""
+        expected, lost = self.expected_lost()
+        return 100.0 * lost / expected if expected > 0 else 0.0
+
+    def expected_lost(self) -> tuple[int, int]:
+        """(states expected from the seqs seen, states of them that never arrived)."""
         if self.first_state_seq is None:
-            return 0.0
+            return 0, 0
         expected = self.last_state_seq - self.first_state_seq + 1
-        return 100.0 * max(0, expected - self.states) / expected if expected > 0 else 0.0
+        return expected, max(0, expected - self.states)
 
 
 @dataclass
@@ -41,6 +46,8 @@ class LinkStats:
     drops: dict[DropReason, int] = field(default_factory=lambda: dict.fromkeys(DropReason, 0))
     handler_errors: int = 0  # on_message callbacks that raised (logged, never propagated)
     peers: dict[int, PeerStats] = field(default_factory=dict)
+    _expected: int = field(default=0, repr=False)  # sum of the peers' expected states
+    _lost: int = field(default=0, repr=False)  # sum of their states never arrived
 
     @property
     def dropped(self) -> int:
@@ -57,22 +64,30 @@ class LinkStats:
 
     def note_state(self, sender: int, state_seq: int) -> None:
         p = self.peer(sender)
+        if state_seq == p.last_state_seq + 1 and p.first_state_seq is not None:
+            # The next state in order (nearly every one): one more expected and received, as
+            # many lost as before.
+            p.states += 1
+            p.last_state_seq = state_seq
+            self._expected += 1
+            return
+        before = p.expected_lost()
         p.states += 1
         if p.first_state_seq is None or state_seq < p.first_state_seq:
             p.first_state_seq = state_seq
         if state_seq > p.last_state_seq:
             p.last_state_seq = state_seq
+        after = p.expected_lost()
+        self._expected += after[0] - before[0]
+        self._lost += after[1] - before[1]
 
     @property
     def loss_pct(self) -> float:
-        """State loss over all peers, weighted by the states each one sent."""
-        expected = lost = 0
-        for p in self.peers.values():
-            if p.first_state_seq is None:
-                continue
-            e = p.last_state_seq - p.first_state_seq + 1
-            expected += e
-            lost += max(0, e - p.states)
+        """State loss over all peers, weighted by the states each one sent.
+
+        Kept as running totals by `note_state` (a state report reads it 10 times a second and
+        an agent of a 100-vehicle swarm has 99 peers to sum over otherwise)."""
+        expected, lost = self._expected, self._lost
         return 100.0 * lost / expected if expected else 0.0
 
     def as_dict(self) -> dict[str, object]:
