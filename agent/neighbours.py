@@ -9,13 +9,17 @@ one (UDP reorders).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class NeighbourState:
-    """One neighbour's report in the swarm frame (ENU), as the table keeps it."""
+class NeighbourState(NamedTuple):
+    """One neighbour's report in the swarm frame (ENU), as the table keeps it.
+
+    A NamedTuple (immutable): one is built per state heard, ~100 a second per vehicle at
+    N=100, and a frozen dataclass's __init__ costs three times as much."""
 
     vid: int
     t: float  # sender's timestamp (UNIX seconds; same host clock in SITL, GPS/NTP in the field)
@@ -42,6 +46,9 @@ class NeighbourSet:
     @property
     def max_age(self) -> float:
         return float(self.age.max()) if len(self.ids) else 0.0
+
+
+_BY_VID = attrgetter("vid")
 
 
 class NeighbourTable:
@@ -81,35 +88,33 @@ class NeighbourTable:
         Reports stamped in the future (clock skew) count as age 0; stale reports are also
         removed from the table so a vanished vehicle leaves for good until it speaks again.
         """
-        kept: list[NeighbourState] = []
-        ages: list[float] = []
+        # Runs every control tick over every neighbour heard in the last timeout (at N=100
+        # ~50, most of them out of range): one pass with locals, and the ages of the few kept.
         r2 = comm_range**2
         ox, oy = own_xy
+        timeout = self.timeout_s
         latest = self._latest
-        stale = []
-        for vid, r in latest.items():
-            age = now - r.t
-            if age > self.timeout_s:
-                stale.append(vid)
+        kept: list[NeighbourState] = []
+        stale: list[int] = []
+        for r in latest.values():
+            if now - r.t > timeout:
+                stale.append(r.vid)
                 continue
-            dx, dy = r.x - ox, r.y - oy
-            if dx * dx + dy * dy >= r2:
-                continue
-            kept.append(r)
-            ages.append(age if age > 0.0 else 0.0)
+            dx = r.x - ox
+            dy = r.y - oy
+            if not dx * dx + dy * dy >= r2:
+                kept.append(r)
         for vid in stale:
             del latest[vid]
+        kept.sort(key=_BY_VID)  # ids in ascending order (logs and reports); the law does not care
         k = len(kept)
-        if k > 1:  # ids in ascending order (logs and reports); the law does not care
-            order = sorted(range(k), key=lambda i: kept[i].vid)
-            kept = [kept[i] for i in order]
-            ages = [ages[i] for i in order]
+        ages = [now - r.t for r in kept]
         a = np.array([(r.x, r.y, r.vx, r.vy, r.z) for r in kept], dtype=float).reshape(k, 5)
         return NeighbourSet(
             ids=tuple(r.vid for r in kept),
             p=a[:, 0:2],
             v=a[:, 2:4],
             z=a[:, 4],
-            age=np.array(ages, dtype=float).reshape(k),
+            age=np.array([x if x > 0.0 else 0.0 for x in ages], dtype=float).reshape(k),
             states=tuple(kept),
         )

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, fields
 from enum import Enum
 from operator import attrgetter, itemgetter
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -251,15 +251,15 @@ def decode(body: bytes) -> Message:
     return msg
 
 
-@dataclass(frozen=True, slots=True)
-class StateDigest:
+class StateDigest(NamedTuple):
     """The fields of a VehicleState that a peer's control law reads, decoded lazily.
 
     A vehicle hears every neighbour's state at 10 Hz and uses nine of its 31 fields; the rest
     (link counters, timing percentiles, mission phase, ...) are for the GCS. An endpoint
     opened with `state_digests=True` hands these instead of VehicleState objects: after the
     tag verified, only these fields are type- and range-checked (a bad one drops the datagram
-    as `undecodable`), the others are never looked at.
+    as `undecodable`), the others are never looked at. A NamedTuple (immutable like the
+    message): a frozen dataclass's __init__ costs three times as much, once per datagram.
     """
 
     vehicle_id: int
@@ -275,7 +275,7 @@ class StateDigest:
 
 _VS_NAMES = _SPECS[VehicleState].names
 #: Where each digest field sits in the body array (after the type code at 0).
-_DIGEST_AT = tuple(1 + _VS_NAMES.index(f) for f in StateDigest.__dataclass_fields__)
+_DIGEST_AT = tuple(1 + _VS_NAMES.index(f) for f in StateDigest._fields)
 _digest_fields = itemgetter(*_DIGEST_AT)
 _VS_CODE = TYPE_CODES[VehicleState]
 _ARRAY16 = 0xDC

@@ -19,6 +19,7 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from swarmlink.codec import DecodeError, DropReason, decode, encode
 from swarmlink.keys import SwarmKey, key_id
@@ -46,9 +47,11 @@ class Frame:
     msg: Message
 
 
-@dataclass(frozen=True, slots=True)
-class RawFrame:
-    """A frame whose tag verified but whose body is not yet decoded."""
+class RawFrame(NamedTuple):
+    """A frame whose tag verified but whose body is not yet decoded.
+
+    A NamedTuple, not a frozen dataclass: every datagram received builds one, and a frozen
+    dataclass's __init__ (one object.__setattr__ per field) costs three times as much."""
 
     sender_id: int
     boot_id: int

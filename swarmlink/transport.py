@@ -305,52 +305,54 @@ class LinkEndpoint:
     # --- receiving ----------------------------------------------------------------------------
 
     def _receive(self, data: bytes, addr: Addr) -> None:
+        # Every datagram a node hears runs this (an agent of a 100-vehicle swarm: ~100 a
+        # second), so the frame is unpacked into locals once.
         stats = self.stats
         try:
-            raw = self.signer.verify(data)
+            sender, boot, seq, ts, body = self.signer.verify(data)
         except DecodeError as exc:
             stats.drop(exc.reason)
             return
-        if raw.sender_id == self.sender_id:
+        if sender == self.sender_id:
             return  # our own multicast datagram looped back
-        reason = self.guard.check(raw.sender_id, raw.boot_id, raw.seq, raw.timestamp, self._clock())
+        reason = self.guard.check(sender, boot, seq, ts, self._clock())
         if reason is not None:
             stats.drop(reason)
             return
         msg: Message | StateDigest
         try:
-            if self.state_digests and body_type_code(raw.body) == _STATE_CODE:
-                msg = decode_state_digest(raw.body)
+            if self.state_digests and body_type_code(body) == _STATE_CODE:
+                msg = decode_state_digest(body)
                 kind: type = VehicleState
                 claimed: int | None = msg.vehicle_id
             else:
-                msg = decode(raw.body)
+                msg = decode(body)
                 kind = type(msg)
                 claimed = _claimed_sender(msg)
         except DecodeError as exc:
             stats.drop(exc.reason)
             return
-        if claimed is not None and claimed != raw.sender_id:
+        if claimed is not None and claimed != sender:
             stats.drop(DropReason.SPOOFED)
             return
         allowed = self._allowed.get(kind)
-        if allowed is not None and raw.sender_id not in allowed:
+        if allowed is not None and sender not in allowed:
             stats.drop(DropReason.UNAUTHORIZED)
-            stats.peer(raw.sender_id).unauthorized += 1
+            stats.peer(sender).unauthorized += 1
             return
         if kind is VehicleState:  # newest state only: one sent earlier is superseded
-            newest = self._newest_state.get(raw.sender_id)
-            if newest is not None and newest[0] == raw.boot_id and raw.seq < newest[1]:
+            newest = self._newest_state.get(sender)
+            if newest is not None and newest[0] == boot and seq < newest[1]:
                 stats.drop(DropReason.REORDERED)
                 return
-            self._newest_state[raw.sender_id] = (raw.boot_id, raw.seq)
+            self._newest_state[sender] = (boot, seq)
         stats.received += 1
-        peer = stats.peer(raw.sender_id)
+        peer = stats.peer(sender)
         peer.received += 1
         peer.last_rx_time = self._clock()
         if kind is VehicleState:
-            stats.note_state(raw.sender_id, msg.seq)  # type: ignore[union-attr]
-        self._dispatch(msg, raw.sender_id, addr)
+            stats.note_state(sender, msg.seq)  # type: ignore[union-attr]
+        self._dispatch(msg, sender, addr)
 
     def _dispatch(self, msg: Message | StateDigest, sender: int, addr: Addr) -> None:
         for cb in tuple(self._listeners.get(type(msg), ())):
