@@ -144,23 +144,21 @@ def control_step(
     own_off = plan.offset_of(own_id)
     if own_off is None:
         raise FormationPlanError(f"vehicle {own_id} has no slot in this formation")
-    member_idx = [i for i, vid in enumerate(nbrs.ids) if vid in plan.slots]
-    other_idx = [i for i, vid in enumerate(nbrs.ids) if vid not in plan.slots]
-    m = np.asarray(member_idx, dtype=int)
-    nbr_off = np.array([plan.offsets[plan.slots[nbrs.ids[i]]] for i in member_idx]).reshape(-1, 2)
+    slots, ids = plan.slots, nbrs.ids
+    member_slots = [slots[vid] for vid in ids if vid in slots]
+    if len(member_slots) == len(ids):  # every neighbour flies the formation (the usual case)
+        members, other_idx = ids, []
+        nbr_p, nbr_v, nbr_age = nbrs.p, nbrs.v, nbrs.age
+    else:
+        member_idx = [i for i, vid in enumerate(ids) if vid in slots]
+        other_idx = [i for i, vid in enumerate(ids) if vid not in slots]
+        members = tuple(ids[i] for i in member_idx)
+        m = np.asarray(member_idx, dtype=int)
+        nbr_p, nbr_v, nbr_age = nbrs.p[m], nbrs.v[m], nbrs.age[m]
+    nbr_off = plan.offsets[member_slots].reshape(-1, 2)
     tgt = np.array(target, dtype=float)
     step = cvpf.vehicle_step(
-        own_p,
-        own_v,
-        own_off,
-        nbrs.p[m].reshape(-1, 2),
-        nbrs.v[m].reshape(-1, 2),
-        nbr_off,
-        nbrs.age[m],
-        tgt,
-        prev_cmd,
-        dt,
-        params,
+        own_p, own_v, own_off, nbr_p, nbr_v, nbr_off, nbr_age, tgt, prev_cmd, dt, params
     )
     cmd = step.cmd
     if other_idx:
@@ -180,7 +178,7 @@ def control_step(
         cmd=(float(cmd[0]), float(cmd[1]), vz),
         slot=(float(tgt[0] + own_off[0]), float(tgt[1] + own_off[1])),
         offset=(float(own_off[0]), float(own_off[1])),
-        members=tuple(nbrs.ids[i] for i in member_idx),
-        bystanders=tuple(nbrs.ids[i] for i in other_idx),
+        members=members,
+        bystanders=tuple(ids[i] for i in other_idx),
         step=step,
     )

@@ -139,5 +139,5 @@ def formation_tick(
     cmd = step.cmd
     if own is not None:  # the autopilot holds its velocity estimate: ask for what it misses
         cmd = (cmd[0] - own.bias[0], cmd[1] - own.bias[1], cmd[2])
-        step = replace(step, cmd=cmd)
+        step = LastStep(cmd, step.slot, step.offset, step.members)
     return FormationTick(step, prev_cmd, motion, cmd, note)
