@@ -47,6 +47,7 @@ from agent.snapshot import Snapshot
 from agent.states import FlightState, FlightStateMachine, Transition
 from agent.tick import ControlState, formation_tick, own_from
 from agent.velocity_bias import VelocityBiasObserver
+from agent.wakeup import Wakeup
 from agent.watchdog import LoopStallWatchdog, WatchdogThread
 from duss.errors import AutopilotError
 from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
@@ -132,8 +133,8 @@ class Agent:
         # The task runtime.
         self._tasks: list[asyncio.Task[None]] = []
         self._bg: set[asyncio.Task[Any]] = set()
-        self._wake = asyncio.Event()
-        self._report_now = asyncio.Event()  # a state change goes out at once, not at the next tick
+        self._wake = Wakeup()  # the autopilot changed: supervise now
+        self._report_now = Wakeup()  # a state change goes out at once, not at the next tick
         self.freeze = LoopFreeze(lambda d: self.event("info", d)) if fault_hooks else None
         self._watchdog_thread: WatchdogThread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -304,8 +305,7 @@ class Agent:
     # ------------------------------------------------------------------------------ tasks
     async def _telemetry_task(self) -> None:
         while True:
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), 0.1)
+            await self._wake.wait(0.1)
             self._wake.clear()
             self._supervise(self.ap.snapshot(), time.monotonic())
 
@@ -415,8 +415,7 @@ class Agent:
         period = 1.0 / self.cfg.link.state_rate_hz
         gcs = self.cfg.gcs_addr
         while True:
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._report_now.wait(), period)
+            await self._report_now.wait(period)
             self._report_now.clear()
             msg = self.vehicle_state()
             if self.link is not None and not self.link.closed:
