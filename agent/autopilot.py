@@ -62,7 +62,8 @@ STREAM_RATES: dict[str, float] = {
     "fixedwing_metrics": 1.0,  # VFR_HUD
 }
 
-_HEALTH_FIELDS = (
+#: The MAVSDK Health checks a snapshot reports as failing (is_armable is reported apart).
+HEALTH_FIELDS = (
     "is_gyrometer_calibration_ok",
     "is_accelerometer_calibration_ok",
     "is_magnetometer_calibration_ok",
@@ -70,6 +71,18 @@ _HEALTH_FIELDS = (
     "is_global_position_ok",
     "is_home_position_ok",
 )
+
+#: (names of the failing health checks, all of them ok, armable)
+HealthSummary = tuple[tuple[str, ...], bool, bool]
+
+
+def health_summary(h: Any) -> HealthSummary:
+    """What a snapshot reports of one MAVSDK Health: the failing checks by short name
+    ("is_local_position_ok" -> "local_position"), whether none fails, and is_armable."""
+    failing = tuple(
+        f.removeprefix("is_").removesuffix("_ok") for f in HEALTH_FIELDS if not getattr(h, f)
+    )
+    return failing, not failing, bool(h.is_armable)
 
 
 class Autopilot:
@@ -106,7 +119,9 @@ class Autopilot:
         self._in_air = False
         self._landed_state = "UNKNOWN"
         self._battery = -1.0
-        self._health: Any = None
+        # (failing checks, health ok, armable) of the newest health report, summed up once
+        # per report (~1 Hz) rather than in every snapshot (40 a second).
+        self._health: HealthSummary = (("no_health_report",), False, False)
         self._last_heard = math.nan
         self.on_change: Callable[[], None] | None = None  # mode/armed/landed/connection changes
 
@@ -227,7 +242,7 @@ class Autopilot:
             self._battery = -1.0 if not math.isfinite(pct) or pct < 0 else min(1.0, pct / 100.0)
 
         def on_health(h: Any, _ud: Any) -> None:
-            self._health = h
+            self._health = health_summary(h)
 
         def on_connected(c: bool, _ud: Any) -> None:
             if bool(c) != self._connected:
@@ -286,19 +301,7 @@ class Autopilot:
     # -- reading ---------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
         p = self._position
-        h = self._health
-        failing: tuple[str, ...] = ()
-        health_ok = armable = False
-        if h is not None:
-            failing = tuple(
-                f.removeprefix("is_").removesuffix("_ok")
-                for f in _HEALTH_FIELDS
-                if not getattr(h, f)
-            )
-            health_ok = not failing
-            armable = bool(h.is_armable)
-        else:
-            failing = ("no_health_report",)
+        failing, health_ok, armable = self._health
         return Snapshot(
             connected=self._connected,
             lat=p.latitude_deg if p is not None else math.nan,

@@ -5,10 +5,12 @@ from __future__ import annotations
 import math
 import threading
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from agent.autopilot import HEALTH_FIELDS, Autopilot, health_summary
 from agent.frames import SwarmFrame, enu_to_ned, ned_to_enu
 from agent.neighbours import NeighbourState, NeighbourTable
 from agent.watchdog import GcsLossLevel, GcsLossWatchdog, LoopStallWatchdog, WatchdogThread
@@ -198,3 +200,32 @@ def test_reported_percentiles_equal_numpy() -> None:
     for n in (1, 2, 7, 400):
         values = deque(rng.exponential(0.05, n).tolist())
         assert np.allclose(_p50_p99(values), np.percentile(list(values), (50, 99)), rtol=1e-12)
+
+
+# -- the autopilot's health report ------------------------------------------------------------
+def _health(**failing: bool) -> SimpleNamespace:
+    ok = dict.fromkeys((*HEALTH_FIELDS, "is_armable"), True)
+    return SimpleNamespace(**{**ok, **failing})
+
+
+def test_health_summary_names_the_failing_checks() -> None:
+    assert health_summary(_health()) == ((), True, True)
+    bad = _health(is_local_position_ok=False, is_home_position_ok=False, is_armable=False)
+    assert health_summary(bad) == (("local_position", "home_position"), False, False)
+
+
+def test_a_snapshot_reports_the_newest_health_summary() -> None:
+    ap = Autopilot("udpin://127.0.0.1:14540")
+    snap = ap.snapshot()  # no report yet
+    assert (snap.health_failing, snap.health_ok, snap.armable) == (
+        ("no_health_report",),
+        False,
+        False,
+    )
+    ap._health = health_summary(_health(is_gyrometer_calibration_ok=False))
+    snap = ap.snapshot()
+    assert (snap.health_failing, snap.health_ok, snap.armable) == (
+        ("gyrometer_calibration",),
+        False,
+        True,
+    )
