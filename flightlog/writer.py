@@ -136,16 +136,26 @@ class FlightLogWriter:
         """Append one row; flushes to the OS if the last flush is `flush_interval` old."""
         if self._file is None:
             raise FlightLogError(f"{self.path}: write after close")
-        unknown = [k for k in row if k not in self._index]
-        if unknown:
+        index = self._index
+        if not row.keys() <= index.keys():
+            unknown = [k for k in row if k not in index]
             raise FlightLogError(
                 f"{self.path}: unknown columns {sorted(unknown)}; declare them in extra_columns"
             )
         if row.get("t") is None:
             raise FlightLogError(f"{self.path}: row without 't'")
+        # A control tick writes 20 rows a second of ~20 floats: their cells are
+        # format_value's first branch, inline (the same text; the rest goes through it).
         cells = [""] * len(self.columns)
         for k, v in row.items():
-            cells[self._index[k]] = format_value(v)
+            if type(v) is float:
+                if v - v == 0.0:  # finite
+                    c = f"{v:.6f}".rstrip("0").rstrip(".")
+                    cells[index[k]] = "0" if c == "-0" else c
+                    continue
+                if v != v:  # NaN: the cell stays empty
+                    continue
+            cells[index[k]] = format_value(v)
         if "vehicle" not in row and self._vehicle is not None:
             cells[1] = str(int(self._vehicle))
         self._csv.writerow(cells)

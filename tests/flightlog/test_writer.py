@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import os
 import signal
 import subprocess
@@ -190,3 +191,23 @@ def test_kill_9_loses_less_than_the_flush_interval(tmp_path: Path) -> None:
     nearest = np.abs(rep[np.clip(np.searchsorted(rep, t), 0, len(rep) - 1)] - t)
     nearest = np.minimum(nearest, np.abs(rep[np.clip(np.searchsorted(rep, t) - 1, 0, None)] - t))
     assert nearest.max() < 2e-6  # every row on disk is one the child wrote
+
+
+def test_a_row_cell_is_format_value_of_its_value(tmp_path: Path) -> None:
+    # write() formats finite and NaN floats inline (its hot path): the text must be
+    # format_value's for every kind of value.
+    rng = np.random.default_rng(3)
+    floats = [0.0, -0.0, 1.0, -1.0, 1e-7, -4e-7, 5e-7, 0.1234565, 2.5e15, 1e300, -1e300]
+    floats += [math.nan, math.inf, -math.inf, 5e-324, -5e-324]
+    floats += list(rng.normal(0, 10, 200)) + list(rng.normal(0, 1e-6, 50))
+    others = ["HOLD", "a,b", True, False, 3, -7, (1, 2, 3), (), None, np.float64(0.25)]
+    w = FlightLogWriter(tmp_path / "f.csv", ("a", "b"), vehicle=1)
+    values = [float(v) for v in floats] + others
+    for v in values:
+        w.write({"t": 1.0, "x": v, "a": v, "b": -0.0})
+    w.close()
+    rows = _rows(tmp_path / "f.csv")
+    x, a, b = rows[0].index("x"), rows[0].index("a"), rows[0].index("b")
+    for v, r in zip(values, rows[1:], strict=True):
+        assert r[x] == r[a] == format_value(v), v
+        assert r[b] == "0"
