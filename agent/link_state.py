@@ -39,19 +39,12 @@ class LinkState:
         if isinstance(msg, StateDigest):  # a peer's state, decoded lazily (swarmlink codec)
             if NO_POSITION in msg.health:  # the link takes states from the other vehicles only
                 return
-            self.fanout.heard(sender, msg.position[0], msg.position[1])
+            x, y, z = msg.position
+            vx, vy, _ = msg.velocity
+            offset = msg.offset if msg.slot >= 0 else None
+            self.fanout.heard(sender, x, y)
             self.nbrs.update(
-                NeighbourState(
-                    vid=sender,
-                    t=msg.timestamp,
-                    x=msg.position[0],
-                    y=msg.position[1],
-                    z=msg.position[2],
-                    vx=msg.velocity[0],
-                    vy=msg.velocity[1],
-                    offset=msg.offset if msg.slot >= 0 else None,
-                    state=msg.agent_state,
-                )
+                NeighbourState(sender, msg.timestamp, x, y, z, vx, vy, offset, msg.agent_state)
             )
         elif isinstance(msg, GcsHeartbeat):  # from a GCS id: the link drops every other one
             self.gcs_wd.heartbeat(now)
