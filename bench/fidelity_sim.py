@@ -75,8 +75,7 @@ class SimFlight:
         }
         self.modes: list[tuple[float, int, int, bool]] = []
         self.texts: list[tuple[float, int, str]] = []
-        self._hb_phase = float(rng.uniform(0.0, 1.0))  # heartbeats at 1 Hz, any phase
-        self._next_hb = self._hb_phase
+        self._next_hb = float(rng.uniform(0.0, 1.0))  # heartbeats at 1 Hz, at any phase
         self._k = 0
         sink = self.v.statustext_sink
 
