@@ -437,6 +437,19 @@ class Autopilot:
             await asyncio.sleep(MODE_POLL_S)
         return mode
 
+    async def wait_armable(self, timeout_s: float) -> float:
+        """Until the autopilot reports itself armable; returns the seconds waited. PX4 passes
+        its arming checks ~1.7 s after its position estimate is valid, so "healthy" comes
+        before "armable"; AutopilotError after timeout_s names what still fails."""
+        t0 = time.monotonic()
+        end = t0 + timeout_s
+        while not self._health[2]:
+            if time.monotonic() > end:
+                failing = ", ".join(self._health[0]) or "none of the health checks"
+                raise AutopilotError(f"not armable within {timeout_s:g} s (failing: {failing})")
+            await asyncio.sleep(MODE_POLL_S)
+        return time.monotonic() - t0
+
     async def takeoff(self) -> None:
         await self._action_call("takeoff", self._act().takeoff_async)
 

@@ -39,6 +39,9 @@ log = logging.getLogger("duss.agent")
 #: Before arming, a mode other than Hold must give way to Hold within this long (the mode is
 #: confirmed by the autopilot's 1 Hz heartbeat, so allow for a loaded machine).
 ARM_MODE_CONFIRM_S = 5.0
+#: A takeoff asked for as soon as the autopilot is healthy waits this long for its arming
+#: checks (PX4: ~1.7 s after the position estimate is valid) before it is refused.
+ARMABLE_WAIT_S = 10.0
 
 Note = Callable[[str, str], None]  # (kind, detail) -> the event log
 Spawn = Callable[[Coroutine[Any, Any, Any], str], asyncio.Task[Any]]
@@ -182,6 +185,9 @@ class Executor:
                         "info",
                         f"autopilot was in {left} on the ground: Hold selected before arming",
                     )
+                waited = await ap.wait_armable(ARMABLE_WAIT_S)
+                if waited > 0.5:
+                    self.note("info", f"waited {waited:.1f} s for the autopilot to be armable")
                 await ap.arm()
                 await ap.takeoff()
             elif action == Action.START_OFFBOARD:

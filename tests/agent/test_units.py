@@ -229,3 +229,28 @@ def test_a_snapshot_reports_the_newest_health_summary() -> None:
         False,
         True,
     )
+
+
+def test_a_takeoff_waits_for_the_arming_checks_then_gives_up_naming_them() -> None:
+    """PX4 is healthy (position, home) ~1.7 s before it is armable: the agent's takeoff waits
+    for armable rather than have its arm denied, and past the deadline says what fails."""
+    import asyncio
+
+    from duss.errors import AutopilotError
+
+    async def scenario() -> tuple[float, str]:
+        ap = Autopilot("udpin://127.0.0.1:14540")
+        ap._health = health_summary(_health(is_armable=False))
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.3, lambda: setattr(ap, "_health", health_summary(_health())))
+        waited = await ap.wait_armable(5.0)
+        ap._health = health_summary(_health(is_armable=False, is_home_position_ok=False))
+        try:
+            await ap.wait_armable(0.2)
+        except AutopilotError as exc:
+            return waited, str(exc)
+        return waited, ""
+
+    waited, error = asyncio.run(scenario())
+    assert 0.25 <= waited < 5.0
+    assert error == "not armable within 0.2 s (failing: home_position)"
