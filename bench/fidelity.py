@@ -149,15 +149,13 @@ class Monitor:
                         self.conn.mav.command_long_send(
                             sid, 1, 511, 0, msgid, 1e6 / hz, 0, 0, 0, 0, 0
                         )
-                with self.lock:
-                    self.modes.append((t, sid, m.custom_mode, bool(m.base_mode & 128)))
+                self.add_mode(t, sid, m.custom_mode, bool(m.base_mode & 128))
             elif typ == "STATUSTEXT":
-                with self.lock:
-                    self.texts.append((t, sid, m.text))
+                self.add_text(t, sid, m.text)
             elif typ == "LOCAL_POSITION_NED":
-                self._add(sid, typ, (t, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+                self.add(sid, typ, (t, m.x, m.y, m.z, m.vx, m.vy, m.vz))
             elif typ == "GLOBAL_POSITION_INT":
-                self._add(
+                self.add(
                     sid,
                     typ,
                     (
@@ -172,7 +170,7 @@ class Monitor:
                     ),
                 )
             elif typ == "HIL_STATE_QUATERNION":
-                self._add(
+                self.add(
                     sid,
                     typ,
                     (
@@ -186,9 +184,9 @@ class Monitor:
                     ),
                 )
             elif typ == "ATTITUDE":
-                self._add(sid, typ, (t, m.roll, m.pitch, m.yaw))
+                self.add(sid, typ, (t, m.roll, m.pitch, m.yaw))
             elif typ == "EXTENDED_SYS_STATE":
-                self._add(sid, typ, (t, float(m.landed_state)))
+                self.add(sid, typ, (t, float(m.landed_state)))
 
     @classmethod
     def replay(cls, raw: dict[str, Any], sysid: int) -> Monitor:
@@ -205,9 +203,19 @@ class Monitor:
         rows = self.data.get((sid, "HIL_STATE_QUATERNION"))
         return bool(rows) and rows is not None and time.monotonic() - rows[-1][0] < 1.0
 
-    def _add(self, sid: int, typ: str, row: tuple[float, ...]) -> None:
+    def add(self, sid: int, typ: str, row: tuple[float, ...]) -> None:
+        """One message's row (time first), as the receive thread records it."""
         with self.lock:
             self.data.setdefault((sid, typ), []).append(row)
+
+    def add_mode(self, t: float, sid: int, custom_mode: int, armed: bool) -> None:
+        """One HEARTBEAT: the mode and whether armed."""
+        with self.lock:
+            self.modes.append((t, sid, custom_mode, armed))
+
+    def add_text(self, t: float, sid: int, text: str) -> None:
+        with self.lock:
+            self.texts.append((t, sid, text))
 
     def series(self, sid: int, typ: str, t0: float = -math.inf, t1: float = math.inf) -> np.ndarray:
         with self.lock:

@@ -44,6 +44,7 @@ from fidelity import (  # noqa: E402
     single_metrics,
 )
 
+from duss.errors import DussError  # noqa: E402
 from duss.stack import Ports, world_ports  # noqa: E402
 from sitl import NavState, World, WorldConfig  # noqa: E402
 from sitl.estimator import PX4_SIH_ESTIMATOR, EstimatorModel  # noqa: E402
@@ -56,31 +57,29 @@ NAN3 = (math.nan, math.nan, math.nan)
 
 
 class SimFlight:
-    """One vehicle in a World, flown by the script of bench/fidelity.py's `single_flight`,
-    recorded as fidelity's Monitor records the GCS link (so its analysis runs unchanged)."""
+    """One vehicle in a World, flown by the script of bench/fidelity.py's `single_flight` and
+    recorded into a fidelity Monitor as the GCS link would fill it (so its analysis and its
+    event look-ups run unchanged)."""
 
     def __init__(self, world: World, rng: np.random.Generator) -> None:
         self.w = world
         self.v = world.vehicles[0]
         self.sp: OffboardSetpoint | None = None  # MAVSDK's offboard stream (None: stopped)
-        self.rows: dict[str, list[tuple[float, ...]]] = {
-            k: []
-            for k in (
-                "LOCAL_POSITION_NED",
-                "GLOBAL_POSITION_INT",
-                "HIL_STATE_QUATERNION",
-                "ATTITUDE",
-                "EXTENDED_SYS_STATE",
-            )
+        self.mon = Monitor.replay({"series": {}, "texts": [], "modes": []}, self.v.sysid)
+        # estimate and truth in NED: GLOBAL_POSITION_INT and HIL_STATE_QUATERNION are
+        # geodetic on the wire, converted in one batch by `finish`
+        self._ned: dict[str, list[tuple[float, ...]]] = {
+            "GLOBAL_POSITION_INT": [],
+            "HIL_STATE_QUATERNION": [],
         }
-        self.modes: list[tuple[float, int, int, bool]] = []
-        self.texts: list[tuple[float, int, str]] = []
         self._next_hb = float(rng.uniform(0.0, 1.0))  # heartbeats at 1 Hz, at any phase
         self._k = 0
+        self._per_sp = round(1.0 / (SETPOINT_HZ * world.dt))
+        self._per_row = round(1.0 / (SAMPLE_HZ * world.dt))
         sink = self.v.statustext_sink
 
         def on_text(sysid: int, sev: int, text: str) -> None:
-            self.texts.append((self.w.sim_time, sysid, text))
+            self.mon.add_text(self.w.sim_time, sysid, text)
             sink(sysid, sev, text)
 
         self.v.statustext_sink = on_text
@@ -92,18 +91,16 @@ class SimFlight:
 
     def tick(self) -> None:
         w, v = self.w, self.v
-        per_sp = round(1.0 / (SETPOINT_HZ * w.dt))
-        per_row = round(1.0 / (SAMPLE_HZ * w.dt))
-        if self.sp is not None and self._k % per_sp == 0:
+        if self.sp is not None and self._k % self._per_sp == 0:
             v.offboard_setpoint(self.sp)
         w.tick()
         self._k += 1
         t = w.sim_time
-        if self._k % per_row == 0:
+        if self._k % self._per_row == 0:
             self._sample(t)
         if t >= self._next_hb:
             self._next_hb += 1.0
-            self.modes.append((t, v.sysid, custom_mode(v.nav_state), bool(v.armed)))
+            self.mon.add_mode(t, v.sysid, custom_mode(v.nav_state), bool(v.armed))
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds / self.w.dt)):
@@ -119,31 +116,30 @@ class SimFlight:
         raise TimeoutError(f"simulated {timeout:.0f} s without {what}")
 
     def _sample(self, t: float) -> None:
-        ph, i = self.w.phys, 0
-        ep, evel, tp, tv = ph.est_pos[i], ph.est_vel[i], ph.pos[i], ph.vel[i]
-        self.rows["LOCAL_POSITION_NED"].append((t, *map(float, ep), *map(float, evel)))
-        self.rows["GLOBAL_POSITION_INT"].append((t, *map(float, ep), *map(float, evel)))
-        self.rows["HIL_STATE_QUATERNION"].append((t, *map(float, tp), *map(float, tv)))
-        self.rows["ATTITUDE"].append((t, float(ph.roll[i]), float(ph.pitch[i]), float(ph.yaw[i])))
-        self.rows["EXTENDED_SYS_STATE"].append((t, float(int(self.v.landed_state))))
+        ph, i, sid, add = self.w.phys, 0, self.v.sysid, self.mon.add
+        est = (t, *map(float, ph.est_pos[i]), *map(float, ph.est_vel[i]))
+        add(sid, "LOCAL_POSITION_NED", est)
+        add(sid, "ATTITUDE", (t, float(ph.roll[i]), float(ph.pitch[i]), float(ph.yaw[i])))
+        add(sid, "EXTENDED_SYS_STATE", (t, float(int(self.v.landed_state))))
+        self._ned["GLOBAL_POSITION_INT"].append(est)
+        self._ned["HIL_STATE_QUATERNION"].append(
+            (t, *map(float, ph.pos[i]), *map(float, ph.vel[i]))
+        )
 
-    # -- what the monitor would have seen ------------------------------------------------
-    def monitor(self) -> Monitor:
-        """The recording as fidelity's Monitor holds it: NED positions become geodetic here,
-        in one batch (GLOBAL_POSITION_INT and the truth are geodetic on the wire)."""
+    def finish(self) -> Monitor:
+        """The monitor with the geodetic series added (GLOBAL_POSITION_INT also carries the
+        height above home, as on the wire)."""
         lat0, lon0, alt0 = self.v.origin
         home_alt = self.v.home.alt if self.v.home is not None else alt0
-        series: dict[str, list[list[float]]] = {}
-        for typ, rows in self.rows.items():
+        for typ, rows in self._ned.items():
             a = np.array(rows, dtype=float)
-            if typ in ("GLOBAL_POSITION_INT", "HIL_STATE_QUATERNION") and len(a):
-                lat, lon, alt = pymap3d.ned2geodetic(a[:, 1], a[:, 2], a[:, 3], lat0, lon0, alt0)
-                cols = [a[:, 0], lat, lon, alt, a[:, 4], a[:, 5], a[:, 6]]
-                if typ == "GLOBAL_POSITION_INT":
-                    cols.append(alt - home_alt)
-                a = np.stack(cols, axis=1)
-            series[typ] = a.tolist()
-        return Monitor.replay({"series": series, "texts": self.texts, "modes": self.modes}, 1)
+            lat, lon, alt = pymap3d.ned2geodetic(a[:, 1], a[:, 2], a[:, 3], lat0, lon0, alt0)
+            cols = [a[:, 0], lat, lon, alt, a[:, 4], a[:, 5], a[:, 6]]
+            if typ == "GLOBAL_POSITION_INT":
+                cols.append(alt - home_alt)
+            for row in np.stack(cols, axis=1).tolist():
+                self.mon.add(self.v.sysid, typ, tuple(row))
+        return self.mon
 
     # -- the script ----------------------------------------------------------------------
     def takeoff(self, fl: Flight, tag: str) -> None:
@@ -153,21 +149,18 @@ class SimFlight:
         v.arm(False)
         self.run(0.05)  # MAVSDK waits for the arm ack before it sends the takeoff
         v.takeoff(math.nan, math.nan, math.nan)
-        mon_modes = self.modes
-        t_arm = fl.ev[f"{tag}arm"]
+        sid, t_arm = v.sysid, fl.ev[f"{tag}arm"]
         t_tko = self.until(
-            lambda: next((t for t, _, m, _ in mon_modes if t >= t_arm and m == TAKEOFF), None),
-            10,
-            "Takeoff mode",
+            lambda: self.mon.first_mode(sid, t_arm, lambda m, a: m == TAKEOFF), 10, "Takeoff mode"
         )
         fl.ev[f"{tag}takeoff_hold"] = self.until(
-            lambda: next((t for t, _, m, _ in mon_modes if t >= t_tko and m == HOLD), None),
+            lambda: self.mon.first_mode(sid, t_tko, lambda m, a: m == HOLD),
             40,
             "Hold after takeoff",
         )
 
     def fly(self, fl: Flight, hover_s: float) -> None:
-        v = self.v
+        v, mon, sid = self.v, self.mon, self.v.sysid
         self.until(lambda: v.home is not None and v.can_arm() is None, 30, "health ok")
         fl.ev["ready"] = self.now
         self.takeoff(fl, "")
@@ -210,11 +203,10 @@ class SimFlight:
         self.run(3.0)
         fl.ev["rtl"] = self.now
         v.rtl()
-        fl.ev["rtl_landed"] = self.until(
-            lambda: _first_landed(self.rows, fl.ev["rtl"] + 1), 180, "RTL landing"
-        )
+        t = fl.ev["rtl"] + 1
+        fl.ev["rtl_landed"] = self.until(lambda: mon.first_landed(sid, t), 180, "RTL landing")
         fl.ev["rtl_disarmed"] = self.until(
-            lambda: _first_mode(self.modes, fl.ev["rtl"] + 1, lambda m, a: not a), 30, "disarm"
+            lambda: mon.first_mode(sid, t, lambda m, a: not a), 30, "RTL disarm"
         )
         self.run(2.0)
         self.takeoff(fl, "2_")
@@ -222,38 +214,24 @@ class SimFlight:
         self.run(0.05)
         v.set_mode(NavState.OFFBOARD)
         t = self.now
-        self.until(
-            lambda: _first_mode(self.modes, t - 0.5, lambda m, a: m == OFFBOARD), 10, "OFFBOARD"
-        )
+        self.until(lambda: mon.first_mode(sid, t - 0.5, lambda m, a: m == OFFBOARD), 10, "OFFBOARD")
         self.run(2.0)
         self.sp = None  # the client is gone
         fl.ev["setpoints_stop"] = t = self.now
         fl.ev["failsafe"] = self.until(
-            lambda: next((x for x, _, s in self.texts if x >= t and "ailsafe" in s), None),
-            10,
-            "failsafe text",
+            lambda: mon.first_text(sid, "ailsafe", t), 10, "failsafe text"
         )
         fl.ev["fallback_mode"] = self.until(
-            lambda: _first_mode(self.modes, t, lambda m, a: m != OFFBOARD), 10, "fallback"
+            lambda: mon.first_mode(sid, t, lambda m, a: m != OFFBOARD), 10, "leaving OFFBOARD"
         )
-        fl.ev["loss_landed"] = self.until(lambda: _first_landed(self.rows, t), 60, "landing")
+        fl.ev["loss_landed"] = self.until(lambda: mon.first_landed(sid, t), 60, "landing")
         fl.ev["loss_disarmed"] = self.until(
-            lambda: _first_mode(self.modes, t, lambda m, a: not a), 30, "disarm"
+            lambda: mon.first_mode(sid, t, lambda m, a: not a), 30, "disarm"
         )
 
 
 def _vel(n: float, e: float, d: float, yaw_deg: float) -> OffboardSetpoint:
     return OffboardSetpoint(NAN3, (n, e, d), NAN3, math.radians(yaw_deg), math.nan)
-
-
-def _first_mode(
-    modes: list[tuple[float, int, int, bool]], after: float, pred: Callable[[int, bool], bool]
-) -> float | None:
-    return next((t for t, _, m, a in modes if t >= after and pred(m, a)), None)
-
-
-def _first_landed(rows: dict[str, list[tuple[float, ...]]], after: float) -> float | None:
-    return next((r[0] for r in rows["EXTENDED_SYS_STATE"] if r[0] >= after and r[1] == 1), None)
 
 
 class _Quiet(dict[str, float]):
@@ -283,23 +261,34 @@ def fly_one(
         fl = Flight(ev=_Quiet())
         sim.fly(fl, hover_s)
         ap = Autopilot("sitl", Ports(), 1, math.nan, lambda: None)
-        return single_metrics(ap, sim.monitor(), fl)
+        return single_metrics(ap, sim.finish(), fl)
     finally:
         w.close()
 
 
 def _model_with(overrides: list[str]) -> EstimatorModel:
+    """PX4_SIH_ESTIMATOR with `--model FIELD=V[,V,V]` changes (one value: every axis)."""
     m = PX4_SIH_ESTIMATOR
-    kw: dict[str, Any] = {f: getattr(m, f) for f in vars(m)}
+    changes: dict[str, Any] = {}
     for ov in overrides:
         name, _, value = ov.partition("=")
-        if name not in kw:
-            raise SystemExit(f"fidelity_sim: no estimator field {name!r} (have {sorted(kw)})")
-        vals = [float(x) for x in value.split(",")]
-        scalar = np.ndim(kw[name]) == 0
-        kw[name] = vals[0] if scalar else tuple(vals * (3 // len(vals)))
-    args: dict[str, Any] = {k: tuple(v) if isinstance(v, np.ndarray) else v for k, v in kw.items()}
-    return EstimatorModel(**args)
+        if name not in vars(m):
+            raise SystemExit(f"fidelity_sim: no estimator field {name!r} (have {sorted(vars(m))})")
+        vals = _floats(ov, value)
+        if np.ndim(getattr(m, name)) == 0:
+            changes[name] = vals[0]
+        elif len(vals) in (1, 3):
+            changes[name] = tuple(vals * (3 // len(vals)))
+        else:
+            raise SystemExit(f"fidelity_sim: --model {ov}: give one value or three (N, E, D)")
+    return m.replace(**changes)
+
+
+def _floats(arg: str, value: str) -> list[float]:
+    try:
+        return [float(x) for x in value.split(",")]
+    except ValueError:
+        raise SystemExit(f"fidelity_sim: {arg!r}: expected NAME=NUMBER[,NUMBER...]") from None
 
 
 def main() -> int:
@@ -315,10 +304,13 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the per-seed metrics here")
     a = ap.parse_args()
     model = None if a.ideal else _model_with(a.model)
-    params = {k: float(v) for k, _, v in (p.partition("=") for p in a.param)}
+    params = {p.partition("=")[0]: _floats(p, p.partition("=")[2])[0] for p in a.param}
     runs: list[dict[str, float]] = []
     for s in range(a.first_seed, a.first_seed + a.seeds):
-        runs.append(fly_one(s, model, params, a.hover_s, a.port_base))
+        try:
+            runs.append(fly_one(s, model, params, a.hover_s, a.port_base))
+        except DussError as exc:  # a bad --param, a port in use: one line, not a traceback
+            raise SystemExit(f"fidelity_sim: {exc}") from None
         print(f"  seed {s}: done", file=sys.stderr, flush=True)
     px4: list[dict[str, float]] = []
     if a.against is not None:

@@ -9,6 +9,8 @@ is that error, for N vehicles at once (docs/sitl.md, "Estimator"); `--ideal` tur
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 # EKF2's first global position, counted from the simulator's start. Measured on the wire with
@@ -52,6 +54,14 @@ class EstimatorModel:
         self.drift_sigma, self.drift_tau = np.array(drift_sigma), np.array(drift_tau)
         self.touchdown_unseen = touchdown_unseen
         self.vel_noise_sigma, self.vel_noise_tau = np.array(vel_noise_sigma), vel_noise_tau
+
+    def replace(self, **changes: Any) -> EstimatorModel:
+        """This model with some of its fields changed (fitting it, tests)."""
+        unknown = set(changes) - set(vars(self))
+        if unknown:
+            raise TypeError(f"EstimatorModel has no field {', '.join(sorted(unknown))}")
+        now = {k: tuple(v) if isinstance(v, np.ndarray) else v for k, v in vars(self).items()}
+        return EstimatorModel(**{**now, **changes})
 
 
 PX4_SIH_ESTIMATOR = EstimatorModel(
@@ -118,9 +128,6 @@ class Estimator:
         self.ep += dep * dt
         self.est_pos = pos + self.ep
         self.pos_deriv = vel + dep
-        if em.vel_noise_sigma.any():
-            a = np.exp(-dt / em.vel_noise_tau)
-            self.vnoise = a * self.vnoise + em.vel_noise_sigma * np.sqrt(1.0 - a * a) * xi[2]
-            self.est_vel = vel + self.ev + self.vnoise
-        else:
-            self.est_vel = vel + self.ev
+        a = np.exp(-dt / em.vel_noise_tau)
+        self.vnoise = a * self.vnoise + em.vel_noise_sigma * np.sqrt(1.0 - a * a) * xi[2]
+        self.est_vel = vel + self.ev + self.vnoise

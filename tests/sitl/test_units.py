@@ -262,3 +262,15 @@ def test_a_vertical_speed_is_flown_on_the_height_derivative() -> None:
     assert err[1] == pytest.approx(-2.0 + 0.0 - -2.3, abs=1e-9)  # on vz (no P term: at sp)
     assert err[2] == pytest.approx(0.3, abs=1e-9)  # no speed demanded: on vz
     assert err[3] == pytest.approx(0.35 - (0.5 * 0.15 + 0.5 * 0.55), abs=1e-9)
+
+
+def test_an_estimator_model_with_some_fields_changed() -> None:
+    from sitl.estimator import PX4_SIH_ESTIMATOR as base
+
+    still = base.replace(drive_sigma=(0.0, 0.0, 0.0), touchdown_unseen=0.2)
+    assert np.array_equal(still.drive_sigma, np.zeros(3))
+    assert still.touchdown_unseen == 0.2
+    assert np.array_equal(still.k2, base.k2) and still.vel_noise_tau == base.vel_noise_tau
+    assert np.array_equal(base.drive_sigma, [0.1265, 0.1955, 0.095])  # the original untouched
+    with pytest.raises(TypeError, match="no field drive"):
+        base.replace(drive=(1.0, 1.0, 1.0))

@@ -20,7 +20,7 @@ from scipy.signal import welch
 
 from duss.stack import world_ports
 from sitl import LandedState, NavState, World, WorldConfig, layout_positions
-from sitl.estimator import EstimatorModel
+from sitl.estimator import PX4_SIH_ESTIMATOR
 from sitl.vehicle import OffboardSetpoint, Result
 
 NAN3 = (math.nan, math.nan, math.nan)
@@ -171,15 +171,12 @@ def test_takeoff_altitude_counts_from_where_the_estimate_armed(
     takeoff; counted from the true ground it would stop 0.4 m short and miss 95 % of it."""
     w = make_world()
     est = w.phys.estimator
-    still = EstimatorModel(
-        k1=(0.67, 0.67, 0.13),
-        k2=(1.22, 1.22, 0.33),
+    est.model = PX4_SIH_ESTIMATOR.replace(  # no random error, a steady measurement offset
         drive_sigma=(0.0, 0.0, 0.0),
-        drive_tau=(1.0, 1.0, 1.0),
         drift_sigma=(0.0, 0.0, 0.0),
         drift_tau=(1e9, 1e9, 1e9),
+        vel_noise_sigma=(0.0, 0.0, 0.0),
     )
-    est.model = still
     est.ep[:], est.ev[:], est.drive[:] = 0.0, 0.0, 0.0
     est.drift[0] = (0.0, 0.0, -0.4)  # the baro/GNSS height reads 0.4 m high, steadily
     est.ep[0] = (0.0, 0.0, -0.4)
