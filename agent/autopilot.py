@@ -4,6 +4,10 @@ Why it looks like this:
 - MAVSDK calls back on its own thread. Telemetry callbacks only store the newest value (one
   attribute write under the GIL, no event-loop wake-up per message), and the control loop reads
   a snapshot at its own rate. That keeps an agent cheap enough to run 100 per machine.
+- Each callback makes MAVSDK's thread win the GIL from the event loop, which cost ~0.1 ms of CPU
+  a callback in a 25-vehicle agent host. So one GLOBAL_POSITION_INT is one callback: the
+  position's, which also stamps the sample; its velocity, already stored by MAVSDK before the
+  callback is queued, is read on the event loop's thread once per new position sample.
 - PX4 streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 Hz on the onboard link by default
   (docs/px4-contract.md section 2); `configure_rates` lowers what we use and turns down what we
   do not, so neither the autopilot link nor MAVSDK's parser does work nobody reads.
@@ -210,10 +214,6 @@ class Autopilot:
             self._position_t = time.monotonic()
             self._last_heard = self._position_t
 
-        def on_velocity(v: Any, _ud: Any) -> None:
-            self._velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
-            self._velocity_t = time.monotonic()
-
         def on_mode(m: FlightMode, _ud: Any) -> None:
             heard()
             if m.name == self._acked_mode:
@@ -250,7 +250,6 @@ class Autopilot:
                 self._changed()
 
         tel.subscribe_position(on_position)
-        tel.subscribe_velocity_ned(on_velocity)
         tel.subscribe_flight_mode(on_mode)
         tel.subscribe_armed(on_armed)
         tel.subscribe_landed_state(on_landed)
@@ -301,6 +300,8 @@ class Autopilot:
     # -- reading ---------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
         p = self._position
+        if p is not None and self._velocity_t != self._position_t:
+            self._read_velocity()
         failing, health_ok, armable = self._health
         return Snapshot(
             connected=self._connected,
@@ -321,6 +322,19 @@ class Autopilot:
             health_failing=failing,
             last_heard_t=self._last_heard,
         )
+
+    def _read_velocity(self) -> None:
+        """The velocity of the newest position sample (GLOBAL_POSITION_INT carries both)."""
+        t = self._position_t
+        tel = self._telemetry
+        if tel is None:
+            return
+        try:
+            v = tel.velocity_ned()
+        except MavsdkError:
+            return  # kept: the previous sample's velocity, with its own time
+        self._velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
+        self._velocity_t = t
 
     def _reported_mode(self) -> str:
         acked = self._acked_mode

@@ -231,6 +231,49 @@ def test_a_snapshot_reports_the_newest_health_summary() -> None:
     )
 
 
+class _VelocityCache:
+    """MAVSDK's cached velocity of the newest GLOBAL_POSITION_INT, counting the reads."""
+
+    def __init__(self) -> None:
+        self.v = SimpleNamespace(north_m_s=1.0, east_m_s=2.0, down_m_s=-0.5)
+        self.reads = 0
+        self.fail = False
+
+    def velocity_ned(self) -> SimpleNamespace:
+        from mavsdk.exceptions import MavsdkError
+
+        self.reads += 1
+        if self.fail:
+            raise MavsdkError("plugin gone")
+        return self.v
+
+
+def test_a_snapshot_reads_the_velocity_once_per_position_sample() -> None:
+    """One GLOBAL_POSITION_INT is one MAVSDK callback (the position's): its velocity is read on
+    the caller's thread once per new sample, stamped with that sample's time."""
+    ap = Autopilot("udpin://127.0.0.1:14540")
+    cache = _VelocityCache()
+    ap._telemetry = cache  # type: ignore[assignment]
+    assert ap.snapshot().vel_ned == (0.0, 0.0, 0.0) and cache.reads == 0  # no sample yet
+    ap._position = SimpleNamespace(
+        latitude_deg=47.4, longitude_deg=8.5, absolute_altitude_m=500.0, relative_altitude_m=5.0
+    )
+    ap._position_t = 10.0
+    for _ in range(3):
+        snap = ap.snapshot()
+    assert (snap.vel_ned, snap.velocity_t, cache.reads) == ((1.0, 2.0, -0.5), 10.0, 1)
+    cache.v = SimpleNamespace(north_m_s=3.0, east_m_s=0.0, down_m_s=0.0)
+    ap._position_t = 10.05
+    assert (ap.snapshot().vel_ned, ap.snapshot().velocity_t, cache.reads) == (
+        (3.0, 0.0, 0.0),
+        10.05,
+        2,
+    )
+    cache.fail, ap._position_t = True, 10.1  # a failed read keeps the last velocity, and its time
+    snap = ap.snapshot()
+    assert (snap.vel_ned, snap.velocity_t, snap.position_t) == ((3.0, 0.0, 0.0), 10.05, 10.1)
+
+
 def test_a_takeoff_waits_for_the_arming_checks_then_gives_up_naming_them() -> None:
     """PX4 is healthy (position, home) ~1.7 s before it is armable: the agent's takeoff waits
     for armable rather than have its arm denied, and past the deadline says what fails."""
