@@ -26,15 +26,21 @@ PREFLIGHT_SETTLE_S = 1.7
 class EstimatorModel:
     """Per-axis error of EKF2's position/velocity estimate on SIH (fitted to v1.16, docs/sitl.md).
 
-    Per axis (north, east, down): ev' = w - k1 (ep - n) + d,  ep' = ev - k2 (ep - n), where
-    ep = est - true position, ev = est - true velocity, w the coloured error the filter integrates
-    (Gauss-Markov, drive_sigma m/s^2, drive_tau s: SIH's IMU noise EKF2 under-models), n the slow
-    drift of the GNSS/baro measurement (drift_sigma m, drift_tau s), d what the accelerometer
-    misses (the stop at touchdown, a fraction touchdown_unseen of it). On top, the reported
-    velocity carries a fast error of its own (Gauss-Markov, vel_noise_sigma m/s, vel_noise_tau
-    s) that the position does not integrate: EKF2's velocity jitters at 0.2-5 Hz, its position
-    much less. c = dp_est/dt - v_est = -k2 (ep - n) - that fast error is what the velocity
-    estimate misses of the motion.
+    Per axis of the local frame (north, east, down): ev' = w - k1 (ep - n) + d,
+    ep' = ev - k2 (ep - n), where ep = est - true position, ev = est - true velocity, w the
+    coloured error the filter integrates (Gauss-Markov, drive_sigma m/s^2, drive_tau s: SIH's IMU
+    noise EKF2 under-models), n the slow drift of the GNSS/baro measurement (drift_sigma m,
+    drift_tau s), d what the accelerometer misses (the stop at touchdown, a fraction
+    touchdown_unseen of it). On top, the reported velocity carries a fast error of its own
+    (Gauss-Markov, vel_noise_sigma m/s, vel_noise_tau s) that the position does not integrate:
+    EKF2's velocity jitters at 0.2-5 Hz, its position much less. c = dp_est/dt - v_est =
+    -k2 (ep - n) - that fast error is what the velocity estimate misses of the motion.
+
+    drive_sigma and vel_noise_sigma are per axis of the vehicle's heading (forward, right,
+    down), not north/east: SIH draws its IMU noise per body axis (sih.cpp, accelerometer 0.5 /
+    1.7 / 1.4 m/s^2, gyro 0.14 / 0.07 / 0.03 rad/s), so EKF2's error is smaller along the nose.
+    Hovering at heading 0, PX4's north velocity error changes at about 0.4 x the rate of its east
+    one and jitters at 0.3 x; its vertical velocity jitters too.
     """
 
     def __init__(
@@ -67,11 +73,13 @@ class EstimatorModel:
 PX4_SIH_ESTIMATOR = EstimatorModel(
     k1=(0.67, 0.67, 0.13),
     k2=(1.22, 1.22, 0.33),
-    drive_sigma=(0.1265, 0.1955, 0.095),
+    # forward, right, down: fitted per axis to PX4's hover at heading 0 (the structure function
+    # of the error against SIH's ground truth, lags 0.1-20 s)
+    drive_sigma=(0.09, 0.19, 0.085),
     drive_tau=(2.24, 2.24, 0.45),
     drift_sigma=(0.06, 0.06, 0.12),
     drift_tau=(60.0, 60.0, 60.0),
-    vel_noise_sigma=(0.02, 0.02, 0.0),
+    vel_noise_sigma=(0.0075, 0.032, 0.025),
     vel_noise_tau=0.1,
     # PX4's height estimate sinks 0.3-0.5 m below the ground after a touchdown and its vz
     # decays in ~2 s; all of the impact unseen sank ours 1 m and held vz for 4-5 s
@@ -107,9 +115,15 @@ class Estimator:
         return unseen
 
     def update(
-        self, pos: np.ndarray, vel: np.ndarray, dt: float, unseen: np.ndarray | None = None
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        dt: float,
+        unseen: np.ndarray | None = None,
+        yaw: np.ndarray | None = None,
     ) -> None:
-        """Advance the error by dt; est = truth + error."""
+        """Advance the error by dt; est = truth + error. yaw (N,): the heading the IMU's
+        noise is drawn in (None: 0, forward = north)."""
         em = self.model
         if em is None:
             self.est_pos = pos.copy()
@@ -122,7 +136,10 @@ class Estimator:
         a = np.exp(-dt / em.drift_tau)
         self.drift = a * self.drift + em.drift_sigma * np.sqrt(1.0 - a * a) * xi[1]
         r = self.ep - self.drift
-        push = self.drive if unseen is None else self.drive + unseen
+        cy, sy = (None, None) if yaw is None else (np.cos(yaw), np.sin(yaw))
+        push = _to_ned(self.drive, cy, sy)
+        if unseen is not None:
+            push += unseen
         self.ev += (push - em.k1 * r) * dt
         dep = self.ev - em.k2 * r
         self.ep += dep * dt
@@ -130,4 +147,14 @@ class Estimator:
         self.pos_deriv = vel + dep
         a = np.exp(-dt / em.vel_noise_tau)
         self.vnoise = a * self.vnoise + em.vel_noise_sigma * np.sqrt(1.0 - a * a) * xi[2]
-        self.est_vel = vel + self.ev + self.vnoise
+        self.est_vel = vel + self.ev + _to_ned(self.vnoise, cy, sy)
+
+
+def _to_ned(v: np.ndarray, cy: np.ndarray | None, sy: np.ndarray | None) -> np.ndarray:
+    """(N, 3) forward/right/down at headings cos cy, sin sy -> north/east/down (a copy)."""
+    if cy is None or sy is None:
+        return v.copy()
+    out = v.copy()
+    out[:, 0] = cy * v[:, 0] - sy * v[:, 1]
+    out[:, 1] = sy * v[:, 0] + cy * v[:, 1]
+    return out

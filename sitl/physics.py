@@ -153,7 +153,7 @@ class Physics:
     def step(self, dt: float) -> None:
         n = self.n
         if not self.armed.any() and self.on_ground.all() and not self.vel.any():
-            self.estimator.update(self.pos, self.vel, dt)  # every vehicle is parked
+            self.estimator.update(self.pos, self.vel, dt, yaw=self.yaw)  # all parked
             self._finish(dt)
             return
         if self.auto.any():
@@ -213,7 +213,7 @@ class Physics:
         self.on_ground = grounded
         self.acc = np.where(grounded[:, None], 0.0, a)
         self.control.learn_hover(dt, flying & ~grounded, self.acc[:, 2])
-        self.estimator.update(pos, vel, dt, unseen)
+        self.estimator.update(pos, vel, dt, unseen, self.yaw)
         # --------------------------------------------- attitude from the thrust direction
         th = self.thrust
         cy, sy = np.cos(self.yaw), np.sin(self.yaw)

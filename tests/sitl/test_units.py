@@ -271,6 +271,56 @@ def test_an_estimator_model_with_some_fields_changed() -> None:
     assert np.array_equal(still.drive_sigma, np.zeros(3))
     assert still.touchdown_unseen == 0.2
     assert np.array_equal(still.k2, base.k2) and still.vel_noise_tau == base.vel_noise_tau
-    assert np.array_equal(base.drive_sigma, [0.1265, 0.1955, 0.095])  # the original untouched
+    assert np.array_equal(base.drive_sigma, [0.09, 0.19, 0.085])  # the original untouched
     with pytest.raises(TypeError, match="no field drive"):
         base.replace(drive=(1.0, 1.0, 1.0))
+
+
+def test_the_estimate_errs_least_along_the_nose() -> None:
+    """SIH draws its IMU noise per body axis (accelerometer forward 0.5, right 1.7, down
+    1.4 m/s^2): EKF2's velocity error wanders and jitters least along the vehicle's heading,
+    whichever way that points. PX4 v1.16 SIH hovering at heading 0 (3 runs, EKF2's estimate
+    against SIH's ground truth): the north velocity error changes by 0.057-0.065 m/s over 1 s,
+    the east one by 0.154-0.160; over 0.1 s north 0.011-0.012, east 0.036, down 0.027-0.029."""
+    from sitl.estimator import PX4_SIH_ESTIMATOR, Estimator
+
+    n, dt = 400, 0.01
+    yaw = np.where(np.arange(n) < n // 2, 0.0, math.pi / 2)  # half face north, half east
+    est = Estimator(n, np.random.default_rng(5), PX4_SIH_ESTIMATOR)
+    still = np.zeros((n, 3))
+    vel = []
+    for k in range(round(40 / dt)):
+        est.update(still, still, dt, yaw=yaw)
+        if k >= round(10 / dt) and k % 10 == 0:
+            vel.append(est.est_vel.copy())
+    v = np.array(vel)  # (T, n, 3) at 10 Hz: the error itself (the truth is at rest)
+
+    def change(lag: int, group: slice) -> np.ndarray:
+        d = v[lag:, group] - v[:-lag, group]
+        return np.sqrt((d**2).mean(axis=(0, 1)))  # north, east, down
+
+    north_facing, east_facing = slice(0, n // 2), slice(n // 2, n)
+    slow, fast = change(10, north_facing), change(1, north_facing)
+    assert 0.045 <= slow[0] <= 0.08 and 0.12 <= slow[1] <= 0.19, slow
+    assert 0.008 <= fast[0] <= 0.016 and 0.028 <= fast[1] <= 0.045, fast
+    assert 0.02 <= fast[2] <= 0.035, fast
+    turned = change(10, east_facing)  # the same error, turned with the vehicle
+    assert turned[1] == pytest.approx(slow[0], rel=0.15)
+    assert turned[0] == pytest.approx(slow[1], rel=0.15)
+
+
+def test_the_simulator_turns_the_estimate_error_with_the_heading() -> None:
+    """Physics hands the estimator each vehicle's heading: facing east, the smaller (nose)
+    velocity jitter is east's."""
+    from sitl.physics import Physics
+
+    ph = Physics(200, np.random.default_rng(2))
+    ph.yaw[:] = math.pi / 2
+    vel = []
+    for k in range(1000):
+        ph.step(0.01)
+        if k % 10 == 0:
+            vel.append(ph.est_vel.copy())
+    d = np.diff(np.array(vel), axis=0)
+    north, east, _ = np.sqrt((d**2).mean(axis=(0, 1)))
+    assert east < 0.5 * north, (north, east)

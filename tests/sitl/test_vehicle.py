@@ -531,12 +531,13 @@ def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> 
     assert 0.2 <= vel_rms <= 0.45, vel_rms
     assert 0.2 <= c_rms <= 0.45, c_rms
     assert 0.15 <= alt_rms <= 0.45, alt_rms
-    # the reported velocity's jitter at 0.5-5 Hz (PX4 SIH hovering: 0.04 m/s; here ~0.03,
-    # 0.015 without the estimator's own velocity jitter)
+    # the reported velocity's jitter at 0.5-5 Hz, least along the nose (PX4 SIH hovering at
+    # heading 0: north 0.012-0.013 m/s, east 0.035-0.038; here ~0.009 and ~0.030)
     f, psd = welch(np.array(vel_est) - np.mean(vel_est, axis=0), fs=20.0, nperseg=400, axis=0)
     band = (f >= 0.5) & (f < 5.0)
-    jitter = np.sqrt(psd[band].sum(axis=(0, 2)) * (f[1] - f[0])).mean()
-    assert 0.022 <= jitter <= 0.05, jitter
+    north, east = np.sqrt(psd[band].sum(axis=0) * (f[1] - f[0])).mean(axis=0)
+    assert 0.006 <= north <= 0.02 and 0.022 <= east <= 0.05, (north, east)
+    assert north < 0.5 * east
 
 
 def test_ideal_reports_the_truth(make_world: Callable[..., World]) -> None:
