@@ -174,8 +174,9 @@ def id_spec(vids: Iterable[int]) -> str:
 
 
 #: Vehicles per agent host the demo and the benchmarks use: four hosts for 100 vehicles keep
-#: each event loop idle often enough for MAVSDK's callback thread to get the GIL (with 50 per
-#: host it fell behind and dropped flight-mode updates).
+#: each event loop idle often enough for MAVSDK's callback threads to get the GIL. Hosts of 50
+#: cost less and flew a clean link well, but at 30 % loss 18 of 100 vehicles went stale at the
+#: GCS (docs/scale.md, 22 Dec).
 DEFAULT_HOST_SIZE = 25
 
 
