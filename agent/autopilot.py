@@ -4,8 +4,9 @@ Why it looks like this:
 - MAVSDK calls back on its own thread. Telemetry callbacks only store the newest value (one
   attribute write under the GIL, no event-loop wake-up per message), and the control loop reads
   a snapshot at its own rate. That keeps an agent cheap enough to run 100 per machine.
-- Each callback makes MAVSDK's thread win the GIL from the event loop, which cost ~0.1 ms of CPU
-  a callback in a 25-vehicle agent host. So one GLOBAL_POSITION_INT is one callback: the
+- Each callback makes MAVSDK's thread win the GIL from the event loop: in a 25-vehicle agent
+  host a position sample with its two callbacks cost ~0.2 ms of CPU, MAVSDK's parsing of the
+  message included (docs/scale.md). So one GLOBAL_POSITION_INT is one callback: the
   position's, which also stamps the sample; its velocity, already stored by MAVSDK before the
   callback is queued, is read on the event loop's thread once per new position sample.
 - PX4 streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 Hz on the onboard link by default
