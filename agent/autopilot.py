@@ -129,6 +129,9 @@ class Autopilot:
         self._health: HealthSummary = (("no_health_report",), False, False)
         self._last_heard = math.nan
         self.on_change: Callable[[], None] | None = None  # mode/armed/landed/connection changes
+        # The autopilot's STATUSTEXT ("Arming denied: ...", "Preflight Fail: ..."), called on the
+        # event loop with (severity name, text): a few a flight, the autopilot's own reasons.
+        self.on_status_text: Callable[[str, str], None] | None = None
 
     # -- connection ------------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
@@ -255,14 +258,23 @@ class Autopilot:
         tel.subscribe_armed(on_armed)
         tel.subscribe_landed_state(on_landed)
         tel.subscribe_battery(on_battery)
+
+        def on_status_text(st: Any, _ud: Any) -> None:
+            self._post(self.on_status_text, st.type.name, st.text)
+
         tel.subscribe_health(on_health)
+        tel.subscribe_status_text(on_status_text)
         self._system.subscribe_is_connected(on_connected)
 
     def _changed(self) -> None:
-        cb, loop = self.on_change, self._loop
+        self._post(self.on_change)
+
+    def _post(self, cb: Callable[..., None] | None, *args: Any) -> None:
+        """Call `cb(*args)` on the event loop (from MAVSDK's thread)."""
+        loop = self._loop
         if cb is not None and loop is not None:
             try:
-                loop.call_soon_threadsafe(cb)
+                loop.call_soon_threadsafe(cb, *args)
             except RuntimeError:  # loop closed during shutdown
                 pass
 

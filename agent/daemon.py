@@ -155,6 +155,11 @@ class Agent:
         self._wake.set()
         self._report_now.set()
 
+    def _autopilot_text(self, severity: str, text: str) -> None:
+        """The autopilot's own words (STATUSTEXT) go into events.csv with the agent's (PX4 ends
+        some with a tab)."""
+        self.event("autopilot", f"{severity.lower()}: {text.strip()}")
+
     def _on_transition(self, tr: Transition) -> None:
         self.event("state", f"{tr.old.value} -> {tr.new.value}: {tr.reason}")
         self._report_now.set()
@@ -194,6 +199,7 @@ class Agent:
         )
         self.events = EventLogWriter(self.run_dir / "events.csv")
         self.ap.on_change = self._autopilot_changed
+        self.ap.on_status_text = self._autopilot_text
         imp = self.link.impairment if self.link is not None else None
         self.event(
             "info",

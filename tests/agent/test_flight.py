@@ -116,6 +116,12 @@ async def test_mission_line_goto_triangle_land(
     assert m.collisions == 0
     assert m.target_error_m is not None and m.target_error_m < 1.0
     assert m.all_landed_disarmed, m.landed_disarmed
+    # The autopilot's own words (STATUSTEXT) are in the run's events, with the agents'.
+    events = read_events(f.run_dir / "events.csv")
+    for v in vids:
+        said = [e.detail for e in events if e.kind == "autopilot" and str(e.vehicle) == str(v)]
+        assert any("Armed by external command" in d for d in said), (v, said)
+        assert any("Landing detected" in d for d in said), (v, said)
 
 
 @pytest.mark.xdist_group("agent-flight-3")
