@@ -48,7 +48,7 @@ ACKED_MODE_S = 1.5
 #: OFFBOARD without setpoints, in Land/Return (they prevent arming) and in the stick modes
 #: without RC (docs/sitl.md, land detector and arming).
 ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
-#: How often a wait for a mode confirmation looks at the newest heartbeat.
+#: How often a wait (a mode confirmed, armable) looks at the newest telemetry.
 MODE_POLL_S = 0.05
 
 #: Stream rates we ask for (Hz). -1 disables a stream; MAVSDK sends SET_MESSAGE_INTERVAL.
@@ -454,14 +454,11 @@ class Autopilot:
             await self._action_call("hold", self._act().hold_async)
         except AutopilotError as exc:
             raise AutopilotError(f"autopilot in {mode}, which cannot arm: {exc}") from None
-        end = time.monotonic() + timeout_s
-        while self._flight_mode != "HOLD":
-            if time.monotonic() > end:
-                raise AutopilotError(
-                    f"autopilot in {self._flight_mode}, which cannot arm: "
-                    f"Hold not confirmed within {timeout_s:g} s"
-                )
-            await asyncio.sleep(MODE_POLL_S)
+        if not await self._until(lambda: self._flight_mode == "HOLD", timeout_s):
+            raise AutopilotError(
+                f"autopilot in {self._flight_mode}, which cannot arm: "
+                f"Hold not confirmed within {timeout_s:g} s"
+            )
         return mode
 
     async def wait_armable(self, timeout_s: float) -> float:
@@ -469,13 +466,20 @@ class Autopilot:
         its arming checks ~1.7 s after its position estimate is valid, so "healthy" comes
         before "armable"; AutopilotError after timeout_s names what still fails."""
         t0 = time.monotonic()
-        end = t0 + timeout_s
-        while not self._health[2]:
-            if time.monotonic() > end:
-                failing = ", ".join(self._health[0]) or "none of the health checks"
-                raise AutopilotError(f"not armable within {timeout_s:g} s (failing: {failing})")
-            await asyncio.sleep(MODE_POLL_S)
+        if not await self._until(lambda: self._health[2], timeout_s):
+            failing = ", ".join(self._health[0]) or "none of the health checks"
+            raise AutopilotError(f"not armable within {timeout_s:g} s (failing: {failing})")
         return time.monotonic() - t0
+
+    async def _until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
+        """Look at the newest telemetry every MODE_POLL_S until `cond()` holds (True) or
+        timeout_s passes (False)."""
+        end = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > end:
+                return False
+            await asyncio.sleep(MODE_POLL_S)
+        return True
 
     async def takeoff(self) -> None:
         await self._action_call("takeoff", self._act().takeoff_async)
