@@ -34,6 +34,7 @@ from mavsdk.plugins.action import Action, ActionError, ActionResult
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry, TelemetryResult
 
+from agent.mavsdk_callbacks import keep_thread_state
 from agent.mavsdk_hub import HUB_RESCAN_S, MavsdkHub
 from agent.snapshot import Snapshot
 from duss.errors import AutopilotError
@@ -253,18 +254,18 @@ class Autopilot:
                 self._connected = bool(c)
                 self._changed()
 
-        tel.subscribe_position(on_position)
-        tel.subscribe_flight_mode(on_mode)
-        tel.subscribe_armed(on_armed)
-        tel.subscribe_landed_state(on_landed)
-        tel.subscribe_battery(on_battery)
-
         def on_status_text(st: Any, _ud: Any) -> None:
             self._post(self.on_status_text, st.type.name, st.text)
 
-        tel.subscribe_health(on_health)
-        tel.subscribe_status_text(on_status_text)
-        self._system.subscribe_is_connected(on_connected)
+        kept = keep_thread_state  # MAVSDK's threads call these ~25 times a second
+        tel.subscribe_position(kept(on_position))
+        tel.subscribe_flight_mode(kept(on_mode))
+        tel.subscribe_armed(kept(on_armed))
+        tel.subscribe_landed_state(kept(on_landed))
+        tel.subscribe_battery(kept(on_battery))
+        tel.subscribe_health(kept(on_health))
+        tel.subscribe_status_text(kept(on_status_text))
+        self._system.subscribe_is_connected(kept(on_connected))
 
     def _changed(self) -> None:
         self._post(self.on_change)
@@ -308,7 +309,7 @@ class Autopilot:
             except RuntimeError:
                 pass
 
-        return done
+        return keep_thread_state(done)
 
     # -- reading ---------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:

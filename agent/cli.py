@@ -24,6 +24,7 @@ from agent.autopilot import Autopilot
 from agent.daemon import Agent, swarm_key
 from agent.fault_hooks import fault_hooks_requested
 from agent.host import VehicleLogFilter, install_uvloop, parse_ids, run_host
+from agent.mavsdk_callbacks import keep_thread_state
 from duss.errors import ConfigError, DussError
 from flightlog import FlightLogError, new_run_dir, vehicle_log_path
 from swarmconfig import load_swarm
@@ -154,7 +155,7 @@ def _route_mavsdk_logs() -> None:
             mlog.debug("%s", message)
         return True  # suppress MAVSDK's own (coloured, stdout) printing
 
-    log_subscribe(on_log)
+    log_subscribe(keep_thread_state(on_log))
 
 
 def main(argv: list[str]) -> int:
