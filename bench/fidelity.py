@@ -850,6 +850,13 @@ def main() -> int:
     ap.add_argument("--px4-runs", type=int, default=3, help="PX4 repetitions (run-to-run spread)")
     ap.add_argument("--sitl-runs", type=int, default=1)
     ap.add_argument(
+        "--first-run",
+        type=int,
+        default=0,
+        help="index k of the first run of each backend (its --seed and its k x --stagger-s "
+        "wait): fly runs K.. in pieces into separate --save directories, pool with --reanalyse",
+    )
+    ap.add_argument(
         "--port-base",
         type=int,
         default=int(os.environ.get("DUSS_TEST_PORT_BASE", "36000")),
@@ -893,9 +900,10 @@ def main() -> int:
     )
     a = ap.parse_args()
     results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
-    runs = [("sitl", k) for k in range(a.sitl_runs)]
+    first = a.first_run
+    runs = [("sitl", k) for k in range(first, first + a.sitl_runs)]
     if a.px4 is not None:
-        runs += [("px4", k) for k in range(a.px4_runs)]
+        runs += [("px4", k) for k in range(first, first + a.px4_runs)]
     if a.only:
         runs = [r for r in runs if r[0] == a.only]
     if a.reanalyse:
