@@ -225,14 +225,26 @@ class PositionControl:
         return vel
 
     def learn_hover(self, dt: float, airborne: np.ndarray, acc_z: np.ndarray) -> None:
-        """Hover thrust estimator: the vertical thrust that would hold altitude, while flying."""
+        """Hover thrust estimator: the vertical thrust that would hold altitude, while flying.
+
+        A new estimate changes how the controller scales its thrust, not the thrust: the
+        vertical integrator takes up the difference, as PX4's PositionControl::updateHoverThrust
+        does (a_sp' = (a_sp - g) Th / Th' + g, the difference added to _vel_int(2)). Without
+        it, the estimate's drift toward the thrust of a steady climb (drag, which the estimator
+        does not model) became extra thrust: the 3 m/s climb's thrust crept from 0.64 to 0.69
+        over its 3 s, where PX4 v1.16 SIH's stays at 0.63 from 0.6 s on (ULog:
+        vehicle_thrust_setpoint; hover_thrust_estimate 0.499 -> 0.505 meanwhile), and the
+        ideal 10-90 % rise of the 2 and 3 m/s climbs was 0.63 / 0.73 s instead of 0.54 / 0.60."""
         if airborne.any():
             h_meas = -self.thr_sp[:, 2] / np.maximum(1.0 - acc_z / G, 0.1)
-            self.hover = np.where(
+            new = np.where(
                 airborne,
                 self.hover + (dt / TAU_HTE) * (np.clip(h_meas, 0.1, 0.8) - self.hover),
                 self.hover,
             )
+            acc = self.acc_sp[:, 2]
+            self.integ[:, 2] += np.where(airborne, (acc - G) * self.hover / new + G - acc, 0.0)
+            self.hover = new
 
 
 def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray:

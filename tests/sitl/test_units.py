@@ -264,6 +264,45 @@ def test_a_vertical_speed_is_flown_on_the_height_derivative() -> None:
     assert err[3] == pytest.approx(0.35 - (0.5 * 0.15 + 0.5 * 0.55), abs=1e-9)
 
 
+def test_a_new_hover_thrust_estimate_does_not_step_the_thrust() -> None:
+    """PositionControl::updateHoverThrust: the vertical integrator takes up a change of the
+    hover thrust estimate, so the thrust stays where it was; only how later demands are scaled
+    changes. (A steady climb pulls the estimate toward its thrust, drag being unmodelled: that
+    must not turn into extra thrust, PX4's stays flat.)"""
+    from sitl.position_control import TKO_FLIGHT, PositionControl, Takeoff
+
+    n = 2
+    pc, tko = PositionControl(n), Takeoff(n)
+    tko.state[:] = TKO_FLIGHT
+    nan = math.nan
+    sp_pos = np.full((n, 3), nan)
+    sp_vel = np.array([[0, 0, -3.0], [0, 0, -3.0]])
+    est = np.array([[0, 0, -2.7], [0, 0, -2.7]])  # 0.3 m/s short of the setpoint: P demand
+    air = np.ones(n, dtype=bool)
+
+    def thrust() -> np.ndarray:
+        return pc.update(
+            0.01,
+            sp_pos,
+            sp_vel,
+            np.full((n, 3), nan),
+            np.zeros((n, 3)),
+            est,
+            est[:, 2],
+            tko,
+            air,
+            ~air,
+            air,
+        )[:, 2].copy()
+
+    pc.ki[:] = 0.0  # the integrator moves by the compensation alone
+    before = thrust()
+    # vehicle 0 airborne: its estimate moves toward its (drag-loaded) thrust; 1 on the ground
+    pc.learn_hover(1.0, np.array([True, False]), np.zeros(n))
+    assert pc.hover[0] > 0.5 and pc.hover[1] == 0.5
+    assert thrust() == pytest.approx(before, abs=1e-12)
+
+
 def test_an_estimator_model_with_some_fields_changed() -> None:
     from sitl.estimator import PX4_SIH_ESTIMATOR as base
 
