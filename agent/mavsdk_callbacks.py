@@ -3,9 +3,9 @@
 MAVSDK 4's Python binding hands ctypes callbacks to the C library, and ctypes runs each call
 from a thread Python did not start between PyGILState_Ensure and PyGILState_Release. Such a
 thread has no thread state of its own, so every call makes a new one and throws it away, and
-CPython 3.11 maps and unmaps a frame stack for each (mmap, munmap and gettid per call: ~130 us
-of CPU a call on this 2-core VM, measured with 100 callbacks a second, 3.7 -> 2.4 % of a core;
-an agent takes ~25 a second per vehicle). One PyGILState_Ensure more on a thread's first call,
+CPython 3.11 maps and unmaps a frame stack for each (mmap, munmap and gettid per call: 80-130
+us of CPU a call on the 2-core development VM, docs/scale.md; an agent takes ~25 a second per
+vehicle, 20 of them its position). One PyGILState_Ensure more on a thread's first call,
 never released, keeps its thread state for the thread's life, which is the life of its Mavsdk
 instance: the Release after each call then only gives up the GIL. CPython frees the states of
 threads that ended at interpreter exit.
