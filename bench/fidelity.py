@@ -899,8 +899,13 @@ def main() -> int:
         "--save run) instead of flying (repeatable)",
     )
     a = ap.parse_args()
-    results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
     first = a.first_run
+    if not 0 <= first < 100 or first + max(a.sitl_runs, a.px4_runs) > 100:
+        # run k waits (k % 100) x --stagger-s: k + 100 marks a reused --save directory
+        ap.error(
+            f"--first-run {first} with {max(a.sitl_runs, a.px4_runs)} runs: runs are numbered 0..99"
+        )
+    results: dict[str, list[dict[str, float]]] = {"sitl": [], "px4": []}
     runs = [("sitl", k) for k in range(first, first + a.sitl_runs)]
     if a.px4 is not None:
         runs += [("px4", k) for k in range(first, first + a.px4_runs)]
