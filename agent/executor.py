@@ -231,7 +231,8 @@ class Executor:
     # ------------------------------------------------------------------------------ failsafes
     def _apply_failsafe(self, reason: str, action: str) -> None:
         d = self.sm.failsafe(reason, action)
-        self.fs.reason = reason
+        if d.accepted:  # a refused one did not cause the state we are in: keep its cause
+            self.fs.reason = reason
         self.note(
             "failsafe",
             f"{reason} -> {action}" + ("" if d.accepted else f" (no change: {d.reason})"),

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from agent import Agent, Autopilot, Observation, swarm_key
+from agent import Agent, Autopilot, FlightState, GcsLossLevel, Observation, swarm_key
+from agent import supervision as sv
 from duss.stack import swarm_ports
 from swarmconfig import sitl_swarm
 from swarmlink import (
@@ -169,8 +170,26 @@ async def test_a_stall_seen_by_the_watchdog_thread_reaches_the_event_loop(agent:
     """The loop-stall watchdog calls from its own thread; the failsafe is applied on the loop
     (no autopilot here: the Hold fails and is reported, the failsafe is still the stall)."""
     a = agent
+    a.sm.adopt(Observation(armed=True, in_air=True, flight_mode="OFFBOARD"))
+    assert a.sm.command("set_formation").accepted  # a stall matters in formation only
     assert a.fs.reason == ""
     t = threading.Thread(target=a.executor.on_loop_stall, args=(0.7,))
     t.start()
     t.join(5.0)
     assert await wait_until(lambda: a.fs.reason == "loop_stall")
+    assert a.sm.state is FlightState.HOLD
+
+
+def test_a_refused_failsafe_leaves_the_cause_of_the_state_alone(agent: Agent) -> None:
+    """A failsafe that changes nothing (on the ground, or already as safe) is noted, but the
+    reason the GCS sees stays the one that put the vehicle where it is: a low battery's landing
+    is not renamed a GCS loss, which heartbeats coming back would then clear."""
+    a = agent
+    a.executor.supervision([sv.Failsafe("loop_stall", "hold")])  # idle: no action
+    assert a.sm.state is FlightState.IDLE and a.fs.reason == ""
+    a.sm.adopt(Observation(armed=True, in_air=True, flight_mode="LAND"))
+    a.fs.reason = "battery_low"  # as the battery failsafe that started the landing left it
+    a.executor.supervision([sv.Failsafe("gcs_lost_land", "land")])
+    assert a.sm.state is FlightState.LANDING and a.fs.reason == "battery_low"
+    a.executor.supervision(sv.gcs_loss(GcsLossLevel.OK, a.sm.state, a.fs.reason))
+    assert a.fs.reason == "battery_low"
