@@ -14,7 +14,10 @@ weakens a running action: hold < return < land < emergency land < killed); this 
 - own position older than position_timeout_s while airborne: position_loss_action;
 - battery below battery_low while airborne: battery_action (once per sortie);
 - GCS silent for T1: hold, for T2: land (airborne only; recovery clears the failsafe);
-- control loop stalled (or a tick failed) while in formation: hold.
+- control loop stalled (or a tick failed) while in formation: hold;
+- the autopilot switching itself to Land or Return (PX4's own failsafe: a sensor, battery or
+  estimator failure it saw) while we fly anything else: follow it, so the agent neither
+  waits forever for a takeoff PX4 abandoned nor commands Hold over PX4's landing.
 `RefusedNotes` says which nodes the link refused datagrams from (no failsafe: a note).
 """
 
@@ -96,6 +99,7 @@ class Memory:
     offboard_t0: float | None = None  # offboard start acked at, None when not waiting/watching
     offboard_seen: bool = False
     last_land_t: float = -math.inf
+    last_mode: str = ""  # the autopilot's last known flight mode ("" before the first)
 
     def new_sortie(self) -> Memory:
         """A takeoff: a still-low battery triggers its failsafe again; TAKEOFF mode not seen."""
@@ -121,6 +125,38 @@ _REASSERT = {
     FlightState.LANDING: Action.LAND,
     FlightState.RETURNING: Action.RETURN,
 }
+
+
+#: The autopilot's own failsafe modes the agent follows (mode entered -> failsafe, action), and
+#: the states in which entering one was not the agent's doing.
+AUTOPILOT_FAILSAFES: dict[str, tuple[str, str]] = {
+    "LAND": ("autopilot_land", "land"),
+    "RETURN_TO_LAUNCH": ("autopilot_return", "return"),
+}
+_OWN_MODE_STATES: dict[str, frozenset[FlightState]] = {
+    "LAND": frozenset({FlightState.LANDING, FlightState.EMERGENCY_LAND}),
+    "RETURN_TO_LAUNCH": frozenset({FlightState.RETURNING}),
+}
+_FOLLOWING_STATES = frozenset(
+    {
+        FlightState.TAKING_OFF,
+        FlightState.HOVERING,
+        FlightState.FORMATION,
+        FlightState.HOLD,
+        FlightState.RETURNING,
+    }
+)
+
+
+def autopilot_failsafe(entered: str | None, state: FlightState) -> Failsafe | None:
+    """The failsafe that follows the autopilot into a mode it switched to by itself: only an
+    edge counts (a mode that stays from the last landing is not a new decision), and only in
+    a flying state that did not ask for that mode."""
+    if entered not in AUTOPILOT_FAILSAFES or state not in _FOLLOWING_STATES:
+        return None
+    if state in _OWN_MODE_STATES[entered]:
+        return None
+    return Failsafe(*AUTOPILOT_FAILSAFES[entered])
 
 
 def takeoff_reached(snap: Snapshot, takeoff_alt: float, seen_takeoff_mode: bool) -> bool:
@@ -164,6 +200,10 @@ def supervise(
         return Supervision(m, tuple(out))
     if snap.flight_mode == "TAKEOFF":
         m = replace(m, seen_takeoff_mode=True)
+    entered: str | None = None
+    if snap.flight_mode not in ("", "UNKNOWN") and snap.flight_mode != m.last_mode:
+        entered = snap.flight_mode if m.last_mode else None
+        m = replace(m, last_mode=snap.flight_mode)
     obs = Observation(
         snap.armed,
         snap.in_air,
@@ -184,6 +224,11 @@ def supervise(
     scratch.observe(obs)
     state = scratch.state
     airborne = state in AIRBORNE_STATES
+    # The autopilot's own failsafe: follow it (and do not read it as offboard lost).
+    taken_over = autopilot_failsafe(entered, state)
+    if taken_over is not None:
+        m = replace(m, offboard_t0=None)
+        out.append(taken_over)
     # Offboard rejected or dropped by the autopilot while we fly the formation.
     t0 = m.offboard_t0
     if state == FlightState.FORMATION and t0 is not None:

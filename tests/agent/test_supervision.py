@@ -30,6 +30,7 @@ from agent.supervision import (
     RefusedNotes,
     Supervision,
     SupervisionAction,
+    autopilot_failsafe,
     gcs_loss,
     loop_stall,
     stall_watched,
@@ -84,7 +85,7 @@ def test_nothing_happens_on_a_healthy_snapshot() -> None:
     out = look(S.FORMATION, snap(flight_mode="OFFBOARD"))
     assert failsafes(out.actions) == []
     assert [type(a) for a in out.actions] == [Observe]
-    assert out.memory == adopted()
+    assert out.memory == adopted(last_mode="OFFBOARD")
 
 
 # -- autopilot link ------------------------------------------------------------------------
@@ -164,6 +165,63 @@ def test_offboard_dropped_after_being_seen_holds_at_once() -> None:
     assert m.offboard_seen
     out = look(S.FORMATION, snap(flight_mode="POSCTL"), m, now=NOW + 0.1)
     assert failsafes(out.actions) == [("offboard_lost", "hold")]
+
+
+# -- the autopilot's own failsafe ---------------------------------------------------------
+def test_a_takeoff_px4_abandons_for_land_is_followed_not_waited_for() -> None:
+    """PX4 lost its baro and compass mid-takeoff and landed on its own: the agent follows it
+    into landing (it used to stay in taking_off, waiting for an altitude it would never see)."""
+    m = look(S.TAKING_OFF, snap(flight_mode="TAKEOFF", rel_alt=2.0), adopted()).memory
+    out = look(S.TAKING_OFF, snap(flight_mode="LAND", rel_alt=2.0), m, now=NOW + 0.1)
+    assert failsafes(out.actions) == [("autopilot_land", "land")]
+    sm = FlightStateMachine(S.TAKING_OFF)
+    carry_out(sm, out.actions)
+    assert sm.state is S.LANDING
+
+
+def test_px4_landing_out_of_the_formation_is_followed_not_held() -> None:
+    """Out of offboard into Land is PX4's decision: follow it; offboard_lost's Hold would
+    fight PX4's landing."""
+    m = look(S.FORMATION, snap(flight_mode="OFFBOARD"), adopted(offboard_t0=NOW)).memory
+    out = look(S.FORMATION, snap(flight_mode="LAND"), m, now=NOW + 0.1)
+    assert failsafes(out.actions) == [("autopilot_land", "land")]
+    assert out.memory.offboard_t0 is None
+    again = look(S.LANDING, snap(flight_mode="LAND"), out.memory, now=NOW + 0.2)
+    assert failsafes(again.actions) == []
+
+
+@pytest.mark.parametrize(
+    ("state", "mode", "expected"),
+    [
+        (S.HOVERING, "RETURN_TO_LAUNCH", ("autopilot_return", "return")),
+        (S.HOLD, "LAND", ("autopilot_land", "land")),
+        (S.RETURNING, "LAND", ("autopilot_land", "land")),
+        (S.RETURNING, "RETURN_TO_LAUNCH", None),  # our own return
+        (S.LANDING, "LAND", None),  # our own land
+        (S.EMERGENCY_LAND, "LAND", None),
+        (S.LANDING, "RETURN_TO_LAUNCH", None),  # weaker than the landing: not followed
+        (S.ARMING, "LAND", None),  # on the ground still: the takeoff's own answer decides
+        (S.HOLD, "POSCTL", None),
+    ],
+)
+def test_which_autopilot_modes_are_followed(
+    state: FlightState, mode: str, expected: tuple[str, str] | None
+) -> None:
+    got = autopilot_failsafe(mode, state)
+    assert (None if got is None else (got.reason, got.action)) == expected
+
+
+def test_only_an_edge_into_land_is_the_autopilot_s_decision() -> None:
+    """A Land mode that stays from the last sortie (PX4 reports it until TAKEOFF) or that
+    was already there at the first look is nobody's new decision."""
+    first = look(S.TAKING_OFF, snap(flight_mode="LAND"), adopted())
+    assert failsafes(first.actions) == [] and first.memory.last_mode == "LAND"
+    again = look(S.TAKING_OFF, snap(flight_mode="LAND"), first.memory, now=NOW + 0.1)
+    assert failsafes(again.actions) == []
+    unknown = look(S.HOLD, snap(flight_mode="UNKNOWN"), adopted(last_mode="HOLD"))
+    assert unknown.memory.last_mode == "HOLD"
+    back = look(S.HOLD, snap(flight_mode="HOLD"), unknown.memory, now=NOW + 0.1)
+    assert failsafes(back.actions) == []
 
 
 # -- position ------------------------------------------------------------------------------
