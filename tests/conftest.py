@@ -9,7 +9,8 @@ DUSS_TEST_PORT_BASE (default 20000): a suite with two workers uses 8,000 ports f
 Real PX4: DUSS_PX4_BIN names a PX4 SITL build's bin/px4 (`make test` sets it to
 ../shared/px4-v1.16.0-sitl/bin/px4 when that exists and the variable is unset). Without it the
 tests marked `px4` skip; with it, a `px4` test that skips is a failure, so a CI that has PX4
-runs every PX4 test or fails.
+runs every PX4 test or fails. A PX4 test that fails after PX4 itself stopped publishing its
+simulated sensors (tests/px4_faults.py) runs once more; any other failure stands.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import pytest
 from duss.launch import ProcessGroup
 from duss.netlab import Netlab
 from duss.ports import BLOCK_SIZE, Ports
+from tests.px4_faults import px4_sensor_stall
 
 PORT_BLOCK = BLOCK_SIZE
 FIRST_PORT = int(os.environ.get("DUSS_TEST_PORT_BASE", "20000"))
@@ -81,6 +83,36 @@ AUTOPILOTS = [
         ],
     ),
 ]
+
+
+#: The only failure a PX4 test is run again for (pytest-rerunfailures matches its name).
+PX4_FAULT_RERUN = pytest.mark.flaky(reruns=1, only_rerun=["Px4InternalFault"])
+
+
+class Px4InternalFault(AssertionError):
+    """A PX4 test failed after PX4's own simulated sensors went silent (tests/px4_faults.py)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("px4") is not None:
+            item.add_marker(PX4_FAULT_RERUN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> Iterator[None]:
+    """A PX4 test that failed after PX4 said its sensors went silent fails as Px4InternalFault
+    (the original failure its cause), the one failure PX4_FAULT_RERUN runs again."""
+    outcome = yield
+    exc = outcome.exception  # type: ignore[attr-defined]
+    if exc is None or pyfuncitem.get_closest_marker("px4") is None:
+        return
+    tmp = pyfuncitem.funcargs.get("tmp_path")
+    fault = px4_sensor_stall(tmp) if isinstance(tmp, Path) else ""
+    if fault:
+        named = Px4InternalFault(fault)
+        named.__cause__ = exc
+        outcome.force_exception(named)  # type: ignore[attr-defined]
 
 
 @pytest.fixture(params=AUTOPILOTS)

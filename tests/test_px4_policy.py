@@ -1,4 +1,5 @@
-"""The PX4 test policy of tests/conftest.py: with DUSS_PX4_BIN set, a skipped PX4 test fails."""
+"""The PX4 test policy of tests/conftest.py: with DUSS_PX4_BIN set, a skipped PX4 test fails;
+a PX4 test that failed after PX4's own sensors went silent runs once more, nothing else does."""
 
 from __future__ import annotations
 
@@ -22,13 +23,42 @@ def test_plain_skip():
 """
 
 
-@pytest.mark.parametrize(
-    ("px4_bin", "failed", "skipped"), [("", 0, 2), ("/some/px4", 1, 1)], ids=["unset", "set"]
-)
-def test_a_skipped_px4_test_fails_when_px4_is_named(
-    tmp_path: Path, px4_bin: str, failed: int, skipped: int
-) -> None:
-    (tmp_path / "test_sample.py").write_text(SAMPLE)
+FAULTS = """
+import pytest
+
+STALL = "WARN  [health_and_arming_checks] Preflight Fail: No valid data from Baro 0\\n"
+
+def _px4_said(tmp_path, text):
+    out = tmp_path / "run" / "px4" / "vehicle-1" / "out.log"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+
+@pytest.mark.px4
+def test_px4_stalled_every_time(tmp_path):
+    _px4_said(tmp_path, STALL)
+    assert False, "timed out waiting for hovering"
+
+@pytest.mark.px4
+def test_px4_stalled_once(tmp_path, request):
+    first = not (tmp_path.parent / "ran-once").exists()
+    (tmp_path.parent / "ran-once").touch()
+    if first:
+        _px4_said(tmp_path, STALL)
+        assert False, "timed out waiting for hovering"
+
+@pytest.mark.px4
+def test_px4_fine_the_test_wrong(tmp_path):
+    _px4_said(tmp_path, "INFO  [commander] Ready for takeoff!\\n")
+    assert False, "a DUSS failure"
+
+def test_sim_with_the_same_words(tmp_path):
+    _px4_said(tmp_path, STALL)
+    assert False, "not a PX4 test"
+"""
+
+
+def _pytest(tmp_path: Path, sample: str, px4_bin: str) -> str:
+    (tmp_path / "test_sample.py").write_text(sample)
     env = dict(os.environ, DUSS_PX4_BIN=px4_bin, PYTHONPATH=str(ROOT))
     out = subprocess.run(
         [
@@ -38,7 +68,7 @@ def test_a_skipped_px4_test_fails_when_px4_is_named(
             "-p",
             "tests.conftest",
             "-q",
-            "-rfs",
+            "-rfsR",
             "-p",
             "no:cacheprovider",
             "-p",
@@ -55,7 +85,27 @@ def test_a_skipped_px4_test_fails_when_px4_is_named(
         env=env,
         cwd=tmp_path,
     )
-    text = out.stdout + out.stderr
+    return out.stdout + out.stderr
+
+
+def test_only_a_px4_sensor_stall_earns_a_px4_test_one_rerun(tmp_path: Path) -> None:
+    text = _pytest(tmp_path, FAULTS, "/some/px4")
+    assert "3 failed, 1 passed" in text and "2 rerun" in text, text
+    assert "RERUN test_sample.py::test_px4_stalled_every_time" in text, text
+    assert "RERUN test_sample.py::test_px4_stalled_once" in text, text
+    assert "PASSED test_sample.py::test_px4_stalled_once" in text, text
+    assert "Px4InternalFault: PX4 stopped publishing its SIH sensors" in text, text
+    assert "no valid data from Baro 0" in text, text
+    assert "a DUSS failure" in text and "not a PX4 test" in text, text
+
+
+@pytest.mark.parametrize(
+    ("px4_bin", "failed", "skipped"), [("", 0, 2), ("/some/px4", 1, 1)], ids=["unset", "set"]
+)
+def test_a_skipped_px4_test_fails_when_px4_is_named(
+    tmp_path: Path, px4_bin: str, failed: int, skipped: int
+) -> None:
+    text = _pytest(tmp_path, SAMPLE, px4_bin)
     assert f"{failed} failed" in text if failed else "failed" not in text, text
     assert f"{skipped} skipped" in text, text
     if failed:
