@@ -229,22 +229,23 @@ class Executor:
             self.note("info", f"emergency land not acknowledged yet: {exc}")
 
     # ------------------------------------------------------------------------------ failsafes
-    def _apply_failsafe(self, reason: str, action: str) -> None:
+    def _apply_failsafe(self, reason: str, action: str, send: bool = True) -> None:
         d = self.sm.failsafe(reason, action)
         if d.accepted:  # a refused one did not cause the state we are in: keep its cause
             self.fs.reason = reason
+        detail = "" if send else " (the autopilot flies it already: not sent)"
         self.note(
             "failsafe",
-            f"{reason} -> {action}" + ("" if d.accepted else f" (no change: {d.reason})"),
+            f"{reason} -> {action}" + (detail if d.accepted else f" (no change: {d.reason})"),
         )
-        if d.accepted and d.action is not None:
+        if d.accepted and d.action is not None and send:
             self.start_action(d.action)
 
     def supervision(self, actions: Iterable[sv.SupervisionAction]) -> None:
         """Carry out supervision's answer, in order (agent/supervision.py)."""
         for act in actions:
             if isinstance(act, sv.Failsafe):
-                self._apply_failsafe(act.reason, act.action)
+                self._apply_failsafe(act.reason, act.action, act.send)
             elif isinstance(act, sv.Observe):
                 if act.adopt:
                     self.sm.adopt(act.obs)

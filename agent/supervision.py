@@ -45,10 +45,13 @@ ADOPT_WAIT_S = 5.0
 
 @dataclass(frozen=True)
 class Failsafe:
-    """Apply failsafe `reason` with configured action hold / return / land."""
+    """Apply failsafe `reason` with configured action hold / return / land; `send` False: the
+    autopilot is flying that action already, so only the agent's state follows (commanding
+    it again would count as an operator taking over PX4's own failsafe and cancel it)."""
 
     reason: str
     action: str
+    send: bool = True
 
 
 @dataclass(frozen=True)
@@ -236,7 +239,9 @@ def supervise(
             m = replace(m, offboard_seen=True)
         elif m.offboard_seen or now - t0 > OFFBOARD_CONFIRM_S:
             m = replace(m, offboard_t0=None)
-            out.append(Failsafe("offboard_lost", "hold"))
+            # Out of offboard into Hold is PX4 holding already: its offboard-loss fallback, or
+            # the COM_FAIL_ACT_T hold before its own failsafe action (a geofence's Land).
+            out.append(Failsafe("offboard_lost", "hold", send=snap.flight_mode != "HOLD"))
     # Own position.
     stale = not math.isfinite(snap.position_t) or now - snap.position_t > limits.position_timeout_s
     if stale and airborne and not m.position_lost:

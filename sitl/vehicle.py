@@ -128,6 +128,8 @@ class Vehicle:
         self.battery_warned = 0  # 0 none, 1 low, 2 critical, 3 emergency
         self.consumed_mah = 0.0
         self.geofence_breached = False
+        # A failsafe action waiting out COM_FAIL_ACT_T in Hold: (action, due at), or None.
+        self.delayed_action: tuple[NavState, float] | None = None
         self.last_reject_text = -math.inf
         i = self.index
         ph = self.phys
@@ -254,6 +256,9 @@ class Vehicle:
         return mode not in _NEEDS_RC
 
     def _enter_user_mode(self, mode: NavState) -> None:
+        """The operator's (or a failsafe's) mode: a delayed failsafe action is dropped, as PX4
+        takes a mode change during its COM_FAIL_ACT_T hold for an operator taking over."""
+        self.delayed_action = None
         if mode not in _PREVENTS_ARMING and mode != NavState.AUTO_TAKEOFF:
             self.mode_after_disarm = mode
         self.user_mode = mode
@@ -427,6 +432,7 @@ class Vehicle:
             self._failsafes(now)
             self._auto_disarm(now)
         else:
+            self.delayed_action = None
             if self.failsafe is not None:
                 self.failsafe = None
                 self._update_nav_state()
@@ -490,7 +496,7 @@ class Vehicle:
             self.failsafe = "offboard_lost"  # once: a terminated vehicle stays armed
             kill = failsafe.offboard_loss_kill(p)
             if kill is not None:
-                if self._react(kill):
+                if self._react(kill, now):
                     return
             else:
                 self._update_nav_state()
@@ -505,27 +511,44 @@ class Vehicle:
             self.text(Severity.WARNING, "Connection to ground station lost")
             act = failsafe.data_link_loss_action(p)
             landing = isinstance(act, NavState) and self.nav_state == NavState.AUTO_LAND
-            if not landing and self._react(act):
+            if not landing and self._react(act, now):
                 return
         # geofence
         if failsafe.geofence_enabled(p) and self.home is not None:
             breach = failsafe.geofence_breached(self.phys.est_pos[self.index], self.home.ned, p)
             if breach and not self.geofence_breached:
                 self.geofence_breached = True
-                self.text(Severity.CRITICAL, "Geofence breached")
-                self._react(failsafe.geofence_action(p))
+                self.text(Severity.CRITICAL, "Geofence: exceeding maximum distance to Home")
+                self._react(failsafe.geofence_action(p), now, delayed=True)
             elif not breach:
                 self.geofence_breached = False
+        # a delayed action whose hold is over
+        if self.delayed_action is not None and now >= self.delayed_action[1]:
+            self.text(Severity.CRITICAL, "Failsafe activated")
+            self._enter_user_mode(self.delayed_action[0])
 
-    def _react(self, action: Action) -> bool:
-        """Carry a failsafe action out; True if it disarmed the vehicle."""
+    def _react(self, action: Action, now: float, delayed: bool = False) -> bool:
+        """Carry a failsafe action out; True if it disarmed the vehicle.
+
+        `delayed`: a mode action in the air first holds for COM_FAIL_ACT_T, as PX4 v1.16 did
+        for a geofence Land ("entering Hold for 5 seconds", Land 5.0 s later; a mode command
+        in between cancelled it). PX4's other failsafes go through the same framework, but only
+        the geofence was flown against it, so only the geofence waits here."""
         if action is Kill.TERMINATE:
             self.terminate()
         elif action is Kill.DISARM:
             self._do_disarm("Disarmed by failsafe")
             return True
         elif action is not None:
-            self._enter_user_mode(action)
+            delay = self.params["COM_FAIL_ACT_T"]
+            if delayed and delay > 0 and self.in_air and action != NavState.AUTO_LOITER:
+                self.text(
+                    Severity.CRITICAL, f"Failsafe activated: entering Hold for {delay:g} seconds"
+                )
+                self._enter_user_mode(NavState.AUTO_LOITER)
+                self.delayed_action = (action, now + delay)
+            else:
+                self._enter_user_mode(action)
         return False
 
     def _battery(self, dt: float) -> None:

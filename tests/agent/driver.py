@@ -10,6 +10,7 @@ import asyncio
 import dataclasses
 import re
 import socket
+import struct
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -149,7 +150,7 @@ class _MavProtocol(asyncio.DatagramProtocol):
         self.monitor = monitor
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.monitor._feed(data)
+        self.monitor._feed(data, addr)
 
 
 def heartbeat_frames(data: bytes) -> list[bytes]:
@@ -182,6 +183,7 @@ class MavMonitor:
 
     def __init__(self) -> None:
         self.vehicles: dict[int, MavVehicle] = {}
+        self.addrs: dict[int, tuple[str, int]] = {}  # each vehicle's GCS link (its source)
         self._transport: asyncio.DatagramTransport | None = None
 
     async def open(self, port: int) -> MavMonitor:
@@ -194,7 +196,7 @@ class MavMonitor:
         )
         return self
 
-    def _feed(self, data: bytes) -> None:
+    def _feed(self, data: bytes, addr: tuple[str, int]) -> None:
         msgs = []
         for frame in heartbeat_frames(data):
             parser = mavlink2.MAVLink(None)  # one per frame: a false start leaves no state
@@ -210,6 +212,7 @@ class MavMonitor:
                 v.armed = bool(msg.base_mode & 128)
                 v.heartbeats += 1
                 v.last_rx = time.monotonic()
+                self.addrs[msg.get_srcSystem()] = addr
 
     async def fresh(self, sysid: int, timeout: float = 3.0) -> MavVehicle:
         """The vehicle's view from a HEARTBEAT received after this call (1 Hz on PX4)."""
@@ -223,6 +226,18 @@ class MavMonitor:
             f"no HEARTBEAT from system {sysid} on the GCS link for {timeout:g} s "
             f"({self.vehicles.get(sysid)})"
         )
+
+    def set_param(self, sysid: int, name: str, value: float | int) -> None:
+        """PARAM_SET over the vehicle's GCS link, as a ground station would (an int goes
+        bytewise in the float field, PX4's encoding)."""
+        assert self._transport is not None and sysid in self.addrs, f"no GCS link of {sysid}"
+        if isinstance(value, int):
+            ptype, wire = 6, struct.unpack("<f", struct.pack("<i", value))[0]  # INT32
+        else:
+            ptype, wire = 9, float(value)  # REAL32
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        frame = mav.param_set_encode(sysid, 1, name.encode(), wire, ptype).pack(mav)
+        self._transport.sendto(frame, self.addrs[sysid])
 
     def close(self) -> None:
         if self._transport is not None:

@@ -157,6 +157,41 @@ async def test_killed_agent_falls_back_and_the_rest_keep_formation(
         assert not f.agents[2].alive()
 
 
+@pytest.mark.xdist_group("agent-flight-3")
+async def test_the_autopilot_s_own_geofence_landing_is_followed_not_fought(
+    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
+) -> None:
+    """The autopilot lands by itself (a geofence 8 m around home, GF_ACTION Land) while the
+    vehicle flies to a formation target 20 m out: the agent follows it into landing and
+    reports autopilot_land. PX4 v1.16 first holds for COM_FAIL_ACT_T (5 s): the agent's state
+    follows that Hold too, but it sends none (PX4 takes a Hold command then for an operator
+    taking over, and does not land: that happened before the agent knew)."""
+    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot) as f:
+        d = f.driver
+        await f.take_off()
+        await f.mav.fresh(1)
+        for _ in range(2):  # as QGC would, over the GCS link; a second copy changes nothing
+            f.mav.set_param(1, "GF_MAX_HOR_DIST", 8.0)
+            f.mav.set_param(1, "GF_ACTION", 5)
+            await asyncio.sleep(0.5)
+        await f.formation("line", 8.0, slots={1: 0}, target=(20.0, 0.0))
+        await d.wait_for(
+            lambda st: (
+                st[1].agent_state in ("landing", "landed") and st[1].failsafe == "autopilot_land"
+            ),
+            40,
+            "the agent following the autopilot's landing",
+        )
+        await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60, "landed")
+        far = max(math.hypot(s.position[0], s.position[1]) for s in d.history[1])
+        assert far < 20.0 - 2.0, far  # stopped well short of the formation target
+    events = read_events(f.run_dir / "events.csv")
+    failsafes = [e.detail for e in events if e.kind == "failsafe"]
+    assert any(x.startswith("autopilot_land -> land") for x in failsafes), failsafes
+    held = [x for x in failsafes if x.startswith("offboard_lost")]
+    assert all("not sent" in x for x in held), failsafes
+
+
 @pytest.mark.xdist_group("agent-flight-1")
 async def test_gcs_loss_holds_after_t1_and_lands_after_t2(
     procs: ProcessGroup, ports, tmp_path: Path, autopilot: str

@@ -167,6 +167,20 @@ def test_offboard_dropped_after_being_seen_holds_at_once() -> None:
     assert failsafes(out.actions) == [("offboard_lost", "hold")]
 
 
+def test_offboard_dropped_into_px4_s_own_hold_is_followed_without_a_command() -> None:
+    """Real PX4 answers a geofence breach with "Failsafe activated: entering Hold for 5
+    seconds", then lands: a Hold from the agent in those seconds counted as an operator taking
+    over and PX4 never landed (seen on PX4 v1.16). Out of offboard into anything else, the
+    agent sends its Hold."""
+    m = look(S.FORMATION, snap(flight_mode="OFFBOARD"), adopted(offboard_t0=NOW)).memory
+    held = look(S.FORMATION, snap(flight_mode="HOLD"), m, now=NOW + 0.1).actions
+    assert [a for a in held if isinstance(a, Failsafe)] == [
+        Failsafe("offboard_lost", "hold", send=False)
+    ]
+    other = look(S.FORMATION, snap(flight_mode="POSCTL"), m, now=NOW + 0.1).actions
+    assert [a for a in other if isinstance(a, Failsafe)] == [Failsafe("offboard_lost", "hold")]
+
+
 # -- the autopilot's own failsafe ---------------------------------------------------------
 def test_a_takeoff_px4_abandons_for_land_is_followed_not_waited_for() -> None:
     """PX4 lost its baro and compass mid-takeoff and landed on its own: the agent follows it

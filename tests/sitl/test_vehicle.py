@@ -477,6 +477,37 @@ def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) 
     assert v.battery >= 0.05 - 1e-9
 
 
+@pytest.mark.parametrize("take_over", [False, True], ids=["waits-then-lands", "hold-cancels"])
+def test_a_geofence_land_holds_for_com_fail_act_t_first(
+    make_world: Callable[..., World], take_over: bool
+) -> None:
+    """PX4 v1.16 (flown: tests/agent/test_flight.py, the geofence test): a breach holds for
+    COM_FAIL_ACT_T (5 s), then lands; a mode command in those seconds is an operator taking
+    over, and the landing never comes."""
+    w = make_world(ideal=True, params={"GF_MAX_HOR_DIST": 6.0, "GF_ACTION": 5})
+    v = airborne(w, 3.0)
+    said: list[str] = []
+    v.statustext_sink = lambda _sysid, _severity, text: said.append(text)
+    lat, lon, _ = pymap3d.ned2geodetic(15.0, 0.0, 0, *v.origin)
+    assert v.do_reposition(lat, lon, v.origin[2] + 3.0, math.nan, math.nan) == Result.ACCEPTED
+    run(w, 10, until=lambda: v.delayed_action is not None)
+    assert v.nav_state == NavState.AUTO_LOITER and v.delayed_action is not None
+    assert said[-2:] == [
+        "Geofence: exceeding maximum distance to Home",
+        "Failsafe activated: entering Hold for 5 seconds",
+    ]
+    breached_at = w.sim_time
+    if take_over:
+        run(w, 2.0)
+        assert v.set_mode(NavState.AUTO_LOITER) == Result.ACCEPTED
+        run(w, 6.0)
+        assert v.nav_state == NavState.AUTO_LOITER and v.delayed_action is None
+        return
+    run(w, 8.0, until=lambda: v.nav_state == NavState.AUTO_LAND)
+    assert v.nav_state == NavState.AUTO_LAND and said[-1] == "Failsafe activated"
+    assert 4.9 <= w.sim_time - breached_at <= 5.1
+
+
 def test_data_link_loss_action(make_world: Callable[..., World]) -> None:
     w = make_world(params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": 300})
     v = w.vehicles[0]
