@@ -166,7 +166,7 @@ async def test_the_autopilot_s_own_geofence_landing_is_followed_not_fought(
     reports autopilot_land. PX4 v1.16 first holds for COM_FAIL_ACT_T (5 s): the agent's state
     follows that Hold too, but it sends none (PX4 takes a Hold command then for an operator
     taking over, and does not land: that happened before the agent knew)."""
-    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot) as f:
+    async with flight(procs, ports, tmp_path, 1, autopilot=autopilot, altitude=3.0) as f:
         d = f.driver
         await f.take_off()
         await f.mav.fresh(1)

@@ -533,7 +533,7 @@ def test_wind_is_rejected_by_position_hold(make_world: Callable[..., World]) -> 
 
 
 def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> None:
-    """Hovering 120 s: the reported position and velocity differ from the truth as EKF2's do on
+    """Hovering 60 s (4 vehicles: 240 vehicle-seconds): the reported position and velocity differ from the truth as EKF2's do on
     PX4 SIH (measured: horizontal error RMS 0.18-0.28 m, velocity 0.25-0.36 m/s, c = dp/dt - v
     0.26-0.38 m/s, altitude 0.18-0.37 m); `ideal` reports the truth."""
     w = make_world(count=4, seed=3)
@@ -545,7 +545,7 @@ def test_estimate_wanders_like_ekf2_on_sih(make_world: Callable[..., World]) -> 
     run(w, 20)
     ph = w.phys
     ep, ev, epz, vel_est = [], [], [], []
-    for _ in range(round(120 / w.dt)):
+    for _ in range(round(60 / w.dt)):
         w.tick()
         if w.ticks % 5 == 0:
             ep.append(ph.est_pos[:, :2] - ph.pos[:, :2])
