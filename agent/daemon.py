@@ -53,7 +53,10 @@ from duss.errors import AutopilotError
 from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
 from swarmconfig import SwarmConfig
 from swarmlink import (
+    MAX_TEXT,
+    TEXT_SEVERITIES,
     AckStatus,
+    AutopilotText,
     Command,
     CommandReceiver,
     GcsHeartbeat,
@@ -66,6 +69,9 @@ from swarmlink import (
 )
 
 log = logging.getLogger("duss.agent")
+
+#: The autopilot texts passed on to the GCS: emergency .. warning (TEXT_SEVERITIES index).
+FORWARD_TEXTS_UP_TO = TEXT_SEVERITIES.index("warning")
 
 
 def swarm_key(cfg: SwarmConfig) -> SwarmKey:
@@ -135,6 +141,7 @@ class Agent:
         self._bg: set[asyncio.Task[Any]] = set()
         self._wake = Wakeup()  # the autopilot changed: supervise now
         self._report_now = Wakeup()  # a state change goes out at once, not at the next tick
+        self._texts_sent = 0  # AutopilotText.seq
         self.freeze = LoopFreeze(lambda d: self.event("info", d)) if fault_hooks else None
         self._watchdog_thread: WatchdogThread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -157,8 +164,17 @@ class Agent:
 
     def _autopilot_text(self, severity: str, text: str) -> None:
         """The autopilot's own words (STATUSTEXT) go into events.csv with the agent's (PX4 ends
-        some with a tab)."""
-        self.event("autopilot", f"{severity.lower()}: {text.strip()}")
+        some with a tab); warnings and worse also to the GCS, which shows why the autopilot did
+        what it did (a failsafe's cause, a refused arm). Info stays here: PX4 says a dozen
+        things a sortie, which at 100 vehicles would bury the operator's log."""
+        sev, said = severity.lower(), text.strip()
+        self.event("autopilot", f"{sev}: {said}")
+        if sev not in TEXT_SEVERITIES or TEXT_SEVERITIES.index(sev) > FORWARD_TEXTS_UP_TO:
+            return
+        self._texts_sent += 1
+        msg = AutopilotText(self.vid, self._texts_sent, sev, said[:MAX_TEXT], time.time())
+        if self.link is not None and not self.link.closed:
+            self.link.send(msg, self.cfg.gcs_addr)
 
     def _on_transition(self, tr: Transition) -> None:
         self.event("state", f"{tr.old.value} -> {tr.new.value}: {tr.reason}")
@@ -173,6 +189,7 @@ class Agent:
             Command: self.cfg.gcs_ids,
             GcsHeartbeat: self.cfg.gcs_ids,
             VehicleState: frozenset(self.linkstate.roster),
+            AutopilotText: frozenset(),  # for the GCS: no agent takes a peer's
         }
         self.link = await LinkEndpoint.open(
             self.vid,

@@ -23,6 +23,7 @@ from swarmlink import (
     KILL_CONFIRM,
     Ack,
     AckStatus,
+    AutopilotText,
     Command,
     CommandKind,
     CommandSender,
@@ -39,6 +40,9 @@ from swarmlink import (
 #: The default GCS swarm-link node id (MAVLink's GCS system id; vehicle ids are 1..250). The
 #: one in use is the swarm YAML's `gcs.id` (SwarmConfig.gcs_id): agents take commands from it only.
 GCS_ID = DEFAULT_GCS_ID
+
+#: The same autopilot text of one vehicle shows in the event log at most once this often (s).
+TEXT_REPEAT_S = 10.0
 
 EventFn = Callable[[str, str], None]
 Addr = tuple[str, int]
@@ -78,6 +82,8 @@ class SwarmClient:
         self._failsafe: dict[int, str] = {}
         self._hb_seq = 0
         self._warned_unknown: set[int] = set()
+        self._texts: dict[tuple[int, str], float] = {}  # (vehicle, text) -> last shown (unix s)
+        self._text_seq: dict[int, int] = {}  # vehicle -> last AutopilotText.seq
 
     @classmethod
     async def open(
@@ -127,6 +133,9 @@ class SwarmClient:
             self.on_event(level, message)
 
     def _on_message(self, msg: Message, sender: int, addr: Addr) -> None:
+        if isinstance(msg, AutopilotText):
+            self._on_text(msg)
+            return
         if not isinstance(msg, VehicleState):
             return
         if not self.model.update(msg):
@@ -147,6 +156,24 @@ class SwarmClient:
                 )
             else:
                 self._event("info", f"vehicle {msg.vehicle_id}: failsafe {prev} cleared")
+
+    def _on_text(self, msg: AutopilotText) -> None:
+        """An autopilot's warning or worse, in the event log. PX4 repeats some every 2 s while
+        they hold ("Preflight Fail: ..."): the same text of one vehicle shows once a
+        TEXT_REPEAT_S; a gap in seq says how many texts the link lost."""
+        vid = msg.vehicle_id
+        if vid not in self.roster:
+            return
+        last = self._text_seq.get(vid)
+        self._text_seq[vid] = max(msg.seq, last or 0)
+        lost = msg.seq - last - 1 if last is not None and msg.seq > last + 1 else 0
+        key = (vid, msg.text)
+        shown = self._texts.get(key)
+        if shown is not None and msg.timestamp - shown < TEXT_REPEAT_S and not lost:
+            return
+        self._texts[key] = msg.timestamp
+        more = f" ({lost} earlier text{'s' if lost > 1 else ''} lost)" if lost else ""
+        self._event("autopilot", f"vehicle {vid} {msg.severity}: {msg.text}{more}")
 
     def _on_ack(self, ack: Ack) -> None:
         key = (ack.cmd_id, ack.vehicle_id, ack.status)

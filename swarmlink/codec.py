@@ -28,6 +28,7 @@ from duss.errors import LinkError
 from swarmlink.schema import (
     MAX_NODE_ID,
     Ack,
+    AutopilotText,
     Command,
     GcsHeartbeat,
     Message,
@@ -61,7 +62,13 @@ class DecodeError(LinkError):
         self.detail = detail
 
 
-TYPE_CODES: dict[type, int] = {VehicleState: 1, Command: 2, Ack: 3, GcsHeartbeat: 4}
+TYPE_CODES: dict[type, int] = {
+    VehicleState: 1,
+    Command: 2,
+    Ack: 3,
+    GcsHeartbeat: 4,
+    AutopilotText: 5,
+}
 _BY_CODE = {v: k for k, v in TYPE_CODES.items()}
 
 _NONE = type(None)
@@ -133,6 +140,7 @@ _WIRE: dict[type, dict[str, frozenset[type]]] = {
     },
     Ack: {"cmd_id": _I, "vehicle_id": _I, "status": _S, "reason": _S},
     GcsHeartbeat: {"gcs_id": _I, "seq": _I, "time": _F},
+    AutopilotText: {"vehicle_id": _I, "seq": _I, "severity": _S, "text": _S, "timestamp": _F},
 }
 
 

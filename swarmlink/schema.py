@@ -470,4 +470,35 @@ class GcsHeartbeat:
         _finite("time", self.time)
 
 
-Message = VehicleState | Command | Ack | GcsHeartbeat
+#: STATUSTEXT severities in MAV_SEVERITY order (0 emergency .. 7 debug), as MAVSDK names them.
+TEXT_SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")
+#: The longest autopilot text carried (PX4 sends <= 50 characters a chunk; MAVSDK joins chunks).
+MAX_TEXT = 200
+
+
+@dataclass(frozen=True)
+class AutopilotText:
+    """An autopilot's own words (MAVLink STATUSTEXT), passed on by its agent so the operator
+    reads why the autopilot did what it did ("Geofence: exceeding maximum distance to Home").
+
+    `seq` counts the texts this vehicle sent: a gap is texts lost on the link. Every text also
+    stays in the vehicle's events.csv, lost on the link or not."""
+
+    vehicle_id: int
+    seq: int
+    severity: str
+    text: str
+    timestamp: float
+
+    def __post_init__(self) -> None:
+        _node_id("vehicle_id", self.vehicle_id)
+        if isinstance(self.seq, bool) or not isinstance(self.seq, int) or self.seq < 1:
+            raise MessageError(f"seq must be an integer >= 1, got {self.seq!r}")
+        if self.severity not in TEXT_SEVERITIES:
+            raise MessageError(f"severity must be one of {', '.join(TEXT_SEVERITIES)}")
+        if not isinstance(self.text, str) or len(self.text) > MAX_TEXT:
+            raise MessageError(f"text must be a string of at most {MAX_TEXT} characters")
+        _finite("timestamp", self.timestamp)
+
+
+Message = VehicleState | Command | Ack | GcsHeartbeat | AutopilotText

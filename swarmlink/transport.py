@@ -39,7 +39,7 @@ from swarmlink.codec import (
 from swarmlink.impairment import Impairment, ImpairmentShim
 from swarmlink.keys import SwarmKey
 from swarmlink.replay import ReplayGuard
-from swarmlink.schema import Ack, GcsHeartbeat, Message, VehicleState
+from swarmlink.schema import Ack, AutopilotText, GcsHeartbeat, Message, VehicleState
 from swarmlink.signing import Signer
 from swarmlink.stats import LinkStats
 from swarmlink.zenoh_link import ZenohCarrier
@@ -59,7 +59,7 @@ RCVBUF_BYTES = 1 << 20
 
 def _claimed_sender(msg: Message) -> int | None:
     """The node id a message says it is from (must equal the authenticated header sender)."""
-    if isinstance(msg, VehicleState | Ack):
+    if isinstance(msg, VehicleState | Ack | AutopilotText):
         return msg.vehicle_id
     if isinstance(msg, GcsHeartbeat):
         return msg.gcs_id

@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Protocol
 
 from duss.errors import ConfigError, LinkError
-from swarmlink.schema import Ack, Command, GcsHeartbeat, Message, VehicleState
+from swarmlink.schema import Ack, AutopilotText, Command, GcsHeartbeat, Message, VehicleState
 
 Addr = tuple[str, int]
 KINDS: dict[type, str] = {
@@ -31,6 +31,7 @@ KINDS: dict[type, str] = {
     Command: "command",
     Ack: "ack",
     GcsHeartbeat: "heartbeat",
+    AutopilotText: "text",
 }
 MODES = ("peer", "client", "router")
 _KEY_CHUNK = re.compile(r"[A-Za-z0-9_.\-]+")
@@ -131,6 +132,7 @@ class ZenohCarrier:
             f"{self.prefix}/*/state",
             f"{self.prefix}/*/ack",
             f"{self.prefix}/*/heartbeat",
+            f"{self.prefix}/*/text",
             self.key(self.node_id, "command"),
         ):
             self._subs.append(

@@ -21,6 +21,7 @@ LEVEL_STYLE = {
     "reject": "bold red",
     "failsafe": "bold white on red",
     "warn": "yellow",
+    "autopilot": "magenta",
     "info": "",
     "emergency": "bold white on red",
 }

@@ -32,6 +32,7 @@ from swarmconfig import (
 )
 from swarmlink import (
     Ack,
+    AutopilotText,
     Command,
     CommandKind,
     CommandSender,
@@ -52,6 +53,7 @@ class Driver:
         self.cfg = cfg
         self.states: dict[int, VehicleState] = {}
         self.history: dict[int, list[VehicleState]] = {}
+        self.texts: list[AutopilotText] = []  # the autopilots' warnings the agents passed on
         self.heartbeats = True
         self.link: LinkEndpoint | None = None
         self.sender: CommandSender | None = None
@@ -75,6 +77,8 @@ class Driver:
             self.link.close()
 
     def _on_message(self, msg: object, sender: int, addr: tuple[str, int]) -> None:
+        if isinstance(msg, AutopilotText):
+            self.texts.append(msg)
         if isinstance(msg, VehicleState):
             self.states[msg.vehicle_id] = msg
             self.history.setdefault(msg.vehicle_id, []).append(msg)

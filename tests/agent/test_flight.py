@@ -185,6 +185,12 @@ async def test_the_autopilot_s_own_geofence_landing_is_followed_not_fought(
         await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60, "landed")
         far = max(math.hypot(s.position[0], s.position[1]) for s in d.history[1])
         assert far < 20.0 - 2.0, far  # stopped well short of the formation target
+        # why, in the autopilot's words, passed on to the GCS (warnings and worse only)
+        said = [(t.vehicle_id, t.severity, t.text) for t in d.texts]
+        assert (1, "critical", "Geofence: exceeding maximum distance to Home") in said, said
+        assert all(
+            sev in ("emergency", "alert", "critical", "error", "warning") for _, sev, _ in said
+        )
     events = read_events(f.run_dir / "events.csv")
     failsafes = [e.detail for e in events if e.kind == "failsafe"]
     assert any(x.startswith("autopilot_land -> land") for x in failsafes), failsafes

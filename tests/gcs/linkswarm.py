@@ -16,6 +16,7 @@ from duss.stack import swarm_ports
 from swarmconfig import SwarmConfig, sitl_swarm
 from swarmlink import (
     AckStatus,
+    AutopilotText,
     Command,
     CommandKind,
     CommandReceiver,
@@ -44,6 +45,7 @@ class LinkVehicle:
         self.heartbeats: list[GcsHeartbeat] = []
         self.reject: dict[CommandKind, str] = {}
         self.seq = 0
+        self.text_seq = 0
         self.state = VehicleState(
             vid, time.time(), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), agent_state="idle", mode="HOLD"
         )
@@ -58,6 +60,13 @@ class LinkVehicle:
 
     def kinds(self) -> list[CommandKind]:
         return [c.kind for c in self.commands]
+
+    def send_text(self, severity: str, text: str, seq: int | None = None) -> AutopilotText:
+        """An autopilot's STATUSTEXT as the agent passes it on (seq: the next, unless given)."""
+        self.text_seq = self.text_seq + 1 if seq is None else seq
+        msg = AutopilotText(self.vid, self.text_seq, severity, text, time.time())
+        self.endpoint.send(msg, self.gcs_addr)
+        return msg
 
     def send_state(self, **changes: object) -> VehicleState:
         self.seq += 1

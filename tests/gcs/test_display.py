@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 
 from rich.text import Text
 
+from gcs import SwarmClient
 from gcs.app import GcsApp
 from gcs.widgets import SwarmMap, SwarmTable
 from gcs.widgets.swarm_map import MapData, nice_ceil, nice_floor, render_map, vehicle_glyph
@@ -73,7 +75,41 @@ async def test_table_map_and_summary_follow_the_link(ports: object) -> None:
             await wait_until(lambda: "gcs_lost_hold" in cell(table, 3, "state"), what="failsafe")
             log = app.screen.query_one("#events").lines_text  # type: ignore[attr-defined]
             assert any("failsafe vehicle 3: gcs_lost_hold -> hold" in ln for ln in log)
+            # the autopilot's own words, passed on by the agent, say why
+            swarm[3].send_text("critical", "Geofence: exceeding maximum distance to Home")
+            await wait_until(
+                lambda: any("Geofence" in ln for ln in log), what="autopilot text in the log"
+            )
+            assert any(
+                ln == "autopilot vehicle 3 critical: Geofence: exceeding maximum distance to Home"
+                for ln in log
+            ), log[-3:]
             await pilot.pause(0.01)
+
+
+async def test_autopilot_texts_once_per_repeat_with_link_losses_counted(ports: object) -> None:
+    """PX4 repeats "Preflight Fail: ..." every 2 s while it holds: one line a TEXT_REPEAT_S per
+    vehicle and text; a gap in the vehicle's text seq is named."""
+    cfg = swarm_config(ports)
+    events: list[tuple[str, str]] = []
+    async with LinkSwarm(cfg) as swarm:
+        client = await SwarmClient.open(cfg, on_event=lambda lvl, msg: events.append((lvl, msg)))
+        try:
+            texts = lambda: [m for lvl, m in events if lvl == "autopilot"]  # noqa: E731
+            v1, v2 = swarm[1], swarm[2]
+            v1.send_text("critical", "Preflight Fail: No valid data from Baro 0")
+            v1.send_text("critical", "Preflight Fail: No valid data from Baro 0")
+            v2.send_text("warning", "Preflight Fail: No valid data from Baro 0")
+            v1.send_text("error", "Failsafe activated", seq=5)  # 3 and 4 lost on the way
+            await wait_until(lambda: len(texts()) >= 3, what="three texts shown")
+            await asyncio.sleep(0.2)  # nothing else comes
+            assert sorted(texts()) == [
+                "vehicle 1 critical: Preflight Fail: No valid data from Baro 0",
+                "vehicle 1 error: Failsafe activated (2 earlier texts lost)",
+                "vehicle 2 warning: Preflight Fail: No valid data from Baro 0",
+            ]
+        finally:
+            await client.close()
 
 
 def test_map_scale_and_glyphs() -> None:

@@ -9,8 +9,10 @@ import pytest
 from swarmlink import (
     KILL_CONFIRM,
     MAX_DATAGRAM,
+    MAX_TEXT,
     Ack,
     AckStatus,
+    AutopilotText,
     Command,
     CommandKind,
     GcsHeartbeat,
@@ -61,6 +63,7 @@ def full_state(vid: int = 7) -> VehicleState:
 
 EVERY_MESSAGE = [
     full_state(),
+    AutopilotText(3, 1, "critical", "Geofence: exceeding maximum distance to Home", 1.7e9),
     VehicleState(1, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),  # all defaults
     Command.takeoff(1, 10.0, targets=(1, 2)),
     Command.simple(CommandKind.LAND, 2),
@@ -140,6 +143,10 @@ def test_decoded_enums_and_mappings_are_typed_and_read_only() -> None:
         (lambda: VehicleState(1, 1.0, (0.0,) * 3, (0.0,) * 3, neighbours=("a",)), "int"),  # type: ignore[arg-type]
         (lambda: Ack(1, 2, "maybe"), "unknown ack status"),  # type: ignore[arg-type]
         (lambda: GcsHeartbeat(1, 1, math.nan), "finite"),
+        (lambda: AutopilotText(1, 1, "panic", "x", 1.0), "severity"),
+        (lambda: AutopilotText(1, 0, "info", "x", 1.0), "seq"),
+        (lambda: AutopilotText(1, 1, "info", "x" * (MAX_TEXT + 1), 1.0), "at most"),
+        (lambda: AutopilotText(0, 1, "info", "x", 1.0), "vehicle_id"),
     ],
 )
 def test_invalid_messages_cannot_be_built(build: object, match: str) -> None:
