@@ -12,11 +12,12 @@ from sitl.params import ParamLookup
 HOVER_CURRENT_A = 10.0
 IDLE_CURRENT_A = 0.5
 
-# battery_status.warning: 0 none, 1 low, 2 critical, 3 emergency
+# battery_status.warning: 0 none, 1 low, 2 critical, 3 emergency. What PX4 v1.16 SIH says at
+# each (STATUSTEXT, severity emergency; flown 23 Dec): nothing of its own at critical, where
+# the failsafe's "entering Hold" is the news.
 WARNING_TEXTS = {
-    1: "Low battery level! Return advised",
-    2: "Critical battery level!",
-    3: "Emergency battery level! Land now!",
+    1: "Low battery",
+    3: "Emergency battery level",
 }
 
 

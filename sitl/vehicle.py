@@ -531,9 +531,10 @@ class Vehicle:
         """Carry a failsafe action out; True if it disarmed the vehicle.
 
         `delayed`: a mode action in the air first holds for COM_FAIL_ACT_T, as PX4 v1.16 did
-        for a geofence Land ("entering Hold for 5 seconds", Land 5.0 s later; a mode command
-        in between cancelled it). PX4's other failsafes go through the same framework, but only
-        the geofence was flown against it, so only the geofence waits here."""
+        for a geofence Land and a critical battery's Land ("entering Hold for 5 seconds", Land
+        5.0 s later; a mode command in between cancelled the geofence's). The data-link-loss
+        action goes through the same framework in PX4 but was not flown against it: not
+        delayed here."""
         if action is Kill.TERMINATE:
             self.terminate()
         elif action is Kill.DISARM:
@@ -558,11 +559,16 @@ class Vehicle:
         lvl = battery.warning_level(self.battery, p)
         if lvl > self.battery_warned:
             self.battery_warned = lvl
-            severity = Severity.WARNING if lvl == 1 else Severity.CRITICAL
-            self.text(severity, battery.WARNING_TEXTS[lvl])
+            said = battery.WARNING_TEXTS.get(lvl)
+            if said is not None:
+                self.text(Severity.EMERGENCY, said)
             mode = failsafe.battery_action(lvl, p)
             if mode is not None and self.in_air:
-                self._enter_user_mode(mode)
+                pending = self.delayed_action
+                if pending is not None:  # a stronger action in the same hold keeps its end
+                    self.delayed_action = (mode, pending[1])
+                else:
+                    self._react(mode, self.clock(), delayed=True)
 
     @property
     def system_status(self) -> int:

@@ -467,11 +467,17 @@ def test_rtl_climbs_returns_lands_disarms(make_world: Callable[..., World]) -> N
 
 
 def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) -> None:
+    """COM_LOW_BAT_ACT 2 lands at critical, after COM_FAIL_ACT_T in Hold, as PX4 v1.16 SIH did
+    (23 Dec: "Low battery" at 0.144, Hold at critical 0.068, Land 5.0 s later)."""
     w = make_world(params={"SIM_BAT_DRAIN": 25.0, "SIM_BAT_MIN_PCT": 5.0, "COM_LOW_BAT_ACT": 2})
     v = airborne(w, 3.0)
-    run(w, 25, until=lambda: v.nav_state == NavState.AUTO_LAND)
-    assert v.nav_state == NavState.AUTO_LAND
-    assert v.battery < v.params["BAT_CRIT_THR"]
+    said: list[str] = []
+    v.statustext_sink = lambda _sysid, _severity, text: said.append(text)
+    run(w, 25, until=lambda: v.delayed_action is not None)
+    assert v.nav_state == NavState.AUTO_LOITER and v.battery < v.params["BAT_CRIT_THR"]
+    assert said == ["Low battery", "Failsafe activated: entering Hold for 5 seconds"]
+    t = run(w, 8, until=lambda: v.nav_state == NavState.AUTO_LAND)
+    assert v.nav_state == NavState.AUTO_LAND and 4.9 <= t <= 5.1
     run(w, 40, until=lambda: not v.armed)
     assert not v.armed
     assert v.battery >= 0.05 - 1e-9
