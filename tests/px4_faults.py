@@ -1,6 +1,6 @@
 """Telling a PX4 SITL fault from a DUSS failure, for the one rerun tests/conftest.py allows.
 
-PX4 v1.16 SITL (SIH, lockstep) now and then stops publishing its baro, magnetometer, GPS and
+PX4 v1.16 SITL (SIH) now and then stops publishing its baro, magnetometer, GPS and
 battery in flight on a loaded machine: seen once in about twenty suites, all four within 0.1 s
 of arming, the estimator running on. PX4 then reports "Preflight Fail: No valid data from Baro 0"
 (STATUSTEXT, and on its console) and lands on its own. SIH simulates those sensors inside the
