@@ -130,34 +130,27 @@ _REASSERT = {
 }
 
 
-#: The autopilot's own failsafe modes the agent follows (mode entered -> failsafe, action), and
-#: the states in which entering one was not the agent's doing.
+#: The autopilot's own failsafe modes the agent follows (mode entered -> failsafe, action).
 AUTOPILOT_FAILSAFES: dict[str, tuple[str, str]] = {
     "LAND": ("autopilot_land", "land"),
     "RETURN_TO_LAUNCH": ("autopilot_return", "return"),
 }
-_OWN_MODE_STATES: dict[str, frozenset[FlightState]] = {
-    "LAND": frozenset({FlightState.LANDING, FlightState.EMERGENCY_LAND}),
-    "RETURN_TO_LAUNCH": frozenset({FlightState.RETURNING}),
-}
-_FOLLOWING_STATES = frozenset(
-    {
-        FlightState.TAKING_OFF,
-        FlightState.HOVERING,
-        FlightState.FORMATION,
-        FlightState.HOLD,
-        FlightState.RETURNING,
-    }
+_FLYING = frozenset(
+    {FlightState.TAKING_OFF, FlightState.HOVERING, FlightState.FORMATION, FlightState.HOLD}
 )
+#: The flying states in which entering that mode was not the agent's doing (Return then Land
+#: is PX4's; Land or Return while the agent lands or returns is its own).
+_FOLLOWED_IN: dict[str, frozenset[FlightState]] = {
+    "LAND": _FLYING | {FlightState.RETURNING},
+    "RETURN_TO_LAUNCH": _FLYING,
+}
 
 
 def autopilot_failsafe(entered: str | None, state: FlightState) -> Failsafe | None:
     """The failsafe that follows the autopilot into a mode it switched to by itself: only an
     edge counts (a mode that stays from the last landing is not a new decision), and only in
     a flying state that did not ask for that mode."""
-    if entered not in AUTOPILOT_FAILSAFES or state not in _FOLLOWING_STATES:
-        return None
-    if state in _OWN_MODE_STATES[entered]:
+    if entered not in AUTOPILOT_FAILSAFES or state not in _FOLLOWED_IN[entered]:
         return None
     return Failsafe(*AUTOPILOT_FAILSAFES[entered])
 

@@ -133,10 +133,9 @@ class SwarmClient:
             self.on_event(level, message)
 
     def _on_message(self, msg: Message, sender: int, addr: Addr) -> None:
-        if isinstance(msg, AutopilotText):
-            self._on_text(msg)
-            return
-        if not isinstance(msg, VehicleState):
+        if not isinstance(msg, VehicleState):  # states first: 10 a second per vehicle
+            if isinstance(msg, AutopilotText):
+                self._on_text(msg)
             return
         if not self.model.update(msg):
             if sender not in self._warned_unknown:

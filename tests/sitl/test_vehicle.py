@@ -78,6 +78,13 @@ def boot(w: World) -> float:
     )
 
 
+def statustexts(v: Any) -> list[str]:
+    """The vehicle's STATUSTEXTs from now on, in order (its sink is replaced)."""
+    said: list[str] = []
+    v.statustext_sink = lambda _sysid, _severity, text: said.append(text)
+    return said
+
+
 def airborne(w: World, alt: float = 2.5) -> Any:
     v = w.vehicles[0]
     boot(w)
@@ -323,8 +330,7 @@ def test_offboard_loss_terminate_acts_and_says_so_once(make_world: Callable[...,
     stays armed while it falls, so the loss kept re-triggering before)."""
     w = make_world()
     v = airborne(w, 5.0)
-    texts: list[str] = []
-    v.statustext_sink = lambda _sysid, _sev, text: texts.append(text)
+    texts = statustexts(v)
     v.params["COM_OBL_RC_ACT"] = 6
     offboard(w, v, vel_sp(0.0, 0.0, 0.0), 1.0)
     run(w, 3.0)
@@ -471,8 +477,7 @@ def test_battery_drain_and_low_battery_action(make_world: Callable[..., World]) 
     (23 Dec: "Low battery" at 0.144, Hold at critical 0.068, Land 5.0 s later)."""
     w = make_world(params={"SIM_BAT_DRAIN": 25.0, "SIM_BAT_MIN_PCT": 5.0, "COM_LOW_BAT_ACT": 2})
     v = airborne(w, 3.0)
-    said: list[str] = []
-    v.statustext_sink = lambda _sysid, _severity, text: said.append(text)
+    said = statustexts(v)
     run(w, 25, until=lambda: v.delayed_action is not None)
     assert v.nav_state == NavState.AUTO_LOITER and v.battery < v.params["BAT_CRIT_THR"]
     assert said == ["Low battery", "Failsafe activated: entering Hold for 5 seconds"]
@@ -492,8 +497,7 @@ def test_a_geofence_land_holds_for_com_fail_act_t_first(
     over, and the landing never comes."""
     w = make_world(ideal=True, params={"GF_MAX_HOR_DIST": 6.0, "GF_ACTION": 5})
     v = airborne(w, 3.0)
-    said: list[str] = []
-    v.statustext_sink = lambda _sysid, _severity, text: said.append(text)
+    said = statustexts(v)
     lat, lon, _ = pymap3d.ned2geodetic(15.0, 0.0, 0, *v.origin)
     assert v.do_reposition(lat, lon, v.origin[2] + 3.0, math.nan, math.nan) == Result.ACCEPTED
     run(w, 10, until=lambda: v.delayed_action is not None)
