@@ -7,6 +7,8 @@ voltage and current made from it.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from sitl.params import ParamLookup
 
 HOVER_CURRENT_A = 10.0
@@ -21,10 +23,30 @@ WARNING_TEXTS = {
 }
 
 
-def drained(remaining: float, dt: float, params: ParamLookup) -> float:
+class Drain(NamedTuple):
+    """The battery parameters every armed tick reads, taken once per parameter change (a
+    hundred vehicles at 100 Hz read them 10,000 times a second)."""
+
+    floor: float  # SIM_BAT_MIN_PCT as a fraction
+    drain_s: float  # SIM_BAT_DRAIN, at least 1 ms
+    emergency: float  # BAT_EMERGEN_THR
+    critical: float  # BAT_CRIT_THR
+    low: float  # BAT_LOW_THR
+
+    @classmethod
+    def of(cls, params: ParamLookup) -> Drain:
+        return cls(
+            params["SIM_BAT_MIN_PCT"] / 100.0,
+            max(params["SIM_BAT_DRAIN"], 1e-3),
+            params["BAT_EMERGEN_THR"],
+            params["BAT_CRIT_THR"],
+            params["BAT_LOW_THR"],
+        )
+
+
+def drained(remaining: float, dt: float, d: Drain) -> float:
     """The charge after dt s armed: SIM_BAT_DRAIN s from full to empty, SIM_BAT_MIN_PCT floor."""
-    floor = params["SIM_BAT_MIN_PCT"] / 100.0
-    return max(floor, remaining - dt / max(params["SIM_BAT_DRAIN"], 1e-3))
+    return max(d.floor, remaining - dt / d.drain_s)
 
 
 def consumed_mah(dt: float) -> float:
@@ -32,13 +54,13 @@ def consumed_mah(dt: float) -> float:
     return HOVER_CURRENT_A * dt / 3.6
 
 
-def warning_level(remaining: float, params: ParamLookup) -> int:
+def warning_level(remaining: float, d: Drain) -> int:
     """0 none, 1 below BAT_LOW_THR, 2 below BAT_CRIT_THR, 3 below BAT_EMERGEN_THR."""
-    if remaining < params["BAT_EMERGEN_THR"]:
+    if remaining < d.emergency:
         return 3
-    if remaining < params["BAT_CRIT_THR"]:
+    if remaining < d.critical:
         return 2
-    if remaining < params["BAT_LOW_THR"]:
+    if remaining < d.low:
         return 1
     return 0
 

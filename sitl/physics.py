@@ -25,7 +25,7 @@ import numpy as np
 
 from sitl.estimator import PX4_SIH_ESTIMATOR, Estimator, EstimatorModel
 from sitl.land_detector import LandDetector
-from sitl.position_control import TKO_FLIGHT, TKO_RAMPUP, G, PositionControl, Takeoff
+from sitl.position_control import TKO_FLIGHT, TKO_RAMPUP, G, PositionControl, Takeoff, clip
 from sitl.trajectory import PositionSmoothing
 
 __all__ = ["PX4_SIH_ESTIMATOR", "EstimatorModel", "G", "Physics", "quaternion"]
@@ -270,7 +270,7 @@ class Physics:
         # yaw: PX4 limits the rate of the yaw setpoint to MPC_YAWRAUTO_MAX in auto modes
         want = np.where(np.isnan(self.sp_yaw), self._yaw_sp_auto, self.sp_yaw)
         dyaw = _wrap(want - self._yaw_sp_auto)
-        step = np.clip(dyaw, -self.yawrate_auto * dt, self.yawrate_auto * dt)
+        step = clip(dyaw, -self.yawrate_auto * dt, self.yawrate_auto * dt)
         self._yaw_sp_auto = np.where(auto, _wrap(self._yaw_sp_auto + step), self._yaw_sp_auto)
         self._yaw_rate_ff = np.where(auto, step / dt, 0.0)
 
@@ -286,7 +286,7 @@ class Physics:
             self.sp_yawrate,
             self.yaw_p * err + ff,
         )
-        rate_sp = np.clip(rate_sp, -self.yawrate_max, self.yawrate_max)
+        rate_sp = clip(rate_sp, -self.yawrate_max, self.yawrate_max)
         live = self.thrust_on & ~self.on_ground
         rate = self.yawspeed + (dt / TAU_YAWRATE) * (rate_sp - self.yawspeed)
         self.yawspeed = np.where(live, rate, 0.0)

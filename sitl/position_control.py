@@ -152,13 +152,13 @@ class PositionControl:
         down = np.maximum(self.vmax_dn, 0.0)
         # position control (P)
         vsp_pos = self.kp * (sp_pos - est_pos)  # NaN where position is not controlled
-        vsp = np.where(np.isnan(sp_vel), vsp_pos, sp_vel + np.nan_to_num(vsp_pos))
+        vsp = np.where(np.isnan(sp_vel), vsp_pos, sp_vel + nan_to_zero(vsp_pos))
         # constrain xy, prioritising the position component over the feed-forward
-        vpx = np.nan_to_num(vsp_pos[:, :2])
-        vff = np.nan_to_num(vsp[:, :2]) - vpx
+        vpx = nan_to_zero(vsp_pos[:, :2])
+        vff = nan_to_zero(vsp[:, :2]) - vpx
         vsp_xy = constrain_xy(vpx, vff, self.vmax_xy)
         vsp[:, :2] = np.where(np.isnan(vsp[:, :2]), np.nan, vsp_xy)
-        vsp[:, 2] = np.clip(vsp[:, 2], -up, down)
+        vsp[:, 2] = clip(vsp[:, 2], -up, down)
         # velocity control (PID)
         veld = (est_vel - self._vel_prev) / dt
         self._vel_prev = est_vel.copy()
@@ -168,12 +168,12 @@ class PositionControl:
         acc_v = self.kv * ev + self.integ - self.kd * self._veld  # NaN where vsp is NaN
         acc = np.where(np.isnan(sp_acc), acc_v, np.where(np.isnan(acc_v), sp_acc, sp_acc + acc_v))
         acc = np.where(no_thrust[:, None], np.array([0.0, 0.0, 100.0]), acc)
-        acc = np.nan_to_num(acc)  # uncontrolled axes: no demand (the failsafe of PX4 aside)
+        acc = nan_to_zero(acc)  # uncontrolled axes: no demand (the failsafe of PX4 aside)
         self.acc_sp = acc
         # acceleration -> thrust (MPC_ACC_DECOUPLE 1: attitude from horizontal demand and g)
         bz = np.empty((n, 3))
         bz[:, 0], bz[:, 1], bz[:, 2] = -acc[:, 0], -acc[:, 1], G
-        bz /= np.linalg.norm(bz, axis=1)[:, None]
+        bz /= np.sqrt((bz * bz).sum(axis=1))[:, None]
         bz = limit_tilt(bz, np.where(flying, self.tilt_max, self.tilt_lnd))
         hover = self.hover
         thr_z = acc[:, 2] * (hover / G) - hover
@@ -182,7 +182,7 @@ class PositionControl:
         lim_min = np.where(flying, THR_MIN, 0.0)
         sat_low = thr[:, 2] >= -lim_min
         sat_high = thr[:, 2] <= -1.0
-        thr[:, 2] = np.clip(thr[:, 2], -1.0, -lim_min)
+        thr[:, 2] = clip(thr[:, 2], -1.0, -lim_min)
         thr_xy_max = np.sqrt(np.maximum(1.0 - thr[:, 2] ** 2, 0.0))
         nxy = np.hypot(thr[:, 0], thr[:, 1])
         s = np.where(nxy > thr_xy_max, thr_xy_max / np.maximum(nxy, 1e-9), 1.0)
@@ -190,7 +190,7 @@ class PositionControl:
         thr[:, 1] *= s
         self.thr_sp = thr
         # integrator: vertical anti-windup at the thrust limits, horizontal tracking ARW
-        ev = np.nan_to_num(ev)
+        ev = nan_to_zero(ev)
         ev[:, 2] = np.where(
             (sat_low & (ev[:, 2] >= 0)) | (sat_high & (ev[:, 2] <= 0)), 0.0, ev[:, 2]
         )
@@ -201,7 +201,7 @@ class PositionControl:
         )
         ev[:, :2] -= (2.0 / np.maximum(self.kv[:, :1], 1e-3)) * (want - lim_xy)
         self.integ += ev * self.ki * dt
-        self.integ[:, 2] = np.clip(self.integ[:, 2], -G, G)
+        self.integ[:, 2] = clip(self.integ[:, 2], -G, G)
         reset = no_thrust[:, None] | ~motors[:, None]
         self.integ = np.where(reset, 0.0, self.integ)
         # xy uncontrolled (no velocity or position setpoint): PX4 resets the xy integrator
@@ -219,7 +219,7 @@ class PositionControl:
             use = np.isnan(sp_z) & np.isfinite(sp_vz) & (np.abs(sp_vz) > 1e-6)
         if not use.any():
             return est_vel
-        w = np.where(use, np.minimum(np.abs(np.nan_to_num(sp_vz)) / self.land_speed, 1.0), 0.0)
+        w = np.where(use, np.minimum(np.abs(nan_to_zero(sp_vz)) / self.land_speed, 1.0), 0.0)
         vel = est_vel.copy()
         vel[:, 2] = w * z_deriv + (1.0 - w) * est_vel[:, 2]
         return vel
@@ -239,12 +239,24 @@ class PositionControl:
             h_meas = -self.thr_sp[:, 2] / np.maximum(1.0 - acc_z / G, 0.1)
             new = np.where(
                 airborne,
-                self.hover + (dt / TAU_HTE) * (np.clip(h_meas, 0.1, 0.8) - self.hover),
+                self.hover + (dt / TAU_HTE) * (clip(h_meas, 0.1, 0.8) - self.hover),
                 self.hover,
             )
             acc = self.acc_sp[:, 2]
             self.integ[:, 2] += np.where(airborne, (acc - G) * self.hover / new + G - acc, 0.0)
             self.hover = new
+
+
+def clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """np.clip at half its cost on these small arrays (its argument handling dominates)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def nan_to_zero(x: np.ndarray) -> np.ndarray:
+    """NaN -> 0 (a copy). np.nan_to_num does the same here at ~10x the cost on these small
+    arrays (35 us a call on this machine, six calls a tick); it also maps +-inf, which cannot
+    occur: the receiver rejects setpoints that are not finite or beyond 1e6."""
+    return np.where(np.isnan(x), 0.0, x)
 
 
 def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray:
@@ -276,7 +288,7 @@ def constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: np.ndarray) -> np.ndarray
 
 def limit_tilt(bz: np.ndarray, max_angle: np.ndarray) -> np.ndarray:
     """ControlMath::limitTilt: rotate body z towards vertical until within max_angle."""
-    cos_t = np.clip(bz[:, 2], -1.0, 1.0)
+    cos_t = clip(bz[:, 2], -1.0, 1.0)
     over = cos_t < np.cos(max_angle)
     if not over.any():
         return bz

@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import pymap3d
 
@@ -61,6 +62,26 @@ _PREVENTS_ARMING = frozenset(
 OF_LOSS_LATENCY_S = 0.05  # commander/failsafe update latency seen on PX4
 
 
+class _TickParams(NamedTuple):
+    """What the commander reads every armed tick, taken from the parameters when one changes."""
+
+    version: int  # ParamStore.version it was taken at
+    spoolup_s: float  # COM_SPOOLUP_TIME
+    of_loss_s: float  # COM_OF_LOSS_T + the commander's latency
+    geofence: bool
+    battery: battery.Drain
+
+    @classmethod
+    def of(cls, p: ParamStore) -> _TickParams:
+        return cls(
+            p.version,
+            p["COM_SPOOLUP_TIME"],
+            p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S,
+            failsafe.geofence_enabled(p),
+            battery.Drain.of(p),
+        )
+
+
 @dataclass(frozen=True)
 class Home:
     lat: float
@@ -93,6 +114,7 @@ class Vehicle:
         self.boot_s = boot_s
         self.statustext_sink: Callable[[int, int, str], None] = lambda sysid, sev, text: None
         self.nav = Navigator(index, phys, params, origin, lambda t: self.text(Severity.INFO, t))
+        self._tp = _TickParams.of(params)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -415,21 +437,21 @@ class Vehicle:
         ):
             return  # idle on the ground: nothing can change until a command arrives
         now = self.clock()
-        p = self.params
+        tp = self._tp
+        if tp.version != self.params.version:
+            tp = self._tp = _TickParams.of(self.params)
         if not self.gps_ok and self.has_gps and now - self.boot_time >= self.boot_s:
             self.gps_ok = True
             self.gps_ok_since = now
             if self.home is None:
                 self._set_home_here()
         # motors
-        spooled = (
-            self.armed and not self.terminated and (now - self.arm_time >= p["COM_SPOOLUP_TIME"])
-        )
+        spooled = self.armed and not self.terminated and (now - self.arm_time >= tp.spoolup_s)
         ph.thrust_on[i] = spooled
         self._land_detector(now)
         if self.armed:
-            self._battery(dt)
-            self._failsafes(now)
+            self._battery(dt, tp.battery)
+            self._failsafes(now, tp)
             self._auto_disarm(now)
         else:
             self.delayed_action = None
@@ -484,13 +506,10 @@ class Vehicle:
             if t > 0 and now - self.arm_time >= t:
                 self._do_disarm("Disarmed by auto preflight disarming")
 
-    def _failsafes(self, now: float) -> None:
+    def _failsafes(self, now: float, tp: _TickParams) -> None:
         p = self.params
         # offboard signal loss (mode fallback: immediate, clears when the signal returns)
-        lost = (
-            self.user_mode == NavState.OFFBOARD
-            and now - self.last_offboard_time > p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S
-        )
+        lost = self.user_mode == NavState.OFFBOARD and now - self.last_offboard_time > tp.of_loss_s
         if lost and self.failsafe is None:
             self.text(Severity.CRITICAL, "Failsafe activated: no offboard signal")
             self.failsafe = "offboard_lost"  # once: a terminated vehicle stays armed
@@ -514,7 +533,7 @@ class Vehicle:
             if not landing and self._react(act, now):
                 return
         # geofence
-        if failsafe.geofence_enabled(p) and self.home is not None:
+        if tp.geofence and self.home is not None:
             breach = failsafe.geofence_breached(self.phys.est_pos[self.index], self.home.ned, p)
             if breach and not self.geofence_breached:
                 self.geofence_breached = True
@@ -552,11 +571,11 @@ class Vehicle:
                 self._enter_user_mode(action)
         return False
 
-    def _battery(self, dt: float) -> None:
+    def _battery(self, dt: float, drain: battery.Drain) -> None:
         p = self.params
-        self.battery = battery.drained(self.battery, dt, p)
+        self.battery = battery.drained(self.battery, dt, drain)
         self.consumed_mah += battery.consumed_mah(dt)
-        lvl = battery.warning_level(self.battery, p)
+        lvl = battery.warning_level(self.battery, drain)
         if lvl > self.battery_warned:
             self.battery_warned = lvl
             said = battery.WARNING_TEXTS.get(lvl)
