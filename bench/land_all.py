@@ -34,10 +34,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import (
+    MAVLINK_GCS_UP_TO,
     Ports,
     add_agent_host_options,
+    add_mavlink_gcs_option,
     add_port_block_option,
     agent_host_options,
+    mavlink_gcs,
     start_agents,
     start_sim,
     swarm_ports,
@@ -134,6 +137,7 @@ async def run_config(
     host_size: int = 1,
     comm_range: float | None = None,
     host_options: tuple[str, ...] = (),
+    sim_mavlink_gcs: bool = True,
 ) -> Result:
     res = Result(count, loss)
     link = LinkConfig(loss=f"{loss:g}%" if loss else None, seed=7 if loss else None)
@@ -158,6 +162,7 @@ async def run_config(
             spacing=5.0,
             layout="grid" if count > 10 else "line",
             status_interval=0,
+            mavlink_gcs=sim_mavlink_gcs,
         )
         epoch = time.time()
         start_agents(
@@ -231,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         help="trials per config (0: 5 for N<=10, 2 for N<=50, 1 above)",
     )
     add_agent_host_options(ap)
+    add_mavlink_gcs_option(ap)
     ap.add_argument(
         "--comm-range",
         type=float,
@@ -247,7 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"host: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB; "
         f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m, agents per process "
-        f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m",
+        f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m, "
+        f"the simulator's MAVLink GCS links on up to {MAVLINK_GCS_UP_TO} vehicles"
+        + ("" if args.mavlink_gcs is None else f" (forced {'on' if args.mavlink_gcs else 'off'})"),
         flush=True,
     )
     for count in args.counts:
@@ -265,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
                         args.host_size,
                         args.comm_range,
                         agent_host_options(args),
+                        mavlink_gcs(args, count),
                     )
                 )
             results.append(res)

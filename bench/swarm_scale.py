@@ -40,9 +40,11 @@ from duss.launch import ProcessGroup
 from duss.stack import (
     Ports,
     add_agent_host_options,
+    add_mavlink_gcs_option,
     add_port_block_option,
     agent_host_options,
     first_exited,
+    mavlink_gcs,
     start_agents,
     start_sim,
     swarm_ports,
@@ -182,6 +184,7 @@ async def _fly(
     profile: Path | None,
     comm_range: float | None,
     host_options: tuple[str, ...] = (),
+    sim_mavlink_gcs: bool = True,
 ) -> None:
     ports = Ports.block(PORT_BASE, count)
     # A grid keeps every vehicle within the 50 m neighbour range of its neighbours at any N.
@@ -205,7 +208,15 @@ async def _fly(
     cfg_path = dump_swarm(cfg, tmp / f"swarm-{count}.yaml")
     epoch = time.time()
     with ProcessGroup(log_dir=run_dir / "processes") as group:
-        sim = start_sim(group, cfg, ports, spacing=SPACING, layout="grid", status_interval=2.0)
+        sim = start_sim(
+            group,
+            cfg,
+            ports,
+            spacing=SPACING,
+            layout="grid",
+            status_interval=2.0,
+            mavlink_gcs=sim_mavlink_gcs,
+        )
         agents = start_agents(
             group,
             cfg_path,
@@ -286,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--counts", type=int, nargs="+", default=[3, 10, 30, 50, 100])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window in formation, s")
     add_agent_host_options(ap)
+    add_mavlink_gcs_option(ap)
     ap.add_argument(
         "--comm-range",
         type=float,
@@ -328,6 +340,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.profile,
                     args.comm_range,
                     agent_host_options(args),
+                    mavlink_gcs(args, n),
                 )
             )
             rows.append(row)
@@ -341,7 +354,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
         f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
         f"{', one MAVSDK per host' if args.shared_mavsdk else ', a MAVSDK per vehicle'}"
-        f", comm range {args.comm_range or CvpfParams().comm_range:g} m"
+        f", comm range {args.comm_range or CvpfParams().comm_range:g} m, the simulator's "
+        f"MAVLink GCS links "
+        + ", ".join(f"N={n} {'on' if mavlink_gcs(args, n) else 'off'}" for n in args.counts)
     )
     print(
         "| N | reached | sim RTF min/mean | CPU % of a core | RSS MB | control p50/p99 ms "

@@ -23,8 +23,10 @@ from duss.ports import MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS, block_size
 from duss.stack import (
     DEFAULT_HOST_SIZE,
     Ports,
+    add_mavlink_gcs_option,
     check_sim,
     first_exited,
+    mavlink_gcs,
     mission_argv,
     netns_sim_options,
     start_agents,
@@ -120,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
         f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)",
     )
+    add_mavlink_gcs_option(p)
     p.add_argument(
         "--netns",
         action="store_true",
@@ -138,6 +141,7 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
         "simulator": f"PX4 SITL ({args.px4})"
         if args.px4
         else "duss sitl (built-in PX4-compatible)",
+        "simulator_mavlink_gcs_links": bool(args.mavlink_gcs) and not args.px4,
         "wind": args.wind or "none",
         "position_noise_m": args.gps_noise or 0.0,
         "link_delay": args.delay or "none",
@@ -195,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.host_size is None:
         args.host_size = 1 if args.count <= PROCESS_PER_VEHICLE_UP_TO else DEFAULT_HOST_SIZE
+    args.mavlink_gcs = mavlink_gcs(args, args.count)
     if args.host_size < 1:
         raise ConfigError("--host-size must be at least 1")
     if args.netns and args.host_size > 1:
@@ -237,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
         "wind": args.wind,
         "gps_noise": args.gps_noise,
         "px4": args.px4,
+        "mavlink_gcs": args.mavlink_gcs,
     }
     if lab is not None:
         sim_options["extra"] = netns_sim_options(cfg, lab.sim.address)

@@ -91,12 +91,14 @@ def sim_argv(
     px4: str | Path | None = None,
     work_dir: str | Path | None = None,
     status_interval: float | None = None,
+    mavlink_gcs: bool = True,
     extra: Sequence[str] = (),
 ) -> list[str]:
     """`duss sitl` for the vehicles of `cfg`, homes laid out around the swarm origin.
 
     With `px4`, `work_dir` is where the PX4 instances keep their files and ULogs (a run
-    directory's `px4/`); without it `duss sitl --px4` makes a temporary one.
+    directory's `px4/`); without it `duss sitl --px4` makes a temporary one. `mavlink_gcs`
+    False leaves out the built-in simulator's MAVLink GCS links (real PX4 keeps its own).
     """
     o = cfg.origin
     options = ["--layout", layout]
@@ -110,6 +112,8 @@ def sim_argv(
             options += ["--work-dir", str(work_dir)]
     if status_interval is not None:
         options += ["--status-interval", str(status_interval)]
+    if not mavlink_gcs and px4 is None:
+        options.append("--no-gcs-link")
     home = (o.lat, o.lon, o.alt)
     n = len(cfg.vehicles)
     return sitl_argv(ports, n, home=home, spacing=spacing, options=[*options, *extra])
@@ -178,6 +182,37 @@ def id_spec(vids: Iterable[int]) -> str:
 #: cost less and flew a clean link well, but at 30 % loss 18 of 100 vehicles went stale at the
 #: GCS (docs/scale.md, 22 Dec).
 DEFAULT_HOST_SIZE = 25
+
+
+#: Up to this many vehicles a stack's simulator keeps PX4's MAVLink GCS links (to
+#: QGroundControl's port, 14550 on PX4's ports); beyond, it leaves them out unless asked
+#: (`--mavlink-gcs`). A DUSS flight's ground station is on the swarm link and nothing reads
+#: those links, but each vehicle's streams ~220 messages a second to it (PX4 SITL's 50 Hz
+#: position and attitude): at 100 vehicles in flight, 1.45 ms of the simulator's 4.5 ms tick
+#: (docs/scale.md). The same count as the demo's change to agent hosts.
+MAVLINK_GCS_UP_TO = 20
+
+
+def mavlink_gcs_default(count: int) -> bool:
+    """Whether a stack of `count` vehicles keeps the simulator's MAVLink GCS links."""
+    return count <= MAVLINK_GCS_UP_TO
+
+
+def add_mavlink_gcs_option(ap: argparse.ArgumentParser) -> None:
+    """--mavlink-gcs / --no-mavlink-gcs (default: `mavlink_gcs_default` of the count)."""
+    ap.add_argument(
+        "--mavlink-gcs",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help=f"the simulator's MAVLink GCS links, for QGroundControl (default: on up to "
+        f"{MAVLINK_GCS_UP_TO} vehicles, off beyond)",
+    )
+
+
+def mavlink_gcs(args: argparse.Namespace, count: int) -> bool:
+    """The choice of `add_mavlink_gcs_option` for a stack of `count` vehicles."""
+    chosen: bool | None = args.mavlink_gcs
+    return mavlink_gcs_default(count) if chosen is None else chosen
 
 
 def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:

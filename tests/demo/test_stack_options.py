@@ -1,0 +1,37 @@
+"""The stack's choice of the simulator's MAVLink GCS links: PX4's up to 20 vehicles, none beyond
+unless asked, and never an option real PX4 would refuse."""
+
+from __future__ import annotations
+
+import pytest
+
+from duss.demo import build_parser
+from duss.ports import Ports
+from duss.stack import MAVLINK_GCS_UP_TO, check_sim, mavlink_gcs, sim_argv
+from swarmconfig import sitl_swarm
+
+
+@pytest.mark.parametrize(
+    ("argv", "count", "on"),
+    [
+        ([], MAVLINK_GCS_UP_TO, True),
+        ([], MAVLINK_GCS_UP_TO + 1, False),
+        (["--mavlink-gcs"], 100, True),
+        (["--no-mavlink-gcs"], 3, False),
+    ],
+)
+def test_the_mavlink_gcs_links_follow_the_count_unless_asked(
+    argv: list[str], count: int, on: bool
+) -> None:
+    args = build_parser().parse_args(["--count", str(count), *argv])
+    assert mavlink_gcs(args, count) is on
+
+
+def test_the_simulator_is_started_without_gcs_links_only_when_it_is_the_built_in_one() -> None:
+    ports = Ports.block(41000, 3)
+    cfg = sitl_swarm(3, api_remote_base=ports.api_remote)
+    assert "--no-gcs-link" in sim_argv(cfg, ports, mavlink_gcs=False)
+    assert "--no-gcs-link" not in sim_argv(cfg, ports)
+    # real PX4 keeps its own GCS links: `duss sitl --px4` has no such option to pass
+    assert "--no-gcs-link" not in sim_argv(cfg, ports, mavlink_gcs=False, px4="/opt/px4")
+    check_sim(cfg, ports, mavlink_gcs=False)  # `duss sitl` accepts what the stack passes
