@@ -57,8 +57,7 @@ class LandDetector:
         span = hover - THR_MIN
         widen = np.where(self.maybe_landed, 2.5, 1.0)
         v = est_vel
-        with np.errstate(invalid="ignore"):
-            in_descend = sp_vz > DESCENT_VZ_THRESHOLD
+        in_descend = sp_vz > DESCENT_VZ_THRESHOLD  # NaN compares False, quietly
         contact = (
             (thrust <= THR_MIN + span * 0.6)
             & (in_descend | self.maybe_landed | self.landed)

@@ -251,10 +251,9 @@ class Physics:
         auto = self.auto
         margin = np.where(auto, 0.2, 0.0)
         vlim = np.where(auto, -0.3, 0.0)
-        with np.errstate(invalid="ignore"):
-            want = self.sp_pos[:, 2] < self.est_pos[:, 2] - margin
-            want |= self.sp_vel[:, 2] < vlim
-            want |= (self.sp_acc[:, 2] < 0.0) & ~auto
+        want = self.sp_pos[:, 2] < self.est_pos[:, 2] - margin  # NaN compares False, quietly
+        want |= self.sp_vel[:, 2] < vlim
+        want |= (self.sp_acc[:, 2] < 0.0) & ~auto
         return want
 
     def _flight_task(self, dt: float) -> None:

@@ -215,8 +215,7 @@ class PositionControl:
         """mc_pos_control: a vertical speed demanded with the height uncontrolled is flown on
         the height's derivative ("it has less bias" than EKF2's vz), blended in over
         0..MPC_LAND_SPEED so that it starts without a step."""
-        with np.errstate(invalid="ignore"):
-            use = np.isnan(sp_z) & np.isfinite(sp_vz) & (np.abs(sp_vz) > 1e-6)
+        use = np.isnan(sp_z) & np.isfinite(sp_vz) & (np.abs(sp_vz) > 1e-6)
         if not use.any():
             return est_vel
         w = np.where(use, np.minimum(np.abs(nan_to_zero(sp_vz)) / self.land_speed, 1.0), 0.0)

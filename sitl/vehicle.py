@@ -68,6 +68,7 @@ class _TickParams(NamedTuple):
     version: int  # ParamStore.version it was taken at
     spoolup_s: float  # COM_SPOOLUP_TIME
     of_loss_s: float  # COM_OF_LOSS_T + the commander's latency
+    dl_loss_s: float  # COM_DL_LOSS_T
     geofence: bool
     battery: battery.Drain
 
@@ -77,6 +78,7 @@ class _TickParams(NamedTuple):
             p.version,
             p["COM_SPOOLUP_TIME"],
             p["COM_OF_LOSS_T"] + OF_LOSS_LATENCY_S,
+            p["COM_DL_LOSS_T"],
             failsafe.geofence_enabled(p),
             battery.Drain.of(p),
         )
@@ -469,9 +471,9 @@ class Vehicle:
         """The physics' land detector verdict (Physics._land_detector) and its events."""
         i, ph = self.index, self.phys
         was_landed = self.landed
-        self.ground_contact = bool(ph.ground_contact[i])
-        self.maybe_landed = bool(ph.maybe_landed[i])
-        self.landed = bool(ph.landed[i]) or not self.armed
+        self.ground_contact = ph.ground_contact.item(i)  # .item: a bool, not a numpy scalar
+        self.maybe_landed = ph.maybe_landed.item(i)
+        self.landed = ph.landed.item(i) or not self.armed
         if self.landed and not was_landed:
             self.landed_since = now
             if self.armed:
@@ -525,7 +527,7 @@ class Vehicle:
             self.failsafe = None
             self._update_nav_state()
         # data link (GCS) loss
-        if self.gcs_seen and not self.gcs_lost and not self._gcs_connected():
+        if self.gcs_seen and not self.gcs_lost and now - self.gcs_last_heartbeat > tp.dl_loss_s:
             self.gcs_lost = True
             self.text(Severity.WARNING, "Connection to ground station lost")
             act = failsafe.data_link_loss_action(p)

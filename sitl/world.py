@@ -378,14 +378,21 @@ class World:
         self._send_telemetry(self.sim_time)
 
     def _send_telemetry(self, now: float) -> None:
-        """Every (link, stream) pair that is due, found with one vectorised comparison."""
+        """Every (link, stream) pair that is due, found with one vectorised comparison.
+
+        After a send, a stream is next due at the next multiple of its interval in sim time
+        (a new interval's first message goes at once). On that common grid the slower
+        streams fall on the ticks of the faster ones, so they share a datagram: 20 a second
+        per link at the agent's rates instead of ~28, and each datagram to a MAVSDK client
+        costs the simulator a sendto and a wake-up of the client's thread (a fifth of the
+        simulator's CPU at 100 vehicles). PX4's phases are arbitrary (when a stream was
+        configured), so this is one of them."""
         nd, iv = self._nd, self._iv
         mask = nd <= now + 1e-9
         rows, cols = np.nonzero(mask)
         if len(rows):
             ivs = iv[rows, cols]
-            nxt = nd[rows, cols] + ivs
-            nd[rows, cols] = np.where(nxt > now, nxt, now + ivs)
+            nd[rows, cols] = (np.floor(now / ivs + 1e-6) + 1.0) * ivs
             links = self._all_links
             seq0 = np.fromiter((lk.seq for lk in links), np.int64, len(links))
             fr_rows, frames, seq1 = self.streams.due_frames(
