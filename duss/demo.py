@@ -141,7 +141,7 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
         "simulator": f"PX4 SITL ({args.px4})"
         if args.px4
         else "duss sitl (built-in PX4-compatible)",
-        "simulator_mavlink_gcs_links": bool(args.mavlink_gcs) and not args.px4,
+        "simulator_mavlink_gcs_links": bool(args.mavlink_gcs),
         "wind": args.wind or "none",
         "position_noise_m": args.gps_noise or 0.0,
         "link_delay": args.delay or "none",

@@ -98,7 +98,7 @@ def sim_argv(
 
     With `px4`, `work_dir` is where the PX4 instances keep their files and ULogs (a run
     directory's `px4/`); without it `duss sitl --px4` makes a temporary one. `mavlink_gcs`
-    False leaves out the built-in simulator's MAVLink GCS links (real PX4 keeps its own).
+    False leaves out the MAVLink GCS links (either backend: PX4 then starts no GCS instance).
     """
     o = cfg.origin
     options = ["--layout", layout]
@@ -112,7 +112,7 @@ def sim_argv(
             options += ["--work-dir", str(work_dir)]
     if status_interval is not None:
         options += ["--status-interval", str(status_interval)]
-    if not mavlink_gcs and px4 is None:
+    if not mavlink_gcs:
         options.append("--no-gcs-link")
     home = (o.lat, o.lon, o.alt)
     n = len(cfg.vehicles)

@@ -1,5 +1,5 @@
 """The stack's choice of the simulator's MAVLink GCS links: PX4's up to 20 vehicles, none beyond
-unless asked, and never an option real PX4 would refuse."""
+unless asked."""
 
 from __future__ import annotations
 
@@ -27,11 +27,10 @@ def test_the_mavlink_gcs_links_follow_the_count_unless_asked(
     assert mavlink_gcs(args, count) is on
 
 
-def test_the_simulator_is_started_without_gcs_links_only_when_it_is_the_built_in_one() -> None:
+def test_a_stack_without_gcs_links_starts_either_simulator_without_them() -> None:
     ports = Ports.block(41000, 3)
     cfg = sitl_swarm(3, api_remote_base=ports.api_remote)
     assert "--no-gcs-link" in sim_argv(cfg, ports, mavlink_gcs=False)
     assert "--no-gcs-link" not in sim_argv(cfg, ports)
-    # real PX4 keeps its own GCS links: `duss sitl --px4` has no such option to pass
-    assert "--no-gcs-link" not in sim_argv(cfg, ports, mavlink_gcs=False, px4="/opt/px4")
+    assert "--no-gcs-link" in sim_argv(cfg, ports, mavlink_gcs=False, px4="/opt/px4/bin/px4")
     check_sim(cfg, ports, mavlink_gcs=False)  # `duss sitl` accepts what the stack passes
