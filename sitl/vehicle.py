@@ -532,7 +532,7 @@ class Vehicle:
             self.text(Severity.WARNING, "Connection to ground station lost")
             act = failsafe.data_link_loss_action(p)
             landing = isinstance(act, NavState) and self.nav_state == NavState.AUTO_LAND
-            if not landing and self._react(act, now):
+            if not landing and self._react(act, now, delayed=True):
                 return
         # geofence
         if tp.geofence and self.home is not None:
@@ -552,10 +552,9 @@ class Vehicle:
         """Carry a failsafe action out; True if it disarmed the vehicle.
 
         `delayed`: a mode action in the air first holds for COM_FAIL_ACT_T, as PX4 v1.16 did
-        for a geofence Land and a critical battery's Land ("entering Hold for 5 seconds", Land
-        5.0 s later; a mode command in between cancelled the geofence's). The data-link-loss
-        action goes through the same framework in PX4 but was not flown against it: not
-        delayed here."""
+        for a geofence Land, a critical battery's Land and a data link loss's Return ("entering
+        Hold for 5 seconds", the action 5.0 s later; a mode command in between cancelled the
+        geofence's). A vehicle already in Hold stays where it holds."""
         if action is Kill.TERMINATE:
             self.terminate()
         elif action is Kill.DISARM:
@@ -567,7 +566,8 @@ class Vehicle:
                 self.text(
                     Severity.CRITICAL, f"Failsafe activated: entering Hold for {delay:g} seconds"
                 )
-                self._enter_user_mode(NavState.AUTO_LOITER)
+                if self.nav_state != NavState.AUTO_LOITER:
+                    self._enter_user_mode(NavState.AUTO_LOITER)
                 self.delayed_action = (action, now + delay)
             else:
                 self._enter_user_mode(action)

@@ -519,17 +519,29 @@ def test_a_geofence_land_holds_for_com_fail_act_t_first(
 
 
 def test_data_link_loss_action(make_world: Callable[..., World]) -> None:
+    """NAV_DLL_ACT 2 after COM_DL_LOSS_T without a GCS heartbeat: Hold for COM_FAIL_ACT_T, then
+    Return, as PX4 v1.16 SIH did in Hold (23 Dec: "Connection to ground station lost",
+    "Failsafe activated: entering Hold for 5 seconds", "Failsafe activated", RTL)."""
     w = make_world(params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": 300})
     v = w.vehicles[0]
     boot(w)
     assert v.arm(False) == Result.TEMPORARILY_REJECTED  # no GCS heartbeat yet
     v.gcs_heartbeat()
     airborne(w, 2.0)
+    hold = v.nav.hold_pos
+    said = statustexts(v)
     v.params["COM_DL_LOSS_T"] = 5
     v.gcs_heartbeat()
-    t = run(w, 8.0, until=lambda: v.nav_state == NavState.AUTO_RTL)
-    assert v.nav_state == NavState.AUTO_RTL and v.gcs_lost
+    t = run(w, 8.0, until=lambda: v.gcs_lost)
     assert 4.9 <= t <= 5.2  # COM_DL_LOSS_T
+    assert said == [
+        "Connection to ground station lost",
+        "Failsafe activated: entering Hold for 5 seconds",
+    ]
+    assert v.nav_state == NavState.AUTO_LOITER and v.nav.hold_pos == hold  # holds where it held
+    t = run(w, 8.0, until=lambda: v.nav_state == NavState.AUTO_RTL)
+    assert v.nav_state == NavState.AUTO_RTL and 4.9 <= t <= 5.1
+    assert said[2] == "Failsafe activated" and said[3].startswith("RTL: start return")
 
 
 def test_wind_is_rejected_by_position_hold(make_world: Callable[..., World]) -> None:
