@@ -85,11 +85,17 @@ def set_params(cmd: Command, cfg: SwarmConfig, vid: int) -> CommandOutcome:
 
 
 def decide(
-    cmd: Command, sm: FlightStateMachine, motion: Motion, cfg: SwarmConfig, vid: int, healthy: bool
+    cmd: Command,
+    sm: FlightStateMachine,
+    motion: Motion,
+    cfg: SwarmConfig,
+    vid: int,
+    unready: str = "",
 ) -> CommandOutcome:
     """Decide `cmd` for vehicle `vid` in the machine's current state (which it advances).
 
-    `healthy`: the autopilot is connected and its health checks pass (TAKEOFF only).
+    `unready`: why the autopilot is not ready to arm (not connected, the failing health
+    checks), empty when it is (TAKEOFF only).
     """
     kind = cmd.kind
     if kind is CommandKind.SET_PARAMS:
@@ -100,7 +106,7 @@ def decide(
     if kind is CommandKind.KILL:
         return _finish(sm.command("kill", confirmed=cmd.confirm == KILL_CONFIRM))
     if kind is CommandKind.TAKEOFF:
-        d = sm.command("takeoff", healthy=healthy)
+        d = sm.command("takeoff", unready=unready)
         if not d.accepted:
             return _finish(d)
         # A takeoff starts a new sortie: nothing of the last one's motion carries over.

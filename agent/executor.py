@@ -99,7 +99,7 @@ class Executor:
             self.control.motion,
             self.cfg,
             self.vid,
-            healthy=snap.connected and snap.health_ok,
+            unready=snap.unready(),
         )
         status, reason = self._carry_out(out, cmd, sender)
         self.note(

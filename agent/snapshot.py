@@ -31,3 +31,12 @@ class Snapshot:
     armable: bool
     health_failing: tuple[str, ...]
     last_heard_t: float  # time.monotonic() of the newest message of any kind we track
+
+    def unready(self) -> str:
+        """Why the autopilot is not ready to arm, for a takeoff's refusal; empty when it is."""
+        if not self.connected:
+            return "autopilot not connected"
+        if not self.health_ok:
+            failing = ", ".join(self.health_failing)
+            return f"health checks failing: {failing}" if failing else "health checks failing"
+        return ""

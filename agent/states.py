@@ -146,11 +146,11 @@ class FlightStateMachine:
         return Decision(False, reason, self.state, None, False)
 
     # -- commands --------------------------------------------------------------------------
-    def command(self, name: str, *, confirmed: bool = False, healthy: bool = True) -> Decision:
+    def command(self, name: str, *, confirmed: bool = False, unready: str = "") -> Decision:
         """Decide a GCS command by its lower-case kind name.
 
         `confirmed` is KILL's confirmation check (done by the caller on the wire value);
-        `healthy` is whether the autopilot is ready to arm (TAKEOFF only).
+        `unready` is why the autopilot is not ready to arm, empty when it is (TAKEOFF only).
         """
         s = self.state
         if name not in COMMANDS:
@@ -176,8 +176,8 @@ class FlightStateMachine:
         if name == "takeoff":
             if s not in (FlightState.IDLE, FlightState.LANDED):
                 return self._reject(f"takeoff: only from idle or landed (state {s.value})")
-            if not healthy:
-                return self._reject("takeoff: autopilot not ready (health checks failing)")
+            if unready:
+                return self._reject(f"takeoff: autopilot not ready ({unready})")
             return self._accept(FlightState.ARMING, Action.TAKEOFF, "takeoff")
         if name in ("hold", "land", "return"):
             if s not in AIRBORNE_STATES:

@@ -87,8 +87,9 @@ def test_takeoff_only_from_the_ground(state: FlightState) -> None:
 
 
 def test_takeoff_rejected_when_unhealthy() -> None:
-    d = at(S.IDLE).command("takeoff", healthy=False)
-    assert not d.accepted and "health" in d.reason
+    d = at(S.IDLE).command("takeoff", unready="health checks failing: global_position")
+    assert not d.accepted
+    assert d.reason == "takeoff: autopilot not ready (health checks failing: global_position)"
 
 
 @pytest.mark.parametrize("name", ["hold", "land", "return"])
