@@ -39,7 +39,6 @@ from sitl.vehicle import Vehicle
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 MAX_CATCH_UP_S = 0.25
-GOLDEN = (5**0.5 - 1) / 2  # spreads the links' stream phases evenly for any count
 
 
 def layout_positions(count: int, layout: str = "line", spacing: float = 5.0) -> np.ndarray:
@@ -250,13 +249,6 @@ class World:
             self.close()
             raise
         self._nd[np.isinf(self._iv)] = np.inf
-        # Each link's stream grid is offset by whole ticks within a second (golden-ratio
-        # spread): one link's streams still share datagrams, but the links do not all send
-        # on the same ticks (200 vehicles' position at once, every 5th tick, and nothing on
-        # the 4 between).
-        ticks_per_s = max(1, round(cfg.rate_hz))
-        spread = np.floor((np.arange(n_links) * GOLDEN) % 1.0 * ticks_per_s)
-        self._phase = spread * self.dt
         self._link_vehicle_arr = np.array(self._link_vehicle, np.int64)
         self._index_of = {v.sysid: i for i, v in enumerate(self.vehicles)}
         self._links_of = [
@@ -388,20 +380,19 @@ class World:
     def _send_telemetry(self, now: float) -> None:
         """Every (link, stream) pair that is due, found with one vectorised comparison.
 
-        After a send, a stream is next due at the next multiple of its interval in sim time,
-        offset by its link's phase (a new interval's first message goes at once). On one
-        link's grid the slower streams fall on the ticks of the faster ones, so they share a
-        datagram: 20 a second per link at the agent's rates instead of ~27, and each datagram
-        to a MAVSDK client costs the simulator a sendto and a wake-up of the client's thread
-        (a fifth of the simulator's CPU at 100 vehicles). PX4's phases are arbitrary (when a
-        stream was configured), so this is one of them."""
+        After a send, a stream is next due at the next multiple of its interval in sim time
+        (a new interval's first message goes at once). On that common grid the slower
+        streams fall on the ticks of the faster ones, so they share a datagram: 20 a second
+        per link at the agent's rates instead of ~28, and each datagram to a MAVSDK client
+        costs the simulator a sendto and a wake-up of the client's thread (a fifth of the
+        simulator's CPU at 100 vehicles). PX4's phases are arbitrary (when a stream was
+        configured), so this is one of them."""
         nd, iv = self._nd, self._iv
         mask = nd <= now + 1e-9
         rows, cols = np.nonzero(mask)
         if len(rows):
             ivs = iv[rows, cols]
-            phase = self._phase[rows]
-            nd[rows, cols] = (np.floor((now - phase) / ivs + 1e-6) + 1.0) * ivs + phase
+            nd[rows, cols] = (np.floor(now / ivs + 1e-6) + 1.0) * ivs
             links = self._all_links
             seq0 = np.fromiter((lk.seq for lk in links), np.int64, len(links))
             fr_rows, frames, seq1 = self.streams.due_frames(
