@@ -566,8 +566,8 @@ class Vehicle:
                 self.text(
                     Severity.CRITICAL, f"Failsafe activated: entering Hold for {delay:g} seconds"
                 )
-                if self.nav_state != NavState.AUTO_LOITER:
-                    self._enter_user_mode(NavState.AUTO_LOITER)
+                if not (self.user_mode == self.nav_state == NavState.AUTO_LOITER):
+                    self._enter_user_mode(NavState.AUTO_LOITER)  # (in Hold: keeps its point)
                 self.delayed_action = (action, now + delay)
             else:
                 self._enter_user_mode(action)
