@@ -392,7 +392,14 @@ class Vehicle:
         return (self.clock() - self.last_offboard_time) <= self.params["COM_OF_LOSS_T"]
 
     def _gcs_connected(self) -> bool:
-        return (self.clock() - self.gcs_last_heartbeat) <= self.params["COM_DL_LOSS_T"]
+        return (self.clock() - self.gcs_last_heartbeat) <= self._tick_params().dl_loss_s
+
+    def _tick_params(self) -> _TickParams:
+        """The per-tick parameters, taken again after a parameter changed."""
+        tp = self._tp
+        if tp.version != self.params.version:
+            tp = self._tp = _TickParams.of(self.params)
+        return tp
 
     def _ground_alt_amsl(self) -> float:
         """What MIS_TAKEOFF_ALT is counted from: PX4's home altitude, i.e. the estimate where
@@ -439,9 +446,7 @@ class Vehicle:
         ):
             return  # idle on the ground: nothing can change until a command arrives
         now = self.clock()
-        tp = self._tp
-        if tp.version != self.params.version:
-            tp = self._tp = _TickParams.of(self.params)
+        tp = self._tick_params()
         if not self.gps_ok and self.has_gps and now - self.boot_time >= self.boot_s:
             self.gps_ok = True
             self.gps_ok_since = now
@@ -527,7 +532,7 @@ class Vehicle:
             self.failsafe = None
             self._update_nav_state()
         # data link (GCS) loss
-        if self.gcs_seen and not self.gcs_lost and now - self.gcs_last_heartbeat > tp.dl_loss_s:
+        if self.gcs_seen and not self.gcs_lost and not self._gcs_connected():
             self.gcs_lost = True
             self.text(Severity.WARNING, "Connection to ground station lost")
             act = failsafe.data_link_loss_action(p)
