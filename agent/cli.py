@@ -21,9 +21,11 @@ from pathlib import Path
 from mavsdk.logging import LogLevel, log_subscribe
 
 from agent.autopilot import Autopilot
+from agent.autopilot_client import AutopilotClient
 from agent.daemon import Agent, swarm_key
 from agent.fault_hooks import fault_hooks_requested
 from agent.host import VehicleLogFilter, install_uvloop, parse_ids, run_host
+from agent.mavlink_autopilot import MavlinkAutopilot
 from agent.mavsdk_callbacks import keep_thread_state
 from duss.errors import ConfigError, DussError
 from flightlog import FlightLogError, new_run_dir, vehicle_log_path
@@ -71,6 +73,12 @@ def _parser() -> argparse.ArgumentParser:
         "(needs MAVLink system id == vehicle id; see docs/scale.md)",
     )
     p.add_argument(
+        "--mavlink-client",
+        action="store_true",
+        help="the autopilot on the agent's event loop through pymavlink, no MAVSDK threads "
+        "(udpin autopilots only; for agent hosts on a SITL machine, docs/scale.md)",
+    )
+    p.add_argument(
         "--no-uvloop",
         action="store_true",
         help="agent host: asyncio's own event loop even if uvloop is installed "
@@ -92,6 +100,7 @@ async def _run_host(args: argparse.Namespace, vids: list[int]) -> int:
         epoch=epoch,
         connect_timeout=args.connect_timeout,
         shared_mavsdk=args.shared_mavsdk,
+        mavlink_client=args.mavlink_client,
     )
 
 
@@ -106,7 +115,9 @@ async def _run(args: argparse.Namespace) -> int:
         if vehicle_log_path(run_dir, args.vid).exists():
             raise ConfigError(f"{vehicle_log_path(run_dir, args.vid)} exists: one log per flight")
     epoch = time.time() if args.epoch is None else args.epoch
-    ap = Autopilot(vcfg.autopilot)
+    ap: AutopilotClient = (
+        MavlinkAutopilot(vcfg.autopilot) if args.mavlink_client else Autopilot(vcfg.autopilot)
+    )
     agent: Agent | None = None
     try:
         if args.run_dir is None:

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from agent import supervision as sv
-from agent.autopilot import Autopilot
+from agent.autopilot_client import AutopilotClient
 from agent.commands import Motion
 from agent.executor import Executor, FailsafeState
 from agent.fault_hooks import LoopFreeze
@@ -92,7 +92,7 @@ class Agent:
         run_dir: Path,
         epoch: float,
         key: SwarmKey,
-        autopilot: Autopilot,
+        autopilot: AutopilotClient,
         fault_hooks: bool = False,
     ) -> None:
         a = cfg.agent

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from agent import supervision as sv
-from agent.autopilot import Autopilot
+from agent.autopilot_client import AutopilotClient
 from agent.commands import CommandOutcome, decide
 from agent.controller import centroid
 from agent.fanout import FanoutPlanner
@@ -65,7 +65,7 @@ class Executor:
         self,
         cfg: SwarmConfig,
         vid: int,
-        ap: Autopilot,
+        ap: AutopilotClient,
         sm: FlightStateMachine,
         control: ControlState,
         fs: FailsafeState,

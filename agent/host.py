@@ -10,7 +10,8 @@ loop, failsafes, watchdogs), its swarm-link endpoint (own socket, own signer and
 the vehicles still only talk over the link, nothing is shared in memory), its autopilot
 connection (a MAVSDK instance of its own) and its logs. What is shared: the event loop, the
 interpreter and the loop-stall watchdog thread; optionally one MAVSDK instance for every
-vehicle (agent.mavsdk_hub.MavsdkHub, `--shared-mavsdk`).
+vehicle (agent.mavsdk_hub.MavsdkHub, `--shared-mavsdk`), or no MAVSDK at all: each autopilot
+on the host's event loop through pymavlink (agent.mavlink_autopilot, `--mavlink-client`).
 
 Failure isolation: each vehicle runs in a task of its own. An agent whose start fails (its
 autopilot does not answer, its port is busy) is reported and left out; one whose run raises is
@@ -34,7 +35,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.autopilot import Autopilot
+from agent.autopilot_client import AutopilotClient
 from agent.daemon import Agent, swarm_key
+from agent.mavlink_autopilot import MavlinkAutopilot
 from agent.mavsdk_hub import MavsdkHub
 from duss.errors import ConfigError, DussError
 from flightlog import vehicle_log_path
@@ -80,7 +83,7 @@ class HostedAgent:
 
     vid: int
     agent: Agent | None = None
-    autopilot: Autopilot | None = None
+    autopilot: AutopilotClient | None = None
     stop: asyncio.Event = field(default_factory=asyncio.Event)
     task: asyncio.Task[None] | None = None
     started: bool = False
@@ -95,6 +98,8 @@ class AgentHost:
     its one callback thread fell behind 25-50 vehicles' telemetry (MAVSDK dropped callbacks,
     and one busy instance held every vehicle of the host); each vehicle then has a MAVSDK
     instance of its own, as `duss agent --id N` does.
+    `mavlink_client`: each vehicle's autopilot on this event loop through pymavlink
+    (agent.mavlink_autopilot: no threads), instead of MAVSDK.
     `on_started(vid, log_path)` is called once per vehicle that came up.
     """
 
@@ -107,8 +112,11 @@ class AgentHost:
         epoch: float,
         connect_timeout: float,
         shared_mavsdk: bool = False,
+        mavlink_client: bool = False,
         on_started: Callable[[int, Path], None] | None = None,
     ) -> None:
+        if shared_mavsdk and mavlink_client:
+            raise ConfigError("--shared-mavsdk and --mavlink-client exclude each other")
         for v in vids:
             cfg.vehicle(v)  # ConfigError for an id that is not in the config
             if vehicle_log_path(run_dir, v).exists():
@@ -121,6 +129,7 @@ class AgentHost:
         self.connect_timeout = connect_timeout
         self.key = swarm_key(cfg)
         self.hub: MavsdkHub | None = MavsdkHub() if shared_mavsdk else None
+        self.mavlink_client = mavlink_client
         self.on_started = on_started
         self.agents: dict[int, HostedAgent] = {v: HostedAgent(v) for v in vids}
 
@@ -163,7 +172,11 @@ class AgentHost:
 
     async def _run_one(self, h: HostedAgent) -> None:
         vcfg = self.cfg.vehicle(h.vid)
-        ap = Autopilot(vcfg.autopilot, hub=self.hub, sysid=h.vid if self.hub else None)
+        ap: AutopilotClient
+        if self.mavlink_client:
+            ap = MavlinkAutopilot(vcfg.autopilot)
+        else:
+            ap = Autopilot(vcfg.autopilot, hub=self.hub, sysid=h.vid if self.hub else None)
         h.autopilot = ap
         agent = Agent(
             self.cfg, h.vid, run_dir=self.run_dir, epoch=self.epoch, key=self.key, autopilot=ap
@@ -202,6 +215,7 @@ async def run_host(
     epoch: float,
     connect_timeout: float,
     shared_mavsdk: bool = False,
+    mavlink_client: bool = False,
 ) -> int:
     """`duss agent --id A-B` until SIGINT/SIGTERM; exit 2 if no agent came up at all."""
     stop = asyncio.Event()
@@ -219,6 +233,7 @@ async def run_host(
         epoch=epoch,
         connect_timeout=connect_timeout,
         shared_mavsdk=shared_mavsdk,
+        mavlink_client=mavlink_client,
         on_started=started,
     )
     t0 = time.monotonic()

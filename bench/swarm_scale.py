@@ -43,6 +43,7 @@ from duss.stack import (
     add_mavlink_gcs_option,
     add_port_block_option,
     agent_host_options,
+    autopilot_clients,
     first_exited,
     mavlink_gcs,
     start_agents,
@@ -353,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
         f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
         f"agents: {'a process each' if args.host_size <= 1 else f'hosts of <= {args.host_size}'}"
-        f"{', one MAVSDK per host' if args.shared_mavsdk else ', a MAVSDK per vehicle'}"
+        f", {autopilot_clients(args)}"
         f", comm range {args.comm_range or CvpfParams().comm_range:g} m, the simulator's "
         f"MAVLink GCS links "
         + ", ".join(f"N={n} {'on' if mavlink_gcs(args, n) else 'off'}" for n in args.counts)

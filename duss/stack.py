@@ -231,7 +231,7 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
 
 
 def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
-    """--host-size and --shared-mavsdk: how a benchmark groups its agents into processes
+    """--host-size, --shared-mavsdk and --mavlink-client: how a benchmark groups its agents into processes
     (read back with `agent_host_options`)."""
     ap.add_argument(
         "--host-size",
@@ -245,12 +245,26 @@ def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
         action="store_true",
         help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
     )
+    ap.add_argument(
+        "--mavlink-client",
+        action="store_true",
+        help="agent hosts reach their autopilots through pymavlink on their event loop, "
+        "no MAVSDK (duss agent --mavlink-client)",
+    )
 
 
 def agent_host_options(args: argparse.Namespace) -> tuple[str, ...]:
     """The `duss agent` host options (`start_agents(host_options=...)`) that the options of
     `add_agent_host_options` ask for."""
-    return ("--shared-mavsdk",) if args.shared_mavsdk else ()
+    opts = ("--shared-mavsdk",) if args.shared_mavsdk else ()
+    return opts + (("--mavlink-client",) if args.mavlink_client else ())
+
+
+def autopilot_clients(args: argparse.Namespace) -> str:
+    """How the options of `add_agent_host_options` connect the autopilots, for a report."""
+    if args.mavlink_client:
+        return "pymavlink on each agent's event loop"
+    return "one MAVSDK per host" if args.shared_mavsdk else "a MAVSDK per vehicle"
 
 
 def add_port_block_option(ap: argparse.ArgumentParser, default: int) -> None:

@@ -357,6 +357,7 @@ async def rig(
     gcs_id: int = GCS_ID,
     serial: bool = False,
     host_size: int = 1,
+    host_options: Sequence[str] = (),
     sim_layout: str = "line",
     connect_timeout: float = 20.0,
 ) -> AsyncIterator[Rig]:
@@ -409,6 +410,7 @@ async def rig(
         env=agent_env,
         connect_timeout=connect_timeout,
         host_size=host_size,
+        host_options=host_options,
     )
     try:
         yield Rig(cfg, cfg_path, run_dir, epoch, procs, mav, sim, agents)
