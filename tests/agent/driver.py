@@ -323,6 +323,12 @@ class Flight(Rig):
         )
 
 
+def own_threads(pid: int) -> list[str]:
+    """The names of a process's threads, uvloop's resolver pool (idle, 4 threads) left out."""
+    names = [(t / "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir()]
+    return sorted(n for n in names if n != "libuv-worker")
+
+
 def tolerant_agent(**changes: Any) -> AgentConfig:
     """Agent settings for tests whose subject is not a timing failsafe.
 

@@ -1,5 +1,6 @@
 """An agent host whose autopilots are on its event loop (`duss agent --id 1-3 --mavlink-client`,
-agent.mavlink_autopilot): the same flight as with MAVSDK, on the simulator and on real PX4."""
+agent.mavlink_autopilot) flies real PX4 as it flies with MAVSDK. On the simulator it flies the
+50-vehicle test (tests/agent/test_swarm50.py)."""
 
 from __future__ import annotations
 
@@ -11,18 +12,16 @@ import report
 from duss.launch import ProcessGroup
 from flightlog import read_events
 from swarmlink import Command, CommandKind
-from tests.agent.driver import PX4_MAIN_OFFBOARD, flight
+from tests.agent.driver import PX4_MAIN_OFFBOARD, flight, own_threads
 from tests.agent.test_flight import formed, hold_for
+from tests.conftest import AUTOPILOTS
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(240)]
 
 
-def _threads(pid: int) -> list[str]:
-    return sorted((t / "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir())
-
-
-@pytest.mark.xdist_group("agent-flight-3")
-async def test_a_host_on_the_mavlink_client_flies_takes_off_forms_and_lands_all(
+@pytest.mark.xdist_group("agent-mavlink-client")
+@pytest.mark.parametrize("autopilot", [p for p in AUTOPILOTS if p.id == "px4"])
+async def test_a_host_on_the_mavlink_client_flies_px4_forms_and_lands_all(
     procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
 ) -> None:
     vids = (1, 2, 3)
@@ -44,10 +43,10 @@ async def test_a_host_on_the_mavlink_client_flies_takes_off_forms_and_lands_all(
         await d.wait_for(formed(vids, "line"), 30, "line formed")
         assert (await f.mav.fresh(1)).main_mode == PX4_MAIN_OFFBOARD
         await hold_for(f, 6.0, vids)
-        # No MAVSDK: besides uvloop's idle resolver pool the host has its event loop and the
-        # watchdogs' threads, whatever the vehicle count (MAVSDK adds three per vehicle).
-        own = [t for t in _threads(host.popen.pid) if t != "libuv-worker"]
-        assert len(own) <= 4, own
+        # No MAVSDK: the host has its event loop and the watchdogs' threads, whatever the
+        # vehicle count (MAVSDK adds three per vehicle).
+        threads = own_threads(host.popen.pid)
+        assert len(threads) <= 4, threads
         acks = await d.send(Command.simple(CommandKind.LAND_ALL, d.new_id()))
         assert all(a.status.value == "accepted" for a in acks.values()), acks
         await d.wait_for(

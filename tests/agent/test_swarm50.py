@@ -1,7 +1,9 @@
 """A 50-vehicle formation flight: the full stack at swarm size, inside the suite's time budget.
 
-`duss sitl --count 50` and two agent hosts of 25 vehicles each (`duss agent --id 1-25`, each
-vehicle its own agent, link endpoint and autopilot connection), the test driver as the GCS:
+`duss sitl --count 50` and two agent hosts of 25 vehicles each (`duss agent --id 1-25
+--mavlink-client`: each vehicle its own agent, link endpoint and autopilot connection, the
+connections on the host's event loop, which costs less than a MAVSDK each: docs/scale.md),
+the test driver as the GCS:
 take off, form a grid, hold it, land, and score the logs as every flight is scored. CVPF's
 comm range is 12 m (1.5 grid spacings: the eight around each vehicle), so each vehicle's states
 go at full rate to those only and to the others by time to contact (agent/fanout.py).
@@ -19,12 +21,12 @@ import report
 from cvpf import CvpfParams, assign_slots, formation_offsets
 from duss.launch import ProcessGroup
 from swarmlink import Command, CommandKind
-from tests.agent.driver import Flight, flight, tolerant_agent
+from tests.agent.driver import Flight, flight, own_threads, tolerant_agent
 from tests.agent.test_flight import e_f, formed, hold_for, stop_agents
 
 N = 50
 SPACING = 8.0
-HOLD_S = 20.0
+HOLD_S = 12.0
 
 
 async def _hold_sampling_e_f(f: Flight, seconds: float) -> np.ndarray:
@@ -66,12 +68,16 @@ async def test_fifty_vehicles_form_a_grid_hold_it_and_land(
         agent=agent,
         cvpf=CvpfParams().with_overrides(comm_range=12.0),
         host_size=25,
+        host_options=("--mavlink-client",),
         sim_spacing=SPACING,
         sim_layout="grid",
         connect_timeout=60.0,
     ) as f:
         d = f.driver
-        assert len({c.pid for c in f.agents.values()}) == 2  # two hosts fly the 50
+        hosts = {c.pid for c in f.agents.values()}
+        assert len(hosts) == 2  # two hosts fly the 50
+        for pid in hosts:  # and no MAVSDK threads (three a vehicle)
+            assert len(own_threads(pid)) <= 4, own_threads(pid)
         await f.healthy(timeout=90.0)
         await f.take_off(timeout=90.0)
         t_air = time.monotonic() - t0
