@@ -122,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
         f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
         f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)",
     )
+    p.add_argument(
+        "--mavlink-client",
+        action="store_true",
+        help="agent hosts reach their autopilots through pymavlink on their event loop "
+        "instead of a MAVSDK each (duss agent --mavlink-client; docs/scale.md)",
+    )
     add_mavlink_gcs_option(p)
     p.add_argument(
         "--netns",
@@ -137,6 +143,7 @@ def _conditions(args: argparse.Namespace, cvpf_mapping: dict[str, object]) -> di
     return {
         "vehicles": args.count,
         "agents_per_process": args.host_size,
+        "autopilot_client": "pymavlink" if args.mavlink_client else "mavsdk",
         "formation_spacing_m": args.formation_spacing,
         "simulator": f"PX4 SITL ({args.px4})"
         if args.px4
@@ -202,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
     args.mavlink_gcs = mavlink_gcs(args, args.count)
     if args.host_size < 1:
         raise ConfigError("--host-size must be at least 1")
+    if args.mavlink_client and args.host_size == 1:
+        raise ConfigError("--mavlink-client is for agent hosts: give --host-size > 1")
     if args.netns and args.host_size > 1:
         raise ConfigError("--netns puts every agent on a host of its own: use --host-size 1")
     ports = Ports.block(args.port_base, args.count) if args.port_base is not None else Ports()
@@ -306,6 +315,7 @@ def _fly(
                 epoch,
                 netns=agent_ns,
                 host_size=args.host_size,
+                host_options=("--mavlink-client",) if args.mavlink_client else (),
                 connect_timeout=30.0 + args.count,
             ).values()
         )

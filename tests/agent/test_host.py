@@ -1,7 +1,7 @@
 """Agent host: several vehicles' agents in one process fail independently.
 
-The host runs in the test's own event loop (agent.host.AgentHost, one shared MAVSDK instance)
-against a real `duss sitl` process; the test driver is the GCS. One vehicle's control code
+The host runs in the test's own event loop (agent.host.AgentHost; a MAVSDK instance per
+vehicle, or the pymavlink client on the loop) against a real `duss sitl` process; the test driver is the GCS. One vehicle's control code
 raises, another's control loop stalls, a third loses its autopilot link (a UDP relay between
 the simulator and its agent is cut): each of them holds on its own failsafe while the others
 keep flying the formation, and every agent is still running.
@@ -110,7 +110,10 @@ def _held(vid: int, failsafe: str) -> Any:
 @pytest.mark.flight
 @pytest.mark.timeout(240)
 @pytest.mark.xdist_group("agent-host")
-async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_path: Path) -> None:
+@pytest.mark.parametrize("mavlink_client", [False, True], ids=["mavsdk", "mavlink-client"])
+async def test_host_vehicles_fail_independently(
+    procs: ProcessGroup, ports, tmp_path: Path, mavlink_client: bool
+) -> None:
     n = 4
     agent_cfg = tolerant_agent(loop_stall_s=0.6, autopilot_timeout_s=2.0)
     cfg = sitl_swarm(
@@ -135,7 +138,14 @@ async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
     await asyncio.to_thread(wait_sim_ready, sim)
-    host = AgentHost(cfg, cfg.vehicle_ids, run_dir=run_dir, epoch=time.time(), connect_timeout=20.0)
+    host = AgentHost(
+        cfg,
+        cfg.vehicle_ids,
+        run_dir=run_dir,
+        epoch=time.time(),
+        connect_timeout=20.0,
+        mavlink_client=mavlink_client,
+    )
     stop = asyncio.Event()
     host_task = asyncio.create_task(host.run(stop))
     try:
@@ -185,3 +195,17 @@ async def test_host_vehicles_fail_independently(procs: ProcessGroup, ports, tmp_
         relay.close()
     for v in cfg.vehicle_ids:
         assert (run_dir / f"vehicle-{v}.csv").stat().st_size > 0
+
+
+def test_a_host_takes_one_autopilot_client(tmp_path: Path) -> None:
+    cfg = sitl_swarm(2)
+    with pytest.raises(ConfigError, match="exclude each other"):
+        AgentHost(
+            cfg,
+            (1, 2),
+            run_dir=tmp_path,
+            epoch=0.0,
+            connect_timeout=1.0,
+            shared_mavsdk=True,
+            mavlink_client=True,
+        )

@@ -1,13 +1,24 @@
-"""The stack's choice of the simulator's MAVLink GCS links: PX4's up to 20 vehicles, none beyond
-unless asked."""
+"""The stack's options: the simulator's MAVLink GCS links (PX4's up to 20 vehicles, none beyond
+unless asked) and the agent hosts' autopilot client."""
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
-from duss.demo import build_parser
+from duss.demo import build_parser, run
+from duss.errors import ConfigError
 from duss.ports import Ports
-from duss.stack import MAVLINK_GCS_UP_TO, check_sim, mavlink_gcs, sim_argv
+from duss.stack import (
+    MAVLINK_GCS_UP_TO,
+    add_agent_host_options,
+    agent_host_options,
+    autopilot_clients,
+    check_sim,
+    mavlink_gcs,
+    sim_argv,
+)
 from swarmconfig import sitl_swarm
 
 
@@ -34,3 +45,17 @@ def test_a_stack_without_gcs_links_starts_either_simulator_without_them() -> Non
     assert "--no-gcs-link" not in sim_argv(cfg, ports)
     assert "--no-gcs-link" in sim_argv(cfg, ports, mavlink_gcs=False, px4="/opt/px4/bin/px4")
     check_sim(cfg, ports, mavlink_gcs=False)  # `duss sitl` accepts what the stack passes
+
+
+def test_the_mavlink_client_reaches_agent_hosts_only() -> None:
+    """`--mavlink-client` goes on every agent host's command line; a demo with a process per
+    vehicle refuses it rather than ignoring it."""
+    ap = argparse.ArgumentParser()
+    add_agent_host_options(ap)
+    args = ap.parse_args(["--mavlink-client"])
+    assert agent_host_options(args) == ("--mavlink-client",)
+    assert autopilot_clients(args) == "pymavlink on each agent's event loop"
+    assert agent_host_options(ap.parse_args([])) == ()
+    demo = build_parser().parse_args(["--count", "3", "--mavlink-client"])
+    with pytest.raises(ConfigError, match="--mavlink-client is for agent hosts"):
+        run(demo)
