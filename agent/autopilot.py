@@ -34,23 +34,11 @@ from mavsdk.plugins.action import Action, ActionError, ActionResult
 from mavsdk.plugins.offboard import Offboard, OffboardResult, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry, TelemetryResult
 
+from agent.autopilot_client import ACTION_TIMEOUT_S, ClientCommon
 from agent.mavsdk_callbacks import keep_thread_state
 from agent.mavsdk_hub import HUB_RESCAN_S, MavsdkHub
 from agent.snapshot import Snapshot
 from duss.errors import AutopilotError
-
-#: How long one action may take before we give up on it (MAVSDK itself times out at ~2 s).
-ACTION_TIMEOUT_S = 5.0
-#: How long an acknowledged mode is reported before the heartbeat must confirm it (PX4: 1 Hz).
-ACKED_MODE_S = 1.5
-#: Modes the agent arms in: Hold (its mode on the ground) and Takeoff (PX4 accepts a takeoff
-#: while disarmed and stays in it). Any other mode is left for Hold first: after a landing PX4
-#: goes back to the mode it flew before the landing (e.g. OFFBOARD), and it refuses to arm in
-#: OFFBOARD without setpoints, in Land/Return (they prevent arming) and in the stick modes
-#: without RC (docs/sitl.md, land detector and arming).
-ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
-#: How often a wait (a mode confirmed, armable) looks at the newest telemetry.
-MODE_POLL_S = 0.05
 
 #: Stream rates we ask for (Hz). -1 disables a stream; MAVSDK sends SET_MESSAGE_INTERVAL.
 #: Position/velocity (GLOBAL_POSITION_INT) is set from the control rate in `configure_rates`.
@@ -91,7 +79,7 @@ def health_summary(h: Any) -> HealthSummary:
     return failing, not failing, bool(h.is_armable)
 
 
-class Autopilot:
+class Autopilot(ClientCommon):
     """One autopilot (`udpin://...` or `serial://...:baud`), on a MAVSDK instance of its own,
     or on a shared MavsdkHub as system `sysid` (an agent host's vehicles)."""
 
@@ -109,30 +97,12 @@ class Autopilot:
         self._offboard: Offboard | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         # Latest values, written by MAVSDK's callback thread.
-        self._connected = False
+        self._init_common()
         self._position: Any = None
-        self._position_t = math.nan
-        self._velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._velocity_t = math.nan
-        self._flight_mode = "UNKNOWN"
-        # A mode the autopilot acknowledged switching to (COMMAND_ACK ACCEPTED), reported until
-        # its 1 Hz heartbeat shows the same mode or ACKED_MODE_S passes: PX4 acks a mode
-        # command only after the commander made the transition, so the ack is the autopilot's
-        # own word, up to a second before the next heartbeat says it again.
-        self._acked_mode: str | None = None
-        self._acked_t = math.nan
-        self._armed = False
-        self._in_air = False
-        self._landed_state = "UNKNOWN"
-        self._battery = -1.0
         # (failing checks, health ok, armable) of the newest health report, summed up once
         # per report (~1 Hz) rather than in every snapshot (40 a second).
         self._health: HealthSummary = (("no_health_report",), False, False)
-        self._last_heard = math.nan
-        self.on_change: Callable[[], None] | None = None  # mode/armed/landed/connection changes
-        # The autopilot's STATUSTEXT ("Arming denied: ...", "Preflight Fail: ..."), called on the
-        # event loop with (severity name, text): a few a flight, the autopilot's own reasons.
-        self.on_status_text: Callable[[str, str], None] | None = None
 
     # -- connection ------------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
@@ -221,10 +191,7 @@ class Autopilot:
 
         def on_mode(m: FlightMode, _ud: Any) -> None:
             heard()
-            if m.name == self._acked_mode:
-                self._acked_mode = None
-            if m.name != self._flight_mode:
-                self._flight_mode = m.name
+            if self._heard_mode(m.name):
                 self._changed()
 
         def on_armed(a: bool, _ud: Any) -> None:
@@ -316,25 +283,19 @@ class Autopilot:
         p = self._position
         if p is not None and self._velocity_t != self._position_t:
             self._read_velocity()
-        failing, health_ok, armable = self._health
-        return Snapshot(
-            connected=self._connected,
-            lat=p.latitude_deg if p is not None else math.nan,
-            lon=p.longitude_deg if p is not None else math.nan,
-            alt_amsl=p.absolute_altitude_m if p is not None else math.nan,
-            rel_alt=p.relative_altitude_m if p is not None else math.nan,
-            position_t=self._position_t,
-            vel_ned=self._velocity,
-            velocity_t=self._velocity_t,
-            flight_mode=self._reported_mode(),
-            armed=self._armed,
-            in_air=self._in_air,
-            landed_state=self._landed_state,
-            battery=self._battery,
-            health_ok=health_ok,
-            armable=armable,
-            health_failing=failing,
-            last_heard_t=self._last_heard,
+        failing, _, armable = self._health
+        if p is None:
+            return self._snapshot(
+                math.nan, math.nan, math.nan, math.nan, self._velocity_t, failing, armable
+            )
+        return self._snapshot(
+            p.latitude_deg,
+            p.longitude_deg,
+            p.absolute_altitude_m,
+            p.relative_altitude_m,
+            self._velocity_t,
+            failing,
+            armable,
         )
 
     def _read_velocity(self) -> None:
@@ -349,12 +310,6 @@ class Autopilot:
             return  # kept: the previous sample's velocity, with its own time
         self._velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
         self._velocity_t = t
-
-    def _reported_mode(self) -> str:
-        acked = self._acked_mode
-        if acked is not None and time.monotonic() - self._acked_t < ACKED_MODE_S:
-            return acked
-        return self._flight_mode
 
     def heading_deg(self) -> float:
         """Latest heading (deg from north, NaN if unknown): a cached poll, not a stream."""
@@ -397,9 +352,7 @@ class Autopilot:
             raise AutopilotError(f"{what}: no answer within {ACTION_TIMEOUT_S:g} s") from None
         if result != ok:
             raise AutopilotError(f"{what}: {getattr(result, 'name', result)}")
-        if mode is not None and mode != self._flight_mode:
-            self._acked_mode, self._acked_t = mode, time.monotonic()
-            self._changed()
+        self._accepted(mode)
 
     async def _action_call(
         self,
@@ -443,44 +396,14 @@ class Autopilot:
     async def arm(self) -> None:
         await self._action_call("arm", self._act().arm_async)
 
-    async def select_arming_mode(self, timeout_s: float) -> str:
-        """Leave a mode the autopilot will not arm in for Hold, and wait until its heartbeat
-        shows Hold (the command's ack alone is not enough: PX4 acks a mode change from its
-        MAVLink receiver before the commander has decided). Returns the mode left, "" if the
-        current one was fine; AutopilotError names the mode it is stuck in."""
-        mode = self._flight_mode
-        if mode in ARMING_MODES:
-            return ""
-        try:
-            await self._action_call("hold", self._act().hold_async)
-        except AutopilotError as exc:
-            raise AutopilotError(f"autopilot in {mode}, which cannot arm: {exc}") from None
-        if not await self._until(lambda: self._flight_mode == "HOLD", timeout_s):
-            raise AutopilotError(
-                f"autopilot in {self._flight_mode}, which cannot arm: "
-                f"Hold not confirmed within {timeout_s:g} s"
-            )
-        return mode
+    def _request_hold(self) -> asyncio.Future[None]:
+        return self.begin("hold", self._act().hold_async)
 
-    async def wait_armable(self, timeout_s: float) -> float:
-        """Until the autopilot reports itself armable; returns the seconds waited. PX4 passes
-        its arming checks ~1.7 s after its position estimate is valid, so "healthy" comes
-        before "armable"; AutopilotError after timeout_s names what still fails."""
-        t0 = time.monotonic()
-        if not await self._until(lambda: self._health[2], timeout_s):
-            failing = ", ".join(self._health[0]) or "none of the health checks"
-            raise AutopilotError(f"not armable within {timeout_s:g} s (failing: {failing})")
-        return time.monotonic() - t0
+    def _armable(self) -> bool:
+        return self._health[2]
 
-    async def _until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
-        """Look at the newest telemetry every MODE_POLL_S until `cond()` holds (True) or
-        timeout_s passes (False)."""
-        end = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > end:
-                return False
-            await asyncio.sleep(MODE_POLL_S)
-        return True
+    def _failing(self) -> tuple[str, ...]:
+        return self._health[0]
 
     async def takeoff(self) -> None:
         await self._action_call("takeoff", self._act().takeoff_async)

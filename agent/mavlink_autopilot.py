@@ -40,21 +40,15 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from agent.autopilot_client import ACTION_TIMEOUT_S, ClientCommon
 from agent.snapshot import Snapshot
 from duss.errors import AutopilotError
 
-#: How long one action may take before we give up on it (as agent/autopilot.py).
-ACTION_TIMEOUT_S = 5.0
 #: MAVSDK's command protocol: each try waits 0.5 s, then up to 3 retries.
 COMMAND_TRY_S = 0.5
 COMMAND_RETRIES = 3
 #: MAVSDK's heartbeat timeout: no HEARTBEAT for this long and the system is disconnected.
 HEARTBEAT_TIMEOUT_S = 3.0
-#: How long an acknowledged mode is reported before the heartbeat must confirm it (PX4: 1 Hz).
-ACKED_MODE_S = 1.5
-#: Modes the agent arms in (agent/autopilot.py explains the choice).
-ARMING_MODES = frozenset({"HOLD", "TAKEOFF"})
-MODE_POLL_S = 0.05
 #: The latest setpoint is sent again when none was sent for this long (PX4 needs > 2 Hz).
 SETPOINT_RESEND_S = 0.1
 #: After a start, heartbeats in another mode than OFFBOARD for this long stop the re-send.
@@ -199,7 +193,7 @@ class _Protocol(asyncio.DatagramProtocol):
         self.owner._tx_errors += 1
 
 
-class MavlinkAutopilot:
+class MavlinkAutopilot(ClientCommon):
     """One PX4-family autopilot on `udpin://HOST:PORT`, the same interface as
     agent.autopilot.Autopilot (connect, snapshot, actions, setpoints, close)."""
 
@@ -223,33 +217,21 @@ class MavlinkAutopilot:
         self._t0 = time.monotonic()
         self._tx_errors = 0
         # Latest values (written on the event loop only).
-        self._connected = False
+        self._init_common()
         self._hb_t = math.nan
         self._lat = self._lon = self._alt = self._rel_alt = math.nan
         self._heading = math.nan
-        self._position_t = math.nan
-        self._velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._flight_mode = "UNKNOWN"
-        self._acked_mode: str | None = None
-        self._acked_t = math.nan
-        self._armed = False
-        self._in_air = False
-        self._landed_state = "UNKNOWN"
-        self._battery = -1.0
         self._has_battery_status = False
         self._home = False
         self._local_ned = False
         self._health_bits: tuple[int, int] | None = None
-        self._failing: tuple[str, ...] = ("no_health_report",)
-        self._armable = False
+        self._failing_checks: tuple[str, ...] = ("no_health_report",)
+        self._armable_bit = False
         self._texts: dict[int, list[str]] = {}
-        self._last_heard = math.nan
         self._setpoint: tuple[float, float, float, float] | None = None
         self._setpoint_sent = -math.inf
         self._offboard_t = math.nan  # when the first setpoint or the last start was
         self._streaming = False
-        self.on_change: Callable[[], None] | None = None
-        self.on_status_text: Callable[[str, str], None] | None = None
 
     # -- connection ------------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
@@ -326,11 +308,8 @@ class MavlinkAutopilot:
         if armed != self._armed:
             self._armed, changed = armed, True
         mode = flight_mode_of(msg.base_mode, msg.custom_mode)
-        if mode is not None:
-            if mode == self._acked_mode:
-                self._acked_mode = None
-            if mode != self._flight_mode:
-                self._flight_mode, changed = mode, True
+        if mode is not None and self._heard_mode(mode):
+            changed = True
         if (
             self._streaming
             and self._flight_mode != "OFFBOARD"
@@ -362,12 +341,12 @@ class MavlinkAutopilot:
             msg.onboard_control_sensors_present,
             msg.onboard_control_sensors_health,
         )
-        self._armable = bool(msg.onboard_control_sensors_health & _PREARM)
+        self._armable_bit = bool(msg.onboard_control_sensors_health & _PREARM)
         self._update_health()
 
     def _update_health(self) -> None:
         if self._health_bits is not None:
-            self._failing = health_of(*self._health_bits, self._local_ned, self._home)
+            self._failing_checks = health_of(*self._health_bits, self._local_ned, self._home)
 
     def _on_battery(self, msg: Any) -> None:
         self._has_battery_status = True
@@ -522,32 +501,15 @@ class MavlinkAutopilot:
 
     # -- reading ---------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
-        failing = self._failing
-        return Snapshot(
-            connected=self._connected,
-            lat=self._lat,
-            lon=self._lon,
-            alt_amsl=self._alt,
-            rel_alt=self._rel_alt,
-            position_t=self._position_t,
-            vel_ned=self._velocity,
-            velocity_t=self._position_t,
-            flight_mode=self._reported_mode(),
-            armed=self._armed,
-            in_air=self._in_air,
-            landed_state=self._landed_state,
-            battery=self._battery,
-            health_ok=not failing,
-            armable=self._armable,
-            health_failing=failing,
-            last_heard_t=self._last_heard,
+        return self._snapshot(
+            self._lat,
+            self._lon,
+            self._alt,
+            self._rel_alt,
+            self._position_t,  # GLOBAL_POSITION_INT carries both
+            self._failing_checks,
+            self._armable_bit,
         )
-
-    def _reported_mode(self) -> str:
-        acked = self._acked_mode
-        if acked is not None and time.monotonic() - self._acked_t < ACKED_MODE_S:
-            return acked
-        return self._flight_mode
 
     def heading_deg(self) -> float:
         """Heading of the newest GLOBAL_POSITION_INT (deg from north, NaN if unknown)."""
@@ -587,9 +549,7 @@ class MavlinkAutopilot:
             raise AutopilotError(f"{what}: no answer within {ACTION_TIMEOUT_S:g} s") from None
         if result != "SUCCESS":
             raise AutopilotError(f"{what}: {result}")
-        if mode is not None and mode != self._flight_mode:
-            self._acked_mode, self._acked_t = mode, time.monotonic()
-            self._changed()
+        self._accepted(mode)
 
     def _set_mode_params(self, mode: str) -> tuple[float, ...]:
         main, sub = _MODE_SETS[mode]
@@ -627,37 +587,14 @@ class MavlinkAutopilot:
     async def arm(self) -> None:
         await self.begin("arm", _MAV_CMD["arm"], (1.0, 0.0))
 
-    async def select_arming_mode(self, timeout_s: float) -> str:
-        """Leave a mode the autopilot will not arm in for Hold (agent/autopilot.py says why)."""
-        mode = self._flight_mode
-        if mode in ARMING_MODES:
-            return ""
-        try:
-            await self._mode("hold", "HOLD", None)
-        except AutopilotError as exc:
-            raise AutopilotError(f"autopilot in {mode}, which cannot arm: {exc}") from None
-        if not await self._until(lambda: self._flight_mode == "HOLD", timeout_s):
-            raise AutopilotError(
-                f"autopilot in {self._flight_mode}, which cannot arm: "
-                f"Hold not confirmed within {timeout_s:g} s"
-            )
-        return mode
+    def _request_hold(self) -> asyncio.Future[None]:
+        return self._mode("hold", "HOLD", None)
 
-    async def wait_armable(self, timeout_s: float) -> float:
-        """Until the autopilot reports itself armable; returns the seconds waited."""
-        t0 = time.monotonic()
-        if not await self._until(lambda: self._armable, timeout_s):
-            failing = ", ".join(self._failing) or "none of the health checks"
-            raise AutopilotError(f"not armable within {timeout_s:g} s (failing: {failing})")
-        return time.monotonic() - t0
+    def _armable(self) -> bool:
+        return self._armable_bit
 
-    async def _until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > end:
-                return False
-            await asyncio.sleep(MODE_POLL_S)
-        return True
+    def _failing(self) -> tuple[str, ...]:
+        return self._failing_checks
 
     async def takeoff(self) -> None:
         await self.begin("takeoff", _MAV_CMD["takeoff"], ())
