@@ -6,8 +6,8 @@ win the GIL from the host's event loop. At 100 simulated vehicles on two cores t
 the host cannot afford (docs/scale.md). This client has no thread: the event loop receives the
 autopilot's datagrams, pymavlink decodes them (CRC checked), and setpoints and commands leave
 from the loop. It is for agent hosts on a SITL machine (`duss agent --id 1-100
---autopilot-client mavlink`); one process per vehicle keeps MAVSDK (agent/autopilot.py), the
-field deployment.
+--mavlink-client`); one process per vehicle keeps MAVSDK (agent/autopilot.py), the field
+deployment.
 
 It speaks as MAVSDK does on the wire (docs/px4-contract.md, sections 1-4), so the agent above
 it cannot tell them apart:
