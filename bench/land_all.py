@@ -40,6 +40,7 @@ from duss.stack import (
     add_mavlink_gcs_option,
     add_port_block_option,
     agent_host_options,
+    autopilot_clients,
     mavlink_gcs,
     start_agents,
     start_sim,
@@ -253,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"host: {os.cpu_count()} cores, {psutil.virtual_memory().total / 2**30:.0f} GiB; "
         f"state rate 10 Hz, takeoff altitude {ALTITUDE:g} m, agents per process "
-        f"{args.host_size}, comm range {args.comm_range or CvpfParams().comm_range:g} m, "
+        f"{args.host_size} ({autopilot_clients(args)}), comm range "
+        f"{args.comm_range or CvpfParams().comm_range:g} m, "
         f"the simulator's MAVLink GCS links on up to {MAVLINK_GCS_UP_TO} vehicles"
         + ("" if args.mavlink_gcs is None else f" (forced {'on' if args.mavlink_gcs else 'off'})"),
         flush=True,

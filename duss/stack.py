@@ -231,8 +231,8 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
 
 
 def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
-    """--host-size, --shared-mavsdk and --mavlink-client: how a benchmark groups its agents into processes
-    (read back with `agent_host_options`)."""
+    """--host-size, --shared-mavsdk and --mavlink-client: how a benchmark groups its agents
+    into processes and connects their autopilots (read back with `agent_host_options`)."""
     ap.add_argument(
         "--host-size",
         type=int,
