@@ -1,18 +1,29 @@
-"""An agent host whose autopilots are on its event loop (`duss agent --id 1-3 --mavlink-client`,
-agent.mavlink_autopilot) flies real PX4 as it flies with MAVSDK. On the simulator it flies the
-50-vehicle test (tests/agent/test_swarm50.py)."""
+"""Agents whose autopilots are on their event loop (`--mavlink-client`, agent.mavlink_autopilot):
+a host of 3 flies real PX4 as it flies with MAVSDK, and a single agent (not a host) flies the
+simulator. Hosts on the simulator fly the 50-vehicle test (tests/agent/test_swarm50.py)."""
 
 from __future__ import annotations
 
+import asyncio
+import time
 from pathlib import Path
 
 import pytest
 
 import report
 from duss.launch import ProcessGroup
+from duss.stack import agent_argv, start_sim, swarm_ports, wait_sim_ready
 from flightlog import read_events
+from swarmconfig import sitl_swarm
 from swarmlink import Command, CommandKind
-from tests.agent.driver import PX4_MAIN_OFFBOARD, flight, own_threads
+from tests.agent.driver import (
+    PX4_MAIN_OFFBOARD,
+    Driver,
+    flight,
+    own_threads,
+    tolerant_agent,
+    write_config,
+)
 from tests.agent.test_flight import formed, hold_for
 from tests.conftest import AUTOPILOTS
 
@@ -68,3 +79,35 @@ async def test_a_host_on_the_mavlink_client_flies_px4_forms_and_lands_all(
         mine = [e.detail for e in events if str(e.vehicle) == str(v)]
         rates = [x for x in mine if x.startswith("stream rates set")]
         assert rates and "GLOBAL_POSITION_INT" not in rates[0], rates  # not refused
+
+
+@pytest.mark.xdist_group("agent-mavlink-client")
+async def test_a_single_agent_on_the_mavlink_client_takes_off_and_lands(
+    procs: ProcessGroup, ports, tmp_path: Path
+) -> None:
+    """`duss agent --id 1 --mavlink-client`: one vehicle's daemon, not a host, on the client."""
+    cfg = sitl_swarm(1, **swarm_ports(ports), altitude=3.0, agent=tolerant_agent())
+    cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    sim = start_sim(procs, cfg, ports, status_interval=0)
+    await asyncio.to_thread(wait_sim_ready, sim)
+    agent = procs.start(
+        "agent-1", agent_argv(cfg_path, 1, run_dir, time.time(), 20.0, ["--mavlink-client"])
+    )
+    async with Driver(cfg) as d:
+        await d.wait_for(
+            lambda st: 1 in st and st[1].health_ok and st[1].agent_state == "idle", 40, "idle"
+        )
+        threads = own_threads(agent.pid)  # no MAVSDK: its three would come on top
+        assert len(threads) <= 4, threads
+        acks = await d.send(Command.takeoff(d.new_id(), 3.0))
+        assert acks[1].status.value == "accepted", acks
+        await d.wait_for(d.all_in((1,), "hovering"), 60, "hovering")
+        acks = await d.send(Command.simple(CommandKind.LAND, d.new_id()))
+        assert acks[1].status.value == "accepted", acks
+        await d.wait_for(lambda st: st[1].agent_state == "landed" and not st[1].armed, 60, "landed")
+    procs.stop(agent)
+    assert agent.popen.returncode == 0, agent.log_text()[-2000:]
+    said = [e.detail for e in read_events(run_dir / "events.csv") if e.kind == "autopilot"]
+    assert any("Landing detected" in x for x in said), said
