@@ -94,9 +94,14 @@ class Px4InternalFault(AssertionError):
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """PX4 tests get their one rerun; flights run first (a stable sort, the order otherwise
+    kept). xdist hands out work in collection order, so the minute-long flights and their
+    groups start early and the seconds-long unit tests fill the two workers' ends: with the
+    flights last, one worker could still fly for minutes while the other had nothing left."""
     for item in items:
         if item.get_closest_marker("px4") is not None:
             item.add_marker(PX4_FAULT_RERUN)
+    items.sort(key=lambda item: item.get_closest_marker("flight") is None)
 
 
 @pytest.hookimpl(hookwrapper=True)
