@@ -1,10 +1,11 @@
 """Agent host: several vehicles' agents in one process fail independently.
 
 The host runs in the test's own event loop (agent.host.AgentHost; a MAVSDK instance per
-vehicle, or the pymavlink client on the loop) against a real `duss sitl` process; the test driver is the GCS. One vehicle's control code
-raises, another's control loop stalls, a third loses its autopilot link (a UDP relay between
-the simulator and its agent is cut): each of them holds on its own failsafe while the others
-keep flying the formation, and every agent is still running.
+vehicle, or the pymavlink client on the loop) against a real `duss sitl` process; the test
+driver is the GCS. One vehicle's control code raises, another's control loop stalls, a third
+loses its autopilot link (a UDP relay between the simulator and its agent is cut): each of
+them holds on its own failsafe while the others keep flying the formation, and every agent is
+still running.
 """
 
 from __future__ import annotations
