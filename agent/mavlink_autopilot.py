@@ -106,7 +106,12 @@ _RESULTS = {
 }
 _IN_PROGRESS = 5
 _LANDED = {1: "ON_GROUND", 2: "IN_AIR", 3: "TAKING_OFF", 4: "LANDING"}
-_SEVERITIES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+#: MAV_SEVERITY value -> MAVSDK's StatusTextType name ("MAV_SEVERITY_WARNING" -> "WARNING").
+_SEVERITIES = {
+    v: e.name.removeprefix("MAV_SEVERITY_")
+    for v, e in mavlink2.enums["MAV_SEVERITY"].items()
+    if v != mavlink2.MAV_SEVERITY_ENUM_END
+}
 
 _GYRO, _ACCEL, _MAG, _GPS = 1, 2, 4, 32
 _FLOW, _VISION = 1 << 6, 1 << 11
@@ -189,18 +194,14 @@ class _Protocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.owner._datagram(data, addr)
 
-    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable and the like
-        self.owner._tx_errors += 1
-
 
 class MavlinkAutopilot(ClientCommon):
     """One PX4-family autopilot on `udpin://HOST:PORT`, the same interface as
     agent.autopilot.Autopilot (connect, snapshot, actions, setpoints, close)."""
 
-    def __init__(self, url: str, *, sysid: int | None = None) -> None:
+    def __init__(self, url: str) -> None:
         self.url = url
         self._bind = parse_udpin(url)
-        self._want_sysid = sysid
         self._loop: asyncio.AbstractEventLoop | None = None
         self._transport: asyncio.DatagramTransport | None = None
         self._thread_sock: socket.socket | None = None  # for hold_now from another thread
@@ -215,7 +216,6 @@ class MavlinkAutopilot(ClientCommon):
         self._commands: dict[int, _Command] = {}
         self._params: dict[str, asyncio.Future[float]] = {}
         self._t0 = time.monotonic()
-        self._tx_errors = 0
         # Latest values (written on the event loop only).
         self._init_common()
         self._hb_t = math.nan
@@ -251,9 +251,8 @@ class MavlinkAutopilot(ClientCommon):
             await asyncio.wait_for(asyncio.shield(self._found), timeout_s)
         except asyncio.TimeoutError:
             self.close()
-            which = "" if self._want_sysid is None else f" with system id {self._want_sysid}"
             raise AutopilotError(
-                f"autopilot {self.url}: no autopilot{which} answered within {timeout_s:g} s"
+                f"autopilot {self.url}: no autopilot answered within {timeout_s:g} s"
             ) from None
         self._tasks.append(asyncio.create_task(self._heartbeats(), name=f"mavlink {self.url}"))
         self._timer = loop.call_later(SETPOINT_RESEND_S, self._resend)
@@ -274,6 +273,7 @@ class MavlinkAutopilot(ClientCommon):
             return
         if not msgs:
             return
+        now = time.monotonic()
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 continue
@@ -283,7 +283,6 @@ class MavlinkAutopilot(ClientCommon):
                     msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_HEARTBEAT
                     or msg.get_srcComponent() != AUTOPILOT_COMPID
                     or msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID
-                    or (self._want_sysid is not None and src != self._want_sysid)
                 ):
                     continue
                 self._target, self._remote = src, addr
@@ -292,7 +291,7 @@ class MavlinkAutopilot(ClientCommon):
             if src != self._target:
                 continue
             self._remote = addr
-            self._last_heard = time.monotonic()
+            self._last_heard = now
             handler = self._HANDLERS.get(msg.get_msgId())
             if handler is not None:
                 handler(self, msg)
@@ -368,7 +367,7 @@ class MavlinkAutopilot(ClientCommon):
     def _on_status_text(self, msg: Any) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
         text = text.split("\0", 1)[0]
-        sev = _SEVERITIES[msg.severity] if msg.severity < len(_SEVERITIES) else "INFO"
+        sev = _SEVERITIES.get(msg.severity, "INFO")  # MAVSDK's default for an unknown one
         if msg.id:  # a chunked text: joined until a chunk shorter than the field
             parts = self._texts.setdefault(msg.id, [])
             parts.append(text)
