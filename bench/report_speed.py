@@ -1,7 +1,9 @@
 """How long logging and scoring take as the swarm grows (flightlog writer, reader, report).
 
 A synthetic formation flight (grid formation, noise, one formation change) is logged for N
-vehicles at 20 Hz for a given duration, then read back, scored and plotted. Prints a table.
+vehicles at 20 Hz for a given duration, then read back, scored and plotted. Prints a table,
+after the cost of one agent control tick's row (all of an agent's columns, Python floats, the
+15 that change every tick changing): the row an agent host writes 20 times a second per vehicle.
 
     .venv/bin/python bench/report_speed.py [--counts 3,10,30,100] [--duration 120]
 """
@@ -16,8 +18,34 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.outbound import EXTRA_COLUMNS
 from flightlog import FlightLogWriter, read_flight, vehicle_log_path
 from report import compute, write_plots
+
+#: An agent's row in formation flight; TICK_CHANGING are the cells that change every tick.
+TICK_ROW: dict[str, object] = {
+    "t": 12.345678, "mode": "OFFBOARD", "armed": True, "x": 1.2345678, "y": -3.4567891,
+    "z": 6.0012, "vx": 0.01234, "vy": -0.0023, "vz": 0.0001, "cmd_vx": 0.1, "cmd_vy": -0.2,
+    "cmd_vz": 0.0, "slot_x": 8.0, "slot_y": 16.0, "formation": "grid",
+    "neighbours": (2, 3, 7, 8, 9), "state": "formation", "in_air": True, "battery": 0.93,
+    "target_x": 10.0, "target_y": 20.0, "loop_period": 0.0500123, "missed_deadlines": 0,
+    "nbr_age_max": 0.0834, "spacing": 8.0, "failsafe": "", "offset_x": 0.0, "offset_y": 8.0,
+    "members": tuple(range(1, 26)), "cvpf_version": 1, "vbias_x": 0.001, "vbias_y": -0.002,
+}  # fmt: skip
+TICK_CHANGING = ("t", "x", "y", "z", "vx", "vy", "vz", "cmd_vx", "cmd_vy", "cmd_vz",
+                 "loop_period", "nbr_age_max", "vbias_x", "vbias_y", "battery")  # fmt: skip
+
+
+def tick_row_cost(run: Path, rows: int = 20_000) -> float:
+    """Seconds per agent tick row written (rows built beforehand, not timed)."""
+    rng = np.random.default_rng(2)
+    noise = rng.normal(0.0, 0.01, (rows, len(TICK_CHANGING))).tolist()
+    built = [{**TICK_ROW, **dict(zip(TICK_CHANGING, n, strict=True))} for n in noise]
+    with FlightLogWriter(run / "tick.csv", EXTRA_COLUMNS, vehicle=1) as w:
+        t0 = time.perf_counter()
+        for row in built:
+            w.write(row)
+        return (time.perf_counter() - t0) / rows
 
 
 def grid_offsets(n: int, spacing: float) -> np.ndarray:
@@ -76,6 +104,8 @@ def main() -> int:
     ap.add_argument("--counts", default="3,10,30,100")
     ap.add_argument("--duration", type=float, default=120.0)
     args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        print(f"agent control tick row: {tick_row_cost(Path(d)) * 1e6:.1f} us")
     print(f"flight of {args.duration:g} s, 20 Hz logs per vehicle, metrics on a 10 Hz grid")
     print(
         f"{'N':>5} {'write us/row':>13} {'MB':>7} {'read s':>8} {'score s':>8} {'plots s':>8} "

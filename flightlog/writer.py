@@ -11,6 +11,7 @@ import csv
 import io
 import math
 import os
+import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -58,6 +59,19 @@ def format_value(value: Any) -> str:
         items = sorted(value) if isinstance(value, (set, frozenset)) else list(value)
         return ";".join(format_value(v) for v in items)
     raise FlightLogError(f"cannot log a value of type {type(value).__name__}: {value!r}")
+
+
+_NUMBERS = frozenset({float, int, bool})
+#: Types whose equal values always format to the same cell (the per-column memo of `write`).
+_MEMO_TYPES = frozenset({float, int, bool, str, tuple})
+_CSV_SPECIAL = re.compile(r'[,"\r\n]')
+
+
+def _csv_cell(text: str) -> str:
+    """`text` as the csv module writes it in a row (quoted when it holds , " or a newline)."""
+    if _CSV_SPECIAL.search(text) is None:
+        return text
+    return '"' + text.replace('"', '""') + '"'
 
 
 def vehicle_log_path(run_dir: str | os.PathLike[str], vehicle: int) -> Path:
@@ -128,6 +142,12 @@ class FlightLogWriter:
         self._buf = io.StringIO()
         self._csv = csv.writer(self._buf, lineterminator="\n")
         self._csv.writerow(self.columns)
+        n = len(self.columns)
+        self._blank = [""] * n
+        self._last_v: list[Any] = [None] * n  # per column: the last value memoised,
+        self._last_t: list[type | None] = [None] * n  # its type (None: nothing yet)
+        self._last_c: list[str] = [""] * n  # and its cell text
+        self._vehicle_cell = "" if vehicle is None else str(int(vehicle))
         self.rows_written = 0
         self._last_flush = self._clock()
         self.flush()
@@ -144,21 +164,48 @@ class FlightLogWriter:
             )
         if row.get("t") is None:
             raise FlightLogError(f"{self.path}: row without 't'")
-        # A control tick writes 20 rows a second of ~20 floats: their cells are
-        # format_value's first branch, inline (the same text; the rest goes through it).
-        cells = [""] * len(self.columns)
+        # A control tick writes 20 rows a second of ~30 cells, and about half of them repeat
+        # the row before (slot, spacing, target, mode, members...). So each column keeps its
+        # last value and text, a repeated value costs one comparison, and the others are
+        # format_value's text (its float branch inline). Equal values of these types format
+        # alike (1, 1.0 and True are all "1"), and a NaN never equals the one before.
+        cells = self._blank.copy()
+        last_v = self._last_v
+        last_t = self._last_t
+        last_c = self._last_c
         for k, v in row.items():
-            if type(v) is float:
+            i = index[k]
+            t = type(v)
+            if t is last_t[i]:
+                try:
+                    if v == last_v[i]:
+                        cells[i] = last_c[i]
+                        continue
+                except ValueError:  # an array inside a tuple: no truth value
+                    pass
+            if t is float:
                 if v - v == 0.0:  # finite
                     c = f"{v:.6f}".rstrip("0").rstrip(".")
-                    cells[index[k]] = "0" if c == "-0" else c
+                    if c == "-0":
+                        c = "0"
+                elif v != v:  # NaN: the cell stays empty
                     continue
-                if v != v:  # NaN: the cell stays empty
+                else:
+                    c = format_value(v)
+            else:
+                c = format_value(v)
+                if t not in _NUMBERS:
+                    c = _csv_cell(c)
+                if t not in _MEMO_TYPES:
+                    cells[i] = c
                     continue
-            cells[index[k]] = format_value(v)
+            cells[i] = c
+            last_v[i] = v
+            last_t[i] = t
+            last_c[i] = c
         if "vehicle" not in row and self._vehicle is not None:
-            cells[1] = str(int(self._vehicle))
-        self._csv.writerow(cells)
+            cells[1] = self._vehicle_cell
+        self._buf.write(",".join(cells) + "\n")
         self.rows_written += 1
         if self._clock() - self._last_flush >= self._flush_interval:
             self.flush()

@@ -211,3 +211,23 @@ def test_a_row_cell_is_format_value_of_its_value(tmp_path: Path) -> None:
     for v, r in zip(values, rows[1:], strict=True):
         assert r[x] == r[a] == format_value(v), v
         assert r[b] == "0"
+
+
+def test_a_value_repeated_or_changed_between_rows_keeps_its_text(tmp_path: Path) -> None:
+    # write() remembers each column's last value and text: a repeat must give the same
+    # text as format_value, and a change of value or of type its own.
+    arr = np.array([1.0, 2.0])
+    values = [1.0, 1.0, 1, 1, True, True, math.nan, math.nan, 1.0, -0.0, 0.0, 0, False]
+    values += ["a,b", "a,b", 'q"q', "cr\r", "cr\r", "", "HOLD", "HOLD"]
+    values += [(1, 2), (1, 2), (1.0, 2), (arr,), (arr,), (np.array([1.0, 2.0]),), (1, 2)]
+    values += [np.float64(0.5), 0.5, 0.5, None, None, 3, 3.0, 3.0, math.inf, math.inf]
+    w = FlightLogWriter(tmp_path / "f.csv", ("a",), vehicle=1)
+    for k, v in enumerate(values):
+        w.write({"t": float(k), "x": v, "a": 2.5 if k % 3 else 7})
+    w.close()
+    with (tmp_path / "f.csv").open(encoding="utf-8", newline="") as f:
+        rows = list(csv.reader(f))
+    x, a = rows[0].index("x"), rows[0].index("a")
+    for k, (v, r) in enumerate(zip(values, rows[1:], strict=True)):
+        assert r[x] == format_value(v), (k, v)
+        assert r[a] == ("2.5" if k % 3 else "7")
