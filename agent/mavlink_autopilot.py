@@ -40,6 +40,7 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from agent import mavlink_frames as frames
 from agent.autopilot_client import ACTION_TIMEOUT_S, ClientCommon
 from agent.snapshot import Snapshot
 from duss.errors import AutopilotError
@@ -267,6 +268,14 @@ class MavlinkAutopilot(ClientCommon):
             await asyncio.sleep(1.0)
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        target = self._target
+        if target is not None:  # the position, 20 times a second: without pymavlink's parser
+            gpi = frames.global_position_int(data, target, AUTOPILOT_COMPID)
+            if gpi is not None:
+                self._remote = addr
+                self._last_heard = time.monotonic()
+                self._position(*gpi)
+                return
         try:
             msgs = self._rx.parse_buffer(data)
         except Exception:  # a malformed datagram: robust parsing drops it, never the agent
@@ -319,10 +328,20 @@ class MavlinkAutopilot(ClientCommon):
             self._changed()
 
     def _on_position(self, msg: Any) -> None:
-        self._lat, self._lon = msg.lat * 1e-7, msg.lon * 1e-7
-        self._alt, self._rel_alt = msg.alt * 1e-3, msg.relative_alt * 1e-3
-        self._velocity = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
-        self._heading = math.nan if msg.hdg == 65535 else msg.hdg * 0.01
+        self._position(
+            msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt, msg.vx, msg.vy,
+            msg.vz, msg.hdg,
+        )  # fmt: skip
+
+    def _position(
+        self, _ms: int, lat: int, lon: int, alt: int, rel_alt: int, vx: int, vy: int, vz: int,
+        hdg: int,
+    ) -> None:  # fmt: skip
+        """GLOBAL_POSITION_INT's fields, in its units (1e-7 deg, mm, cm/s, cdeg)."""
+        self._lat, self._lon = lat * 1e-7, lon * 1e-7
+        self._alt, self._rel_alt = alt * 1e-3, rel_alt * 1e-3
+        self._velocity = (vx * 0.01, vy * 0.01, vz * 0.01)
+        self._heading = math.nan if hdg == 65535 else hdg * 0.01
         self._position_t = self._last_heard
 
     def _on_extended(self, msg: Any) -> None:
@@ -421,7 +440,9 @@ class MavlinkAutopilot(ClientCommon):
         t, remote = self._transport, self._remote
         if t is None or remote is None or t.is_closing():
             return
-        t.sendto(msg.pack(self._tx), remote)
+        tx = self._tx
+        t.sendto(msg.pack(tx), remote)
+        tx.seq = (tx.seq + 1) & 0xFF  # as pymavlink's own send does
 
     def _command_msg(self, cmd: int, params: tuple[float, ...], confirmation: int) -> Any:
         p = (*params, *(math.nan,) * (7 - len(params)))
@@ -488,15 +509,22 @@ class MavlinkAutopilot(ClientCommon):
     def _send_setpoint(self, sp: tuple[float, float, float, float]) -> None:
         if self._target is None:
             return
-        ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        t, remote = self._transport, self._remote
+        if t is None or remote is None or t.is_closing():
+            return
+        now = time.monotonic()
         n, e, d, yaw_deg = sp
-        self._send(
-            mavlink2.MAVLink_set_position_target_local_ned_message(
-                ms, self._target, AUTOPILOT_COMPID, 1, _VELOCITY_MASK,
-                0.0, 0.0, 0.0, n, e, d, 0.0, 0.0, 0.0, math.radians(yaw_deg), 0.0,
-            )
+        tx = self._tx
+        t.sendto(
+            frames.set_position_target_local_ned(
+                tx.seq, OWN_SYSID, OWN_COMPID, int((now - self._t0) * 1000) & 0xFFFFFFFF,
+                self._target, AUTOPILOT_COMPID, 1, _VELOCITY_MASK,
+                (0.0, 0.0, 0.0, n, e, d, 0.0, 0.0, 0.0, math.radians(yaw_deg), 0.0),
+            ),
+            remote,
         )  # fmt: skip
-        self._setpoint_sent = time.monotonic()
+        tx.seq = (tx.seq + 1) & 0xFF
+        self._setpoint_sent = now
 
     # -- reading ---------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
