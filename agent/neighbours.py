@@ -42,10 +42,7 @@ class NeighbourSet:
     z: np.ndarray  # (k,)
     age: np.ndarray  # (k,) seconds, >= 0
     states: tuple[NeighbourState, ...]
-
-    @property
-    def max_age(self) -> float:
-        return float(self.age.max()) if len(self.ids) else 0.0
+    max_age: float  # the largest of `age` (0 without neighbours), logged every tick
 
 
 _BY_VID = attrgetter("vid")
@@ -108,13 +105,14 @@ class NeighbourTable:
             del latest[vid]
         kept.sort(key=_BY_VID)  # ids in ascending order (logs and reports); the law does not care
         k = len(kept)
-        ages = [now - r.t for r in kept]
+        ages = [x if x > 0.0 else 0.0 for x in [now - r.t for r in kept]]
         a = np.array([(r.x, r.y, r.vx, r.vy, r.z) for r in kept], dtype=float).reshape(k, 5)
         return NeighbourSet(
             ids=tuple(r.vid for r in kept),
             p=a[:, 0:2],
             v=a[:, 2:4],
             z=a[:, 4],
-            age=np.array([x if x > 0.0 else 0.0 for x in ages], dtype=float).reshape(k),
+            age=np.array(ages, dtype=float).reshape(k),
             states=tuple(kept),
+            max_age=max(ages) if k else 0.0,
         )
