@@ -60,6 +60,7 @@ from swarmlink import (
     Command,
     CommandReceiver,
     GcsHeartbeat,
+    InProcessExchange,
     LinkEndpoint,
     SwarmKey,
     VehicleState,
@@ -94,7 +95,9 @@ class Agent:
         key: SwarmKey,
         autopilot: AutopilotClient,
         fault_hooks: bool = False,
+        exchange: InProcessExchange | None = None,
     ) -> None:
+        """`exchange`: the agent host's, so its co-hosted peers' states skip the kernel."""
         a = cfg.agent
         now = time.monotonic()
         params = cfg.cvpf_for(vid)
@@ -106,6 +109,7 @@ class Agent:
         self.epoch = epoch
         self.key = key
         self.ap = autopilot
+        self.exchange = exchange
         self.frame = SwarmFrame(cfg.origin.lat, cfg.origin.lon, cfg.origin.alt)
         self.sm = FlightStateMachine(on_transition=self._on_transition)
         self.period = 1.0 / a.control_rate_hz
@@ -200,6 +204,7 @@ class Agent:
             allow=allow,
             state_digests=True,
             zenoh=carrier_for(self.cfg.name, self.vid, self.cfg.nodes(), self.cfg.link),
+            exchange=self.exchange,
         )
         self.receiver = CommandReceiver(self.link, self._execute, vehicle_id=self.vid)
         self.executor.receiver = self.receiver  # takeoff DONE / REJECTED acks

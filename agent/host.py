@@ -42,6 +42,7 @@ from agent.mavsdk_hub import MavsdkHub
 from duss.errors import ConfigError, DussError
 from flightlog import vehicle_log_path
 from swarmconfig import SwarmConfig
+from swarmlink import InProcessExchange
 
 log = logging.getLogger("duss.agent.host")
 
@@ -130,6 +131,7 @@ class AgentHost:
         self.key = swarm_key(cfg)
         self.hub: MavsdkHub | None = MavsdkHub() if shared_mavsdk else None
         self.mavlink_client = mavlink_client
+        self.exchange = InProcessExchange()  # co-hosted agents' datagrams skip the kernel
         self.on_started = on_started
         self.agents: dict[int, HostedAgent] = {v: HostedAgent(v) for v in vids}
 
@@ -179,7 +181,13 @@ class AgentHost:
             ap = Autopilot(vcfg.autopilot, hub=self.hub, sysid=h.vid if self.hub else None)
         h.autopilot = ap
         agent = Agent(
-            self.cfg, h.vid, run_dir=self.run_dir, epoch=self.epoch, key=self.key, autopilot=ap
+            self.cfg,
+            h.vid,
+            run_dir=self.run_dir,
+            epoch=self.epoch,
+            key=self.key,
+            autopilot=ap,
+            exchange=self.exchange,
         )
         h.agent = agent
         try:

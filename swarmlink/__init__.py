@@ -41,7 +41,7 @@ from swarmlink.schema import (
 )
 from swarmlink.signing import Frame, Signer
 from swarmlink.stats import LinkStats, PeerStats
-from swarmlink.transport import Addr, LinkEndpoint
+from swarmlink.transport import Addr, InProcessExchange, LinkEndpoint
 from swarmlink.zenoh_link import ZenohCarrier, carrier_for, zenoh_available
 
 __all__ = [
@@ -65,6 +65,7 @@ __all__ = [
     "GcsHeartbeat",
     "GilbertElliott",
     "Impairment",
+    "InProcessExchange",
     "LandAllProgress",
     "LinkEndpoint",
     "LinkStats",

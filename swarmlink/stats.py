@@ -40,6 +40,7 @@ class LinkStats:
     """Mutable counters owned by one LinkEndpoint (read them, do not write them)."""
 
     sent: int = 0  # datagrams handed to the socket (after impairment drops)
+    in_process: int = 0  # of them, handed to an endpoint of our InProcessExchange instead
     send_errors: int = 0
     impaired_drops: int = 0  # datagrams the test impairment shim dropped on purpose
     received: int = 0  # datagrams accepted and delivered

@@ -12,6 +12,10 @@ a datagram from anyone else is dropped as `unauthorized` before any callback see
 
 Send path: seal once, then per destination ask the impairment shim (if any) how many copies to
 send and when (loop.call_later for delayed copies).
+
+Endpoints of one process that share an `InProcessExchange` (an agent host's agents) hand each
+other their datagrams on the event loop instead of through the kernel: the same sealed bytes,
+the same receive path (tag, replay guard, policy), the same impairment shim on the way out.
 """
 
 from __future__ import annotations
@@ -77,6 +81,30 @@ class _Protocol(asyncio.DatagramProtocol):
         self.endpoint.stats.send_errors += 1
 
 
+class InProcessExchange:
+    """The endpoints of one process and one event loop, by bound address.
+
+    A datagram from one of them to another's address is handed over with `loop.call_soon`
+    (after the sender's impairment shim, in order, as the kernel would deliver it) instead of
+    sendto and a receive: on an agent host most of a vehicle's neighbours are in the same
+    process, and the two system calls and the loop's wake-up cost more than verifying the
+    datagram. Every endpoint keeps its own socket for everyone else (the GCS, other hosts).
+    """
+
+    def __init__(self) -> None:
+        self._by_addr: dict[Addr, LinkEndpoint] = {}
+
+    def join(self, ep: LinkEndpoint) -> None:
+        self._by_addr[ep.address] = ep
+
+    def leave(self, ep: LinkEndpoint) -> None:
+        if self._by_addr.get(ep.address) is ep:
+            del self._by_addr[ep.address]
+
+    def get(self, addr: Addr) -> LinkEndpoint | None:
+        return self._by_addr.get(addr)
+
+
 class LinkEndpoint:
     """A node's swarm-link socket. Create with `await LinkEndpoint.open(...)`.
 
@@ -119,6 +147,7 @@ class LinkEndpoint:
             self.allow_senders(msg_type, ids)
         self.address: Addr = ("", 0)
         self._carrier: ZenohCarrier | None = None
+        self._exchange: InProcessExchange | None = None
 
     @classmethod
     async def open(
@@ -136,8 +165,12 @@ class LinkEndpoint:
         allow: SenderPolicy | None = None,
         zenoh: ZenohCarrier | None = None,
         state_digests: bool = False,
+        exchange: InProcessExchange | None = None,
     ) -> LinkEndpoint:
         """Bind a UDP socket at `bind` (port 0 picks one; see `.address`).
+
+        exchange=InProcessExchange(): datagrams to the other endpoints of this exchange (same
+        process and loop) skip the kernel; `stats.in_process` counts them. Not with zenoh=.
 
         zenoh=ZenohCarrier(...): carry the same sealed frames over Zenoh instead of UDP (no UDP
         socket then; `bind` is only this node's address). Everything above the carrier (replay
@@ -201,6 +234,9 @@ class LinkEndpoint:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         sockname = transport.get_extra_info("sockname")
         ep.address = (sockname[0], sockname[1])
+        if exchange is not None and ep._group is None:
+            ep._exchange = exchange
+            exchange.join(ep)
         return ep
 
     async def __aenter__(self) -> LinkEndpoint:
@@ -286,6 +322,15 @@ class LinkEndpoint:
         self._sendto(data, addr)
 
     def _sendto(self, data: bytes, addr: Addr) -> None:
+        exchange = self._exchange
+        if exchange is not None:
+            peer = exchange.get(addr)
+            if peer is not None and peer._loop is self._loop:
+                assert self._loop is not None
+                self._loop.call_soon(peer._handed, data, self.address)
+                self.stats.sent += 1
+                self.stats.in_process += 1
+                return
         if self._carrier is not None:
             try:
                 self._carrier.put(addr[0], data)
@@ -303,6 +348,11 @@ class LinkEndpoint:
             self.stats.send_errors += 1
 
     # --- receiving ----------------------------------------------------------------------------
+
+    def _handed(self, data: bytes, addr: Addr) -> None:
+        """A datagram from an endpoint of our InProcessExchange (dropped if we closed since)."""
+        if self._transport is not None:
+            self._receive(data, addr)
 
     def _receive(self, data: bytes, addr: Addr) -> None:
         # Every datagram a node hears runs this (an agent of a 100-vehicle swarm: ~100 a
@@ -380,6 +430,9 @@ class LinkEndpoint:
         for h in self._pending.values():
             h.cancel()
         self._pending.clear()
+        if self._exchange is not None:
+            self._exchange.leave(self)
+            self._exchange = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None

@@ -14,10 +14,13 @@ from duss.errors import LinkError
 from swarmlink import (
     Ack,
     AckStatus,
+    Bernoulli,
     Command,
     CommandKind,
     DropReason,
     GcsHeartbeat,
+    Impairment,
+    InProcessExchange,
     LinkEndpoint,
     Signer,
     StateDigest,
@@ -352,3 +355,70 @@ async def test_state_digests_carry_what_a_peer_uses_and_drop_bad_fields(
         assert ep.stats.drops[DropReason.SPOOFED] == 1
     finally:
         ep.close()
+
+
+async def test_an_exchange_hands_datagrams_over_and_the_receive_path_still_checks(
+    ports: PortBlock,
+) -> None:
+    """Endpoints of one InProcessExchange skip the kernel between them, nothing else."""
+    ex = InProcessExchange()
+    inboxes = [Inbox() for _ in range(3)]
+    a, b = [
+        await LinkEndpoint.open(
+            i + 1, (LOOPBACK, ports.link_vehicle + i), KEY, on_message=inboxes[i], exchange=ex
+        )
+        for i in range(2)
+    ]
+    outsider = await LinkEndpoint.open(
+        3, (LOOPBACK, ports.link_vehicle + 2), KEY, on_message=inboxes[2]
+    )
+    try:
+        now = time.time()
+        a.send_many(state(1, now, 1), [b.address, outsider.address])
+        assert await until(lambda: len(inboxes[1].items) == 1 and len(inboxes[2].items) == 1)
+        assert inboxes[1].items[0] == (state(1, now, 1), 1, a.address)
+        assert a.stats.sent == 2 and a.stats.in_process == 1  # the outsider got a datagram
+        outsider.send(state(3, now, 1), b.address)  # and it reaches b through b's socket
+        assert await until(lambda: len(inboxes[1].items) == 2)
+        # The receive path is b's own: a replay and a forgery through the exchange are dropped.
+        sealed = a.signer.seal(state(1, now + 0.1, 2))
+        a.send_raw(sealed, b.address)
+        a.send_raw(sealed, b.address)
+        a.send_raw(Signer(dev_key("attacker"), 1).seal(state(1, now + 0.2, 3)), b.address)
+        assert await until(lambda: b.stats.dropped == 2)
+        assert b.stats.drops[DropReason.REPLAYED] == 1 and b.stats.drops[DropReason.FORGED] == 1
+        assert a.stats.in_process == 4
+        b.close()  # gone from the exchange: a's datagrams to its address take the socket
+        a.send(state(1, now + 0.3, 4), b.address)
+        await settle()
+        assert a.stats.in_process == 4 and len(inboxes[1].items) == 3
+    finally:
+        for ep in (a, b, outsider):
+            ep.close()
+
+
+async def test_an_exchange_keeps_the_senders_impairment(ports: PortBlock) -> None:
+    ex = InProcessExchange()
+    lossy = Impairment(loss=Bernoulli(1.0))
+    inbox = Inbox()
+    b = await LinkEndpoint.open(
+        2, (LOOPBACK, ports.link_vehicle + 1), KEY, on_message=inbox, exchange=ex
+    )
+    a = await LinkEndpoint.open(1, (LOOPBACK, ports.link_vehicle), KEY, lossy, exchange=ex)
+    delayed = await LinkEndpoint.open(
+        3, (LOOPBACK, ports.link_vehicle + 2), KEY, Impairment(delay=(0.2, 0.2)), exchange=ex
+    )
+    try:
+        now = time.time()
+        for k in range(10):
+            a.send(state(1, now + k * 0.01, k + 1), b.address)
+        t0 = time.monotonic()
+        delayed.send(state(3, now, 1), b.address)
+        assert await until(lambda: len(inbox.items) == 1)
+        assert time.monotonic() - t0 >= 0.19  # held by the shim, then handed over
+        assert a.stats.impaired_drops == 10 and a.stats.in_process == 0
+        assert delayed.stats.in_process == 1
+        assert [m.vehicle_id for m in inbox.msgs] == [3]
+    finally:
+        for ep in (a, b, delayed):
+            ep.close()
