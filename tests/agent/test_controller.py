@@ -116,5 +116,6 @@ def test_altitude_loop_and_centroid_and_speed_cap() -> None:
     assert altitude_rate(0.0, 50.0) == VZ_MAX and altitude_rate(50.0, 0.0) == -VZ_MAX
     assert 0 < altitude_rate(4.5, 5.0) < VZ_MAX
     assert centroid(np.array([0.0, 0.0]), nbrs((2, 6.0, 3.0), (3, 0.0, 3.0))) == (2.0, 2.0)
-    assert capped(P, None) is P and capped(P, 10.0) is P
+    # capped is cached by value: an equal CvpfParams of an earlier test may come back
+    assert capped(P, None) == P and capped(P, 10.0) == P
     assert capped(P, 1.5).v_limit == 1.5

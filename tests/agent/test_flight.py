@@ -33,6 +33,7 @@ from swarmlink import (
     load_key,
 )
 from tests.agent.driver import GCS_ID, PX4_MAIN_OFFBOARD, Flight, flight, tolerant_agent
+from tests.conftest import AUTOPILOTS
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(240)]
 
@@ -78,7 +79,10 @@ def stop_agents(f: Flight) -> None:
         f.procs.stop(c)
 
 
+# On real PX4 only: the demo's flights (tests/demo/test_demo.py) fly the same steps on the
+# built-in simulator through the whole stack.
 @pytest.mark.xdist_group("agent-flight-3")
+@pytest.mark.parametrize("autopilot", [p for p in AUTOPILOTS if p.id == "px4"])
 async def test_mission_line_goto_triangle_land(
     procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
 ) -> None:

@@ -1,4 +1,4 @@
-"""One dead agent under `duss mission run`: each `on_vehicle_lost` policy with real processes.
+"""One dead agent under `duss mission run`, real processes: the policies that keep the rest flying.
 
 `duss sitl`, three `duss agent` processes and the headless runner; agent 2 is killed (-9) in the
 middle of the mission. Whatever the policy, the runner keeps the swarm link and its GCS
@@ -56,10 +56,11 @@ def wait_exit(child: Child, stack: Stack, timeout: float) -> str:
     return child.log_text()
 
 
-# `abort` ends as `land_all` does (the survivors land, the runner waits for them), through
-# `on_failure: land`, which sends each survivor LAND instead of LAND_ALL: the runner's choice is
-# checked on the link (tests/gcs/test_mission_runner.py), agents landing on LAND in tests/agent.
-@pytest.mark.parametrize("policy", ["continue", "hold", "land_all"])
+# Real agents for the two policies that keep the survivors flying (on with the mission, or
+# holding on a link the runner keeps up). `land_all` and `abort` land the survivors and the
+# runner waits for them: their choice of command is checked on the link
+# (tests/gcs/test_mission_runner.py), agents landing on LAND_ALL and LAND in tests/agent.
+@pytest.mark.parametrize("policy", ["continue", "hold"])
 def test_an_agent_killed_mid_mission(
     procs: ProcessGroup, ports: object, tmp_path: Path, policy: str
 ) -> None:
@@ -105,7 +106,7 @@ def test_an_agent_killed_mid_mission(
                 and "of 2 " in e.detail
                 for e in events
             ), v
-    elif policy == "hold":
+    else:
         wait_log(runner, "(on_vehicle_lost: hold)", stack, 30)
         stack.wait_rows("the survivors holding", lambda r: r["state"] == "hold", 20)
         end = time.monotonic() + 2 * hold_s + 1.0  # long past the agents' GCS-loss T1
@@ -121,11 +122,6 @@ def test_an_agent_killed_mid_mission(
         out = wait_exit(runner, stack, 30)
         assert runner.popen.returncode == 130, out
         assert "vehicle 2: NO ACK (lost)" in out
-    else:  # land_all: the survivors land, the runner waits
-        out = wait_exit(runner, stack, 120)
-        assert runner.popen.returncode == 1, out
-        assert "mission lost: FAILED at step 4 hover seconds=12: vehicle 2 silent for" in out
-        assert "(on_vehicle_lost: land_all)" in out
     assert "Traceback" not in out and "exception" not in out, out
     # The survivors are down and disarmed: the runner stayed until they were.
     rows = stack.wait_rows(
