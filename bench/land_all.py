@@ -2,7 +2,8 @@
 
 Full stack on loopback: `duss sitl --count N`, one `duss agent` per vehicle (MAVSDK + swarm link)
 and the GCS's own SwarmClient (the code the TUI's emergency key runs). Per trial the swarm takes
-off, hovers, then `client.land_all()` is called; we record, per vehicle, when its LAND_ALL ack
+off and hovers (a vehicle in a failsafe hold counts as up: the table's note says how many),
+then `client.land_all()` is called; we record, per vehicle, when its LAND_ALL ack
 arrived and when the first VehicleState with mode == "LAND" arrived at the GCS. "all" latency =
 the slowest vehicle. Between trials the swarm lands and takes off again.
 
@@ -65,7 +66,22 @@ class Result:
     all_agent_ms: list[float] = field(default_factory=list)  # per trial: all in emergency_land
     rounds: list[int] = field(default_factory=list)
     cpu_pct: list[float] = field(default_factory=list)  # host CPU while flying, % of all cores
+    held: list[int] = field(default_factory=list)  # per trial: vehicles in a failsafe hold
     note: str = ""
+
+
+def airborne(s: VehicleState) -> bool:
+    """Up and holding position: hovering, or in a failsafe hold. At 30 % loss a run of six lost
+    GCS heartbeats (2 Hz, hold after 3 s: 0.3**6 per heartbeat) holds a vehicle now and then,
+    several of 100 within a takeoff; the emergency key must land those too."""
+    return s.in_air and s.agent_state in ("hovering", "hold")
+
+
+def held_note(held: list[int], note: str) -> str:
+    """The table's note: '3, 0 in a failsafe hold at the key' (per trial) when any was, and
+    `note`."""
+    parts = [f"{', '.join(map(str, held))} in a failsafe hold at the key"] if any(held) else []
+    return "; ".join(parts + ([note] if note else []))
 
 
 def pct(values: list[float], q: float) -> float:
@@ -187,8 +203,12 @@ async def run_config(
             )
             for _ in range(trials):
                 await client.takeoff(ALTITUDE)
-                await wait_states(
-                    client, "hovering", lambda s: s.agent_state == "hovering", 60 + count
+                await wait_states(client, "hovering (or held)", airborne, 60 + count)
+                res.held.append(
+                    sum(
+                        v.state is not None and v.state.agent_state == "hold"
+                        for v in client.model.views()
+                    )
                 )
                 psutil.cpu_percent(interval=None)
                 await asyncio.sleep(1.0)
@@ -299,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{pct(r.vehicle_mode_ms, 99):.0f} | {pct(r.all_ack_ms, 50):.0f} / "
             f"{pct(r.all_ack_ms, 99):.0f} | {pct(r.all_agent_ms, 50):.0f} / "
             f"{pct(r.all_agent_ms, 99):.0f} | {rounds:g} | "
-            f"{statistics.mean(r.cpu_pct) if r.cpu_pct else float('nan'):.0f}% | {r.note} |"
+            f"{statistics.mean(r.cpu_pct) if r.cpu_pct else float('nan'):.0f}% | "
+            f"{held_note(r.held, r.note)} |"
         )
     return 0
 

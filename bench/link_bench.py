@@ -1,15 +1,16 @@
 """Swarm-link benchmark: codec+HMAC throughput per core and loopback command latency.
 
     .venv/bin/python bench/link_bench.py [--seconds 2] [--receivers 100] [--rounds 40]
-        [--transports udp,zenoh] [--sizes 10,50] [--port-base 30000]
+        [--transports udp,exchange,zenoh] [--sizes 10,50] [--port-base 30000]
 
 Throughput runs in this one process (one core). Latency uses real LinkEndpoints on 127.0.0.1
 (ephemeral ports), all in one asyncio loop, so it includes handling 100 datagrams in turn:
 "delivery" is send -> handler ran on a receiver, "all acked" is send -> every ack back.
 Prints markdown tables; nothing here is asserted (machines are noisy).
 
-The transport table runs the same swarm over UDP and over Zenoh side by side: N vehicle
-endpoints and a GCS, all in this process. Zenoh runs in peer mode on 127.0.0.1 (TCP endpoints
+The transport table runs the same swarm over UDP, over UDP with every endpoint in one
+`InProcessExchange` (an agent host's datagrams between its agents) and over Zenoh side by side:
+N vehicle endpoints and a GCS, all in this process. Zenoh runs in peer mode on 127.0.0.1 (TCP endpoints
 from --port-base, multicast scouting off), every vehicle connected to the GCS's endpoint (a
 star: N sessions of a full mesh in one process would measure the mesh, not the link).
 "states/s/core" = VehicleStates the GCS accepted (verified, decoded) per CPU second of the whole
@@ -34,6 +35,7 @@ from swarmlink import (
     CommandReceiver,
     CommandSender,
     Impairment,
+    InProcessExchange,
     LinkEndpoint,
     Signer,
     VehicleState,
@@ -127,10 +129,15 @@ def _pct(xs: list[float], q: float) -> float:
 async def open_nodes(
     n: int, transport: str, port_base: int, impairment: Impairment | None = None
 ) -> tuple[LinkEndpoint, list[LinkEndpoint]]:
-    """A GCS (id 250) and n vehicle endpoints over `transport` (udp: ephemeral ports)."""
-    if transport == "udp":
-        eps = [await LinkEndpoint.open(i + 1, ("127.0.0.1", 0), KEY, impairment) for i in range(n)]
-        return await LinkEndpoint.open(250, ("127.0.0.1", 0), KEY, impairment), eps
+    """A GCS (id 250) and n vehicle endpoints over `transport` (udp: ephemeral ports;
+    exchange: the same, sharing one InProcessExchange, as an agent host's agents do)."""
+    if transport in ("udp", "exchange"):
+        ex = InProcessExchange() if transport == "exchange" else None
+        eps = [
+            await LinkEndpoint.open(i + 1, ("127.0.0.1", 0), KEY, impairment, exchange=ex)
+            for i in range(n)
+        ]
+        return await LinkEndpoint.open(250, ("127.0.0.1", 0), KEY, impairment, exchange=ex), eps
     nodes = {i + 1: ("127.0.0.1", port_base + i) for i in range(n)}
     nodes[250] = ("127.0.0.1", port_base + n)
     gcs_ep = f"tcp/127.0.0.1:{port_base + n}"
@@ -255,7 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0, help="per throughput row")
     ap.add_argument("--receivers", type=int, default=100)
     ap.add_argument("--rounds", type=int, default=40)
-    ap.add_argument("--transports", default="udp,zenoh", help="transport table: udp,zenoh")
+    ap.add_argument(
+        "--transports", default="udp,exchange,zenoh", help="transport table: udp,exchange,zenoh"
+    )
     ap.add_argument("--sizes", default="10,50", help="transport table: swarm sizes")
     ap.add_argument(
         "--port-base",
