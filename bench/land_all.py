@@ -1,7 +1,8 @@
 """Land-all latency: EMERGENCY LAND-ALL sent -> every vehicle reports Land mode.
 
-Full stack on loopback: `duss sitl --count N`, one `duss agent` per vehicle (MAVSDK + swarm link)
-and the GCS's own SwarmClient (the code the TUI's emergency key runs). Per trial the swarm takes
+Full stack on loopback: `duss sitl --count N`, the agents (a `duss agent` per vehicle with MAVSDK
+at --host-size 1, else agent hosts on the pymavlink client unless --no-mavlink-client) and the
+GCS's own SwarmClient (the code the TUI's emergency key runs). Per trial the swarm takes
 off and hovers (a vehicle in a failsafe hold counts as up: the table's note says how many),
 then `client.land_all()` is called; we record, per vehicle, when its LAND_ALL ack
 arrived and when the first VehicleState with mode == "LAND" arrived at the GCS. "all" latency =

@@ -1,7 +1,8 @@
-"""Full-stack scale: simulator + the vehicles' agents (MAVSDK + swarm link) flying a formation.
+"""Full-stack scale: simulator + the vehicles' agents (autopilot + swarm link) flying a formation.
 
 For each N: start `duss sitl --count N` and the agents on a private port block (one `duss agent`
-process per vehicle with --host-size 1, else agent hosts of up to that many vehicles each),
+process per vehicle, with MAVSDK, with --host-size 1, else agent hosts of up to that many
+vehicles each, on the pymavlink client unless --no-mavlink-client),
 take off, form a grid, hold it for a measurement window, land. Reported per N: the simulator's
 real-time factor (from its status lines), total CPU (% of one core, all processes) and memory,
 control-loop period p50/p99 and missed deadlines (from the agents' CSV logs), steady formation

@@ -23,9 +23,11 @@ from duss.ports import MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS, block_size
 from duss.stack import (
     DEFAULT_HOST_SIZE,
     Ports,
+    add_mavlink_client_option,
     add_mavlink_gcs_option,
     check_sim,
     first_exited,
+    mavlink_client_wanted,
     mavlink_gcs,
     mission_argv,
     netns_sim_options,
@@ -122,12 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"field (default for up to {PROCESS_PER_VEHICLE_UP_TO} vehicles); more "
         f"run agent hosts of {DEFAULT_HOST_SIZE} (duss agent --id A-B)",
     )
-    p.add_argument(
-        "--mavlink-client",
-        action="store_true",
-        help="agent hosts reach their autopilots through pymavlink on their event loop "
-        "instead of a MAVSDK each (duss agent --mavlink-client; docs/scale.md)",
-    )
+    add_mavlink_client_option(p)
     add_mavlink_gcs_option(p)
     p.add_argument(
         "--netns",
@@ -181,6 +178,21 @@ def _wait_or_die(children: list[Child], mission: Child, timeout_s: float) -> int
     return mission.popen.returncode or 0
 
 
+def resolve_hosts(args: argparse.Namespace) -> None:
+    """Fill in --host-size (a process per vehicle up to PROCESS_PER_VEHICLE_UP_TO vehicles,
+    hosts of DEFAULT_HOST_SIZE beyond) and --mavlink-client (the client for hosts); ConfigError
+    for a combination that cannot be flown as asked."""
+    if args.host_size is None:
+        args.host_size = 1 if args.count <= PROCESS_PER_VEHICLE_UP_TO else DEFAULT_HOST_SIZE
+    if args.host_size < 1:
+        raise ConfigError("--host-size must be at least 1")
+    if args.mavlink_client and args.host_size == 1:
+        raise ConfigError("--mavlink-client is for agent hosts: give --host-size > 1")
+    args.mavlink_client = mavlink_client_wanted(args)
+    if args.netns and args.host_size > 1:
+        raise ConfigError("--netns puts every agent on a host of its own: use --host-size 1")
+
+
 def run(args: argparse.Namespace) -> int:
     if args.count < 1:
         raise ConfigError("--count must be at least 1")
@@ -204,15 +216,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--port-base: must be within 1024..{65535 - size} (a block of {size} ports)"
         )
-    if args.host_size is None:
-        args.host_size = 1 if args.count <= PROCESS_PER_VEHICLE_UP_TO else DEFAULT_HOST_SIZE
+    resolve_hosts(args)
     args.mavlink_gcs = mavlink_gcs(args, args.count)
-    if args.host_size < 1:
-        raise ConfigError("--host-size must be at least 1")
-    if args.mavlink_client and args.host_size == 1:
-        raise ConfigError("--mavlink-client is for agent hosts: give --host-size > 1")
-    if args.netns and args.host_size > 1:
-        raise ConfigError("--netns puts every agent on a host of its own: use --host-size 1")
     ports = Ports.block(args.port_base, args.count) if args.port_base is not None else Ports()
     lab = None
     if args.netns:

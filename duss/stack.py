@@ -231,7 +231,7 @@ def host_groups(vids: Sequence[int], host_size: int) -> list[list[int]]:
 
 
 def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
-    """--host-size, --shared-mavsdk and --mavlink-client: how a benchmark groups its agents
+    """--host-size, --shared-mavsdk and --[no-]mavlink-client: how a benchmark groups its agents
     into processes and connects their autopilots (read back with `agent_host_options`)."""
     ap.add_argument(
         "--host-size",
@@ -245,24 +245,41 @@ def add_agent_host_options(ap: argparse.ArgumentParser) -> None:
         action="store_true",
         help="agent hosts share one MAVSDK instance (duss agent --shared-mavsdk)",
     )
+    add_mavlink_client_option(ap)
+
+
+def add_mavlink_client_option(ap: argparse.ArgumentParser) -> None:
+    """--mavlink-client / --no-mavlink-client (read back with `mavlink_client_wanted`)."""
     ap.add_argument(
         "--mavlink-client",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=None,
         help="agent hosts reach their autopilots through pymavlink on their event loop, "
-        "no MAVSDK (duss agent --mavlink-client)",
+        "no MAVSDK (duss agent --mavlink-client; default: on for agent hosts, off for a "
+        "process per vehicle, which is the field's MAVSDK; docs/scale.md)",
     )
+
+
+def mavlink_client_wanted(args: argparse.Namespace) -> bool:
+    """--mavlink-client as given, else the default: the pymavlink client for agent hosts (at
+    100 vehicles on two cores it kept the simulator at real time and halved the control
+    period's p99 against a MAVSDK per vehicle), MAVSDK for a process per vehicle and with
+    --shared-mavsdk."""
+    if args.mavlink_client is not None:
+        return bool(args.mavlink_client)
+    return bool(args.host_size > 1 and not getattr(args, "shared_mavsdk", False))
 
 
 def agent_host_options(args: argparse.Namespace) -> tuple[str, ...]:
     """The `duss agent` host options (`start_agents(host_options=...)`) that the options of
     `add_agent_host_options` ask for."""
     opts = ("--shared-mavsdk",) if args.shared_mavsdk else ()
-    return opts + (("--mavlink-client",) if args.mavlink_client else ())
+    return opts + (("--mavlink-client",) if mavlink_client_wanted(args) else ())
 
 
 def autopilot_clients(args: argparse.Namespace) -> str:
     """How the options of `add_agent_host_options` connect the autopilots, for a report."""
-    if args.mavlink_client:
+    if mavlink_client_wanted(args):
         return "pymavlink on each agent's event loop"
     return "one MAVSDK per host" if args.shared_mavsdk else "a MAVSDK per vehicle"
 

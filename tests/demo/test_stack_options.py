@@ -7,10 +7,11 @@ import argparse
 
 import pytest
 
-from duss.demo import build_parser, run
+from duss.demo import build_parser, resolve_hosts, run
 from duss.errors import ConfigError
 from duss.ports import Ports
 from duss.stack import (
+    DEFAULT_HOST_SIZE,
     MAVLINK_GCS_UP_TO,
     add_agent_host_options,
     agent_host_options,
@@ -47,15 +48,27 @@ def test_a_stack_without_gcs_links_starts_either_simulator_without_them() -> Non
     check_sim(cfg, ports, mavlink_gcs=False)  # `duss sitl` accepts what the stack passes
 
 
-def test_the_mavlink_client_reaches_agent_hosts_only() -> None:
-    """`--mavlink-client` goes on every agent host's command line; a demo with a process per
-    vehicle refuses it rather than ignoring it."""
+def test_the_mavlink_client_is_the_agent_hosts_default_and_reaches_hosts_only() -> None:
+    """Agent hosts get `--mavlink-client` unless told otherwise; a process per vehicle keeps
+    MAVSDK (the field's), and a demo asked for the client with one refuses rather than ignores."""
     ap = argparse.ArgumentParser()
     add_agent_host_options(ap)
-    args = ap.parse_args(["--mavlink-client"])
-    assert agent_host_options(args) == ("--mavlink-client",)
-    assert autopilot_clients(args) == "pymavlink on each agent's event loop"
-    assert agent_host_options(ap.parse_args([])) == ()
+    hosts = ap.parse_args([])
+    assert agent_host_options(hosts) == ("--mavlink-client",)
+    assert autopilot_clients(hosts) == "pymavlink on each agent's event loop"
+    assert agent_host_options(ap.parse_args(["--no-mavlink-client"])) == ()
+    assert autopilot_clients(ap.parse_args(["--no-mavlink-client"])) == "a MAVSDK per vehicle"
+    assert agent_host_options(ap.parse_args(["--host-size", "1"])) == ()
+    assert agent_host_options(ap.parse_args(["--shared-mavsdk"])) == ("--shared-mavsdk",)
+    assert autopilot_clients(ap.parse_args(["--shared-mavsdk"])) == "one MAVSDK per host"
+    assert agent_host_options(ap.parse_args(["--mavlink-client"])) == ("--mavlink-client",)
     demo = build_parser().parse_args(["--count", "3", "--mavlink-client"])
     with pytest.raises(ConfigError, match="--mavlink-client is for agent hosts"):
         run(demo)
+    for argv, client in (([], True), (["--no-mavlink-client"], False)):
+        big = build_parser().parse_args(["--count", "30", "--port-base", "41000", *argv])
+        resolve_hosts(big)
+        assert big.host_size == DEFAULT_HOST_SIZE and big.mavlink_client is client
+    small = build_parser().parse_args(["--count", "3"])
+    resolve_hosts(small)
+    assert small.host_size == 1 and small.mavlink_client is False
