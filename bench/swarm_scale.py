@@ -150,9 +150,16 @@ def _timing(run_dir: Path, t0: float, t1: float) -> tuple[float, float, int]:
     return 1e3 * float(np.percentile(allp, 50)), 1e3 * float(np.percentile(allp, 99)), missed
 
 
+def py_spy() -> str | None:
+    """The py-spy executable on PATH or beside this interpreter, None if there is none."""
+    beside = Path(sys.executable).parent / "py-spy"
+    return shutil.which("py-spy") or (str(beside) if beside.exists() else None)
+
+
 def _profile(pids: list[int], seconds: float, out: Path) -> list[subprocess.Popen[bytes]]:
     out.mkdir(parents=True, exist_ok=True)
-    spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+    spy = py_spy()
+    assert spy is not None  # main() checked
     return [
         subprocess.Popen(
             [
@@ -321,6 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_port_block_option(ap, PORT_BASE)
     args = ap.parse_args(argv)
+    if args.profile is not None and py_spy() is None:
+        ap.error("--profile needs py-spy, which is not a dependency: pip install py-spy")
     PORT_BASE = args.port_base
     rows: list[Row] = []
     keep = args.keep

@@ -262,9 +262,9 @@ def add_mavlink_client_option(ap: argparse.ArgumentParser) -> None:
 
 def mavlink_client_wanted(args: argparse.Namespace) -> bool:
     """--mavlink-client as given, else the default: the pymavlink client for agent hosts (at
-    100 vehicles on two cores it kept the simulator at real time and halved the control
-    period's p99 against a MAVSDK per vehicle), MAVSDK for a process per vehicle and with
-    --shared-mavsdk."""
+    100 vehicles on two cores: simulator RTF 0.997 against 0.973, control period p99 118 ms
+    against 432 with a MAVSDK per vehicle; docs/scale.md), MAVSDK for a process per vehicle
+    and with --shared-mavsdk."""
     if args.mavlink_client is not None:
         return bool(args.mavlink_client)
     return bool(args.host_size > 1 and not getattr(args, "shared_mavsdk", False))
