@@ -196,8 +196,8 @@ class FlightLogWriter:
                 c = format_value(v)
                 if t not in _NUMBERS:
                     c = _csv_cell(c)
-                if t not in _MEMO_TYPES:
-                    cells[i] = c
+                if t not in _MEMO_TYPES or (t is tuple and not all(type(x) is int for x in v)):
+                    cells[i] = c  # only id tuples are kept: another tuple may hold a list
                     continue
             cells[i] = c
             last_v[i] = v

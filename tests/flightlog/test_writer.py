@@ -221,13 +221,19 @@ def test_a_value_repeated_or_changed_between_rows_keeps_its_text(tmp_path: Path)
     values += ["a,b", "a,b", 'q"q', "cr\r", "cr\r", "", "HOLD", "HOLD"]
     values += [(1, 2), (1, 2), (1.0, 2), (arr,), (arr,), (np.array([1.0, 2.0]),), (1, 2)]
     values += [np.float64(0.5), 0.5, 0.5, None, None, 3, 3.0, 3.0, math.inf, math.inf]
+    held = [1.5]
+    values += [(held,), (held,)]  # the list changes in place between the two rows
+    want = []  # format_value's text when the row is written
     w = FlightLogWriter(tmp_path / "f.csv", ("a",), vehicle=1)
     for k, v in enumerate(values):
+        if k == len(values) - 1:
+            held[0] = 2.5
+        want.append(format_value(v))
         w.write({"t": float(k), "x": v, "a": 2.5 if k % 3 else 7})
     w.close()
     with (tmp_path / "f.csv").open(encoding="utf-8", newline="") as f:
         rows = list(csv.reader(f))
     x, a = rows[0].index("x"), rows[0].index("a")
     for k, (v, r) in enumerate(zip(values, rows[1:], strict=True)):
-        assert r[x] == format_value(v), (k, v)
+        assert r[x] == want[k], (k, v)
         assert r[a] == ("2.5" if k % 3 else "7")
