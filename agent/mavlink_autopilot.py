@@ -437,12 +437,15 @@ class MavlinkAutopilot(ClientCommon):
 
     # -- sending ---------------------------------------------------------------------------
     def _send(self, msg: Any) -> None:
+        self._send_frame(msg.pack(self._tx))
+
+    def _send_frame(self, frame: bytes) -> None:
+        """A frame packed with `self._tx.seq`, to the autopilot (if connected)."""
         t, remote = self._transport, self._remote
         if t is None or remote is None or t.is_closing():
             return
-        tx = self._tx
-        t.sendto(msg.pack(tx), remote)
-        tx.seq = (tx.seq + 1) & 0xFF  # as pymavlink's own send does
+        t.sendto(frame, remote)
+        self._tx.seq = (self._tx.seq + 1) & 0xFF  # as pymavlink's own send does
 
     def _command_msg(self, cmd: int, params: tuple[float, ...], confirmation: int) -> Any:
         p = (*params, *(math.nan,) * (7 - len(params)))
@@ -509,21 +512,15 @@ class MavlinkAutopilot(ClientCommon):
     def _send_setpoint(self, sp: tuple[float, float, float, float]) -> None:
         if self._target is None:
             return
-        t, remote = self._transport, self._remote
-        if t is None or remote is None or t.is_closing():
-            return
         now = time.monotonic()
         n, e, d, yaw_deg = sp
-        tx = self._tx
-        t.sendto(
+        self._send_frame(
             frames.set_position_target_local_ned(
-                tx.seq, OWN_SYSID, OWN_COMPID, int((now - self._t0) * 1000) & 0xFFFFFFFF,
+                self._tx.seq, OWN_SYSID, OWN_COMPID, int((now - self._t0) * 1000) & 0xFFFFFFFF,
                 self._target, AUTOPILOT_COMPID, 1, _VELOCITY_MASK,
                 (0.0, 0.0, 0.0, n, e, d, 0.0, 0.0, 0.0, math.radians(yaw_deg), 0.0),
-            ),
-            remote,
+            )
         )  # fmt: skip
-        tx.seq = (tx.seq + 1) & 0xFF
         self._setpoint_sent = now
 
     # -- reading ---------------------------------------------------------------------------

@@ -140,8 +140,7 @@ class FlightLogWriter:
         except FileExistsError:
             raise FlightLogError(f"{self.path}: log file exists; one file per flight") from None
         self._buf = io.StringIO()
-        self._csv = csv.writer(self._buf, lineterminator="\n")
-        self._csv.writerow(self.columns)
+        csv.writer(self._buf, lineterminator="\n").writerow(self.columns)  # rows: write()
         n = len(self.columns)
         self._blank = [""] * n
         self._last_v: list[Any] = [None] * n  # per column: the last value memoised,
