@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import report
 from duss.launch import ProcessGroup
 from flightlog import read_events
 from swarmconfig import LinkConfig
@@ -77,55 +76,6 @@ def stop_agents(f: Flight) -> None:
     """SIGINT every agent (clean exit, logs flushed) and wait for them."""
     for c in f.agents.values():
         f.procs.stop(c)
-
-
-# On real PX4 only: the demo's flights (tests/demo/test_demo.py) fly the same steps on the
-# built-in simulator through the whole stack.
-@pytest.mark.xdist_group("agent-flight-3")
-@pytest.mark.parametrize("autopilot", [p for p in AUTOPILOTS if p.id == "px4"])
-async def test_mission_line_goto_triangle_land(
-    procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
-) -> None:
-    vids = (1, 2, 3)
-    async with flight(procs, ports, tmp_path, 3, autopilot=autopilot, altitude=5.0) as f:
-        d = f.driver
-        await f.take_off()
-        await f.formation("line", 8.0, target=(5.0, 0.0))
-        await d.wait_for(formed(vids, "line"), 30, "line formed")
-        await hold_for(f, 6.0, vids)
-        acks = await d.send(Command.goto(d.new_id(), 5.0, 25.0))
-        assert all(a.status.value == "accepted" for a in acks.values()), acks
-
-        def arrived(st: dict[int, VehicleState]) -> bool:
-            c = np.mean([st[v].position[:2] for v in vids], axis=0)
-            return math.hypot(c[0] - 5.0, c[1] - 25.0) < 0.5 and formed(vids, "line")(st)
-
-        await d.wait_for(arrived, 60, "formation at the goto point")
-        await hold_for(f, 6.0, vids)
-        await f.formation("triangle", 8.0)
-        await d.wait_for(formed(vids, "triangle"), 30, "triangle formed")
-        await hold_for(f, 6.0, vids)
-        await f.land()
-        stop_agents(f)
-    m = report.score_run(f.run_dir)
-    print(
-        f"\nmission: steady e_F {m.steady_formation_error_m:.3f} m, settling "
-        f"{m.settling_times_s} s, d_min {m.min_separation_m:.2f} m, goto error "
-        f"{m.target_error_m}, control {m.control}"
-    )
-    assert m.vehicles == vids
-    assert len(m.phases) >= 2 and all(ph.settling_time_s is not None for ph in m.phases), m.phases
-    assert m.steady_formation_error_m is not None and m.steady_formation_error_m < 0.5
-    assert m.min_separation_m is not None and m.min_separation_m >= 3.0
-    assert m.collisions == 0
-    assert m.target_error_m is not None and m.target_error_m < 1.0
-    assert m.all_landed_disarmed, m.landed_disarmed
-    # The autopilot's own words (STATUSTEXT) are in the run's events, with the agents'.
-    events = read_events(f.run_dir / "events.csv")
-    for v in vids:
-        said = [e.detail for e in events if e.kind == "autopilot" and str(e.vehicle) == str(v)]
-        assert any("Armed by external command" in d for d in said), (v, said)
-        assert any("Landing detected" in d for d in said), (v, said)
 
 
 @pytest.mark.xdist_group("agent-flight-3")
@@ -310,7 +260,10 @@ async def test_frozen_control_loop_is_held_by_the_watchdog(
         assert d.states[1].agent_state == "hold" and f.agents[1].alive()
 
 
+# On the built-in simulator only: what is judged is the agent's link, which hands the autopilot
+# nothing of what it drops; either autopilot would fly the same (both did, 27 s each).
 @pytest.mark.xdist_group("agent-flight-1")
+@pytest.mark.parametrize("autopilot", [p for p in AUTOPILOTS if p.id == "sim"])
 async def test_garbage_and_forged_datagrams_change_nothing(
     procs: ProcessGroup, ports, tmp_path: Path, autopilot: str
 ) -> None:

@@ -146,7 +146,9 @@ async def test_host_vehicles_fail_independently(
         epoch=time.time(),
         connect_timeout=20.0,
         mavlink_client=mavlink_client,
+        on_starts_done=lambda: starts_done.append(sorted(host.running())),
     )
+    starts_done: list[list[int]] = []
     stop = asyncio.Event()
     host_task = asyncio.create_task(host.run(stop))
     try:
@@ -159,6 +161,7 @@ async def test_host_vehicles_fail_independently(
                 60,
                 "all idle, healthy",
             )
+            assert starts_done == [list(vids)]  # once, when every start had ended
             acks = await d.send(Command.takeoff(d.new_id(), 5.0))
             assert all(a.status.value == "accepted" for a in acks.values()), acks
             await d.wait_for(d.all_in(vids, "hovering"), 60, "hovering")

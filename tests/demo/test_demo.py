@@ -192,6 +192,12 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
     assert m["steady_formation_error_m"] <= 0.3
+    # PX4's own words (STATUSTEXT) are in the run's events, beside the agents' and the GCS's.
+    events = read_events(run_dir / "events.csv")
+    for v in (1, 2, 3):
+        said = [e.detail for e in events if e.kind == "autopilot" and str(e.vehicle) == str(v)]
+        assert any("Armed by external command" in d for d in said), (v, said)
+        assert any("Landing detected" in d for d in said), (v, said)
 
 
 @pytest.mark.parametrize(
