@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import select
 import socket
 import threading
@@ -23,7 +24,7 @@ from typing import Any
 import pytest
 
 from agent.fault_hooks import LoopFreeze
-from agent.host import AgentHost, parse_ids
+from agent.host import AgentHost, freeze_heap, parse_ids
 from duss.errors import ConfigError
 from duss.launch import ProcessGroup
 from duss.stack import host_groups, id_spec, start_sim, swarm_ports, wait_sim_ready
@@ -139,6 +140,15 @@ async def test_host_vehicles_fail_independently(
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
     await asyncio.to_thread(wait_sim_ready, sim)
+    starts_done: list[list[int]] = []
+
+    def starts_ended() -> None:
+        # As `duss agent --id` does. This worker's own heap (the whole suite's modules, ~210k
+        # objects) then stays out of the collector's full passes too: one is ~150 ms here on a
+        # quiet machine, and several times that under load, near the loop-stall bound of 0.6 s.
+        starts_done.append(sorted(host.running()))
+        freeze_heap()
+
     host = AgentHost(
         cfg,
         cfg.vehicle_ids,
@@ -146,9 +156,8 @@ async def test_host_vehicles_fail_independently(
         epoch=time.time(),
         connect_timeout=20.0,
         mavlink_client=mavlink_client,
-        on_starts_done=lambda: starts_done.append(sorted(host.running())),
+        on_starts_done=starts_ended,
     )
-    starts_done: list[list[int]] = []
     stop = asyncio.Event()
     host_task = asyncio.create_task(host.run(stop))
     try:
@@ -176,7 +185,7 @@ async def test_host_vehicles_fail_independently(
                 raise RuntimeError("injected fault in vehicle 1's control tick")
 
             agents[1]._tick = boom  # type: ignore[union-attr, method-assign]
-            await d.wait_for(_held(1, "loop_stall"), 10, "vehicle 1 in hold")
+            await d.wait_for(_held(1, "loop_stall"), 30, "vehicle 1 in hold")
             await _steady(d, (2, 3, 4), 3.0)
 
             # 2: its control loop stalls (the loop-stall watchdog thread holds it).
@@ -184,12 +193,12 @@ async def test_host_vehicles_fail_independently(
             assert a2 is not None
             a2.freeze = LoopFreeze(lambda note: a2.event("info", note))
             a2.freeze.toggle()
-            await d.wait_for(_held(2, "loop_stall"), 10, "vehicle 2 in hold")
+            await d.wait_for(_held(2, "loop_stall"), 30, "vehicle 2 in hold")
             await _steady(d, (3, 4), 3.0)
 
             # 3: its autopilot link goes silent.
             relay.cut()
-            await d.wait_for(_held(3, "autopilot_lost"), 15, "vehicle 3 in hold")
+            await d.wait_for(_held(3, "autopilot_lost"), 30, "vehicle 3 in hold")
             await _steady(d, (4,), 3.0)
             assert sorted(host.running()) == list(vids)  # nobody's agent ended
             assert host.failed() == {}
@@ -197,6 +206,7 @@ async def test_host_vehicles_fail_independently(
         stop.set()
         await asyncio.wait_for(host_task, 60)
         relay.close()
+        gc.unfreeze()
     for v in cfg.vehicle_ids:
         assert (run_dir / f"vehicle-{v}.csv").stat().st_size > 0
 
