@@ -26,6 +26,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.machine import machine_line
 from duss.launch import ProcessGroup
 from flightlog import read_flight
 from swarmconfig import LinkConfig
@@ -139,6 +140,7 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
     a = ap.parse_args()
     cores = psutil.cpu_count() or 1
+    print(machine_line("before"), flush=True)
     print(
         f"agent CPU per vehicle, {cores} cores, control {a.control_hz:g} Hz, state "
         f"{a.state_hz:g} Hz, load before start {os.getloadavg()[0]:.1f}, "
@@ -157,6 +159,7 @@ def main() -> int:
             f"| {r['period_max_ms']:.1f} | {r['missed']} | {r['takeoff_s']:.1f} |",
             flush=True,
         )
+    print(machine_line("after"))
     return 0
 
 

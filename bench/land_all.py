@@ -33,6 +33,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.machine import machine_line
 from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import (
@@ -281,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         + ("" if args.mavlink_gcs is None else f" (forced {'on' if args.mavlink_gcs else 'off'})"),
         flush=True,
     )
+    print(machine_line("before"), flush=True)
     for count in args.counts:
         for loss in args.loss:
             trials = args.trials or (5 if count <= 10 else 2 if count <= 50 else 1)
@@ -323,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{statistics.mean(r.cpu_pct) if r.cpu_pct else float('nan'):.0f}% | "
             f"{held_note(r.held, r.note)} |"
         )
+    print(machine_line("after"))
     return 0
 
 

@@ -36,6 +36,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.machine import machine_line
 from cvpf import CvpfParams
 from duss.launch import ProcessGroup
 from duss.stack import (
@@ -333,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     PORT_BASE = args.port_base
     rows: list[Row] = []
     keep = args.keep
+    machine = [machine_line("before")]
+    print(f"[swarm_scale] {machine[0]}", flush=True)
     with tempfile.TemporaryDirectory(prefix="swarm-scale-") as tmp_dir:
         tmp = keep if keep is not None else tmp_dir
         if keep is not None:
@@ -360,6 +363,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'; '.join(row.notes)}",
                 flush=True,
             )
+    machine.append(machine_line("after"))
     print(
         f"\nwindow {args.window:g} s in grid formation, spacing {SPACING:g} m, altitude "
         f"{ALTITUDE:g} m, control 20 Hz, states 10 Hz, {psutil.cpu_count()} cores, "
@@ -385,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"N={r.count}: {note}")
         for line in r.stage_cpu:
             print(f"N={r.count} CPU % of a core, {line}")
+    print("\n".join(machine))
     return 0
 
 
