@@ -261,7 +261,8 @@ async def test_frozen_control_loop_is_held_by_the_watchdog(
 
 
 # On the built-in simulator only: what is judged is the agent's link, which hands the autopilot
-# nothing of what it drops; either autopilot would fly the same (both did, 27 s each).
+# nothing of what it drops (the test passed on both autopilots until 24 Dec, when it was cut
+# to one for the suite's time).
 @pytest.mark.xdist_group("agent-flight-1")
 @pytest.mark.parametrize("autopilot", [p for p in AUTOPILOTS if p.id == "sim"])
 async def test_garbage_and_forged_datagrams_change_nothing(
