@@ -24,7 +24,7 @@ from agent.autopilot import Autopilot
 from agent.autopilot_client import AutopilotClient
 from agent.daemon import Agent, swarm_key
 from agent.fault_hooks import fault_hooks_requested
-from agent.host import VehicleLogFilter, freeze_heap, install_uvloop, parse_ids, run_host
+from agent.host import VehicleLogFilter, install_uvloop, parse_ids, run_host
 from agent.mavlink_autopilot import MavlinkAutopilot
 from agent.mavsdk_callbacks import keep_thread_state
 from duss.errors import ConfigError, DussError
@@ -136,7 +136,6 @@ async def _run(args: argparse.Namespace) -> int:
         if args.run_dir is None:
             agent.run_dir = new_run_dir(cfg.agent.log_dir)
         path = agent.open_logs()
-        freeze_heap()
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

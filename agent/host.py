@@ -27,7 +27,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import contextvars
-import gc
 import logging
 import signal
 import time
@@ -102,8 +101,7 @@ class AgentHost:
     instance of its own, as `duss agent --id N` does.
     `mavlink_client`: each vehicle's autopilot on this event loop through pymavlink
     (agent.mavlink_autopilot: no threads), instead of MAVSDK.
-    `on_started(vid, log_path)` is called once per vehicle that came up, `on_starts_done()`
-    once when every vehicle's start has ended, up or not.
+    `on_started(vid, log_path)` is called once per vehicle that came up.
     """
 
     def __init__(
@@ -117,7 +115,6 @@ class AgentHost:
         shared_mavsdk: bool = False,
         mavlink_client: bool = False,
         on_started: Callable[[int, Path], None] | None = None,
-        on_starts_done: Callable[[], None] | None = None,
     ) -> None:
         if shared_mavsdk and mavlink_client:
             raise ConfigError("--shared-mavsdk and --mavlink-client exclude each other")
@@ -136,9 +133,7 @@ class AgentHost:
         self.mavlink_client = mavlink_client
         self.exchange = InProcessExchange()  # co-hosted agents' datagrams skip the kernel
         self.on_started = on_started
-        self.on_starts_done = on_starts_done
         self.agents: dict[int, HostedAgent] = {v: HostedAgent(v) for v in vids}
-        self._starting = len(self.agents)  # agents whose start has not ended either way
 
     def running(self) -> list[int]:
         """Vehicle ids whose agent is up and has not ended."""
@@ -177,11 +172,6 @@ class AgentHost:
                 self.hub.close()
                 self.hub = None
 
-    def _start_ended(self) -> None:
-        self._starting -= 1
-        if self._starting == 0 and self.on_starts_done is not None:
-            self.on_starts_done()
-
     async def _run_one(self, h: HostedAgent) -> None:
         vcfg = self.cfg.vehicle(h.vid)
         ap: AutopilotClient
@@ -210,12 +200,10 @@ class AgentHost:
             if agent.link is not None:
                 agent.link.close()
             ap.close()
-            self._start_ended()
             return
         h.started = True
         if self.on_started is not None:
             self.on_started(h.vid, path)
-        self._start_ended()
         try:
             await agent.run(h.stop)  # shuts the agent down (Hold, logs) however it ends
         except asyncio.CancelledError:
@@ -255,7 +243,6 @@ async def run_host(
         shared_mavsdk=shared_mavsdk,
         mavlink_client=mavlink_client,
         on_started=started,
-        on_starts_done=freeze_heap,  # what is up now lives for the flight
     )
     t0 = time.monotonic()
     await host.run(stop)
@@ -265,18 +252,6 @@ async def run_host(
     if not any(h.started for h in host.agents.values()):
         raise DussError("no agent of the host started")
     return 0
-
-
-def freeze_heap() -> None:
-    """Leave what exists once the agents are up out of every later garbage collection.
-
-    A full collection walks every tracked object with the event loop stopped, and the imports
-    alone are ~70k. Modules, config, sockets and the agents' own state live for the whole
-    flight; frozen, the collector walks only what the flight allocates (~5k objects for a host
-    of 25). Measured with gc.callbacks in hosts of 50 at N = 100 on a loaded machine: four full
-    collections in 80 s, 40-150 ms each before, 25-70 ms after."""
-    gc.collect()  # what is garbage now is freed, not frozen for good
-    gc.freeze()
 
 
 def install_uvloop() -> bool:

@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 
 from agent.fault_hooks import LoopFreeze
-from agent.host import AgentHost, freeze_heap, parse_ids
+from agent.host import AgentHost, parse_ids
 from duss.errors import ConfigError
 from duss.launch import ProcessGroup
 from duss.stack import host_groups, id_spec, start_sim, swarm_ports, wait_sim_ready
@@ -140,15 +140,6 @@ async def test_host_vehicles_fail_independently(
     run_dir.mkdir()
     sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
     await asyncio.to_thread(wait_sim_ready, sim)
-    starts_done: list[list[int]] = []
-
-    def starts_ended() -> None:
-        # As `duss agent --id` does. This worker's own heap (the whole suite's modules, ~210k
-        # objects) then stays out of the collector's full passes too: one is ~150 ms here on a
-        # quiet machine, and several times that under load, near the loop-stall bound of 0.6 s.
-        starts_done.append(sorted(host.running()))
-        freeze_heap()
-
     host = AgentHost(
         cfg,
         cfg.vehicle_ids,
@@ -156,7 +147,6 @@ async def test_host_vehicles_fail_independently(
         epoch=time.time(),
         connect_timeout=20.0,
         mavlink_client=mavlink_client,
-        on_starts_done=starts_ended,
     )
     stop = asyncio.Event()
     host_task = asyncio.create_task(host.run(stop))
@@ -170,7 +160,11 @@ async def test_host_vehicles_fail_independently(
                 60,
                 "all idle, healthy",
             )
-            assert starts_done == [list(vids)]  # once, when every start had ended
+            # This worker's heap is the whole suite's (~210k objects): a full collection of it
+            # is ~150 ms on a quiet machine and several times that under load, near the 0.6 s
+            # loop-stall bound these agents fly with. Frozen, the collector leaves it alone.
+            gc.collect()
+            gc.freeze()
             acks = await d.send(Command.takeoff(d.new_id(), 5.0))
             assert all(a.status.value == "accepted" for a in acks.values()), acks
             await d.wait_for(d.all_in(vids, "hovering"), 60, "hovering")
