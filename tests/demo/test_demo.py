@@ -192,6 +192,11 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(
     assert m["collisions"] == 0
     assert m["all_landed_disarmed"] is True
     assert m["steady_formation_error_m"] <= 0.3
+    # What the agent-level PX4 mission flight judged before it was folded in here: the goto
+    # ends at its target and every formation change settles.
+    assert metrics["target_error_m"] is not None and metrics["target_error_m"] < 1.0
+    settling = metrics["settling_times_s"]
+    assert len(settling) >= 2 and None not in settling, settling
     # PX4's own words (STATUSTEXT) are in the run's events, beside the agents' and the GCS's.
     events = read_events(run_dir / "events.csv")
     for v in (1, 2, 3):
