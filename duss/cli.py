@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from duss.errors import DussError
+from duss.launch import exit_code
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sitl": ("sitl.cli:main", "run N simulated PX4 multirotors on the MAVLink wire"),
@@ -52,8 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DussError as exc:
         print(f"duss {name}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP where children are ours
+        return exit_code(exc)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ Every process started here is reaped here, also on Ctrl-C or failure.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError, DussError
-from duss.launch import Child, ProcessGroup, duss_command, in_netns
+from duss.launch import Child, ProcessGroup, duss_command, exit_code, in_netns
 from duss.ports import MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS, block_size
 from duss.stack import (
     DEFAULT_HOST_SIZE,
@@ -346,11 +347,15 @@ def _fly(
             runner = _start_mission_foreground(group, cfg_path, mission, run_dir, epoch, gcs_ns)
             try:
                 code = _wait_or_die([sim, *agents], runner, args.timeout)
-            except KeyboardInterrupt:
-                print("\nduss demo: interrupted: landing all vehicles", file=sys.stderr)
-                runner.signal(signal.SIGINT)
+            except KeyboardInterrupt as exc:  # Ctrl-C, or a SIGTERM / SIGHUP (duss.launch)
+                runner.signal(signal.SIGINT)  # first: after a SIGHUP the terminal may be gone
+                with contextlib.suppress(OSError):
+                    print(
+                        f"\nduss demo: interrupted ({exc or 'Ctrl-C'}): landing all vehicles",
+                        file=sys.stderr,
+                    )
                 runner.popen.wait(timeout=30)
-                code = 130
+                code = exit_code(exc)
         # Agents flush their logs on SIGINT; stop them before the simulator.
         for a in agents:
             group.stop(a)

@@ -3,6 +3,13 @@
 A leftover MAVSDK process can share a UDP port and keep a vehicle flying, so whoever starts a
 process owns its end: a ProcessGroup is a context manager that stops its children (SIGINT, then
 SIGTERM, then SIGKILL, each to the child's whole process group) however the block exits.
+
+The children run in sessions of their own (so a Ctrl-C reaches them only through us, in order),
+which also means nothing reaches them when we die. Python dies of SIGTERM and SIGHUP without
+running a `finally` or an atexit hook, so a `kill`, a `timeout` or a closed terminal used to
+leave the simulator, the agents and the mission runner flying. A process that starts children
+therefore turns those two signals into `Terminated`, a KeyboardInterrupt: the same way out as
+a Ctrl-C (the demo lands all vehicles, every group stops its children).
 """
 
 from __future__ import annotations
@@ -12,12 +19,43 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import IO
+
+#: The signals that end a process whose children we own; SIGINT already raises KeyboardInterrupt.
+TERMINATING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: unwind like a Ctrl-C; `signum` gives the exit code 128 + n."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"terminated by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+def unwind_on_termination() -> None:
+    """SIGTERM and SIGHUP raise `Terminated` in this process from now on (main thread only;
+    a handler the program installed itself is left alone)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in TERMINATING_SIGNALS:
+        if signal.getsignal(sig) is signal.SIG_DFL:
+            signal.signal(sig, _raise_terminated)
+
+
+def exit_code(exc: KeyboardInterrupt) -> int:
+    """The shell's code for an interrupted run: 128 + the signal (130 for a Ctrl-C)."""
+    return 128 + (exc.signum if isinstance(exc, Terminated) else signal.SIGINT)
 
 
 def duss_command(*args: str) -> list[str]:
@@ -60,12 +98,13 @@ class Child:
 
 
 class ProcessGroup:
-    """Children started here are always stopped here."""
+    """Children started here are always stopped here, a SIGTERM or SIGHUP of ours included."""
 
     def __init__(self, log_dir: Path | None = None) -> None:
         self.log_dir = log_dir
         self.children: list[Child] = []
         atexit.register(self.stop_all)
+        unwind_on_termination()
 
     def start(
         self,
