@@ -19,7 +19,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from duss.errors import ConfigError, DussError
-from duss.launch import Child, ProcessGroup, duss_command, exit_code, in_netns
+from duss.launch import (
+    Child,
+    ProcessGroup,
+    duss_command,
+    exit_code,
+    in_netns,
+    unwind_on_termination,
+)
 from duss.ports import MAX_PX4_LAYOUT_VEHICLES, PX4_PORTS, block_size
 from duss.stack import (
     DEFAULT_HOST_SIZE,
@@ -413,4 +420,5 @@ def _score(run_dir: Path, code: int) -> int:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    unwind_on_termination()  # from the start: a lab or a process may come up at any point
     return run(args)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from types import TracebackType
 
 from duss.errors import DussError
+from duss.launch import unwind_on_termination
 
 DEFAULT_SUBNET = "10.213.7"  # /24, only ever inside the lab's own namespaces
 GCS_HOST, SIM_HOST, AGENT_HOST_BASE = 1, 2, 10
@@ -138,6 +139,7 @@ class Netlab:
     def up(self) -> Netlab:
         """Create every namespace, veth and the bridge; on any failure remove what was made."""
         atexit.register(self.down)
+        unwind_on_termination()  # atexit runs on a SIGTERM / SIGHUP too, not only on a return
         try:
             self._add_ns(self.bridge_ns)
             br = self.bridge_ns
