@@ -4,8 +4,10 @@ The mission runner prints a progress bar with the current step on a TTY and one 
 step otherwise (CI logs); it exits 0 only if every step succeeded with every vehicle. When the
 mission ends (done or failed) it keeps the swarm link and its GCS heartbeats up for as long as a
 vehicle still reports being armed or in the air, so that no vehicle falls into its GCS-loss
-failsafe because the runner quit. Ctrl-C sends EMERGENCY LAND-ALL and waits for the acks before
-exiting (130).
+failsafe because the runner quit. Ctrl-C, SIGTERM and SIGHUP (the operator's terminal or SSH
+session gone: nobody can intervene any more) send EMERGENCY LAND-ALL and wait for the acks
+before exiting (128 + the signal: 130, 143, 129). The progress goes to stdout, which may be gone
+by then: a write that fails stops the progress, never the mission or its LAND-ALL.
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Protocol, TextIO
 
 from duss.errors import ConfigError
 from gcs.mission_file import MissionSpec, load_mission
@@ -29,7 +32,59 @@ if TYPE_CHECKING:  # the runner's modules load only when a mission flies
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_SIGNAL_BASE = 128  # + the signal that stopped the mission: 130 Ctrl-C, 143 TERM, 129 HUP
+
+#: What stops a mission with EMERGENCY LAND-ALL.
+LAND_ALL_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _Out(Protocol):
+    def write(self, text: str, /) -> int: ...
+    def flush(self) -> None: ...
+    def isatty(self) -> bool: ...
+
+
+class TolerantOutput:
+    """A stream whose failure (EPIPE, EIO: the reader or the terminal went away) is noted once
+    and then ignored. A failed stream that has a file descriptor gets /dev/null on it, so that
+    what is still buffered, and the interpreter's flush at exit, go nowhere instead of failing
+    again (the way Python's documentation handles SIGPIPE)."""
+
+    def __init__(self, out: _Out) -> None:
+        self._out = out
+        self.lost: OSError | None = None
+
+    def write(self, text: str, /) -> int:
+        if self.lost is None:
+            try:
+                return self._out.write(text)
+            except OSError as exc:
+                self._lose(exc)
+        return len(text)
+
+    def flush(self) -> None:
+        if self.lost is None:
+            try:
+                self._out.flush()
+            except OSError as exc:
+                self._lose(exc)
+
+    def isatty(self) -> bool:
+        try:
+            return self._out.isatty()
+        except (OSError, ValueError):
+            return False
+
+    def _lose(self, exc: OSError) -> None:
+        self.lost = exc
+        fileno = getattr(self._out, "fileno", None)
+        if fileno is None:
+            return
+        with contextlib.suppress(OSError, ValueError):
+            fd = fileno()
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, fd)
+            os.close(null)
 
 
 def _tui_parser() -> argparse.ArgumentParser:
@@ -79,7 +134,7 @@ class ProgressPrinter:
 
     BAR = 24
 
-    def __init__(self, out: TextIO, tty: bool | None = None) -> None:
+    def __init__(self, out: _Out, tty: bool | None = None) -> None:
         self.out = out
         self.tty = out.isatty() if tty is None else tty
         self._last_tick = 0.0
@@ -179,17 +234,18 @@ async def run_mission(
     connect_timeout_s: float = 30.0,
     out: TextIO = sys.stdout,
 ) -> int:
-    """Fly `spec`; Ctrl-C (SIGINT) or SIGTERM cancels the mission and sends LAND-ALL."""
+    """Fly `spec`; Ctrl-C, SIGTERM or SIGHUP cancels the mission and sends LAND-ALL."""
     from gcs.mission import Mission
 
-    printer = ProgressPrinter(out)
+    text = TolerantOutput(out)
+    printer = ProgressPrinter(text)
     loop = asyncio.get_running_loop()
     async with Mission.connect(cfg, run_dir=run_dir, epoch=epoch) as mission:
 
         async def fly() -> MissionResult:
             result = await mission.run(spec, printer, connect_timeout_s)
             printer.finish()
-            print(_result_line(spec, result), file=out, flush=True)
+            print(_result_line(spec, result), file=text, flush=True)
 
             def flying(ids: tuple[int, ...]) -> None:
                 printer.line(
@@ -202,39 +258,40 @@ async def run_mission(
             return result
 
         task = asyncio.create_task(fly())
-        interrupted = asyncio.Event()
+        interrupted: list[int] = []  # the signal that stopped the mission
 
-        def on_signal() -> None:
-            if not interrupted.is_set():
-                interrupted.set()
+        def on_signal(sig: int) -> None:
+            if not interrupted:
+                interrupted.append(sig)
                 task.cancel()
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in LAND_ALL_SIGNALS:
             with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.add_signal_handler(sig, on_signal)
+                loop.add_signal_handler(sig, on_signal, sig)
         try:
             result = await task
         except asyncio.CancelledError:
-            if not interrupted.is_set():
+            if not interrupted:
                 raise
+            landing = asyncio.ensure_future(mission.land_all())  # before any output can fail
             printer.finish()
-            print("\ninterrupted: sending EMERGENCY LAND-ALL ...", file=out, flush=True)
-            acks = await mission.land_all()
+            print("\ninterrupted: sending EMERGENCY LAND-ALL ...", file=text, flush=True)
+            acks = await landing
             for vid in cfg.vehicle_ids:
                 a = acks.get(vid)
                 lost = " (lost)" if vid in mission.lost else ""
-                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=out)
+                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=text)
             missing = [v for v in cfg.vehicle_ids if v not in acks]
             print(
                 "land-all acked by every vehicle"
                 if not missing
                 else f"land-all NOT acked by {missing}",
-                file=out,
+                file=text,
                 flush=True,
             )
-            return EXIT_INTERRUPTED
+            return EXIT_SIGNAL_BASE + interrupted[0]
         finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in LAND_ALL_SIGNALS:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
         return EXIT_OK if result.ok else EXIT_FAILED

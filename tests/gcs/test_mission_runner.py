@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from duss.launch import ProcessGroup
+from duss.launch import Child, ProcessGroup
 from duss.stack import mission_argv
 from flightlog import read_events
 from gcs import Mission, parse_mission
@@ -117,28 +117,52 @@ def _mission_file(tmp_path: Path, steps: list[object]) -> Path:
     return p
 
 
-async def test_cli_ctrl_c_sends_land_all_and_waits_for_acks(
-    ports: object, tmp_path: Path, procs: ProcessGroup
+@pytest.mark.parametrize(
+    ("sig", "stdout"),
+    [(signal.SIGINT, "log"), (signal.SIGTERM, "log"), (signal.SIGHUP, "gone")],
+    ids=["ctrl-c", "sigterm", "sighup-terminal-gone"],
+)
+async def test_cli_interrupt_sends_land_all_and_waits_for_acks(
+    sig: signal.Signals, stdout: str, ports: object, tmp_path: Path, procs: ProcessGroup
 ) -> None:
+    """A Ctrl-C, a `kill` or a hang-up lands the swarm. The hang-up case's stdout is a pipe
+    whose reader is gone before the runner writes its first line, as a closed terminal or SSH
+    session leaves it: the progress fails (EPIPE), the mission and its LAND-ALL must not."""
     cfg = swarm_config(ports)
     cfg_path = dump_swarm(cfg, tmp_path / "swarm.yaml")
-    mission = _mission_file(tmp_path, [{"hover": 60}])
+    mission = _mission_file(tmp_path, [{"set_formation": {"shape": "line"}}, {"hover": 60}])
     async with LinkSwarm(cfg) as swarm:
         swarm.airborne(POS)
         swarm.stream()
-        child = procs.start("mission", mission_argv(mission, cfg_path))
+        if stdout == "log":
+            child = procs.start("mission", mission_argv(mission, cfg_path))
+        else:
+            popen = subprocess.Popen(
+                mission_argv(mission, cfg_path),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+            assert popen.stdout is not None
+            popen.stdout.close()
+            child = Child("mission", popen, None)
+            procs.children.append(child)
         await wait_until(
-            lambda: all(v.heartbeats for v in swarm.all()),
+            lambda: all(CommandKind.SET_FORMATION in v.kinds() for v in swarm.all()),
             timeout=30,
-            what="the mission runner's heartbeats",
+            what="the mission's first step at every vehicle",
         )
-        await wait_until(lambda: "hover" in child.log_text(), timeout=10, what="hover step")
-        child.signal(signal.SIGINT)
+        if stdout == "log":
+            await wait_until(lambda: "hover" in child.log_text(), timeout=10, what="hover step")
+        assert child.alive()
+        child.signal(sig)
         await wait_until(lambda: not child.alive(), timeout=15, what="runner exit")
         assert all(CommandKind.LAND_ALL in v.kinds() for v in swarm.all())
     out = child.log_text()
-    assert child.popen.returncode == 130, out
-    assert "sending EMERGENCY LAND-ALL" in out and "land-all acked by every vehicle" in out
+    assert child.popen.returncode == 128 + sig, out
+    if stdout == "log":
+        assert "sending EMERGENCY LAND-ALL" in out and "land-all acked by every vehicle" in out
 
 
 def test_cli_check_prints_the_steps() -> None:
