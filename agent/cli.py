@@ -5,7 +5,8 @@ process (agent.host), for swarms simulated on one machine; `--run-dir` is then r
 
 A wrong start (unknown config key, missing key file for a field config, a busy link port, an
 autopilot that does not answer within --connect-timeout) ends at once with one line naming the
-problem and exit code 2. SIGINT/SIGTERM stop it cleanly with the logs flushed.
+problem and exit code 2. SIGINT/SIGTERM stop it cleanly with the logs flushed; a SIGHUP (a
+closed terminal or SSH session) does not stop it (agent/process_signals.py).
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import signal
 import sys
 import time
 from pathlib import Path
 
 from mavsdk.logging import LogLevel, log_subscribe
 
+from agent import process_signals
 from agent.autopilot import Autopilot
 from agent.autopilot_client import AutopilotClient
 from agent.daemon import Agent, swarm_key
@@ -137,9 +138,12 @@ async def _run(args: argparse.Namespace) -> int:
             agent.run_dir = new_run_dir(cfg.agent.log_dir)
         path = agent.open_logs()
         stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+        hung_up = agent  # the agent as the closure sees it (mypy: not None here)
+
+        def on_hangup() -> None:
+            hung_up.event("info", process_signals.HANGUP_NOTE)  # events.csv and the log
+
+        process_signals.install(asyncio.get_running_loop(), stop, on_hangup)
         print(f"duss agent {args.vid}: log {path}", flush=True)
         await agent.run(stop)
     except FlightLogError as exc:

@@ -28,12 +28,12 @@ import asyncio
 import contextlib
 import contextvars
 import logging
-import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agent import process_signals
 from agent.autopilot import Autopilot
 from agent.autopilot_client import AutopilotClient
 from agent.daemon import Agent, swarm_key
@@ -227,9 +227,6 @@ async def run_host(
 ) -> int:
     """`duss agent --id A-B` until SIGINT/SIGTERM; exit 2 if no agent came up at all."""
     stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
 
     def started(vid: int, path: Path) -> None:
         print(f"duss agent {vid}: log {path}", flush=True)
@@ -244,6 +241,14 @@ async def run_host(
         mavlink_client=mavlink_client,
         on_started=started,
     )
+
+    def on_hangup() -> None:
+        log.warning("%s", process_signals.HANGUP_NOTE)
+        for h in host.agents.values():
+            if h.agent is not None:
+                h.agent.event("info", process_signals.HANGUP_NOTE)
+
+    process_signals.install(asyncio.get_running_loop(), stop, on_hangup)
     t0 = time.monotonic()
     await host.run(stop)
     for vid, why in sorted(host.failed().items()):
