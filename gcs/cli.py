@@ -19,8 +19,9 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, TextIO
+from typing import TYPE_CHECKING, Any, Protocol, TextIO, TypeVar
 
 from duss.errors import ConfigError
 from gcs.mission_file import MissionSpec, load_mission
@@ -28,6 +29,8 @@ from swarmconfig import SwarmConfig, load_swarm
 
 if TYPE_CHECKING:  # the runner's modules load only when a mission flies
     from gcs.mission import MissionResult
+
+T = TypeVar("T")
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -259,42 +262,68 @@ async def run_mission(
 
         task = asyncio.create_task(fly())
         interrupted: list[int] = []  # the signal that stopped the mission
+        interrupt = asyncio.Event()
 
         def on_signal(sig: int) -> None:
             if not interrupted:
                 interrupted.append(sig)
-                task.cancel()
+                interrupt.set()
 
         for sig in LAND_ALL_SIGNALS:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, on_signal, sig)
         try:
-            result = await task
-        except asyncio.CancelledError:
-            if not interrupted:
-                raise
-            landing = asyncio.ensure_future(mission.land_all())  # before any output can fail
-            printer.finish()
-            print("\ninterrupted: sending EMERGENCY LAND-ALL ...", file=text, flush=True)
-            acks = await landing
-            for vid in cfg.vehicle_ids:
-                a = acks.get(vid)
-                lost = " (lost)" if vid in mission.lost else ""
-                print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=text)
-            missing = [v for v in cfg.vehicle_ids if v not in acks]
-            print(
-                "land-all acked by every vehicle"
-                if not missing
-                else f"land-all NOT acked by {missing}",
-                file=text,
-                flush=True,
-            )
-            return EXIT_SIGNAL_BASE + interrupted[0]
+            landing = await interruptible(task, interrupt, mission.land_all)
+            if landing is None:
+                result = task.result()
+            else:
+                printer.finish()
+                print("\ninterrupted: sending EMERGENCY LAND-ALL ...", file=text, flush=True)
+                acks = await landing
+                for vid in cfg.vehicle_ids:
+                    a = acks.get(vid)
+                    lost = " (lost)" if vid in mission.lost else ""
+                    print(f"  vehicle {vid}: {a.status.value if a else 'NO ACK'}{lost}", file=text)
+                missing = [v for v in cfg.vehicle_ids if v not in acks]
+                print(
+                    "land-all acked by every vehicle"
+                    if not missing
+                    else f"land-all NOT acked by {missing}",
+                    file=text,
+                    flush=True,
+                )
+                return EXIT_SIGNAL_BASE + interrupted[0]
         finally:
             for sig in LAND_ALL_SIGNALS:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
         return EXIT_OK if result.ok else EXIT_FAILED
+
+
+async def interruptible(
+    task: asyncio.Task[Any],
+    interrupt: asyncio.Event,
+    land_all: Callable[[], Awaitable[T]],
+) -> asyncio.Future[T] | None:
+    """Wait for `task` or `interrupt`, whichever comes first; None if the task ended first.
+
+    On an interrupt LAND-ALL goes out at once (the returned future: its acks), and only then is
+    the task stopped, cancelled again until it ends: one cancel is not enough. Python 3.11's
+    `asyncio.wait_for` returns the result instead of raising when its inner future completes in
+    the same loop turn as the cancel, and a mission step waiting on acks does just that: the
+    interrupt was lost and the mission flew on."""
+    waiter = asyncio.ensure_future(interrupt.wait())
+    try:
+        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        waiter.cancel()
+    if not interrupt.is_set():
+        return None
+    landing = asyncio.ensure_future(land_all())
+    while not task.done():
+        task.cancel()
+        await asyncio.wait({task}, timeout=0.1)
+    return landing
 
 
 def _result_line(spec: MissionSpec, result: MissionResult) -> str:

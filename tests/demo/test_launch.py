@@ -26,11 +26,12 @@ from tests.conftest import PortBlock
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: A child that says how it was stopped: "interrupted" is the clean way (SIGINT first).
+#: A child that says when it is ready and how it was stopped ("interrupted": SIGINT first).
 CHILD = textwrap.dedent(
     """
     import sys, time
     try:
+        open(sys.argv[1], "w").write("sleeping")
         time.sleep(120)
     except KeyboardInterrupt:
         open(sys.argv[1], "w").write("interrupted")
@@ -43,7 +44,14 @@ LAUNCHER = textwrap.dedent(
     from duss.launch import ProcessGroup
     group = ProcessGroup()
     child = group.start("child", [sys.executable, "-c", sys.argv[1], sys.argv[2]])
-    time.sleep(0.5)  # the child's interpreter is up and in its sleep
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # until the child is in its sleep, SIGINT handled
+        try:
+            if open(sys.argv[2]).read() == "sleeping":
+                break
+        except FileNotFoundError:
+            pass
+        time.sleep(0.02)
     print(child.pid, flush=True)
     time.sleep(120)
     """
@@ -93,7 +101,7 @@ def test_a_launcher_killed_by_a_signal_stops_its_children_cleanly(
     )
     child_pid = None
     try:
-        child_pid = int(_line(launcher, 30.0))
+        child_pid = int(_line(launcher, 90.0))
         launcher.send_signal(sig)
         launcher.wait(timeout=30)
         assert _gone(child_pid, 10.0), f"the launcher's child {child_pid} outlived it"

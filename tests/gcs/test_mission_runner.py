@@ -19,6 +19,7 @@ from duss.launch import Child, ProcessGroup
 from duss.stack import mission_argv
 from flightlog import read_events
 from gcs import Mission, parse_mission
+from gcs.cli import interruptible
 from swarmconfig import dump_swarm
 from swarmlink import AckStatus, CommandKind
 from tests.gcs.linkswarm import LinkSwarm, swarm_config, wait_until
@@ -163,6 +164,42 @@ async def test_cli_interrupt_sends_land_all_and_waits_for_acks(
     assert child.popen.returncode == 128 + sig, out
     if stdout == "log":
         assert "sending EMERGENCY LAND-ALL" in out and "land-all acked by every vehicle" in out
+
+
+async def test_an_interrupt_lands_first_and_outlasts_a_swallowed_cancel() -> None:
+    """A step that swallows one cancel, as Python 3.11's wait_for does when the acks it waits
+    for complete in the same loop turn: the interrupt must still stop the mission, after
+    LAND-ALL went out."""
+    order: list[str] = []
+
+    async def step() -> None:
+        try:
+            await asyncio.sleep(60)
+        except asyncio.CancelledError:
+            order.append("cancel swallowed")  # wait_for returned the acks instead
+        await asyncio.sleep(60)  # the mission flies on
+        order.append("flew on")
+
+    async def land_all() -> dict[int, str]:
+        order.append("land_all")
+        return {1: "accepted"}
+
+    task = asyncio.create_task(step())
+    interrupt = asyncio.Event()
+    asyncio.get_running_loop().call_later(0.05, interrupt.set)
+    landing = await asyncio.wait_for(interruptible(task, interrupt, land_all), 10)
+    assert landing is not None and await landing == {1: "accepted"}
+    assert task.cancelled()
+    assert order == ["land_all", "cancel swallowed"]
+
+
+async def test_a_mission_that_ends_first_is_not_interrupted() -> None:
+    async def land_all() -> dict[int, str]:
+        raise AssertionError("LAND-ALL without an interrupt")
+
+    task = asyncio.create_task(asyncio.sleep(0.01, result="done"))
+    assert await interruptible(task, asyncio.Event(), land_all) is None
+    assert task.result() == "done"
 
 
 def test_cli_check_prints_the_steps() -> None:
