@@ -60,6 +60,7 @@ class GcsApp(App[None]):
         self.mission_result: MissionResult | None = None
         self.mission_progress: Progress | None = None
         self._mission_worker: Worker[None] | None = None
+        self._mission: Mission | None = None  # the mission file being flown, for stop()
         self.clock = clock
         self.t0 = clock()
         self.model = SwarmModel(config.vehicle_ids, clock=clock)
@@ -105,7 +106,7 @@ class GcsApp(App[None]):
         from flightlog import EventLogWriter
 
         events = EventLogWriter(self.run_dir / "events.csv") if self.run_dir else None
-        mission = Mission(client, events=events, epoch=self.epoch)
+        mission = self._mission = Mission(client, events=events, epoch=self.epoch)
 
         def both(level: str, message: str) -> None:
             self.log_event(level, message)
@@ -142,10 +143,15 @@ class GcsApp(App[None]):
             self.log_event(level, f"mission {step}: {text}")
 
     def stop_mission(self) -> bool:
-        """Cancel a running mission (the swarm keeps its last command). True if one ran."""
+        """Cancel a running mission (the swarm keeps its last command). True if one ran.
+
+        The mission is stopped as well as its worker cancelled: a cancel alone can be lost
+        (Mission.stop says when), and the mission's next step would then command the swarm."""
         w = self._mission_worker
         if w is None or w.is_finished:
             return False
+        if self._mission is not None:
+            self._mission.stop()
         w.cancel()
         return True
 

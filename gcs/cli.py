@@ -267,6 +267,7 @@ async def run_mission(
         def on_signal(sig: int) -> None:
             if not interrupted:
                 interrupted.append(sig)
+                mission.stop()
                 interrupt.set()
 
         for sig in LAND_ALL_SIGNALS:

@@ -134,6 +134,19 @@ class Mission:
         self._tick: Callable[[str], None] = lambda _detail: None
         self._note_lost: Callable[[str], None] = lambda _detail: None
         self._step_text = ""
+        self.stopped = False  # stop(): no step runs, no failure action is sent
+
+    def stop(self) -> None:
+        """After an EMERGENCY LAND-ALL: no further step of `run` commands anything.
+
+        Cancelling the task that runs the mission is not enough on its own: Python 3.11's
+        `asyncio.wait_for` returns the result instead of raising when its inner future (a
+        command's acks) completes in the same loop turn as the cancel, and the mission went on
+        to its next step (a takeoff, after the vehicles had landed). A stopped mission's next
+        step raises CancelledError instead, and a step that fails is not followed up."""
+        if not self.stopped:
+            self.stopped = True
+            self.log("info", "mission stopped: no further step is sent")
 
     @classmethod
     @contextlib.asynccontextmanager
@@ -537,6 +550,8 @@ class Mission:
             ) -> None:
                 report(Progress("lost", idx, total, text, time.monotonic() - start, detail))
 
+            if self.stopped:
+                raise asyncio.CancelledError(f"mission {spec.name} stopped")
             self._tick, self._note_lost = tick, note_lost
             self._step_text = "connect" if step is None else f"step {index} {text}"
             report(Progress("start", idx, total, text, 0.0))
@@ -548,6 +563,8 @@ class Mission:
                 else:
                     await self.run_step(step)
             except (DussError, CvpfError, asyncio.TimeoutError) as exc:
+                if self.stopped:  # the emergency's rejections: nothing to follow up
+                    raise asyncio.CancelledError(f"mission {spec.name} stopped") from exc
                 reason = str(exc) or type(exc).__name__
                 dur = time.monotonic() - start
                 outcomes.append(StepOutcome(idx, text, False, dur, reason))

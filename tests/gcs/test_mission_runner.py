@@ -166,6 +166,33 @@ async def test_cli_interrupt_sends_land_all_and_waits_for_acks(
         assert "sending EMERGENCY LAND-ALL" in out and "land-all acked by every vehicle" in out
 
 
+async def test_a_stopped_mission_sends_no_further_step(ports: object, tmp_path: Path) -> None:
+    """Mission.stop with no cancel of its task, as when the cancel was lost: the next step must
+    not reach the swarm, nor a failure's follow-up."""
+    cfg = swarm_config(ports)
+    spec = parse_mission(
+        {
+            "name": "t",
+            "on_failure": "land",
+            "steps": [{"hover": 0.3}, {"set_formation": {"shape": "line"}}],
+        }
+    )
+    async with LinkSwarm(cfg) as swarm:
+        swarm.airborne(POS)
+        swarm.stream()
+        async with Mission.connect(cfg, run_dir=tmp_path) as m:
+
+            def progress(p: object) -> None:
+                if getattr(p, "kind", "") == "start" and getattr(p, "index", -1) == 0:
+                    m.stop()  # as the first step (the hover) starts
+
+            task = asyncio.ensure_future(m.run(spec, progress))
+            await asyncio.wait({task}, timeout=30)
+            assert task.cancelled()
+        assert all(not v.commands for v in swarm.all()), [v.kinds() for v in swarm.all()]
+    assert any(e.detail.startswith("mission stopped") for e in read_events(tmp_path / "events.csv"))
+
+
 async def test_an_interrupt_lands_first_and_outlasts_a_swallowed_cancel() -> None:
     """A step that swallows one cancel, as Python 3.11's wait_for does when the acks it waits
     for complete in the same loop turn: the interrupt must still stop the mission, after
