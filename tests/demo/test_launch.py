@@ -27,9 +27,12 @@ from tests.conftest import PortBlock
 ROOT = Path(__file__).resolve().parents[2]
 
 #: A child that says when it is ready and how it was stopped ("interrupted": SIGINT first).
+#: It sets its SIGINT handler itself, as every duss program does: a background job of a script
+#: (CI's, say) starts with SIGINT ignored, and Python then installs no KeyboardInterrupt.
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         open(sys.argv[1], "w").write("sleeping")
         time.sleep(120)
