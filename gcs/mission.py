@@ -142,8 +142,9 @@ class Mission:
         Cancelling the task that runs the mission is not enough on its own: Python 3.11's
         `asyncio.wait_for` returns the result instead of raising when its inner future (a
         command's acks) completes in the same loop turn as the cancel, and the mission went on
-        to its next step (a takeoff, after the vehicles had landed). A stopped mission's next
-        step raises CancelledError instead, and a step that fails is not followed up."""
+        to its next step (which, once the vehicles have landed, may be a takeoff). A stopped
+        mission's next step raises CancelledError instead, and a step that fails is not
+        followed up."""
         if not self.stopped:
             self.stopped = True
             self.log("info", "mission stopped: no further step is sent")
