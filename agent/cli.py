@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import logging
 import sys
 import time
@@ -138,12 +139,8 @@ async def _run(args: argparse.Namespace) -> int:
             agent.run_dir = new_run_dir(cfg.agent.log_dir)
         path = agent.open_logs()
         stop = asyncio.Event()
-        hung_up = agent  # the agent as the closure sees it (mypy: not None here)
-
-        def on_hangup() -> None:
-            hung_up.event("info", process_signals.HANGUP_NOTE)  # events.csv and the log
-
-        process_signals.install(asyncio.get_running_loop(), stop, on_hangup)
+        note_hangup = functools.partial(agent.event, "info", process_signals.HANGUP_NOTE)
+        process_signals.install(asyncio.get_running_loop(), stop, note_hangup)
         print(f"duss agent {args.vid}: log {path}", flush=True)
         await agent.run(stop)
     except FlightLogError as exc:

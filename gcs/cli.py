@@ -261,20 +261,18 @@ async def run_mission(
             return result
 
         task = asyncio.create_task(fly())
-        interrupted: list[int] = []  # the signal that stopped the mission
-        interrupt = asyncio.Event()
+        interrupted: asyncio.Future[int] = loop.create_future()  # the signal that stopped it
 
         def on_signal(sig: int) -> None:
-            if not interrupted:
-                interrupted.append(sig)
+            if not interrupted.done():
                 mission.stop()
-                interrupt.set()
+                interrupted.set_result(sig)
 
         for sig in LAND_ALL_SIGNALS:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, on_signal, sig)
         try:
-            landing = await interruptible(task, interrupt, mission.land_all)
+            landing = await interruptible(task, interrupted, mission.land_all)
             if landing is None:
                 result = task.result()
             else:
@@ -293,7 +291,7 @@ async def run_mission(
                     file=text,
                     flush=True,
                 )
-                return EXIT_SIGNAL_BASE + interrupted[0]
+                return EXIT_SIGNAL_BASE + interrupted.result()
         finally:
             for sig in LAND_ALL_SIGNALS:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -303,22 +301,19 @@ async def run_mission(
 
 async def interruptible(
     task: asyncio.Task[Any],
-    interrupt: asyncio.Event,
+    interrupt: asyncio.Future[Any],
     land_all: Callable[[], Awaitable[T]],
 ) -> asyncio.Future[T] | None:
-    """Wait for `task` or `interrupt`, whichever comes first; None if the task ended first.
+    """Wait for `task` or `interrupt` (done: interrupted), whichever comes first; None if the
+    task ended first.
 
     On an interrupt LAND-ALL goes out at once (the returned future: its acks), and only then is
     the task stopped, cancelled again until it ends: one cancel is not enough. Python 3.11's
     `asyncio.wait_for` returns the result instead of raising when its inner future completes in
     the same loop turn as the cancel, and a mission step waiting on acks does just that: the
     interrupt was lost and the mission flew on."""
-    waiter = asyncio.ensure_future(interrupt.wait())
-    try:
-        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        waiter.cancel()
-    if not interrupt.is_set():
+    await asyncio.wait({task, interrupt}, return_when=asyncio.FIRST_COMPLETED)
+    if not interrupt.done():
         return None
     landing = asyncio.ensure_future(land_all())
     while not task.done():

@@ -69,6 +69,8 @@ def _line(proc: subprocess.Popen[str], timeout_s: float) -> str:
 
 
 def _gone(pid: int, timeout_s: float) -> bool:
+    """Exited, a zombie included (psutil.wait_procs waits for an orphan's zombie to be reaped,
+    which a container's PID 1 may never do)."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:

@@ -212,8 +212,9 @@ async def test_an_interrupt_lands_first_and_outlasts_a_swallowed_cancel() -> Non
         return {1: "accepted"}
 
     task = asyncio.create_task(step())
-    interrupt = asyncio.Event()
-    asyncio.get_running_loop().call_later(0.05, interrupt.set)
+    loop = asyncio.get_running_loop()
+    interrupt: asyncio.Future[int] = loop.create_future()
+    loop.call_later(0.05, interrupt.set_result, signal.SIGINT)
     landing = await asyncio.wait_for(interruptible(task, interrupt, land_all), 10)
     assert landing is not None and await landing == {1: "accepted"}
     assert task.cancelled()
@@ -225,7 +226,8 @@ async def test_a_mission_that_ends_first_is_not_interrupted() -> None:
         raise AssertionError("LAND-ALL without an interrupt")
 
     task = asyncio.create_task(asyncio.sleep(0.01, result="done"))
-    assert await interruptible(task, asyncio.Event(), land_all) is None
+    never: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+    assert await interruptible(task, never, land_all) is None
     assert task.result() == "done"
 
 
