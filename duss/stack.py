@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TypedDict
 
@@ -92,6 +92,7 @@ def sim_argv(
     work_dir: str | Path | None = None,
     status_interval: float | None = None,
     mavlink_gcs: bool = True,
+    params: Mapping[str, float] | None = None,
     extra: Sequence[str] = (),
 ) -> list[str]:
     """`duss sitl` for the vehicles of `cfg`, homes laid out around the swarm origin.
@@ -99,6 +100,7 @@ def sim_argv(
     With `px4`, `work_dir` is where the PX4 instances keep their files and ULogs (a run
     directory's `px4/`); without it `duss sitl --px4` makes a temporary one. `mavlink_gcs`
     False leaves out the MAVLink GCS links (either backend: PX4 then starts no GCS instance).
+    `params`: PX4 parameter defaults of every vehicle (`--param`), on either backend.
     """
     o = cfg.origin
     options = ["--layout", layout]
@@ -114,6 +116,8 @@ def sim_argv(
         options += ["--status-interval", str(status_interval)]
     if not mavlink_gcs:
         options.append("--no-gcs-link")
+    for name, value in (params or {}).items():
+        options += ["--param", f"{name}={value!r}"]
     home = (o.lat, o.lon, o.alt)
     n = len(cfg.vehicles)
     return sitl_argv(ports, n, home=home, spacing=spacing, options=[*options, *extra])

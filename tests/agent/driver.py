@@ -42,6 +42,7 @@ from swarmlink import (
     load_key,
 )
 from tests.conftest import px4_bin
+from tests.flight_profile import BRISK_TAKEOFF_AND_LANDING
 
 GCS_ID = 255  # the default GCS id (swarm YAML gcs.id); the driver uses its config's
 
@@ -397,6 +398,7 @@ async def rig(
         status_interval=0,
         px4=px4,
         work_dir=run_dir / "px4" if px4 else None,
+        params=BRISK_TAKEOFF_AND_LANDING,
         extra=["--serial-api"] if serial else (),
     )
     await asyncio.to_thread(wait_sim_ready, sim)

@@ -31,6 +31,7 @@ from duss.stack import host_groups, id_spec, start_sim, swarm_ports, wait_sim_re
 from swarmconfig import sitl_swarm
 from swarmlink import Command, VehicleState
 from tests.agent.driver import Driver, tolerant_agent
+from tests.flight_profile import BRISK_TAKEOFF_AND_LANDING
 
 
 def test_parse_ids_and_id_spec_round_trip() -> None:
@@ -138,7 +139,9 @@ async def test_host_vehicles_fail_independently(
     relay = _Relay(int(v3.autopilot.rsplit(":", 1)[1]), relay_port)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    sim = start_sim(procs, cfg, ports, spacing=5.0, status_interval=0)
+    sim = start_sim(
+        procs, cfg, ports, spacing=5.0, status_interval=0, params=BRISK_TAKEOFF_AND_LANDING
+    )
     await asyncio.to_thread(wait_sim_ready, sim)
     host = AgentHost(
         cfg,

@@ -26,6 +26,7 @@ from tests.agent.driver import (
 )
 from tests.agent.test_flight import formed, hold_for
 from tests.conftest import AUTOPILOTS
+from tests.flight_profile import BRISK_TAKEOFF_AND_LANDING
 
 pytestmark = [pytest.mark.flight, pytest.mark.timeout(240)]
 
@@ -90,7 +91,7 @@ async def test_a_single_agent_on_the_mavlink_client_takes_off_and_lands(
     cfg_path = write_config(cfg, tmp_path / "swarm.yaml")
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    sim = start_sim(procs, cfg, ports, status_interval=0)
+    sim = start_sim(procs, cfg, ports, status_interval=0, params=BRISK_TAKEOFF_AND_LANDING)
     await asyncio.to_thread(wait_sim_ready, sim)
     agent = procs.start(
         "agent-1", agent_argv(cfg_path, 1, run_dir, time.time(), 20.0, ["--mavlink-client"])

@@ -48,6 +48,17 @@ def test_a_stack_without_gcs_links_starts_either_simulator_without_them() -> Non
     check_sim(cfg, ports, mavlink_gcs=False)  # `duss sitl` accepts what the stack passes
 
 
+def test_parameter_defaults_reach_the_simulator_and_are_checked_by_it() -> None:
+    ports = Ports.block(41000, 2)
+    cfg = sitl_swarm(2, api_remote_base=ports.api_remote)
+    argv = sim_argv(cfg, ports, params={"MPC_TKO_SPEED": 2.5, "COM_DISARM_LAND": 0.5})
+    pairs = [argv[i + 1] for i, a in enumerate(argv) if a == "--param"]
+    assert pairs == ["MPC_TKO_SPEED=2.5", "COM_DISARM_LAND=0.5"]
+    check_sim(cfg, ports, params={"MPC_TKO_SPEED": 2.5})
+    with pytest.raises(ConfigError, match="MPC_TKO_SPED"):  # not a parameter it models
+        check_sim(cfg, ports, params={"MPC_TKO_SPED": 2.5})
+
+
 def test_the_mavlink_client_is_the_agent_hosts_default_and_reaches_hosts_only() -> None:
     """Agent hosts get `--mavlink-client` unless told otherwise; a process per vehicle keeps
     MAVSDK (the field's), and a demo asked for the client with one refuses rather than ignores."""

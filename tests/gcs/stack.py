@@ -17,6 +17,7 @@ from pathlib import Path
 from duss.launch import Child, ProcessGroup
 from duss.stack import Ports, start_agents, start_sim, swarm_ports, wait_sim_ready
 from swarmconfig import AgentConfig, LinkConfig, SwarmConfig, dump_swarm, sitl_swarm
+from tests.flight_profile import BRISK_TAKEOFF_AND_LANDING
 
 
 @dataclass
@@ -108,7 +109,13 @@ def start_stack(
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     sim = start_sim(
-        procs, cfg, ports, spacing=5.0, px4=px4, work_dir=run_dir / "px4" if px4 else None
+        procs,
+        cfg,
+        ports,
+        spacing=5.0,
+        px4=px4,
+        work_dir=run_dir / "px4" if px4 else None,
+        params=BRISK_TAKEOFF_AND_LANDING,
     )
     wait_sim_ready(sim)
     epoch = time.time()
