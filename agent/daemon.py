@@ -270,9 +270,13 @@ class Agent:
         """Stop tasks, put a formation-flying vehicle in Hold, flush and close everything."""
         if self._watchdog_thread is not None:
             self._watchdog_thread.stop()
-        for task in [*self._tasks, *self._bg]:
-            task.cancel()
-        await asyncio.gather(*self._tasks, *self._bg, return_exceptions=True)
+        tasks = [*self._tasks, *self._bg]
+        pending = {t for t in tasks if not t.done()}
+        while pending:  # until each has ended: Python 3.11's wait_for can swallow a cancel
+            for task in pending:
+                task.cancel()
+            _, pending = await asyncio.wait(pending, timeout=0.1)
+        await asyncio.gather(*tasks, return_exceptions=True)  # (their outcomes, retrieved)
         if self.sm.state == FlightState.FORMATION:
             self.event("info", "shutting down in formation: commanding Hold")
             with contextlib.suppress(AutopilotError, asyncio.TimeoutError):

@@ -16,6 +16,8 @@ import os
 import signal
 from collections.abc import Callable
 
+from duss.streams import to_devnull
+
 #: What the agent says when it survives a hang-up (events.csv, its log).
 HANGUP_NOTE = "SIGHUP (the terminal or SSH session is gone): flying on; SIGINT or SIGTERM stops"
 
@@ -33,7 +35,7 @@ def install(
 
     def hangup() -> None:
         on_hangup()
-        _to_devnull(ttys)
+        to_devnull(ttys)
 
     loop.add_signal_handler(signal.SIGHUP, hangup)
 
@@ -43,14 +45,3 @@ def _isatty(fd: int) -> bool:
         return os.isatty(fd)
     except OSError:
         return False
-
-
-def _to_devnull(fds: list[int]) -> None:
-    if not fds:
-        return
-    null = os.open(os.devnull, os.O_WRONLY)
-    try:
-        for fd in fds:
-            os.dup2(null, fd)
-    finally:
-        os.close(null)

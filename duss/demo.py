@@ -45,6 +45,7 @@ from duss.stack import (
     unique_children,
     wait_sim_ready,
 )
+from duss.streams import tolerant_stdio
 from flightlog import new_run_dir
 from swarmconfig import (
     FormationConfig,
@@ -421,4 +422,5 @@ def _score(run_dir: Path, code: int) -> int:
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     unwind_on_termination()  # from the start: a lab or a process may come up at any point
-    return run(args)
+    with tolerant_stdio():  # `duss demo | head`, a closed terminal: the flight and report go on
+        return run(args)

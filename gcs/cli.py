@@ -15,15 +15,15 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import os
 import signal
 import sys
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, TextIO, TypeVar
+from typing import TYPE_CHECKING, Any, TextIO, TypeVar
 
 from duss.errors import ConfigError
+from duss.streams import Output, TolerantOutput
 from gcs.mission_file import MissionSpec, load_mission
 from swarmconfig import SwarmConfig, load_swarm
 
@@ -39,55 +39,6 @@ EXIT_SIGNAL_BASE = 128  # + the signal that stopped the mission: 130 Ctrl-C, 143
 
 #: What stops a mission with EMERGENCY LAND-ALL.
 LAND_ALL_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
-class _Out(Protocol):
-    def write(self, text: str, /) -> int: ...
-    def flush(self) -> None: ...
-    def isatty(self) -> bool: ...
-
-
-class TolerantOutput:
-    """A stream whose failure (EPIPE, EIO: the reader or the terminal went away) is noted once
-    and then ignored. A failed stream that has a file descriptor gets /dev/null on it, so that
-    what is still buffered, and the interpreter's flush at exit, go nowhere instead of failing
-    again (the way Python's documentation handles SIGPIPE)."""
-
-    def __init__(self, out: _Out) -> None:
-        self._out = out
-        self.lost: OSError | None = None
-
-    def write(self, text: str, /) -> int:
-        if self.lost is None:
-            try:
-                return self._out.write(text)
-            except OSError as exc:
-                self._lose(exc)
-        return len(text)
-
-    def flush(self) -> None:
-        if self.lost is None:
-            try:
-                self._out.flush()
-            except OSError as exc:
-                self._lose(exc)
-
-    def isatty(self) -> bool:
-        try:
-            return self._out.isatty()
-        except (OSError, ValueError):
-            return False
-
-    def _lose(self, exc: OSError) -> None:
-        self.lost = exc
-        fileno = getattr(self._out, "fileno", None)
-        if fileno is None:
-            return
-        with contextlib.suppress(OSError, ValueError):
-            fd = fileno()
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, fd)
-            os.close(null)
 
 
 def _tui_parser() -> argparse.ArgumentParser:
@@ -137,7 +88,7 @@ class ProgressPrinter:
 
     BAR = 24
 
-    def __init__(self, out: _Out, tty: bool | None = None) -> None:
+    def __init__(self, out: Output, tty: bool | None = None) -> None:
         self.out = out
         self.tty = out.isatty() if tty is None else tty
         self._last_tick = 0.0
