@@ -4,7 +4,7 @@ Those tests are about the agents and the GCS: formations, failsafes, commands, t
 one takes off and lands, and with PX4's defaults that is ~25 s of a 35 s test: a 3 s thrust
 ramp and a 1.5 m/s climb, a 0.7 m/s descent that crawls at 0.3 m/s through the last metre, and
 a disarm 2 s after the land detector. These parameters, which a crew may set too, make it
-~16 s. The defaults are flown and checked where they are the subject: the simulator's takeoff,
+~17 s. The defaults are flown and checked where they are the subject: the simulator's takeoff,
 landing and auto-disarm against PX4's (tests/sitl), and the demo tests, which fly the demo as
 a user runs it. Measured on PX4 v1.16 SITL and the built-in simulator alike (`duss sitl
 --param`).

@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
+from duss.demo import QUICK_MISSION
 from duss.launch import ProcessGroup, duss_command
 from flightlog import read_events
 from tests.cli import duss_refuses
@@ -194,7 +196,14 @@ def test_demo_px4_flies_real_px4_and_keeps_its_ulogs(
     assert m["steady_formation_error_m"] <= 0.3
     # What the agent-level PX4 mission flight judged before it was folded in here: the goto
     # ends at its target and every formation change settles.
-    assert metrics["target_error_m"] is not None and metrics["target_error_m"] < 1.0
+    # The report scores the last 10 Hz sample in formation, up to 0.1 s before the goto step
+    # ended; the step ends as the centroid comes within its tolerance, flying at up to its
+    # speed. So the score may exceed the tolerance by speed x 0.1 s (seen: 1.002 m).
+    goto = next(
+        s["goto"] for s in yaml.safe_load(QUICK_MISSION.read_text())["steps"] if "goto" in s
+    )
+    limit = goto["tolerance"] + goto["speed"] * 0.1
+    assert metrics["target_error_m"] is not None and metrics["target_error_m"] < limit
     settling = metrics["settling_times_s"]
     assert len(settling) >= 2 and None not in settling, settling
     # PX4's own words (STATUSTEXT) are in the run's events, beside the agents' and the GCS's.
