@@ -50,6 +50,7 @@ from agent.velocity_bias import VelocityBiasObserver
 from agent.wakeup import Wakeup
 from agent.watchdog import LoopStallWatchdog, WatchdogThread
 from duss.errors import AutopilotError
+from duss.tasks import cancel_until_done
 from flightlog import EventLogWriter, FlightLogWriter, vehicle_log_path
 from swarmconfig import SwarmConfig
 from swarmlink import (
@@ -271,11 +272,7 @@ class Agent:
         if self._watchdog_thread is not None:
             self._watchdog_thread.stop()
         tasks = [*self._tasks, *self._bg]
-        pending = {t for t in tasks if not t.done()}
-        while pending:  # until each has ended: Python 3.11's wait_for can swallow a cancel
-            for task in pending:
-                task.cancel()
-            _, pending = await asyncio.wait(pending, timeout=0.1)
+        await cancel_until_done(tasks)  # one cancel is not enough (duss.tasks)
         await asyncio.gather(*tasks, return_exceptions=True)  # (their outcomes, retrieved)
         if self.sm.state == FlightState.FORMATION:
             self.event("info", "shutting down in formation: commanding Hold")

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, TextIO, TypeVar
 
 from duss.errors import ConfigError
 from duss.streams import Output, TolerantOutput
+from duss.tasks import cancel_until_done
 from gcs.mission_file import MissionSpec, load_mission
 from swarmconfig import SwarmConfig, load_swarm
 
@@ -259,17 +260,13 @@ async def interruptible(
     task ended first.
 
     On an interrupt LAND-ALL goes out at once (the returned future: its acks), and only then is
-    the task stopped, cancelled again until it ends: one cancel is not enough. Python 3.11's
-    `asyncio.wait_for` returns the result instead of raising when its inner future completes in
-    the same loop turn as the cancel, and a mission step waiting on acks does just that: the
-    interrupt was lost and the mission flew on."""
+    the task stopped, cancelled again until it ends (duss.tasks): a mission step waiting on
+    acks can swallow one cancel."""
     await asyncio.wait({task, interrupt}, return_when=asyncio.FIRST_COMPLETED)
     if not interrupt.done():
         return None
     landing = asyncio.ensure_future(land_all())
-    while not task.done():
-        task.cancel()
-        await asyncio.wait({task}, timeout=0.1)
+    await cancel_until_done([task])
     return landing
 
 
