@@ -26,12 +26,11 @@ PREFLIGHT_SETTLE_S = 1.7
 class EstimatorModel:
     """Per-axis error of EKF2's position/velocity estimate on SIH (fitted to v1.16, docs/sitl.md).
 
-    Per axis of the local frame (north, east, down): ev' = w - k1 (ep - n) + d,
+    Per axis of the local frame (north, east, down): ev' = w - k1 (ep - n),
     ep' = ev - k2 (ep - n), where ep = est - true position, ev = est - true velocity, w the
     coloured error the filter integrates (Gauss-Markov, drive_sigma m/s^2, drive_tau s: SIH's IMU
     noise EKF2 under-models), n the slow drift of the GNSS/baro measurement (drift_sigma m,
-    drift_tau s), d what the accelerometer misses (the stop at touchdown, a fraction
-    touchdown_unseen of it). On top, the reported velocity carries a fast error of its own
+    drift_tau s). On top, the reported velocity carries a fast error of its own
     (Gauss-Markov, vel_noise_sigma m/s, vel_noise_tau s) that the position does not integrate:
     EKF2's velocity jitters at 0.2-5 Hz, its position much less. c = dp_est/dt - v_est =
     -k2 (ep - n) - that fast error is what the velocity estimate misses of the motion.
@@ -51,14 +50,12 @@ class EstimatorModel:
         drive_tau: tuple[float, float, float],
         drift_sigma: tuple[float, float, float],
         drift_tau: tuple[float, float, float],
-        touchdown_unseen: float = 1.0,
         vel_noise_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0),
         vel_noise_tau: float = 0.3,
     ) -> None:
         self.k1, self.k2 = np.array(k1), np.array(k2)
         self.drive_sigma, self.drive_tau = np.array(drive_sigma), np.array(drive_tau)
         self.drift_sigma, self.drift_tau = np.array(drift_sigma), np.array(drift_tau)
-        self.touchdown_unseen = touchdown_unseen
         self.vel_noise_sigma, self.vel_noise_tau = np.array(vel_noise_sigma), vel_noise_tau
 
     def replace(self, **changes: Any) -> EstimatorModel:
@@ -81,9 +78,6 @@ PX4_SIH_ESTIMATOR = EstimatorModel(
     drift_tau=(60.0, 60.0, 60.0),
     vel_noise_sigma=(0.0075, 0.032, 0.025),
     vel_noise_tau=0.1,
-    # PX4's height estimate sinks 0.3-0.5 m below the ground after a touchdown and its vz
-    # decays in ~2 s; all of the impact unseen sank ours 1 m and held vz for 4-5 s
-    touchdown_unseen=0.5,
 )
 
 
@@ -103,23 +97,11 @@ class Estimator:
         # controller flies on when it commands a vertical speed (position_control.py)
         self.pos_deriv = z3()
 
-    def touchdown(self, v_impact: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray:
-        """The impulse of a touchdown the estimate does not see, as an acceleration (N, 3):
-        v_impact is the velocity the ground took away this step, mask the vehicles hitting it.
-
-        SIH stops the vehicle within one step; EKF2 misses most of that impulse, so its velocity
-        keeps the speed of impact and decays only through the baro/GPS fusion."""
-        unseen = np.zeros((self.n, 3))
-        if self.model is not None and mask.any():
-            unseen[mask] = v_impact[mask] / dt * self.model.touchdown_unseen
-        return unseen
-
     def update(
         self,
         pos: np.ndarray,
         vel: np.ndarray,
         dt: float,
-        unseen: np.ndarray | None = None,
         yaw: np.ndarray | None = None,
     ) -> None:
         """Advance the error by dt; est = truth + error. yaw (N,): the heading the IMU's
@@ -138,8 +120,6 @@ class Estimator:
         r = self.ep - self.drift
         cy, sy = (None, None) if yaw is None else (np.cos(yaw), np.sin(yaw))
         push = _to_ned(self.drive, cy, sy)
-        if unseen is not None:
-            push += unseen
         self.ev += (push - em.k1 * r) * dt
         dep = self.ev - em.k2 * r
         self.ep += dep * dt

@@ -54,15 +54,19 @@ def stopping_point(
     return (float(pos[0] + vel[0] * k), float(pos[1] + vel[1] * k), min(float(pos[2]), 0.0))
 
 
-def land_speed(height: float, params: ParamLookup, down_override: float | None) -> float:
+def land_speed(
+    height: float, range_m: float | None, params: ParamLookup, down_override: float | None
+) -> float:
     """FlightTaskAuto::_prepareLandSetpoints: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, down to
-    MPC_LAND_SPEED at MPC_LAND_ALT2, MPC_LAND_CRWL below MPC_LAND_ALT3 (range sensor)."""
+    MPC_LAND_SPEED at MPC_LAND_ALT2 (height: the range sensor's distance where it is valid,
+    else the height estimate above home), MPC_LAND_CRWL where a valid range (range_m, None
+    while invalid) is within MPC_LAND_ALT3."""
     p = params
     h = height
     a1, a2 = max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]), p["MPC_LAND_ALT2"]
     v_slow = min(p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"])
     v_fast = down_override or p["MPC_Z_VEL_MAX_DN"]
-    if h <= p["MPC_LAND_ALT3"]:
+    if range_m is not None and range_m <= p["MPC_LAND_ALT3"]:
         return p["MPC_LAND_CRWL"]
     if h >= a1:
         return v_fast
@@ -245,15 +249,18 @@ class Navigator:
             else:
                 self._goto(self.hold_pos, yaw=self.hold_yaw, on_ground=landed)
         elif st == NavState.AUTO_LAND:
-            self._land((self.land_xy[0], self.land_xy[1]), landed)
+            self._land((self.land_xy[0], self.land_xy[1]), landed, home_ned)
         elif st == NavState.AUTO_RTL:
             self._rtl(now, landed, home_ned)
         else:
             self._goto(self._stopping_point(), yaw=self.hold_yaw, on_ground=landed)
         return False
 
-    def _land(self, xy: tuple[float, float], landed: bool) -> None:
+    def _land(
+        self, xy: tuple[float, float], landed: bool, home_ned: tuple[float, float, float] | None
+    ) -> None:
         """Descend at the land speed over xy (on the ground: motors idle)."""
+        home_z = home_ned[2] if home_ned is not None else None
         if landed:
             self.idle()
         else:
@@ -261,7 +268,9 @@ class Navigator:
                 (xy[0], xy[1], math.nan),
                 yaw=self.hold_yaw,
                 on_ground=landed,
-                ff_vz=land_speed(self._height(), self.params, self.down_override),
+                ff_vz=land_speed(
+                    self._dist_to_ground(home_z), self._range(), self.params, self.down_override
+                ),
             )
 
     def _rtl(self, now: float, landed: bool, home_ned: tuple[float, float, float] | None) -> None:
@@ -295,11 +304,24 @@ class Navigator:
             if delay >= 0 and now - self.rtl_loiter_since >= delay:
                 self.rtl_phase = RtlPhase.LAND
         if self.rtl_phase == RtlPhase.LAND:
-            self._land((home[0], home[1]), landed)
+            self._land((home[0], home[1]), landed, home_ned)
 
     def _height(self) -> float:
         """Height above the ground under the vehicle (SIH's range sensor: the truth)."""
         return -float(self.phys.pos[self.index, 2])
+
+    def _range(self) -> float | None:
+        """The range sensor's distance as EKF2 has it (dist_bottom), None while invalid."""
+        return self._height() if self.phys.range_valid.item(self.index) else None
+
+    def _dist_to_ground(self, home_z: float | None) -> float:
+        """FlightTask::_evaluateDistanceToGround: the valid range, else the height estimate
+        above home (else above the local origin)."""
+        rng = self._range()
+        if rng is not None:
+            return rng
+        z = float(self.phys.est_pos[self.index, 2])
+        return -(z - home_z) if home_z is not None else -z
 
     def _heading_to(self, target: tuple[float, float] | tuple[float, float, float]) -> float:
         """MPC_YAW_MODE 0: face the target while farther than NAV_ACC_RAD, else keep yaw."""

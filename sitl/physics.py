@@ -35,6 +35,7 @@ TAU_TILT = 0.1  # s, each of the two lags from thrust-vector setpoint to thrust 
 TAU_MOTOR = 0.05  # s, SIH_T_TAU
 TAU_YAWRATE = 0.37  # s, yaw rate response (MC_YAWRATE_P on SIH's yaw inertia)
 SIH_HOVER = G / 20.0  # SIH: 1 kg on 4 x SIH_T_MAX 5 N hovers at 0.49
+RANGE_LOST_AFTER_S = 0.4  # s on the ground under power until EKF2 drops the range (_range)
 
 
 class Physics:
@@ -66,6 +67,9 @@ class Physics:
         self.thrust_on = np.zeros(n, dtype=bool)  # armed and spooled up (motors running)
         self.armed = np.zeros(n, dtype=bool)
         self.on_ground = np.ones(n, dtype=bool)  # physically resting on the ground
+        # EKF2's dist_bottom_valid for SIH's range sensor: lost on the ground under power
+        self.range_valid = np.ones(n, dtype=bool)
+        self._grounded_since = np.full(n, np.inf)
         # trajectory setpoint (NaN = not controlled); in auto mode the flight task writes it
         self.sp_pos = np.full((n, 3), np.nan)
         self.sp_vel = np.full((n, 3), np.nan)
@@ -154,6 +158,7 @@ class Physics:
         n = self.n
         if not self.armed.any() and self.on_ground.all() and not self.vel.any():
             self.estimator.update(self.pos, self.vel, dt, yaw=self.yaw)  # all parked
+            self._range(self.on_ground)
             self._finish(dt)
             return
         if self.auto.any():
@@ -195,7 +200,6 @@ class Physics:
             self.gust[:, 2] *= 0.3
         wind = self.wind_mean + self.gust
         vel, pos = self.vel, self.pos
-        v_start = vel.copy()
         a = self.thrust - DRAG * (vel - wind)  # specific force the accelerometer measures
         a[:, 2] += G
         vel += a * dt
@@ -205,15 +209,11 @@ class Physics:
         vel[below & (vel[:, 2] > 0.0), 2] = 0.0
         grounded = below & (a[:, 2] >= -1e-3)  # no net lift: the ground and friction hold it
         vel[grounded] = 0.0
-        # what the ground took away of the motion the vehicle had (the impact; not the gravity
-        # of this very step, which a vehicle at rest never turns into speed)
-        stopped = np.where(below[:, None], v_start - vel, 0.0)
-        stopped[:, 2] = np.maximum(stopped[:, 2], 0.0)
-        unseen = self.estimator.touchdown(stopped, below & (v_start[:, 2] > 0.05), dt)
         self.on_ground = grounded
+        self._range(grounded)
         self.acc = np.where(grounded[:, None], 0.0, a)
         self.control.learn_hover(dt, flying & ~grounded, self.acc[:, 2])
-        self.estimator.update(pos, vel, dt, unseen, self.yaw)
+        self.estimator.update(pos, vel, dt, self.yaw)
         # --------------------------------------------- attitude from the thrust direction
         th = self.thrust
         cy, sy = np.cos(self.yaw), np.sin(self.yaw)
@@ -229,6 +229,19 @@ class Physics:
         self._finish(dt)
 
     # ---------------------------------------------------------------- stages
+    def _range(self, grounded: np.ndarray) -> None:
+        """Whether EKF2 has a valid distance from SIH's range sensor (dist_bottom_valid).
+
+        In PX4 v1.16 SIH's logs it goes invalid 0-1 s after touchdown (0.37 s on average over
+        seven landings: bench/landing_fidelity.py, docs/sitl.md) and comes back once the motors
+        idle, landed. Without it the landing leaves its crawl speed for MPC_LAND_SPEED and the
+        land detector's stages take three times as long."""
+        powered = grounded & self.armed & self.thrust_on & ~self.idle
+        self._grounded_since = np.where(
+            powered, np.minimum(self._grounded_since, self.time), np.inf
+        )
+        self.range_valid = self.time - self._grounded_since < RANGE_LOST_AFTER_S
+
     def _finish(self, dt: float) -> None:
         """End of a step: the --gps-noise error, the clock, the land detector."""
         self._step_noise(dt)
@@ -241,7 +254,9 @@ class Physics:
             self.control.hover,
             self.sp_vel[:, 2],
             -self.pos[:, 2],
+            self.range_valid,
             self.est_vel,
+            self.estimator.pos_deriv[:, 2],
             np.hypot(self.rollspeed, self.pitchspeed),
         )
 

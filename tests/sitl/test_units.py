@@ -306,10 +306,10 @@ def test_a_new_hover_thrust_estimate_does_not_step_the_thrust() -> None:
 def test_an_estimator_model_with_some_fields_changed() -> None:
     from sitl.estimator import PX4_SIH_ESTIMATOR as base
 
-    still = base.replace(drive_sigma=(0.0, 0.0, 0.0), touchdown_unseen=0.2)
+    still = base.replace(drive_sigma=(0.0, 0.0, 0.0), vel_noise_tau=0.2)
     assert np.array_equal(still.drive_sigma, np.zeros(3))
-    assert still.touchdown_unseen == 0.2
-    assert np.array_equal(still.k2, base.k2) and still.vel_noise_tau == base.vel_noise_tau
+    assert still.vel_noise_tau == 0.2
+    assert np.array_equal(still.k2, base.k2) and still.drift_tau[0] == base.drift_tau[0]
     assert np.array_equal(base.drive_sigma, [0.09, 0.19, 0.085])  # the original untouched
     with pytest.raises(TypeError, match="no field drive"):
         base.replace(drive=(1.0, 1.0, 1.0))
@@ -363,3 +363,52 @@ def test_the_simulator_turns_the_estimate_error_with_the_heading() -> None:
     d = np.diff(np.array(vel), axis=0)
     north, east, _ = np.sqrt((d**2).mean(axis=(0, 1)))
     assert east < 0.5 * north, (north, east)
+
+
+def _detector_after(seconds: float, **kw: Any) -> Any:
+    """A LandDetector of one armed vehicle that has just touched down (all stages off), fed
+    the same inputs at 100 Hz for `seconds`: minimum thrust, a commanded descent, still."""
+    from sitl.land_detector import LandDetector
+    from sitl.position_control import THR_MIN
+
+    ld = LandDetector(1)
+    ld.landed[:] = ld.maybe_landed[:] = ld.ground_contact[:] = False
+    inputs: dict[str, Any] = {
+        "armed": np.array([True]),
+        "thrust": np.array([THR_MIN]),
+        "hover": np.array([0.5]),
+        "sp_vz": np.array([0.7]),
+        "height": np.array([0.0]),
+        "range_valid": np.array([True]),
+        "est_vel": np.zeros((1, 3)),
+        "z_deriv": np.array([0.0]),
+        "rot_rate": np.array([0.0]),
+    }
+    inputs.update(
+        {k: np.array(v, dtype=bool if k == "range_valid" else float) for k, v in kw.items()}
+    )
+    for k in range(round(seconds * 100) + 1):
+        ld.update(k * 0.01, **inputs)
+    return ld
+
+
+def test_land_detector_stages_take_three_times_as_long_without_a_valid_range() -> None:
+    """MulticopterLandDetector::_set_hysteresis_factor(3) while a range sensor exists but its
+    distance is invalid: LNDMC_TRIG_TIME (1 s) per stage instead of a third of it."""
+    # one stage after the other, each starting the cycle after the one before it holds
+    assert not _detector_after(0.95).landed[0]
+    assert _detector_after(1.05).landed[0]  # 3 x 1/3 s
+    assert not _detector_after(2.95, range_valid=[False]).landed[0]
+    assert _detector_after(3.05, range_valid=[False]).landed[0]
+    assert _detector_after(1.0, range_valid=[False]).ground_contact[0]
+    assert not _detector_after(0.95, range_valid=[False]).ground_contact[0]
+
+
+def test_land_detector_takes_the_height_derivative_when_vz_is_biased() -> None:
+    """PX4: not moving vertically if either EKF2's vz or its z_deriv is below LNDMC_Z_VEL_MAX
+    ("the Z derivative ... is less affected by biased velocity measurements")."""
+    moving = [[0.0, 0.0, 0.4]]
+    assert not _detector_after(1.0, est_vel=moving, z_deriv=[0.4]).ground_contact[0]
+    assert _detector_after(1.05, est_vel=moving, z_deriv=[0.05]).landed[0]
+    # ground contact needs a commanded descent of at least 1.1 x LNDMC_Z_VEL_MAX
+    assert not _detector_after(1.0, sp_vz=[0.25]).ground_contact[0]

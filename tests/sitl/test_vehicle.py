@@ -242,11 +242,55 @@ def test_land_speeds_then_auto_disarm_after_com_disarm_land(
     assert speeds["high"] == pytest.approx(1.5, abs=0.15)
     assert speeds["low"] == pytest.approx(0.7, abs=0.1)
     assert speeds["crawl"] == pytest.approx(0.33, abs=0.08)  # still slowing from 0.7 to 0.3
-    touchdown = w.sim_time
+    landed_at = w.sim_time
     run(w, 5, until=lambda: not v.armed)
     assert not v.armed
-    assert 1.9 <= w.sim_time - touchdown <= 2.2  # COM_DISARM_LAND 2 s
+    assert 1.9 <= w.sim_time - landed_at <= 2.2  # COM_DISARM_LAND 2 s after landed
     assert v.nav_state == NavState.AUTO_LOITER  # back to the mode before the landing
+
+
+@pytest.mark.parametrize("trig", [1.0, 0.5])
+def test_a_touchdown_is_seen_the_range_is_lost_and_each_detector_stage_takes_lndmc_trig_time(
+    make_world: Callable[..., World], trig: float
+) -> None:
+    """PX4 v1.16 SIH, ULogs of seven landings (bench/landing_fidelity.py): the estimate sees
+    the vehicle stop (vz within 0.2 m/s at once), EKF2 drops the range distance 0-1 s after
+    touchdown, so the descent leaves MPC_LAND_CRWL for MPC_LAND_SPEED and the thrust falls to
+    ground contact; without a valid range each stage holds LNDMC_TRIG_TIME, not a third."""
+    w = make_world(params={"LNDMC_TRIG_TIME": trig})
+    v = airborne(w, 4.0)
+    ph = w.phys
+    assert v.land() == Result.ACCEPTED
+    seen: dict[str, float] = {}
+
+    def watch() -> None:
+        t, h = w.sim_time, -float(ph.pos[0, 2])
+        if "td" not in seen and h < 0.01 and float(ph.vel[0, 2]) == 0.0:
+            seen["td"] = t
+            seen["sp_td"] = float(ph.sp_vel[0, 2])
+        if "td" in seen and t >= seen["td"] + 0.5 and "vz" not in seen:
+            seen["vz"] = float(ph.est_vel[0, 2])
+        for k, on in (
+            ("lost", not ph.range_valid[0]),
+            ("gc", ph.ground_contact[0]),
+            ("ml", ph.maybe_landed[0]),
+            ("ld", ph.landed[0]),
+        ):
+            if "td" in seen and on and k not in seen:
+                seen[k] = t
+        if "lost" in seen and t >= seen["lost"] + 0.6 and "sp_lost" not in seen:
+            seen["sp_lost"] = float(ph.sp_vel[0, 2])
+
+    run(w, 60, each=watch, until=lambda: not v.armed)
+    assert not v.armed
+    td = seen["td"]
+    assert seen["sp_td"] == pytest.approx(0.3, abs=0.02)  # MPC_LAND_CRWL, range valid
+    assert abs(seen["vz"]) < 0.2  # the estimate saw the stop
+    assert 0.3 <= seen["lost"] - td <= 0.5
+    assert seen["sp_lost"] == pytest.approx(0.7, abs=0.05)  # MPC_LAND_SPEED
+    assert 0.5 <= seen["gc"] - td <= 2.5
+    assert seen["ml"] - seen["gc"] == pytest.approx(trig, abs=0.03)
+    assert seen["ld"] - seen["ml"] == pytest.approx(trig, abs=0.03)
 
 
 def test_disarm_after_an_offboard_flight_returns_to_offboard_where_arming_is_refused(
