@@ -31,6 +31,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -119,17 +120,23 @@ def fly_sitl(seed: int, params: dict[str, float], port_base: int) -> dict[str, f
             count=1, **world_ports(Ports.block(port_base)), gcs_link=False, seed=seed, params=params
         )
     )
+
+    def until(done: Callable[[], bool], seconds: float, what: str) -> None:
+        end = w.sim_time + seconds
+        while not done():
+            if w.sim_time > end:
+                raise TimeoutError(f"sitl/ seed {seed}: no {what} in {seconds:.0f} s")
+            w.tick()
+
     try:
         v, ph = w.vehicles[0], w.phys
-        while not (v.home is not None and v.can_arm() is None):
-            w.tick()
+        until(lambda: v.home is not None and v.can_arm() is None, 30.0, "health ok")
         v.params["MIS_TAKEOFF_ALT"] = ALT
         v.arm(False)
         for _ in range(5):
             w.tick()
         v.takeoff(math.nan, math.nan, math.nan)
-        while v.nav_state != NavState.AUTO_LOITER:
-            w.tick()
+        until(lambda: v.nav_state == NavState.AUTO_LOITER, 60.0, "takeoff")
         for _ in range(round(HOVER_S / w.dt)):
             w.tick()
         t0 = w.sim_time
