@@ -220,7 +220,10 @@ class Physics:
         a_fwd = cy * th[:, 0] + sy * th[:, 1]
         a_right = -sy * th[:, 0] + cy * th[:, 1]
         lift = np.maximum(-th[:, 2], 1e-3)
-        on = self.thrust_on & ~grounded
+        # on the ground too while the motors run: SIH lets the vehicle tilt under the position
+        # controller's demand (PX4's logs: 2-4.5 deg between touchdown and ground contact, then
+        # level within 0.2 s at 26-47 deg/s, above LNDMC_ROT_MAX, which restarts maybe landed)
+        on = self.thrust_on
         new_pitch = np.where(on, -np.arctan2(a_fwd, lift), 0.0)
         new_roll = np.where(on, np.arctan2(a_right, lift), 0.0)
         self.pitchspeed = (new_pitch - self.pitch) / dt

@@ -256,7 +256,8 @@ def test_a_touchdown_is_seen_the_range_is_lost_and_each_detector_stage_takes_lnd
     """PX4 v1.16 SIH, ULogs of seven landings (bench/landing_fidelity.py): the estimate sees
     the vehicle stop (vz within 0.2 m/s at once), EKF2 drops the range distance 0-1 s after
     touchdown, so the descent leaves MPC_LAND_CRWL for MPC_LAND_SPEED and the thrust falls to
-    ground contact; without a valid range each stage holds LNDMC_TRIG_TIME, not a third."""
+    ground contact; without a valid range each stage holds LNDMC_TRIG_TIME, not a third. The
+    levelling at ground contact restarts maybe landed (PX4: 0.2-0.3 s later in 6 of 7)."""
     w = make_world(params={"LNDMC_TRIG_TIME": trig})
     v = airborne(w, 4.0)
     ph = w.phys
@@ -268,6 +269,12 @@ def test_a_touchdown_is_seen_the_range_is_lost_and_each_detector_stage_takes_lnd
         if "td" not in seen and h < 0.01 and float(ph.vel[0, 2]) == 0.0:
             seen["td"] = t
             seen["sp_td"] = float(ph.sp_vel[0, 2])
+        tilt = math.degrees(math.hypot(float(ph.roll[0]), float(ph.pitch[0])))
+        rate = math.degrees(math.hypot(float(ph.rollspeed[0]), float(ph.pitchspeed[0])))
+        if "td" in seen and "gc" not in seen:
+            seen["tilt"] = max(seen.get("tilt", 0.0), tilt)
+        if "gc" in seen and t - seen["gc"] < 0.5:
+            seen["rate"] = max(seen.get("rate", 0.0), rate)
         if "td" in seen and t >= seen["td"] + 0.5 and "vz" not in seen:
             seen["vz"] = float(ph.est_vel[0, 2])
         for k, on in (
@@ -289,7 +296,11 @@ def test_a_touchdown_is_seen_the_range_is_lost_and_each_detector_stage_takes_lnd
     assert 0.3 <= seen["lost"] - td <= 0.5
     assert seen["sp_lost"] == pytest.approx(0.7, abs=0.05)  # MPC_LAND_SPEED
     assert 0.5 <= seen["gc"] - td <= 2.5
-    assert seen["ml"] - seen["gc"] == pytest.approx(trig, abs=0.03)
+    # on the ground the vehicle leans into the position controller's demand, and levels at
+    # ground contact faster than LNDMC_ROT_MAX allows: maybe landed starts again after that
+    assert seen["tilt"] > 0.5, seen
+    assert seen["rate"] > 20.0, seen
+    assert trig - 0.03 <= seen["ml"] - seen["gc"] <= trig + 0.5
     assert seen["ld"] - seen["ml"] == pytest.approx(trig, abs=0.03)
 
 
