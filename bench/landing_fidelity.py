@@ -39,7 +39,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from px4_lab import Px4Instance  # noqa: E402
+from px4_lab import Px4Instance, dataset, take_off, wait_armable  # noqa: E402
 from pyulog import ULog  # noqa: E402
 
 from agent.autopilot import Autopilot  # noqa: E402
@@ -178,20 +178,9 @@ async def fly_px4(
     ap = Autopilot(f"udpin://127.0.0.1:{port_base + 1}")
     try:
         await ap.connect(30.0)
-        end = time.monotonic() + 60
-        while not (ap.snapshot().health_ok and ap.snapshot().armable):
-            if time.monotonic() > end:
-                raise TimeoutError("PX4 never became armable")
-            await asyncio.sleep(0.5)
+        await wait_armable(ap)
         await asyncio.sleep(STAGGER_S * run)
-        await ap.set_takeoff_altitude(ALT)
-        await ap.arm()
-        await ap.takeoff()
-        end = time.monotonic() + 60
-        while ap.snapshot().rel_alt < ALT - 0.5:
-            if time.monotonic() > end:
-                raise TimeoutError("the takeoff did not reach its altitude")
-            await asyncio.sleep(0.2)
+        await take_off(ap, ALT)
         await asyncio.sleep(HOVER_S)
         await ap.land()
         end = time.monotonic() + 90
@@ -212,10 +201,10 @@ async def fly_px4(
 
 
 def _topic(u: ULog, name: str) -> dict[str, np.ndarray]:
-    for d in u.data_list:
-        if d.name == name and d.multi_id == 0:
-            return dict(d.data)
-    raise ValueError(f"no {name} in the ULog")
+    d = dataset(u, name)
+    if d is None:
+        raise ValueError(f"no {name} in the ULog")
+    return d
 
 
 def px4_rows(path: Path) -> dict[str, float]:

@@ -9,14 +9,17 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 import shutil
 import signal
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pyulog import ULog
@@ -136,6 +139,27 @@ class Px4Instance:
         shutil.rmtree(self.workdir, ignore_errors=True)
 
 
+async def wait_armable(ap: Any, timeout_s: float = 60.0) -> None:
+    """Until the agent.autopilot.Autopilot `ap` reports health ok and armable."""
+    end = time.monotonic() + timeout_s
+    while not (ap.snapshot().health_ok and ap.snapshot().armable):
+        if time.monotonic() > end:
+            raise TimeoutError("PX4 never became armable")
+        await asyncio.sleep(0.5)
+
+
+async def take_off(ap: Any, alt: float, timeout_s: float = 60.0) -> None:
+    """Arm and take off to `alt` m (MIS_TAKEOFF_ALT), until within 0.5 m of it."""
+    await ap.set_takeoff_altitude(alt)
+    await ap.arm()
+    await ap.takeoff()
+    end = time.monotonic() + timeout_s
+    while ap.snapshot().rel_alt < alt - 0.5:
+        if time.monotonic() > end:
+            raise TimeoutError("the takeoff did not reach its altitude")
+        await asyncio.sleep(0.2)
+
+
 # ----------------------------------------------------------------------------- ULog
 @dataclass(frozen=True)
 class UlogTrack:
@@ -155,7 +179,8 @@ class UlogTrack:
     armed: np.ndarray
 
 
-def _data(ulog: ULog, name: str) -> dict[str, np.ndarray] | None:
+def dataset(ulog: ULog, name: str) -> dict[str, np.ndarray] | None:
+    """A ULog topic's first instance as arrays, None if the log lacks it."""
     try:
         return dict(ulog.get_dataset(name).data)
     except (KeyError, IndexError, ValueError):
@@ -174,8 +199,8 @@ def read_track(path: Path) -> UlogTrack:
             "actuator_armed",
         ],
     )
-    lp = _data(u, "vehicle_local_position")
-    gt = _data(u, "vehicle_local_position_groundtruth")
+    lp = dataset(u, "vehicle_local_position")
+    gt = dataset(u, "vehicle_local_position_groundtruth")
     if lp is None or gt is None:
         raise ValueError(f"{path}: no vehicle_local_position(_groundtruth) in the log")
 
@@ -188,17 +213,17 @@ def read_track(path: Path) -> UlogTrack:
     def xyv(d: dict[str, np.ndarray]) -> np.ndarray:
         return np.stack([d["x"], d["y"], d["vx"], d["vy"]], axis=1).astype(float)
 
-    sp = _data(u, "trajectory_setpoint")
+    sp = dataset(u, "trajectory_setpoint")
     if sp is not None and "velocity[0]" in sp:
         sp_t, spv = sp["timestamp"] / 1e6, np.stack([sp["velocity[0]"], sp["velocity[1]"]], 1)
     else:
         sp_t, spv = np.zeros(0), np.zeros((0, 2))
-    gn = _data(u, "estimator_aid_src_gnss_pos")
+    gn = dataset(u, "estimator_aid_src_gnss_pos")
     if gn is not None and "innovation[0]" in gn:
         g_t, g_i = gn["timestamp"] / 1e6, np.stack([gn["innovation[0]"], gn["innovation[1]"]], 1)
     else:
         g_t, g_i = np.zeros(0), np.zeros((0, 2))
-    ar = _data(u, "actuator_armed")
+    ar = dataset(u, "actuator_armed")
     a_t = ar["timestamp"] / 1e6 if ar is not None else np.zeros(0)
     a_v = ar["armed"].astype(bool) if ar is not None else np.zeros(0, dtype=bool)
     return UlogTrack(

@@ -32,6 +32,8 @@ from px4_lab import (
     estimate_error,
     read_track,
     sine_fit,
+    take_off,
+    wait_armable,
     welch,
     xcorr_lag,
 )
@@ -118,19 +120,8 @@ async def fly(args: argparse.Namespace, out: Path) -> Path:
         frame = SwarmFrame(*HOME)
         rec = Recorder(ap, frame)
         task = asyncio.create_task(rec.run())
-        end = time.monotonic() + 60
-        while not (ap.snapshot().health_ok and ap.snapshot().armable):
-            if time.monotonic() > end:
-                raise TimeoutError("PX4 never became armable")
-            await asyncio.sleep(0.5)
-        await ap.set_takeoff_altitude(ALT)
-        await ap.arm()
-        await ap.takeoff()
-        end = time.monotonic() + 60
-        while not ap.snapshot().rel_alt >= ALT - 0.5:
-            if time.monotonic() > end:
-                raise TimeoutError("takeoff did not reach altitude")
-            await asyncio.sleep(0.2)
+        await wait_armable(ap)
+        await take_off(ap, ALT)
         await asyncio.sleep(3.0)
         hdg = ap.heading_deg()
         rec.yaw_deg = hdg if math.isfinite(hdg) else 0.0

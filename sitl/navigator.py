@@ -260,16 +260,17 @@ class Navigator:
         self, xy: tuple[float, float], landed: bool, home_ned: tuple[float, float, float] | None
     ) -> None:
         """Descend at the land speed over xy (on the ground: motors idle)."""
-        home_z = home_ned[2] if home_ned is not None else None
         if landed:
             self.idle()
         else:
+            home_z = home_ned[2] if home_ned is not None else None
+            rng = self._range()
             self._goto(
                 (xy[0], xy[1], math.nan),
                 yaw=self.hold_yaw,
                 on_ground=landed,
                 ff_vz=land_speed(
-                    self._dist_to_ground(home_z), self._range(), self.params, self.down_override
+                    self._dist_to_ground(rng, home_z), rng, self.params, self.down_override
                 ),
             )
 
@@ -314,10 +315,9 @@ class Navigator:
         """The range sensor's distance as EKF2 has it (dist_bottom), None while invalid."""
         return self._height() if self.phys.range_valid.item(self.index) else None
 
-    def _dist_to_ground(self, home_z: float | None) -> float:
-        """FlightTask::_evaluateDistanceToGround: the valid range, else the height estimate
-        above home (else above the local origin)."""
-        rng = self._range()
+    def _dist_to_ground(self, rng: float | None, home_z: float | None) -> float:
+        """FlightTask::_evaluateDistanceToGround: the valid range `rng`, else the height
+        estimate above home (else above the local origin)."""
         if rng is not None:
             return rng
         z = float(self.phys.est_pos[self.index, 2])
